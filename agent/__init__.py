@@ -1,0 +1,1 @@
+"""The swarm brain and the daemon: config, planner runtime, rounds, mission, CLI."""

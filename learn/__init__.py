@@ -1,0 +1,1 @@
+"""Offline training (PyTorch, the `train` extra); the daemon never imports this package."""

@@ -1,0 +1,115 @@
+"""``swarmd sim``: run the built-in PX4-like simulator, or its takeoff-hover-land demo."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from agent.configtree import ConfigError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="swarmd sim", description=__doc__)
+    sub = p.add_subparsers(dest="action", required=True)
+    for name, helptext in (("run", "serve N simulated PX4 vehicles over MAVLink/UDP until Ctrl-C"),
+                           ("demo", "fly N vehicles through takeoff, hover and landing over MAVLink")):
+        s = sub.add_parser(name, help=helptext)
+        s.add_argument("--config", help="TOML file with a [sim] table")
+        s.add_argument("--vehicles", "-n", type=int, help="number of vehicles (default 4)")
+        s.add_argument("--speed", type=float, help="pacing factor, for demos and viewing only (default 1)")
+        s.add_argument("--failsafe", choices=["hold", "land"], help="offboard-loss action (COM_OBL_RC_ACT)")
+        s.add_argument("--realism", action=argparse.BooleanOptionalAction, default=None,
+                       help="noise, latency, gusts and battery drain (default on)")
+        s.add_argument("--wind", type=float, nargs=3, metavar=("N", "E", "D"), help="mean wind, m/s NED")
+        s.add_argument("--bind-base", type=int, help="vehicle i listens on BIND_BASE + i (default 14580)")
+        s.add_argument("--send-base", type=int, help="vehicle i sends to SEND_BASE + i (default 14540)")
+        s.add_argument("--feed-base", type=int, help="ground-truth feed to FEED_BASE + i (default 14700)")
+        s.add_argument("--feed-age", type=float, help="added age of the ground-truth feed, s")
+        s.add_argument("--out", help="run folder (default ./runs/<timestamp>-sim)")
+        s.add_argument("--duration", type=float, help="stop after this many simulated seconds")
+        s.add_argument("--quiet", action="store_true", help="no live status lines")
+        if name == "demo":
+            s.add_argument("--alt", type=float, default=2.5, help="hover altitude, m (default 2.5)")
+            s.add_argument("--hover", type=float, default=5.0, help="hover time, s (default 5)")
+    return p
+
+
+def _config(args):
+    from sim.config import load_sim_config
+
+    return load_sim_config(
+        args.config,
+        vehicles=args.vehicles, speed=args.speed, failsafe_action=args.failsafe,
+        bind_base_port=args.bind_base, send_base_port=args.send_base,
+        **{"realism.enabled": args.realism, "feed.base_port": args.feed_base, "feed.added_age_s": args.feed_age,
+           "realism.wind_mean_ned_mps": list(args.wind) if args.wind else None},
+    )
+
+
+def _status_printer(quiet: bool):
+    def status(srv) -> None:
+        if quiet:
+            return
+        w = srv.world
+        armed = sum(c.armed for c in w.commanders)
+        air = int((~w.truth.on_ground).sum())
+        sep = w.separation.min_distance_m
+        print(f"t = {w.now_s:6.1f} s  armed {armed}/{w.n}  airborne {air}  "
+              f"min separation {sep:6.2f} m  bad input {sum(w.bad_input_counts().values())}", flush=True)
+    return status
+
+
+async def _serve(args, cfg, out: Path) -> tuple[int, dict]:
+    from sim.server import SimServer
+
+    server = SimServer(cfg, log_dir=out)
+    await server.open()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    print(f"swarmd sim: {cfg.vehicles} vehicle(s); vehicle i listens on udp://{cfg.host}:{cfg.bind_base_port}+i, "
+          f"sends to {cfg.send_base_port}+i; sysid i+1; run folder {out}", flush=True)
+    rc = 0
+    try:
+        if args.action == "demo":
+            from sim.demo import run_demo
+
+            ok, report = await run_demo(server, alt_m=args.alt, hover_s=args.hover,
+                                        print_fn=(lambda *a: None) if args.quiet else print)
+            rc = 0 if ok else 1
+            print("demo: " + ("all vehicles took off, hovered, landed and disarmed" if ok else
+                              "FAILED: " + json.dumps(report["vehicles"])))
+        else:
+            await server.run(duration_s=args.duration, stop=stop, on_status=_status_printer(args.quiet))
+    finally:
+        summary = server.finish()
+    return rc, summary
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        cfg = _config(args)
+    except ConfigError as e:
+        print(f"swarmd sim: config error: {e}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / (time.strftime("%Y%m%d-%H%M%S") + "-sim")
+    try:
+        rc, summary = asyncio.run(_serve(args, cfg, out))
+    except OSError as e:
+        print(f"swarmd sim: {e}", file=sys.stderr)
+        return 1
+    sep = summary["separation"]
+    print(f"summary: {summary['sim_time_s']:.1f} s simulated, min separation "
+          f"{sep['min_distance_m'] if sep['min_distance_m'] is not None else float('nan'):.2f} m, "
+          f"{sep['violation_steps']} violation step(s) below {sep['threshold_m']} m, "
+          f"bad input {summary['bad_input'] or 'none'}; written to {out}/summary.json")
+    return rc

@@ -1,0 +1,424 @@
+"""One simulated vehicle's MAVLink endpoint, PX4 v1.16 semantics (sans-I/O).
+
+``receive(data, now_s)`` parses a whole datagram and acts on it; ``poll(now_s)`` returns
+the datagrams due now (telemetry streams, acknowledgements), after the configured
+telemetry latency. Bad input is counted per kind and logged at most once per second per
+kind; it never raises and never reaches the vehicle state.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+import math
+from collections import deque
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from flight import quaternion as quat
+from flight.mavlink_io import FORCE_MAGIC, DatagramParser, Encoder, decode_px4_custom_mode, mavlink, px4_custom_mode
+from sim.commander import (
+    ACCEPTED, CUSTOM_MODE, DENIED, UNSUPPORTED, Commander, NavState, nav_state_from_custom,
+)
+
+if TYPE_CHECKING:
+    from sim.world import SimWorld
+
+log = logging.getLogger("swarmd.sim.mavlink")
+
+M = mavlink
+MAX_DATAGRAM = 1200
+PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0 official
+
+# Default onboard-link streams (DESIGN.md §7), message id -> rate in Hz.
+DEFAULT_STREAMS_HZ = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    M.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+}
+REQUESTABLE = set(DEFAULT_STREAMS_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
+
+_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+            | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+            | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | M.MAV_SYS_STATUS_AHRS | M.MAV_SYS_STATUS_SENSOR_BATTERY | M.MAV_SYS_STATUS_PREARM_CHECK)
+_CONTROL_SENSORS = (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+                    | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+                    | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+_AUTO_FLAGS = M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+_BASE_FLAGS = {
+    NavState.POSCTL: M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED,
+    NavState.OFFBOARD: _AUTO_FLAGS,
+    NavState.AUTO_LOITER: _AUTO_FLAGS,
+    NavState.AUTO_LAND: _AUTO_FLAGS,
+    NavState.TERMINATION: M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED,
+}
+
+
+class BadInputCounter:
+    """Counts bad input per kind; logs each kind at most once per second."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.counts: dict[str, int] = {}
+        self._last_log_s: dict[str, float] = {}
+
+    def add(self, kind: str, now_s: float, detail: str = "") -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        if now_s - self._last_log_s.get(kind, -math.inf) >= 1.0:
+            self._last_log_s[kind] = now_s
+            log.warning("%s: %s%s (%d so far)", self.label, kind, f": {detail}" if detail else "",
+                        self.counts[kind])
+
+
+class VehicleEndpoint:
+    def __init__(self, world: "SimWorld", index: int, commander: Commander, rng: np.random.Generator) -> None:
+        self.world = world
+        self.index = index
+        self.sysid = index + 1
+        self.compid = M.MAV_COMP_ID_AUTOPILOT1
+        self.commander = commander
+        self.encoder = Encoder(self.sysid, self.compid)
+        self.parser = DatagramParser()
+        self.bad = BadInputCounter(f"vehicle {index} (sysid {self.sysid})")
+        self.stats = {"rx_messages": 0, "tx_messages": 0}
+        self._rng = rng
+        self._interval_s = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAMS_HZ.items()}
+        # spread first emissions so N vehicles do not all burst on the same tick
+        phase = (index * 0.618034) % 1.0
+        self._next_due_s = {mid: phase * iv for mid, iv in self._interval_s.items()}
+        self._queue: deque[tuple[float, bytes]] = deque()
+        self.last_sender: tuple[int, int] = (0, 0)
+
+    # --- outgoing ------------------------------------------------------------------
+    def _emit(self, now_s: float, msg) -> None:
+        self._queue.append((now_s + self.world.telemetry_latency_s, self.encoder.pack(msg)))
+        self.stats["tx_messages"] += 1
+
+    def poll(self, now_s: float) -> list[bytes]:
+        for mid, due in self._next_due_s.items():
+            if due <= now_s:
+                iv = self._interval_s[mid]
+                self._emit(now_s, self._build(mid, now_s))
+                nxt = due + iv
+                self._next_due_s[mid] = nxt if nxt > now_s - iv else now_s + iv
+        out: list[bytes] = []
+        chunk = bytearray()
+        q = self._queue
+        while q and q[0][0] <= now_s:
+            b = q.popleft()[1]
+            if len(chunk) + len(b) > MAX_DATAGRAM:
+                out.append(bytes(chunk))
+                chunk = bytearray()
+            chunk += b
+        if chunk:
+            out.append(bytes(chunk))
+        return out
+
+    def set_interval(self, msg_id: int, interval_us: float) -> int:
+        if msg_id not in DEFAULT_STREAMS_HZ:
+            return UNSUPPORTED
+        if interval_us == -1:
+            self._interval_s[msg_id] = math.inf
+            self._next_due_s[msg_id] = math.inf
+        elif interval_us == 0:
+            self._interval_s[msg_id] = 1.0 / DEFAULT_STREAMS_HZ[msg_id]
+            self._next_due_s[msg_id] = self.world.now_s
+        elif interval_us > 0:
+            self._interval_s[msg_id] = max(interval_us * 1e-6, 1.0 / 500.0)
+            self._next_due_s[msg_id] = self.world.now_s
+        else:
+            return DENIED
+        return ACCEPTED
+
+    def interval_us(self, msg_id: int) -> int:
+        iv = self._interval_s.get(msg_id)
+        if iv is None:
+            return 0
+        return -1 if math.isinf(iv) else int(round(iv * 1e6))
+
+    # --- telemetry builders ----------------------------------------------------------
+    def _build(self, mid: int, now_s: float):
+        w, i = self.world, self.index
+        t_ms = int(now_s * 1000) & 0xFFFFFFFF
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat()
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = w.q_nb(i)
+            r = w.rates_frd(i)
+            return M.MAVLink_attitude_quaternion_message(t_ms, *map(float, q), *map(float, r), [0.0] * 4)
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            rpy = quat.to_euler(w.q_nb(i))
+            r = w.rates_frd(i)
+            return M.MAVLink_attitude_message(t_ms, *map(float, rpy), *map(float, r))
+        if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            p, v = self._estimate()
+            return M.MAVLink_local_position_ned_message(t_ms, *map(float, p), *map(float, v))
+        if mid == M.MAVLINK_MSG_ID_ODOMETRY:
+            p, v = self._estimate()
+            pos_var = float(max(w.pos_noise_m, 1e-3) ** 2)
+            vel_var = float(max(w.vel_noise_mps, 1e-3) ** 2)
+            pose_cov = [float("nan")] * 21
+            vel_cov = [float("nan")] * 21
+            pose_cov[0] = pose_cov[6] = pose_cov[11] = pos_var
+            vel_cov[0] = vel_cov[6] = vel_cov[11] = vel_var
+            return M.MAVLink_odometry_message(
+                int(now_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, *map(float, p),
+                list(map(float, w.q_nb(i))), *map(float, v), *map(float, w.rates_frd(i)),
+                pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+        if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
+        if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            enabled = _SENSORS if self.commander.armed else _SENSORS & ~_CONTROL_SENSORS
+            remaining = w.battery.remaining()[i]
+            health = _SENSORS if remaining > 0.1 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+            return M.MAVLink_sys_status_message(
+                _SENSORS, enabled, health, 250, int(w.battery.voltage_v()[i] * 1000),
+                int(w.battery.current_a[i] * 100), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
+        if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
+            b = w.battery
+            cells_mv = int(b.voltage_v()[i] / b.cells * 1000)
+            voltages = [cells_mv] * b.cells + [65535] * (10 - b.cells)
+            return M.MAVLink_battery_status_message(
+                0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
+                int(b.current_a[i] * 100), int(b.consumed_mah[i]), -1, int(round(b.remaining()[i] * 100)))
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return self._home()
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                    | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                    | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT)
+            return M.MAVLink_autopilot_version_message(
+                caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x5157 + self.sysid)
+        raise KeyError(mid)
+
+    def _estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        w, i = self.world, self.index
+        p = w.local_pos_ned(i)
+        v = w.vel_ned(i)
+        if w.pos_noise_m > 0:
+            p = p + self._rng.normal(0.0, w.pos_noise_m, 3)
+        if w.vel_noise_mps > 0:
+            v = v + self._rng.normal(0.0, w.vel_noise_mps, 3)
+        return p, v
+
+    def _heartbeat(self):
+        c = self.commander
+        nav = c.nav_state
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _BASE_FLAGS[nav]
+        if c.armed:
+            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        if c.terminated:
+            status = M.MAV_STATE_FLIGHT_TERMINATION
+        elif c.armed and c.failsafe is not None:
+            status = M.MAV_STATE_CRITICAL
+        elif c.armed:
+            status = M.MAV_STATE_ACTIVE
+        else:
+            status = M.MAV_STATE_STANDBY
+        return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
+                                           px4_custom_mode(*CUSTOM_MODE[nav]), status, 3)
+
+    def _landed_state(self) -> int:
+        c = self.commander
+        if c.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if c.nav_state is NavState.AUTO_LAND:
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def _home(self):
+        w, i = self.world, self.index
+        home_local = w.home_local_ned(i)
+        lat, lon, alt = w.local_to_geodetic(i, home_local)
+        return M.MAVLink_home_position_message(
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), *map(float, home_local),
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(w.now_s * 1e6))
+
+    # --- incoming ------------------------------------------------------------------
+    def receive(self, data: bytes, now_s: float) -> None:
+        res = self.parser.parse(data)
+        if res.bad_frames:
+            self.bad.add("malformed_frame", now_s, f"{res.bad_frames} bad frame(s)")
+        if res.truncated_bytes:
+            self.bad.add("truncated_frame", now_s, f"{res.truncated_bytes} trailing byte(s)")
+        for msg in res.messages:
+            self.stats["rx_messages"] += 1
+            try:
+                self._dispatch(msg, now_s)
+            except Exception as e:  # a message that decodes but breaks a handler: count, never crash
+                self.bad.add("handler_error", now_s, f"{msg.get_type()}: {e!r}")
+
+    def _dispatch(self, msg, now_s: float) -> None:
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == (self.sysid, self.compid):
+            self.bad.add("own_source_ignored", now_s)
+            return
+        mid = msg.get_msgId()
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            self.last_sender = src
+        elif mid == M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            self._on_attitude_target(msg, now_s)
+        elif mid == M.MAVLINK_MSG_ID_COMMAND_LONG or mid == M.MAVLINK_MSG_ID_COMMAND_INT:
+            self._on_command(msg, src, now_s)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            self._on_param_read(msg, now_s)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            if self._for_me(msg.target_system, msg.target_component):
+                for idx, name in enumerate(self.world.params[self.index].names()):
+                    self._send_param(name, idx, now_s)
+        elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
+            self._on_param_set(msg, now_s)
+        else:
+            self.bad.add("unsupported_message", now_s, msg.get_type())
+
+    def _for_me(self, target_system: int, target_component: int | None = None) -> bool:
+        ok_sys = target_system in (0, self.sysid)
+        ok_comp = target_component is None or target_component in (0, self.compid)
+        return ok_sys and ok_comp
+
+    def _on_attitude_target(self, msg, now_s: float) -> None:
+        if not self._for_me(msg.target_system):
+            self.bad.add("wrong_target_system", now_s, f"target {msg.target_system}")
+            return
+        mask = msg.type_mask
+        q = np.array(msg.q, dtype=float)
+        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        thrust = float(msg.thrust)
+        use_att = not (mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
+        rate_bits = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                     | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE or (not use_att and (mask & rate_bits) == rate_bits):
+            self.bad.add("unsupported_type_mask", now_s, f"type_mask {mask}")
+            return
+        used = [thrust]
+        if use_att:
+            used += list(q)
+        else:
+            used += [r for r, bit in zip(rates, (1, 2, 4)) if not mask & bit]
+        if not all(map(math.isfinite, used)):
+            self.bad.add("non_finite_setpoint", now_s)
+            return
+        if use_att:
+            nq = float(np.linalg.norm(q))
+            if nq < 0.5:
+                self.bad.add("invalid_quaternion", now_s, f"|q| = {nq:.3g}")
+                return
+            q = q / nq
+        else:
+            rates = np.where([bool(mask & b) for b in (1, 2, 4)], 0.0, rates)
+        if not 0.0 <= thrust <= 1.0:
+            self.bad.add("thrust_out_of_range", now_s, f"thrust {thrust:.3g} clamped")
+            thrust = min(max(thrust, 0.0), 1.0)
+        self.world.set_offboard_setpoint(self.index, now_s, q if use_att else None, rates, thrust)
+
+    def _ack(self, command: int, result: int, src: tuple[int, int], now_s: float) -> None:
+        self._emit(now_s, M.MAVLink_command_ack_message(command, result, 0, 0, src[0], src[1]))
+
+    def _on_command(self, msg, src: tuple[int, int], now_s: float) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            self.bad.add("wrong_target_system", now_s, f"command {msg.command} for {msg.target_system}")
+            return
+        cmd = msg.command
+        c = self.commander
+        p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
+        if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            force = int(round(p2)) == FORCE_MAGIC
+            if p1 >= 0.5:
+                result = c.arm(now_s, force=force)
+                if result == ACCEPTED:
+                    self.world.on_armed(self.index)
+            else:
+                result = c.disarm(now_s, force=force)
+            self._ack(cmd, result, src, now_s)
+        elif cmd == M.MAV_CMD_DO_SET_MODE:
+            nav = None
+            if int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                nav = nav_state_from_custom(int(p2), int(p3))
+            result = UNSUPPORTED if nav is None else c.set_mode(now_s, nav)
+            # PX4 acknowledges a mode change twice
+            self._ack(cmd, result, src, now_s)
+            self._ack(cmd, result, src, now_s)
+        elif cmd == M.MAV_CMD_NAV_LAND:
+            self._ack(cmd, c.land(now_s), src, now_s)
+        elif cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:
+            if p1 >= 0.5:
+                self._ack(cmd, c.terminate(now_s), src, now_s)
+            else:
+                self._ack(cmd, ACCEPTED, src, now_s)
+        elif cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._ack(cmd, self.set_interval(int(p1), p2), src, now_s)
+        elif cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = int(p1)
+            self._ack(cmd, ACCEPTED if mid in self._interval_s else UNSUPPORTED, src, now_s)
+            if mid in self._interval_s:
+                self._emit(now_s, M.MAVLink_message_interval_message(mid, self.interval_us(mid)))
+        elif cmd == M.MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p1)
+            if mid in REQUESTABLE:
+                self._ack(cmd, ACCEPTED, src, now_s)
+                self._emit(now_s, self._build(mid, now_s))
+            else:
+                self._ack(cmd, UNSUPPORTED, src, now_s)
+        elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(cmd, ACCEPTED, src, now_s)
+            self._emit(now_s, self._build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now_s))
+        else:
+            self.bad.add("unsupported_command", now_s, f"command {cmd}")
+            self._ack(cmd, UNSUPPORTED, src, now_s)
+
+    def _send_param(self, name: str, index: int, now_s: float) -> None:
+        params = self.world.params[self.index]
+        value, ptype = params.wire_value(name)
+        self._emit(now_s, M.MAVLink_param_value_message(name.encode(), value, ptype, len(params.names()), index))
+
+    def _param_name(self, raw) -> str:
+        if isinstance(raw, bytes):
+            raw = raw.decode("ascii", errors="replace")
+        return raw.rstrip("\x00")
+
+    def _on_param_read(self, msg, now_s: float) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = self.world.params[self.index]
+        names = params.names()
+        if msg.param_index >= 0:
+            if msg.param_index < len(names):
+                self._send_param(names[msg.param_index], msg.param_index, now_s)
+            else:
+                self.bad.add("unknown_parameter", now_s, f"index {msg.param_index}")
+            return
+        name = self._param_name(msg.param_id)
+        if name in names:
+            self._send_param(name, names.index(name), now_s)
+        else:
+            self.bad.add("unknown_parameter", now_s, name)
+
+    def _on_param_set(self, msg, now_s: float) -> None:
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        params = self.world.params[self.index]
+        name = self._param_name(msg.param_id)
+        if name not in params.names():
+            self.bad.add("unknown_parameter", now_s, name)
+            return
+        ptype = params.values[name][0]
+        value = msg.param_value
+        if ptype == mavlink.MAV_PARAM_TYPE_INT32:
+            value = struct.unpack("<i", struct.pack("<f", value))[0]
+        if not params.set(name, value):
+            self.bad.add("bad_parameter_value", now_s, name)
+        self._send_param(name, params.names().index(name), now_s)
+
+
+__all__ = ["VehicleEndpoint", "DEFAULT_STREAMS_HZ", "decode_px4_custom_mode"]

@@ -1,0 +1,286 @@
+"""The whole simulator core: N vehicles' physics, PX4 inner loops, commanders and
+MAVLink endpoints, disturbances and ground-truth metrics (sans-I/O).
+
+Drive it with ``receive(i, datagram, now_s)``, ``advance(now_s)`` and ``poll(now_s)``;
+``now_s`` is simulation time in seconds from boot. The asyncio adapter in
+``sim.server`` is the only place with sockets and clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flight import quaternion as quat
+from flight.airframe import SIH_QUADX, Airframe
+from sim.commander import Commander, Control, Px4Params
+from sim.config import SimConfig
+from sim.mavlink_endpoint import VehicleEndpoint
+from sim.physics import QuadPhysics
+from sim.px4_control import Allocator, PositionController, Px4Gains, RateController, attitude_control
+from sim.realism import Battery, Wind
+
+EARTH_RADIUS_M = 6371000.0
+HOLD_BRAKE_MPS2 = 3.0  # Hold: stop point assumes this deceleration
+
+
+@dataclass
+class SeparationStats:
+    """Minimum pairwise ground-truth distance, checked at every physics step."""
+
+    threshold_m: float
+    min_distance_m: float = math.inf
+    min_pair: tuple[int, int] = (-1, -1)
+    min_time_s: float = math.nan
+    violation_steps: int = 0
+    steps: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "threshold_m": self.threshold_m,
+            "min_distance_m": None if math.isinf(self.min_distance_m) else self.min_distance_m,
+            "min_pair": list(self.min_pair),
+            "min_time_s": None if math.isnan(self.min_time_s) else self.min_time_s,
+            "violation_steps": self.violation_steps,
+            "steps": self.steps,
+        }
+
+
+class SimWorld:
+    def __init__(self, cfg: SimConfig, airframe: Airframe = SIH_QUADX, gains: Px4Gains = Px4Gains()) -> None:
+        self.cfg = cfg
+        self.airframe = airframe
+        self.gains = gains
+        n = self.n = cfg.vehicles
+        self.dt_s = 1.0 / cfg.physics_hz
+        self.now_s = 0.0
+        self.steps = 0
+        spawn_ne = np.array(cfg.spawn_points_ne_m(), dtype=float)
+        self.spawn_ned_m = np.concatenate([spawn_ne, np.zeros((n, 1))], axis=1)
+        yaw0 = np.full(n, math.radians(cfg.spawn_yaw_deg))
+        self.physics = QuadPhysics(airframe, n, self.dt_s, drag=cfg.drag, spawn_ned_m=self.spawn_ned_m, yaw_rad=yaw0)
+        self._ctrl_every = int(round(cfg.physics_hz / cfg.control_hz))
+        dt_ctrl = self.dt_s * self._ctrl_every
+        self.rate_ctrl = RateController(n, dt_ctrl, gains)
+        self.pos_ctrl = PositionController(n, dt_ctrl, gains, airframe.hover_thrust_norm, airframe.gravity_mps2)
+        self._motors = np.zeros((n, 4))
+        self._saturated = np.zeros(n, dtype=bool)
+        self._wind_now = np.zeros((n, 3))
+        self.allocator = Allocator(airframe)
+        rz = cfg.realism
+        root = np.random.SeedSequence(rz.seed)
+        seeds = root.spawn(n + 1)
+        self.wind = Wind(rz, n, np.random.default_rng(seeds[0]))
+        self.battery = Battery(rz, n)
+        self.telemetry_latency_s = rz.telemetry_latency_s if rz.enabled else 0.0
+        self.pos_noise_m = rz.pos_noise_m if rz.enabled else 0.0
+        self.vel_noise_mps = rz.vel_noise_mps if rz.enabled else 0.0
+        self.params = [Px4Params.defaults(failsafe_action=cfg.failsafe_action,
+                                          hover_thrust_norm=airframe.hover_thrust_norm) for _ in range(n)]
+        self.commanders = [Commander(p) for p in self.params]
+        self.endpoints = [VehicleEndpoint(self, i, self.commanders[i], np.random.default_rng(seeds[i + 1]))
+                          for i in range(n)]
+        # offboard setpoints
+        self.sp_q = np.tile(quat.from_euler(0.0, 0.0, 0.0), (n, 1))
+        self.sp_rates = np.zeros((n, 3))
+        self.sp_thrust = np.zeros(n)
+        self.sp_use_rates = np.zeros(n, dtype=bool)
+        self.setpoints_accepted = np.zeros(n, dtype=np.int64)
+        # Hold / Land targets
+        self.hold_pos = self.spawn_ned_m.copy()
+        self.hold_yaw = yaw0.copy()
+        self.home_ned = self.spawn_ned_m.copy()
+        self._control = [Control.OFF] * n
+        self._sat_pos = np.zeros((n, 3), dtype=bool)  # rate-loop saturation flags from the last allocation
+        self._sat_neg = np.zeros((n, 3), dtype=bool)
+        self._codes = np.zeros(n, dtype=np.int8)
+        # ground-truth metrics
+        self.separation = SeparationStats(cfg.separation_threshold_m)
+        self.saturated_steps = np.zeros(n, dtype=np.int64)
+        self.airborne_steps = np.zeros(n, dtype=np.int64)
+        self.max_touchdown_speed_mps = np.zeros(n)
+        self._iu, self._ju = np.triu_indices(n, 1)
+        self.events: list[tuple[float, int, str]] = []
+
+    # --- views for endpoints and tests (ground truth) ---------------------------------
+    @property
+    def truth(self):
+        return self.physics.state
+
+    def q_nb(self, i: int) -> np.ndarray:
+        return self.physics.state.q_nb[i]
+
+    def rates_frd(self, i: int) -> np.ndarray:
+        return self.physics.state.rate_frd_radps[i]
+
+    def local_pos_ned(self, i: int) -> np.ndarray:
+        """Position relative to the vehicle's spawn point (its EKF origin), as PX4 SITL reports."""
+        return self.physics.state.pos_ned_m[i] - self.spawn_ned_m[i]
+
+    def vel_ned(self, i: int) -> np.ndarray:
+        return self.physics.state.vel_ned_mps[i]
+
+    def home_local_ned(self, i: int) -> np.ndarray:
+        return self.home_ned[i] - self.spawn_ned_m[i]
+
+    def local_to_geodetic(self, i: int, local_ned: np.ndarray) -> tuple[float, float, float]:
+        o = self.cfg.origin
+        swarm = self.spawn_ned_m[i] + local_ned
+        lat = o.lat_deg + math.degrees(swarm[0] / EARTH_RADIUS_M)
+        lon = o.lon_deg + math.degrees(swarm[1] / (EARTH_RADIUS_M * math.cos(math.radians(o.lat_deg))))
+        return lat, lon, o.alt_m - float(swarm[2])
+
+    def control_mode(self, i: int) -> Control:
+        return self._control[i]
+
+    # --- inputs ----------------------------------------------------------------------
+    def receive(self, i: int, data: bytes, now_s: float) -> None:
+        self.endpoints[i].receive(data, now_s)
+
+    def set_offboard_setpoint(self, i: int, now_s: float, q: np.ndarray | None, rates: np.ndarray,
+                              thrust: float) -> None:
+        if q is not None:
+            self.sp_q[i] = q
+            self.sp_use_rates[i] = False
+        else:
+            self.sp_rates[i] = rates
+            self.sp_use_rates[i] = True
+        self.sp_thrust[i] = thrust
+        self.setpoints_accepted[i] += 1
+        self.commanders[i].on_setpoint(now_s)
+
+    def on_armed(self, i: int) -> None:
+        self.home_ned[i] = self.physics.state.pos_ned_m[i]
+        self.rate_ctrl.reset(np.arange(self.n) == i)
+        self.pos_ctrl.reset(np.arange(self.n) == i)
+
+    # --- time ------------------------------------------------------------------------
+    def advance(self, now_s: float) -> None:
+        """Run physics steps until simulation time reaches ``now_s``."""
+        if self.now_s + self.dt_s > now_s:
+            return
+        self._update_commanders()
+        while self.now_s + self.dt_s <= now_s + 1e-12:
+            self._step()
+
+    def poll(self, now_s: float) -> list[tuple[int, bytes]]:
+        out = []
+        for i, ep in enumerate(self.endpoints):
+            for d in ep.poll(now_s):
+                out.append((i, d))
+        return out
+
+    def _update_commanders(self) -> None:
+        on_ground = self.physics.state.on_ground
+        s = self.physics.state
+        for i, c in enumerate(self.commanders):
+            c.update(self.now_s, bool(on_ground[i]))
+            if c.events:
+                self.events.extend((t, i, text) for t, text in c.events)
+                c.events.clear()
+            mode = c.control()
+            if mode is not self._control[i]:
+                if mode is Control.HOLD or mode is Control.LAND:
+                    v = s.vel_ned_mps[i]
+                    stop = v * np.linalg.norm(v) / (2.0 * HOLD_BRAKE_MPS2)
+                    self.hold_pos[i] = s.pos_ned_m[i] + stop
+                    self.hold_yaw[i] = quat.to_euler(s.q_nb[i])[2]
+                self._control[i] = mode
+        self._codes = np.array([_CODE[m] for m in self._control], dtype=np.int8)
+
+    def _step(self) -> None:
+        if self.steps % self._ctrl_every == 0:
+            self._motors = self._control_step()
+        self.physics.step(self._motors, self._wind_now)
+        self.steps += 1
+        self.now_s = self.steps * self.dt_s
+        s = self.physics.state
+        airborne = ~s.on_ground
+        self.airborne_steps += airborne
+        self.saturated_steps += airborne & self._saturated
+        if self.physics.last_touchdown_speed_mps.any():
+            np.maximum(self.max_touchdown_speed_mps, self.physics.last_touchdown_speed_mps,
+                       out=self.max_touchdown_speed_mps)
+        self._check_separation()
+
+    def _control_step(self) -> np.ndarray:
+        """PX4 inner loops and slow disturbances, at control_hz."""
+        dt_ctrl = self.dt_s * self._ctrl_every
+        s = self.physics.state
+        codes = self._codes
+        n = self.n
+        q_sp = self.sp_q
+        thrust = self.sp_thrust.copy()
+        use_rates = self.sp_use_rates & (codes == _CODE[Control.OFFBOARD])
+        auto = (codes == _CODE[Control.HOLD]) | (codes == _CODE[Control.LAND])
+        if np.any(auto):
+            land = codes == _CODE[Control.LAND]
+            vz = np.where(land, self.gains.land_speed_mps, np.nan)
+            q_auto, thr_auto = self.pos_ctrl.update(s.pos_ned_m, s.vel_ned_mps, self.hold_pos, np.zeros((n, 3)), vz,
+                                                    self.hold_yaw)
+            q_sp = np.where(auto[:, None], q_auto, q_sp)
+            thrust = np.where(auto, thr_auto, thrust)
+        rate_sp = attitude_control(s.q_nb, q_sp, self.gains)
+        rate_sp = np.where(use_rates[:, None], self.sp_rates, rate_sp)
+        landed = s.on_ground
+        powered = codes >= _CODE[Control.IDLE]
+        thrust = np.where(codes == _CODE[Control.IDLE], 0.0, thrust)
+        # the rate loop's saturation flags come from the previous allocation
+        torque = self.rate_ctrl.update(s.rate_frd_radps, rate_sp, landed | ~powered, self._sat_pos, self._sat_neg)
+        motors, achieved = self.allocator.allocate(torque, thrust)
+        self._sat_pos = achieved < torque - 1e-6
+        self._sat_neg = achieved > torque + 1e-6
+        motors[~powered] = 0.0
+        self._saturated = powered & np.any((motors <= 0.0) | (motors >= 1.0), axis=1)
+        self._wind_now = self.wind.step(dt_ctrl)
+        self.battery.step(s.motor_norm.sum(axis=1) * self.airframe.motor_thrust_max_n, powered, dt_ctrl)
+        return motors
+
+    def _check_separation(self) -> None:
+        sep = self.separation
+        sep.steps += 1
+        if self.n < 2:
+            return
+        p = self.physics.state.pos_ned_m
+        d2 = np.sum((p[self._iu] - p[self._ju]) ** 2, axis=1)
+        k = int(np.argmin(d2))
+        dmin = math.sqrt(float(d2[k]))
+        if dmin < sep.threshold_m:
+            sep.violation_steps += 1
+        if dmin < sep.min_distance_m:
+            sep.min_distance_m = dmin
+            sep.min_pair = (int(self._iu[k]), int(self._ju[k]))
+            sep.min_time_s = self.now_s
+
+    # --- reporting -------------------------------------------------------------------
+    def bad_input_counts(self) -> dict[str, int]:
+        total: dict[str, int] = {}
+        for ep in self.endpoints:
+            for k, v in ep.bad.counts.items():
+                total[k] = total.get(k, 0) + v
+        return total
+
+    def summary(self) -> dict:
+        air = np.maximum(self.airborne_steps, 1)
+        return {
+            "vehicles": self.n,
+            "sim_time_s": self.now_s,
+            "physics_hz": self.cfg.physics_hz,
+            "separation": self.separation.as_dict(),
+            "motor_saturation_fraction": (self.saturated_steps / air).round(5).tolist(),
+            "airborne_time_s": (self.airborne_steps * self.dt_s).round(3).tolist(),
+            "max_touchdown_speed_mps": self.max_touchdown_speed_mps.round(3).tolist(),
+            "setpoints_accepted": self.setpoints_accepted.tolist(),
+            "bad_input": self.bad_input_counts(),
+            "final_state": [
+                {"id": i, "armed": c.armed, "mode": c.nav_state.value, "landed": c.landed,
+                 "pos_ned_m": self.physics.state.pos_ned_m[i].round(3).tolist(),
+                 "battery_remaining": round(float(self.battery.remaining()[i]), 4)}
+                for i, c in enumerate(self.commanders)
+            ],
+        }
+
+
+_CODE = {Control.OFF: 0, Control.IDLE: 1, Control.OFFBOARD: 2, Control.HOLD: 3, Control.LAND: 4}

@@ -1,0 +1,1 @@
+"""Zenoh session, key expressions, msgpack wire schema, in-memory backend, link impairment."""
