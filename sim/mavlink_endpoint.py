@@ -65,6 +65,14 @@ _BASE_FLAGS = {
 }
 
 
+def _u16(x: float) -> int:
+    return int(min(max(x, 0.0), 65534.0))
+
+
+def _i16(x: float) -> int:
+    return int(min(max(x, -32767.0), 32767.0))
+
+
 class BadInputCounter:
     """Counts bad input per kind; logs each kind at most once per second."""
 
@@ -109,7 +117,10 @@ class VehicleEndpoint:
         for mid, due in self._next_due_s.items():
             if due <= now_s:
                 iv = self._interval_s[mid]
-                self._emit(now_s, self._build(mid, now_s))
+                try:
+                    self._emit(now_s, self._build(mid, now_s))
+                except Exception as e:  # a telemetry bug must not take the simulator down
+                    self.bad.add("telemetry_error", now_s, f"message {mid}: {e!r}")
                 nxt = due + iv
                 self._next_due_s[mid] = nxt if nxt > now_s - iv else now_s + iv
         out: list[bytes] = []
@@ -183,15 +194,15 @@ class VehicleEndpoint:
             remaining = w.battery.remaining()[i]
             health = _SENSORS if remaining > 0.1 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
             return M.MAVLink_sys_status_message(
-                _SENSORS, enabled, health, 250, int(w.battery.voltage_v()[i] * 1000),
-                int(w.battery.current_a[i] * 100), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
+                _SENSORS, enabled, health, 250, _u16(w.battery.voltage_v()[i] * 1000),
+                _i16(w.battery.current_a[i] * 100), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
             b = w.battery
-            cells_mv = int(b.voltage_v()[i] / b.cells * 1000)
-            voltages = [cells_mv] * b.cells + [65535] * (10 - b.cells)
+            cells_mv = _u16(b.voltage_v()[i] / b.cells * 1000)
+            voltages = ([cells_mv] * b.cells + [65535] * 10)[:10]
             return M.MAVLink_battery_status_message(
                 0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
-                int(b.current_a[i] * 100), int(b.consumed_mah[i]), -1, int(round(b.remaining()[i] * 100)))
+                _i16(b.current_a[i] * 100), int(b.consumed_mah[i]), -1, int(round(b.remaining()[i] * 100)))
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return self._home()
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

@@ -27,6 +27,7 @@ class MavClient:
         self.lock = threading.Lock()
         self._stream: threading.Thread | None = None
         self._stream_stop = threading.Event()
+        self._pending: list = []
         self.setpoint = (ATT_MASK, [1.0, 0.0, 0.0, 0.0], (0.0, 0.0, 0.0), 0.0)
 
     def close(self) -> None:
@@ -83,12 +84,27 @@ class MavClient:
         return out
 
     def _recv_once(self) -> list:
+        if self._pending:
+            out, self._pending = self._pending, []
+            return out
         try:
             data = self.sock.recv(65536)
         except (TimeoutError, socket.timeout):
             return []
         t = time.monotonic()
         return [(t, m) for m in self.parser.parse(data).messages]
+
+    def drain(self) -> None:
+        """Drop everything already received (old telemetry queued in the socket)."""
+        self._pending = []
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recv(65536)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(0.05)
 
     def recv_timed(self, duration_s: float) -> list[tuple[float, object]]:
         out = []
@@ -98,10 +114,13 @@ class MavClient:
         return out
 
     def wait_for(self, pred, timeout_s: float = 3.0):
+        """First message matching ``pred``; messages after it in the same datagram are kept."""
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
-            for _, m in self._recv_once():
+            batch = self._recv_once()
+            for k, (_, m) in enumerate(batch):
                 if pred(m):
+                    self._pending = batch[k + 1:] + self._pending
                     return m
         return None
 
