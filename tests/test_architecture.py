@@ -1,0 +1,66 @@
+"""Import direction of DESIGN.md §2, checked on the source with the ast module."""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ["agent", "transport", "flight", "sim", "learn"]
+# package -> project packages it must never import
+FORBIDDEN = {
+    "transport": {"agent", "flight", "sim", "learn"},
+    "flight": {"agent", "transport", "sim", "learn"},
+    "agent": {"sim", "learn"},
+    "sim": {"learn"},
+    "learn": set(),
+}
+# third-party imports allowed in the low layers
+THIRD_PARTY = {
+    "transport": {"numpy", "msgpack", "zenoh"},
+    "flight": {"numpy", "casadi", "pymavlink"},
+}
+HEAVY = {"torch", "matplotlib", "onnx"}  # lazy only (inside functions), never at module level outside learn/
+
+
+def imports(path: Path, module_level_only: bool = False):
+    tree = ast.parse(path.read_text(), filename=str(path))
+    nodes = tree.body if module_level_only else ast.walk(tree)
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name.split(".")[0]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module.split(".")[0]
+
+
+def sources(pkg):
+    return sorted((ROOT / pkg).rglob("*.py"))
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_import_direction(pkg):
+    bad = [(p.relative_to(ROOT), m) for p in sources(pkg) for m in imports(p) if m in FORBIDDEN[pkg]]
+    assert not bad, f"{pkg} imports what it must not: {bad}"
+
+
+@pytest.mark.parametrize("pkg", sorted(THIRD_PARTY))
+def test_low_layers_third_party(pkg):
+    import sys
+
+    stdlib = set(sys.stdlib_module_names)
+    allowed = THIRD_PARTY[pkg] | stdlib | {pkg}
+    bad = [(p.relative_to(ROOT), m) for p in sources(pkg) for m in imports(p) if m not in allowed]
+    assert not bad, f"{pkg} imports outside its allowed set: {bad}"
+
+
+@pytest.mark.parametrize("pkg", ["agent", "transport", "flight", "sim"])
+def test_heavy_dependencies_are_lazy(pkg):
+    bad = [(p.relative_to(ROOT), m) for p in sources(pkg) for m in imports(p, module_level_only=True)
+           if m in HEAVY]
+    assert not bad, f"heavy imports at module level: {bad}"
+
+
+def test_dispatcher_never_imports_sim_or_learn_statically():
+    mods = set(imports(ROOT / "agent" / "cli.py"))
+    assert not mods & {"sim", "learn"}
