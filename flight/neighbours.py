@@ -118,7 +118,7 @@ class TruthFeedReceiver(asyncio.DatagramProtocol):
         return dict(self._latest)
 
     @classmethod
-    async def open(cls, own_id: int, host: str, port: int) -> tuple[asyncio.DatagramTransport, "TruthFeedReceiver"]:
+    async def open(cls, own_id: int, host: str, port: int) -> tuple[asyncio.DatagramTransport, TruthFeedReceiver]:
         loop = asyncio.get_running_loop()
         transport, proto = await loop.create_datagram_endpoint(lambda: cls(own_id), local_addr=(host, port))
         return transport, proto

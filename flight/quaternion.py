@@ -15,7 +15,7 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out = np.empty(a.shape if a.shape == b.shape else np.broadcast_shapes(a.shape, b.shape))
     out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
     out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
     out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
@@ -95,6 +95,16 @@ def to_euler(q: np.ndarray) -> np.ndarray:
     return np.stack([roll, pitch, yaw], axis=-1)
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for stacks of 3-vectors (much cheaper than np.cross on small arrays)."""
+    sa, sb = np.shape(a), np.shape(b)
+    out = np.empty(sa if sa == sb else np.broadcast_shapes(sa, sb))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """Shortest-arc rotation taking unit vector ``src`` onto unit vector ``dst``.
 
@@ -102,15 +112,16 @@ def from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """
     src = np.asarray(src, dtype=float)
     dst = np.asarray(dst, dtype=float)
-    cr = np.cross(src, dst)
-    dt = np.sum(src * dst, axis=-1)
-    q = np.concatenate([(1.0 + dt)[..., None], cr], axis=-1)
+    q = np.empty((src.shape if src.shape == dst.shape else np.broadcast_shapes(src.shape, dst.shape))[:-1] + (4,))
+    dt = np.einsum("...i,...i->...", src, dst)
+    q[..., 0] = 1.0 + dt
+    q[..., 1:] = cross(src, dst)
     anti = dt < -1.0 + 1e-9
     if np.any(anti):
         # any axis orthogonal to src
-        alt = np.cross(src, np.array([1.0, 0.0, 0.0]))
+        alt = cross(src, np.array([1.0, 0.0, 0.0]))
         small = np.linalg.norm(alt, axis=-1, keepdims=True) < 1e-6
-        alt = np.where(small, np.cross(src, np.array([0.0, 1.0, 0.0])), alt)
+        alt = np.where(small, cross(src, np.array([0.0, 1.0, 0.0])), alt)
         q_anti = np.concatenate([np.zeros(dt.shape)[..., None], alt], axis=-1)
         q = np.where(anti[..., None], q_anti, q)
     return normalize(q)
@@ -161,9 +172,9 @@ def from_body_z_and_yaw(body_z_ned: np.ndarray, yaw_rad) -> np.ndarray:
     yaw = np.asarray(yaw_rad, dtype=float)
     # PX4 bodyzToAttitude: y_C is the heading's east-ish axis, x_B = y_C x z_B
     y_c = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=-1)
-    x_b = np.cross(y_c, z_b)
+    x_b = cross(y_c, z_b)
     n = np.linalg.norm(x_b, axis=-1, keepdims=True)
     x_b = np.where(n > 1e-9, x_b / np.where(n > 1e-9, n, 1.0), np.array([1.0, 0.0, 0.0]))
-    y_b = np.cross(z_b, x_b)
+    y_b = cross(z_b, x_b)
     r = np.stack([x_b, y_b, z_b], axis=-1)
     return from_dcm(r)

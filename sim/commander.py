@@ -15,8 +15,13 @@ import struct
 from dataclasses import dataclass, field
 
 from flight.mavlink_io import (
-    PX4_MAIN_AUTO, PX4_MAIN_MANUAL, PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_SUB_AUTO_LAND,
-    PX4_SUB_AUTO_LOITER, mavlink,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_MANUAL,
+    PX4_MAIN_OFFBOARD,
+    PX4_MAIN_POSCTL,
+    PX4_SUB_AUTO_LAND,
+    PX4_SUB_AUTO_LOITER,
+    mavlink,
 )
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
@@ -79,7 +84,7 @@ class Px4Params:
     values: dict[str, tuple[int, float | int]] = field(default_factory=dict)
 
     @classmethod
-    def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float) -> "Px4Params":
+    def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float) -> Px4Params:
         return cls({
             "COM_OBL_RC_ACT": (PARAM_INT32, 4 if failsafe_action == "land" else 5),
             "COM_OF_LOSS_T": (PARAM_REAL32, 1.0),

@@ -40,7 +40,7 @@ class RealismConfig:
             raise ValueError("battery_capacity_mah and battery_cells must be positive, battery_drain_scale >= 0")
 
     @classmethod
-    def off(cls) -> "RealismConfig":
+    def off(cls) -> RealismConfig:
         return cls(enabled=False)
 
 
@@ -82,6 +82,7 @@ class SimConfig:
     physics_hz: float = 500.0
     control_hz: float = 250.0  # PX4 inner loops (attitude, rate, allocation); motors held between
     wake_hz: float = 250.0  # pacing loop wake-ups; physics substeps in between
+    engine: Literal["casadi", "numpy"] = "casadi"  # numpy: the readable reference, ~2x the CPU
     failsafe_action: Literal["hold", "land"] = "hold"
     speed: float = 1.0  # demos and viewing only; daemons expect real time
     spawn_spacing_m: float = 2.0  # grid layout when spawn_ned_m is empty

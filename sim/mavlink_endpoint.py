@@ -9,17 +9,22 @@ kind; it never raises and never reaches the vehicle state.
 from __future__ import annotations
 
 import logging
-import struct
 import math
+import struct
 from collections import deque
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flight import quaternion as quat
 from flight.mavlink_io import FORCE_MAGIC, DatagramParser, Encoder, decode_px4_custom_mode, mavlink, px4_custom_mode
 from sim.commander import (
-    ACCEPTED, CUSTOM_MODE, DENIED, UNSUPPORTED, Commander, NavState, nav_state_from_custom,
+    ACCEPTED,
+    CUSTOM_MODE,
+    DENIED,
+    UNSUPPORTED,
+    Commander,
+    NavState,
+    nav_state_from_custom,
 )
 
 if TYPE_CHECKING:
@@ -43,6 +48,7 @@ DEFAULT_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
 }
+_ZERO4 = [0.0, 0.0, 0.0, 0.0]
 REQUESTABLE = set(DEFAULT_STREAMS_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -90,7 +96,7 @@ class BadInputCounter:
 
 
 class VehicleEndpoint:
-    def __init__(self, world: "SimWorld", index: int, commander: Commander, rng: np.random.Generator) -> None:
+    def __init__(self, world: SimWorld, index: int, commander: Commander, rng: np.random.Generator) -> None:
         self.world = world
         self.index = index
         self.sysid = index + 1
@@ -101,28 +107,40 @@ class VehicleEndpoint:
         self.bad = BadInputCounter(f"vehicle {index} (sysid {self.sysid})")
         self.stats = {"rx_messages": 0, "tx_messages": 0}
         self._rng = rng
+        # ODOMETRY covariances: the diagonal of the configured noise, the rest unknown (NaN)
+        self._pose_cov = [math.nan] * 21
+        self._vel_cov = [math.nan] * 21
+        for k in (0, 6, 11):
+            self._pose_cov[k] = max(world.pos_noise_m, 1e-3) ** 2
+            self._vel_cov[k] = max(world.vel_noise_mps, 1e-3) ** 2
         self._interval_s = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAMS_HZ.items()}
         # spread first emissions so N vehicles do not all burst on the same tick
         phase = (index * 0.618034) % 1.0
         self._next_due_s = {mid: phase * iv for mid, iv in self._interval_s.items()}
+        self._earliest_due_s = 0.0
         self._queue: deque[tuple[float, bytes]] = deque()
         self.last_sender: tuple[int, int] = (0, 0)
 
     # --- outgoing ------------------------------------------------------------------
     def _emit(self, now_s: float, msg) -> None:
-        self._queue.append((now_s + self.world.telemetry_latency_s, self.encoder.pack(msg)))
+        self._emit_bytes(now_s, self.encoder.pack(msg))
+
+    def _emit_bytes(self, now_s: float, data: bytes) -> None:
+        self._queue.append((now_s + self.world.telemetry_latency_s, data))
         self.stats["tx_messages"] += 1
 
     def poll(self, now_s: float) -> list[bytes]:
-        for mid, due in self._next_due_s.items():
-            if due <= now_s:
-                iv = self._interval_s[mid]
-                try:
-                    self._emit(now_s, self._build(mid, now_s))
-                except Exception as e:  # a telemetry bug must not take the simulator down
-                    self.bad.add("telemetry_error", now_s, f"message {mid}: {e!r}")
-                nxt = due + iv
-                self._next_due_s[mid] = nxt if nxt > now_s - iv else now_s + iv
+        if now_s >= self._earliest_due_s:
+            for mid, due in self._next_due_s.items():
+                if due <= now_s:
+                    iv = self._interval_s[mid]
+                    try:
+                        self._emit_bytes(now_s, self._build(mid, now_s))
+                    except Exception as e:  # a telemetry bug must not take the simulator down
+                        self.bad.add("telemetry_error", now_s, f"message {mid}: {e!r}")
+                    nxt = due + iv
+                    self._next_due_s[mid] = nxt if nxt > now_s - iv else now_s + iv
+            self._earliest_due_s = min(self._next_due_s.values())
         out: list[bytes] = []
         chunk = bytearray()
         q = self._queue
@@ -150,6 +168,7 @@ class VehicleEndpoint:
             self._next_due_s[msg_id] = self.world.now_s
         else:
             return DENIED
+        self._earliest_due_s = min(self._next_due_s.values())
         return ACCEPTED
 
     def interval_us(self, msg_id: int) -> int:
@@ -159,34 +178,30 @@ class VehicleEndpoint:
         return -1 if math.isinf(iv) else int(round(iv * 1e6))
 
     # --- telemetry builders ----------------------------------------------------------
-    def _build(self, mid: int, now_s: float):
+    def _build(self, mid: int, now_s: float) -> bytes:
+        """Pack one message; the high-rate streams take the fast numeric packer."""
         w, i = self.world, self.index
         t_ms = int(now_s * 1000) & 0xFFFFFFFF
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return self._heartbeat()
+        fast = self.encoder.pack_fields
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q = w.q_nb(i)
-            r = w.rates_frd(i)
-            return M.MAVLink_attitude_quaternion_message(t_ms, *map(float, q), *map(float, r), [0.0] * 4)
+            q, r = w.q_nb(i).tolist(), w.rates_frd(i).tolist()
+            return fast(M.MAVLink_attitude_quaternion_message, t_ms, *q, *r, _ZERO4)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            rpy = quat.to_euler(w.q_nb(i))
-            r = w.rates_frd(i)
-            return M.MAVLink_attitude_message(t_ms, *map(float, rpy), *map(float, r))
+            return fast(M.MAVLink_attitude_message, t_ms, *w.euler_rpy(i).tolist(), *w.rates_frd(i).tolist())
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = self._estimate()
-            return M.MAVLink_local_position_ned_message(t_ms, *map(float, p), *map(float, v))
+            return fast(M.MAVLink_local_position_ned_message, t_ms, *p.tolist(), *v.tolist())
         if mid == M.MAVLINK_MSG_ID_ODOMETRY:
             p, v = self._estimate()
-            pos_var = float(max(w.pos_noise_m, 1e-3) ** 2)
-            vel_var = float(max(w.vel_noise_mps, 1e-3) ** 2)
-            pose_cov = [float("nan")] * 21
-            vel_cov = [float("nan")] * 21
-            pose_cov[0] = pose_cov[6] = pose_cov[11] = pos_var
-            vel_cov[0] = vel_cov[6] = vel_cov[11] = vel_var
-            return M.MAVLink_odometry_message(
-                int(now_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, *map(float, p),
-                list(map(float, w.q_nb(i))), *map(float, v), *map(float, w.rates_frd(i)),
-                pose_cov, vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+            return fast(M.MAVLink_odometry_message, int(now_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
+                        *p.tolist(), w.q_nb(i).tolist(), *v.tolist(), *w.rates_frd(i).tolist(),
+                        self._pose_cov, self._vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+        return self.encoder.pack(self._build_slow(mid, now_s))
+
+    def _build_slow(self, mid: int, now_s: float):
+        w, i = self.world, self.index
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return self._heartbeat()
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
@@ -307,7 +322,8 @@ class VehicleEndpoint:
         rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
         thrust = float(msg.thrust)
         use_att = not (mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-        rate_bits = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        rate_bits = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                     | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
                      | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
         if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE or (not use_att and (mask & rate_bits) == rate_bits):
             self.bad.add("unsupported_type_mask", now_s, f"type_mask {mask}")
@@ -378,12 +394,12 @@ class VehicleEndpoint:
             mid = int(p1)
             if mid in REQUESTABLE:
                 self._ack(cmd, ACCEPTED, src, now_s)
-                self._emit(now_s, self._build(mid, now_s))
+                self._emit_bytes(now_s, self._build(mid, now_s))
             else:
                 self._ack(cmd, UNSUPPORTED, src, now_s)
         elif cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(cmd, ACCEPTED, src, now_s)
-            self._emit(now_s, self._build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now_s))
+            self._emit_bytes(now_s, self._build(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, now_s))
         else:
             self.bad.add("unsupported_command", now_s, f"command {cmd}")
             self._ack(cmd, UNSUPPORTED, src, now_s)

@@ -38,7 +38,7 @@ class RigidBodyState:
     on_ground: np.ndarray  # (N,) bool
     accel_ned_mps2: np.ndarray  # (N, 3) last step's acceleration
 
-    def copy(self) -> "RigidBodyState":
+    def copy(self) -> RigidBodyState:
         return RigidBodyState(*(np.array(getattr(self, f)) for f in self.__dataclass_fields__))
 
 
@@ -75,8 +75,8 @@ class QuadPhysics:
     def step(self, motor_cmd_norm: np.ndarray, wind_ned_mps: np.ndarray | None = None) -> None:
         s = self.state
         af = self.airframe
-        cmd = np.clip(motor_cmd_norm, 0.0, 1.0)
-        cmd[~np.isfinite(cmd)] = 0.0
+        cmd = np.minimum(np.maximum(motor_cmd_norm, 0.0), 1.0)
+        cmd[np.isnan(cmd)] = 0.0
         s.motor_norm += (cmd - s.motor_norm) * self._motor_alpha
         wrench = s.motor_norm @ self._mixer.T  # (N, 4): thrust, tau_x, tau_y, tau_z
         thrust_n = wrench[:, 0]

@@ -82,16 +82,15 @@ def attitude_control(q: np.ndarray, q_sp: np.ndarray, gains: Px4Gains) -> np.nda
     degenerate = (np.abs(qd_red[:, 1]) > 1 - 1e-5) | (np.abs(qd_red[:, 2]) > 1 - 1e-5)
     qd_red = np.where(degenerate[:, None], q_sp, quat.multiply(qd_red, q))
     q_mix = quat.canonical(quat.multiply(quat.conjugate(qd_red), q_sp))
-    w_mix = np.clip(q_mix[:, 0], -1.0, 1.0)
-    z_mix = np.clip(q_mix[:, 3], -1.0, 1.0)
     yw = gains.yaw_weight
-    zeros = np.zeros_like(w_mix)
-    q_yaw = np.stack([np.cos(yw * np.arccos(w_mix)), zeros, zeros, np.sin(yw * np.arcsin(z_mix))], axis=-1)
+    q_yaw = np.zeros_like(q_mix)
+    q_yaw[:, 0] = np.cos(yw * np.arccos(np.minimum(np.maximum(q_mix[:, 0], -1.0), 1.0)))
+    q_yaw[:, 3] = np.sin(yw * np.arcsin(np.minimum(np.maximum(q_mix[:, 3], -1.0), 1.0)))
     qd = quat.multiply(qd_red, q_yaw)
     qe = quat.canonical(quat.multiply(quat.conjugate(q), qd))
     rate_sp = 2.0 * qe[:, 1:] * np.asarray(gains.att_p)
     lim = np.asarray(gains.rate_max_radps)
-    return np.clip(rate_sp, -lim, lim)
+    return np.minimum(np.maximum(rate_sp, -lim), lim)
 
 
 class RateController:
@@ -126,9 +125,10 @@ class RateController:
         e = np.where(sat_pos, np.minimum(err, 0.0), err)
         e = np.where(sat_neg, np.maximum(e, 0.0), e)
         i_factor = np.maximum(0.0, 1.0 - (e / math.radians(400.0)) ** 2)
-        new_int = np.clip(self.integral + i_factor * self._k * self._i * e * self.dt_s, -self._lim, self._lim)
+        new_int = np.minimum(np.maximum(self.integral + i_factor * self._k * self._i * e * self.dt_s, -self._lim),
+                             self._lim)
         self.integral = np.where(landed[:, None], self.integral, new_int)
-        return np.clip(torque, -1.0, 1.0)
+        return np.minimum(np.maximum(torque, -1.0), 1.0)
 
 
 def _desat_gain(d: np.ndarray, u: np.ndarray, u_max: float) -> np.ndarray:

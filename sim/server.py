@@ -25,7 +25,7 @@ MAX_CATCHUP_S = 0.1  # behind by more than this, the simulation slips instead of
 
 
 class _VehicleSocket(asyncio.DatagramProtocol):
-    def __init__(self, server: "SimServer", index: int) -> None:
+    def __init__(self, server: SimServer, index: int) -> None:
         self.server = server
         self.index = index
         self.transport: asyncio.DatagramTransport | None = None
@@ -237,7 +237,7 @@ class SimThread:
         self._loop.run_until_complete(go())
         self._loop.close()
 
-    def start(self) -> "SimThread":
+    def start(self) -> SimThread:
         self._thread.start()
         self._ready.wait(10)
         if self._error:
@@ -250,7 +250,7 @@ class SimThread:
         self._thread.join(10)
         return self.result
 
-    def __enter__(self) -> "SimThread":
+    def __enter__(self) -> SimThread:
         return self.start()
 
     def __exit__(self, *exc) -> None:

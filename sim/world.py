@@ -49,7 +49,8 @@ class SeparationStats:
 
 
 class SimWorld:
-    def __init__(self, cfg: SimConfig, airframe: Airframe = SIH_QUADX, gains: Px4Gains = Px4Gains()) -> None:
+    def __init__(self, cfg: SimConfig, airframe: Airframe = SIH_QUADX, gains: Px4Gains | None = None) -> None:
+        gains = gains or Px4Gains()
         self.cfg = cfg
         self.airframe = airframe
         self.gains = gains
@@ -66,6 +67,12 @@ class SimWorld:
         self.rate_ctrl = RateController(n, dt_ctrl, gains)
         self.pos_ctrl = PositionController(n, dt_ctrl, gains, airframe.hover_thrust_norm, airframe.gravity_mps2)
         self._motors = np.zeros((n, 4))
+        self._kernel = None
+        if cfg.engine == "casadi":
+            from sim.kernel import TickKernel
+
+            self._kernel = TickKernel(airframe, gains, n, physics_dt_s=self.dt_s, substeps=self._ctrl_every,
+                                      drag=cfg.drag)
         self._saturated = np.zeros(n, dtype=bool)
         self._wind_now = np.zeros((n, 3))
         self.allocator = Allocator(airframe)
@@ -102,6 +109,8 @@ class SimWorld:
         self.airborne_steps = np.zeros(n, dtype=np.int64)
         self.max_touchdown_speed_mps = np.zeros(n)
         self._iu, self._ju = np.triu_indices(n, 1)
+        self._rpy_step = -1
+        self._rpy = np.zeros((n, 3))
         self.events: list[tuple[float, int, str]] = []
 
     # --- views for endpoints and tests (ground truth) ---------------------------------
@@ -111,6 +120,13 @@ class SimWorld:
 
     def q_nb(self, i: int) -> np.ndarray:
         return self.physics.state.q_nb[i]
+
+    def euler_rpy(self, i: int) -> np.ndarray:
+        """ZYX Euler angles of vehicle i, computed for all vehicles once per physics step."""
+        if self._rpy_step != self.steps:
+            self._rpy = quat.to_euler(self.physics.state.q_nb)
+            self._rpy_step = self.steps
+        return self._rpy[i]
 
     def rates_frd(self, i: int) -> np.ndarray:
         return self.physics.state.rate_frd_radps[i]
@@ -158,12 +174,13 @@ class SimWorld:
 
     # --- time ------------------------------------------------------------------------
     def advance(self, now_s: float) -> None:
-        """Run physics steps until simulation time reaches ``now_s``."""
-        if self.now_s + self.dt_s > now_s:
+        """Run control ticks (each ``physics_hz / control_hz`` physics steps) up to ``now_s``."""
+        tick_s = self.dt_s * self._ctrl_every
+        if self.now_s + tick_s > now_s + 1e-12:
             return
         self._update_commanders()
-        while self.now_s + self.dt_s <= now_s + 1e-12:
-            self._step()
+        while self.now_s + tick_s <= now_s + 1e-12:
+            self._tick()
 
     def poll(self, now_s: float) -> list[tuple[int, bytes]]:
         out = []
@@ -190,60 +207,116 @@ class SimWorld:
                 self._control[i] = mode
         self._codes = np.array([_CODE[m] for m in self._control], dtype=np.int8)
 
-    def _step(self) -> None:
-        if self.steps % self._ctrl_every == 0:
-            self._motors = self._control_step()
-        self.physics.step(self._motors, self._wind_now)
-        self.steps += 1
-        self.now_s = self.steps * self.dt_s
-        s = self.physics.state
-        airborne = ~s.on_ground
-        self.airborne_steps += airborne
-        self.saturated_steps += airborne & self._saturated
-        if self.physics.last_touchdown_speed_mps.any():
-            np.maximum(self.max_touchdown_speed_mps, self.physics.last_touchdown_speed_mps,
-                       out=self.max_touchdown_speed_mps)
-        self._check_separation()
-
-    def _control_step(self) -> np.ndarray:
-        """PX4 inner loops and slow disturbances, at control_hz."""
-        dt_ctrl = self.dt_s * self._ctrl_every
+    def _tick(self) -> None:
+        """One control tick: PX4 inner loops, then ``substeps`` physics steps."""
         s = self.physics.state
         codes = self._codes
-        n = self.n
-        q_sp = self.sp_q
-        thrust = self.sp_thrust.copy()
-        use_rates = self.sp_use_rates & (codes == _CODE[Control.OFFBOARD])
+        powered = codes >= _CODE[Control.IDLE]
+        q_sp, thrust = self._attitude_setpoints()
+        dt_ctrl = self.dt_s * self._ctrl_every
+        self._wind_now = self.wind.step(dt_ctrl)
+        self.battery.step(s.motor_norm.sum(axis=1) * self.airframe.motor_thrust_max_n, powered, dt_ctrl)
+        if self._kernel is not None:
+            self._tick_kernel(q_sp, thrust)
+        else:
+            self._tick_numpy(q_sp, thrust, powered)
+
+    def _attitude_setpoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """Offboard setpoints, with Hold/Land replaced by the position controller's output."""
+        s = self.physics.state
+        codes = self._codes
+        q_sp, thrust = self.sp_q, self.sp_thrust
         auto = (codes == _CODE[Control.HOLD]) | (codes == _CODE[Control.LAND])
         if np.any(auto):
             land = codes == _CODE[Control.LAND]
             vz = np.where(land, self.gains.land_speed_mps, np.nan)
-            q_auto, thr_auto = self.pos_ctrl.update(s.pos_ned_m, s.vel_ned_mps, self.hold_pos, np.zeros((n, 3)), vz,
-                                                    self.hold_yaw)
+            q_auto, thr_auto = self.pos_ctrl.update(s.pos_ned_m, s.vel_ned_mps, self.hold_pos,
+                                                    np.zeros((self.n, 3)), vz, self.hold_yaw)
             q_sp = np.where(auto[:, None], q_auto, q_sp)
             thrust = np.where(auto, thr_auto, thrust)
+        return q_sp, thrust
+
+    def _tick_numpy(self, q_sp: np.ndarray, thrust: np.ndarray, powered: np.ndarray) -> None:
+        """Reference implementation (sim.px4_control + sim.physics)."""
+        s = self.physics.state
+        codes = self._codes
+        use_rates = self.sp_use_rates & (codes == _CODE[Control.OFFBOARD])
         rate_sp = attitude_control(s.q_nb, q_sp, self.gains)
         rate_sp = np.where(use_rates[:, None], self.sp_rates, rate_sp)
-        landed = s.on_ground
-        powered = codes >= _CODE[Control.IDLE]
         thrust = np.where(codes == _CODE[Control.IDLE], 0.0, thrust)
         # the rate loop's saturation flags come from the previous allocation
-        torque = self.rate_ctrl.update(s.rate_frd_radps, rate_sp, landed | ~powered, self._sat_pos, self._sat_neg)
+        torque = self.rate_ctrl.update(s.rate_frd_radps, rate_sp, s.on_ground | ~powered, self._sat_pos,
+                                       self._sat_neg)
         motors, achieved = self.allocator.allocate(torque, thrust)
         self._sat_pos = achieved < torque - 1e-6
         self._sat_neg = achieved > torque + 1e-6
         motors[~powered] = 0.0
-        self._saturated = powered & np.any((motors <= 0.0) | (motors >= 1.0), axis=1)
-        self._wind_now = self.wind.step(dt_ctrl)
-        self.battery.step(s.motor_norm.sum(axis=1) * self.airframe.motor_thrust_max_n, powered, dt_ctrl)
-        return motors
+        saturated = powered & np.any((motors <= 0.0) | (motors >= 1.0), axis=1)
+        self._motors = motors
+        for _ in range(self._ctrl_every):
+            self.physics.step(motors, self._wind_now)
+            self._after_physics_step(s.pos_ned_m, s.on_ground, saturated, self.physics.last_touchdown_speed_mps)
 
-    def _check_separation(self) -> None:
+    def _tick_kernel(self, q_sp: np.ndarray, thrust: np.ndarray) -> None:
+        """The same tick as one CasADi call (sim.kernel)."""
+        s = self.physics.state
+        rc = self.rate_ctrl
+        x = self._kernel.inp
+        x[0:3] = s.pos_ned_m.T
+        x[3:6] = s.vel_ned_mps.T
+        x[6:10] = s.q_nb.T
+        x[10:13] = s.rate_frd_radps.T
+        x[13:17] = s.motor_norm.T
+        x[17] = s.on_ground
+        x[18:21] = rc.integral.T
+        x[21:24] = rc._prev_rate.T
+        x[24:27] = rc._ang_acc.T
+        x[27:30] = self._sat_pos.T
+        x[30:33] = self._sat_neg.T
+        x[33] = self._codes
+        x[34:38] = q_sp.T
+        x[38:41] = self.sp_rates.T
+        x[41] = self.sp_use_rates
+        x[42] = thrust
+        x[43:46] = self._wind_now.T
+        y = self._kernel()
+        s.pos_ned_m = y[0:3].T.copy()
+        s.vel_ned_mps = y[3:6].T.copy()
+        s.q_nb = y[6:10].T.copy()
+        s.rate_frd_radps = y[10:13].T.copy()
+        s.motor_norm = y[13:17].T.copy()
+        s.on_ground = y[17] > 0.5
+        rc.integral = y[18:21].T.copy()
+        rc._prev_rate = y[21:24].T.copy()
+        rc._ang_acc = y[24:27].T.copy()
+        self._sat_pos = y[27:30].T > 0.5
+        self._sat_neg = y[30:33].T > 0.5
+        self._motors = y[33:37].T.copy()
+        saturated = y[37] > 0.5
+        base = 38
+        for k in range(self._ctrl_every):
+            r = base + 4 * k
+            self._after_physics_step(y[r:r + 3].T, y[r + 3] > 0.5, saturated, None)
+        touch = y[base + 4 * self._ctrl_every]
+        if touch.any():
+            np.maximum(self.max_touchdown_speed_mps, touch, out=self.max_touchdown_speed_mps)
+
+    def _after_physics_step(self, pos: np.ndarray, on_ground: np.ndarray, saturated: np.ndarray,
+                            touchdown_mps: np.ndarray | None) -> None:
+        self.steps += 1
+        self.now_s = self.steps * self.dt_s
+        airborne = ~on_ground
+        self.airborne_steps += airborne
+        self.saturated_steps += airborne & saturated
+        if touchdown_mps is not None and touchdown_mps.any():
+            np.maximum(self.max_touchdown_speed_mps, touchdown_mps, out=self.max_touchdown_speed_mps)
+        self._check_separation(pos)
+
+    def _check_separation(self, p: np.ndarray) -> None:
         sep = self.separation
         sep.steps += 1
         if self.n < 2:
             return
-        p = self.physics.state.pos_ned_m
         d2 = np.sum((p[self._iu] - p[self._ju]) ** 2, axis=1)
         k = int(np.argmin(d2))
         dmin = math.sqrt(float(d2[k]))

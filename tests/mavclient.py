@@ -89,7 +89,7 @@ class MavClient:
             return out
         try:
             data = self.sock.recv(65536)
-        except (TimeoutError, socket.timeout):
+        except TimeoutError:
             return []
         t = time.monotonic()
         return [(t, m) for m in self.parser.parse(data).messages]

@@ -65,3 +65,33 @@ def test_truth_feed_roundtrip_and_rejection():
         decode_truth_feed(bad)
     with pytest.raises(ValueError):
         NeighbourState(0, (math.inf, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_FLOATS = st.floats(allow_nan=True, allow_infinity=True, width=32)
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=st.lists(_FLOATS, min_size=4, max_size=4), rates=st.lists(_FLOATS, min_size=3, max_size=3),
+       thrust=_FLOATS, mask=st.integers(0, 255), seq=st.integers(0, 255), cut=st.integers(0, 80),
+       flip=st.integers(-1, 60))
+def test_fast_parser_agrees_with_pymavlink(q, rates, thrust, mask, seq, cut, flip):
+    enc = Encoder(7, 191)
+    enc.mav.seq = seq
+    frame = bytearray(enc.pack(mavlink.MAVLink_set_attitude_target_message(1, 1, 1, mask, q, *rates, thrust)))
+    frame += Encoder(7, 191).pack(mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3))
+    if 0 <= flip < len(frame):
+        frame[flip] ^= 0x5A  # damage one byte
+    data = bytes(frame[: max(1, len(frame) - cut)]) if cut < 70 else bytes(frame)
+    ours = DatagramParser().parse(data)
+    ref = mavlink.MAVLink(None)
+    ref.robust_parsing = True
+    try:
+        theirs = [m for m in (ref.parse_buffer(data) or []) if not isinstance(m, mavlink.MAVLink_bad_data)]
+    except Exception:
+        theirs = []
+    assert [str(m) for m in ours.messages] == [str(m) for m in theirs]
+    assert [(m.get_srcSystem(), m.get_seq()) for m in ours.messages] == [(m.get_srcSystem(), m.get_seq())
+                                                                          for m in theirs]

@@ -3,7 +3,13 @@
 import pytest
 
 from sim.commander import (
-    ACCEPTED, TEMPORARILY_REJECTED, Commander, Control, NavState, Px4Params, nav_state_from_custom,
+    ACCEPTED,
+    TEMPORARILY_REJECTED,
+    Commander,
+    Control,
+    NavState,
+    Px4Params,
+    nav_state_from_custom,
 )
 
 
