@@ -17,7 +17,7 @@ import subprocess
 import sys
 import time
 
-from flight.mavlink_io import COMPANION_COMPID, PX4_MAIN_OFFBOARD, Encoder, mavlink
+from flight.mavlink_io import COMPANION_COMPID, PX4_MAIN_OFFBOARD, DatagramParser, Encoder, mavlink
 
 M = mavlink
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -30,13 +30,24 @@ def _cpu_s(pid: int) -> float:
 
 
 class _Companion(asyncio.DatagramProtocol):
+    """Parses its vehicle's telemetry (as the daemon will) and keeps altitude with a PD loop."""
+
     def __init__(self) -> None:
         self.rx_bytes = 0
         self.rx_datagrams = 0
+        self.parser = DatagramParser()
+        self.z_m = 0.0
+        self.vz_mps = 0.0
 
     def datagram_received(self, data, addr) -> None:
         self.rx_bytes += len(data)
         self.rx_datagrams += 1
+        for m in self.parser.parse(data).messages:
+            if m.get_msgId() == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                self.z_m, self.vz_mps = m.z, m.vz
+
+    def thrust(self, hover: float, alt_m: float) -> float:
+        return min(max(hover * (1.0 + 0.3 * (self.z_m + alt_m) + 0.4 * self.vz_mps), 0.2), 0.8)
 
     def error_received(self, exc) -> None:
         pass
@@ -54,9 +65,10 @@ async def _drive(n: int, bind_base: int, send_base: int, window_s: float, sim_pi
         encs.append(Encoder(i + 1, COMPANION_COMPID))
     mask = 7
 
-    def send_all(thrust: float) -> None:
+    def send_all(thrust: float | None) -> None:
         for i in range(n):
-            msg = M.MAVLink_set_attitude_target_message(0, i + 1, 1, mask, [1.0, 0, 0, 0], 0, 0, 0, thrust)
+            thr = comps[i].thrust(hover, 2.0) if thrust is None else thrust
+            msg = M.MAVLink_set_attitude_target_message(0, i + 1, 1, mask, [1.0, 0, 0, 0], 0, 0, 0, thr)
             transports[i].sendto(encs[i].pack(msg), ("127.0.0.1", bind_base + i))
 
     def command(i: int, cmd: int, *p: float) -> None:
@@ -78,7 +90,7 @@ async def _drive(n: int, bind_base: int, send_base: int, window_s: float, sim_pi
             for i in range(n):
                 command(i, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
                 command(i, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-        elif phase == "climb" and now > 2.5:
+        elif phase == "climb" and now > 4.0:
             phase = "measure"
             cpu0, wall0 = _cpu_s(sim_pid), time.monotonic()
             rx0 = sum(c.rx_datagrams for c in comps)
@@ -86,7 +98,7 @@ async def _drive(n: int, bind_base: int, send_base: int, window_s: float, sim_pi
             cpu1, wall1 = _cpu_s(sim_pid), time.monotonic()
             rx = sum(c.rx_datagrams for c in comps) - rx0
             break
-        thrust = 0.0 if phase == "stream" else (0.62 if phase == "climb" and now < 2.0 else hover)
+        thrust = 0.0 if phase == "stream" else None
         send_all(thrust)
         sent += n
         k += 1
@@ -122,14 +134,14 @@ def run_one(n: int, window_s: float, bases: tuple[int, int, int], setpoint_hz: f
     from pathlib import Path
 
     summary = json.loads((Path(out_dir) / "summary.json").read_text())
-    airborne = sum(1 for v in summary["final_state"] if v["pos_ned_m"][2] < -0.3)
+    flying = sum(1 for v in summary["final_state"] if v["armed"] and not v["landed"])
     return {
         "vehicles": n,
         "cpu_share_of_one_core": r["cpu_s"] / r["wall_s"],
         "window_s": round(r["wall_s"], 2),
         "telemetry_datagrams_per_s": round(r["rx_datagrams_per_s"], 1),
         "setpoint_rate_hz_per_vehicle": setpoint_hz,
-        "airborne_at_end": airborne,
+        "flying_at_end": flying,
         "sim_slip_s": summary["slip_s"],
         "bad_input": summary["bad_input"],
     }
@@ -161,17 +173,17 @@ def main(argv: list[str]) -> int:
         row["cpu_share_runs"] = [round(s, 4) for s in shares]
         rows.append(row)
         print(f"[bench sim] N={n}: {100 * row['cpu_share_of_one_core']:.1f} % of one core "
-              f"(runs {', '.join(f'{100 * s:.1f}' for s in shares)}), airborne {row['airborne_at_end']}/{n}, "
+              f"(runs {', '.join(f'{100 * s:.1f}' for s in shares)}), flying {row['flying_at_end']}/{n}, "
               f"slip {row['sim_slip_s']} s", flush=True)
     targets = {1: None, 10: 0.25, 50: None}
-    lines = ["| vehicles | sim CPU (% of one core, median) | runs | telemetry datagrams/s | airborne | slip (s) |"
+    lines = ["| vehicles | sim CPU (% of one core, median) | runs | telemetry datagrams/s | flying | slip (s) |"
              " target |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         t = targets.get(r["vehicles"])
         target = "<= 25 %" if t else ("real time (slip 0)" if r["vehicles"] == 50 else "")
         lines.append(f"| {r['vehicles']} | {100 * r['cpu_share_of_one_core']:.1f} | "
                      f"{', '.join(f'{100 * s:.1f}' for s in r['cpu_share_runs'])} | {r['telemetry_datagrams_per_s']} | "
-                     f"{r['airborne_at_end']}/{r['vehicles']} | {r['sim_slip_s']} | {target} |")
+                     f"{r['flying_at_end']}/{r['vehicles']} | {r['sim_slip_s']} | {target} |")
     table = "\n".join(lines)
     out = write_results(args.out, "sim_cpu", {"rows": rows, "window_s": args.window, "repeats": args.repeats},
                         table)

@@ -49,6 +49,9 @@ DEFAULT_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
 }
 _ZERO4 = [0.0, 0.0, 0.0, 0.0]
+_RATE_BITS = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+              | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+NOISE_BLOCK = 512  # estimate noise is drawn in blocks: one RNG call per 512 samples
 REQUESTABLE = set(DEFAULT_STREAMS_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
 _SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
@@ -107,6 +110,8 @@ class VehicleEndpoint:
         self.bad = BadInputCounter(f"vehicle {index} (sysid {self.sysid})")
         self.stats = {"rx_messages": 0, "tx_messages": 0}
         self._rng = rng
+        self._noise = np.zeros((NOISE_BLOCK, 6))
+        self._noise_k = NOISE_BLOCK
         # ODOMETRY covariances: the diagonal of the configured noise, the rest unknown (NaN)
         self._pose_cov = [math.nan] * 21
         self._vel_cov = [math.nan] * 21
@@ -229,13 +234,18 @@ class VehicleEndpoint:
         raise KeyError(mid)
 
     def _estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Position (relative to spawn) and velocity with the realism profile's white noise."""
         w, i = self.world, self.index
         p = w.local_pos_ned(i)
         v = w.vel_ned(i)
-        if w.pos_noise_m > 0:
-            p = p + self._rng.normal(0.0, w.pos_noise_m, 3)
-        if w.vel_noise_mps > 0:
-            v = v + self._rng.normal(0.0, w.vel_noise_mps, 3)
+        if w.pos_noise_m > 0 or w.vel_noise_mps > 0:
+            if self._noise_k >= NOISE_BLOCK:
+                self._noise = self._rng.standard_normal((NOISE_BLOCK, 6))
+                self._noise_k = 0
+            n = self._noise[self._noise_k]
+            self._noise_k += 1
+            p = p + w.pos_noise_m * n[:3]
+            v = v + w.vel_noise_mps * n[3:]
         return p, v
 
     def _heartbeat(self):
@@ -314,36 +324,29 @@ class VehicleEndpoint:
         return ok_sys and ok_comp
 
     def _on_attitude_target(self, msg, now_s: float) -> None:
+        # plain Python on purpose: this runs for every setpoint (100 Hz per vehicle)
         if not self._for_me(msg.target_system):
             self.bad.add("wrong_target_system", now_s, f"target {msg.target_system}")
             return
         mask = msg.type_mask
-        q = np.array(msg.q, dtype=float)
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
-        thrust = float(msg.thrust)
         use_att = not (mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
-        rate_bits = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                     | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                     | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE or (not use_att and (mask & rate_bits) == rate_bits):
+        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE or (not use_att and (mask & _RATE_BITS) == _RATE_BITS):
             self.bad.add("unsupported_type_mask", now_s, f"type_mask {mask}")
             return
-        used = [thrust]
-        if use_att:
-            used += list(q)
-        else:
-            used += [r for r, bit in zip(rates, (1, 2, 4)) if not mask & bit]
+        thrust = float(msg.thrust)
+        q = [float(c) for c in msg.q]
+        rates = [0.0 if mask & bit else float(r)
+                 for r, bit in zip((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), (1, 2, 4))]
+        used = [thrust, *(q if use_att else rates)]
         if not all(map(math.isfinite, used)):
             self.bad.add("non_finite_setpoint", now_s)
             return
         if use_att:
-            nq = float(np.linalg.norm(q))
+            nq = math.sqrt(sum(c * c for c in q))
             if nq < 0.5:
                 self.bad.add("invalid_quaternion", now_s, f"|q| = {nq:.3g}")
                 return
-            q = q / nq
-        else:
-            rates = np.where([bool(mask & b) for b in (1, 2, 4)], 0.0, rates)
+            q = [c / nq for c in q]
         if not 0.0 <= thrust <= 1.0:
             self.bad.add("thrust_out_of_range", now_s, f"thrust {thrust:.3g} clamped")
             thrust = min(max(thrust, 0.0), 1.0)

@@ -24,6 +24,7 @@ from sim.realism import Battery, Wind
 
 EARTH_RADIUS_M = 6371000.0
 HOLD_BRAKE_MPS2 = 3.0  # Hold: stop point assumes this deceleration
+COMMANDER_PERIOD_S = 0.01
 
 
 @dataclass
@@ -110,6 +111,7 @@ class SimWorld:
         self.max_touchdown_speed_mps = np.zeros(n)
         self._iu, self._ju = np.triu_indices(n, 1)
         self._rpy_step = -1
+        self._next_commander_s = 0.0
         self._rpy = np.zeros((n, 3))
         self.events: list[tuple[float, int, str]] = []
 
@@ -178,7 +180,9 @@ class SimWorld:
         tick_s = self.dt_s * self._ctrl_every
         if self.now_s + tick_s > now_s + 1e-12:
             return
-        self._update_commanders()
+        if self.now_s >= self._next_commander_s:  # PX4's commander runs at 100 Hz
+            self._next_commander_s = self.now_s + COMMANDER_PERIOD_S - 1e-9
+            self._update_commanders()
         while self.now_s + tick_s <= now_s + 1e-12:
             self._tick()
 
