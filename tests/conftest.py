@@ -33,3 +33,12 @@ def sim_factory(ports, tmp_path):
     yield make
     for t in started:
         t.stop()
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """In CI a skipped test is a failure: every dependency is installed there."""
+    if os.environ.get("CI") and exitstatus == 0:
+        reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+        if reporter is not None and reporter.stats.get("skipped"):
+            reporter.write_line("CI: skipped tests are not allowed (is a dependency missing?)", red=True)
+            session.exitstatus = 1

@@ -61,3 +61,12 @@ def test_grid_spawn_and_default_layout():
     pts = cfg.spawn_points_ne_m()
     assert len(pts) == 5 and len(set(pts)) == 5
     assert cfg.bind_base_port == 14580 and cfg.send_base_port == 14540
+
+
+def test_shipped_example_config_loads_with_defaults():
+    from pathlib import Path
+
+    from sim.config import SimConfig
+
+    example = Path(__file__).resolve().parents[2] / "deploy" / "sim.example.toml"
+    assert load_sim_config(str(example)) == SimConfig()

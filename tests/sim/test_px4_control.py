@@ -5,11 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from flight import quaternion as quat
 from flight.airframe import SIH_QUADX
-from sim.config import load_sim_config
+from sim.bench_step import step_metrics, step_response
 from sim.px4_control import Allocator, normalized_allocation
-from sim.world import SimWorld
 
 
 def test_normalized_mix_matches_px4_quad_x():
@@ -38,39 +36,9 @@ def test_allocation_keeps_roll_pitch_over_thrust_and_yaw():
     assert achieved[0, 2] < 0.8  # yaw gives way first
 
 
-def step_response(mode, magnitude):
-    cfg = load_sim_config(vehicles=1, **{"realism.enabled": False}, spawn_ne_m=[[0.0, 0.0]])
-    w = SimWorld(cfg)
-    w.physics.state.pos_ned_m[0] = [0, 0, -50]
-    w.physics.state.on_ground[:] = False
-    w.physics.state.motor_norm[:] = w.airframe.hover_thrust_norm
-    c = w.commanders[0]
-    c.on_setpoint(0.0)
-    c.set_mode(0.0, __import__("sim.commander", fromlist=["NavState"]).NavState.OFFBOARD)
-    c.arm(0.0, force=True)
-    h = w.airframe.hover_thrust_norm
-    out = []
-    t = 0.0
-    for k in range(1, 1001):
-        t = k * 0.002
-        if mode == "attitude":
-            w.set_offboard_setpoint(0, t, quat.from_euler(magnitude, 0.0, 0.0), None, h / math.cos(magnitude))
-        else:
-            w.set_offboard_setpoint(0, t, None, np.array([magnitude, 0.0, 0.0]), h)
-        w.advance(t)
-        if mode == "attitude":
-            out.append(quat.to_euler(w.truth.q_nb[0])[0])
-        else:
-            out.append(w.truth.rate_frd_radps[0, 0])
-    return np.arange(1, 1001) * 0.002, np.array(out)
-
-
 def metrics(t, y, target):
-    overshoot = max(0.0, (y.max() - target) / target)
-    outside = np.nonzero(np.abs(y - target) > 0.05 * abs(target))[0]
-    settling = t[outside[-1]] if len(outside) else 0.0
-    rise = t[np.argmax(y >= 0.9 * target)]
-    return rise, settling, overshoot
+    m = step_metrics(t, y, target)
+    return m["rise_90_s"], m["settling_5pct_s"], m["overshoot"]
 
 
 def test_attitude_step_20_degrees():
