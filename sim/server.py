@@ -156,9 +156,11 @@ class SimServer:
                 out = world.poll(world.now_s)
             for i, data in out:
                 self._socks[i].transport.sendto(data, self._remotes[i])
-            if self._feed_transport and world.now_s >= next_feed:
-                next_feed = max(next_feed + feed_period, world.now_s)
-                self._send_feed()
+            if self._feed_transport:
+                if world.now_s >= next_feed:
+                    next_feed = max(next_feed + feed_period, world.now_s)
+                    self._sample_feed()
+                self._release_feed()
             if self.log and world.now_s >= next_log:
                 next_log = max(next_log + log_period, world.now_s)
                 self.log.sample()
@@ -176,12 +178,15 @@ class SimServer:
             await asyncio.sleep(max(delay, 0.0))
         return self.summary()
 
-    def _send_feed(self) -> None:
+    def _sample_feed(self) -> None:
         s = self.world.truth
         payload = encode_truth_feed(time.time(), np.arange(self.world.n), s.pos_ned_m, s.vel_ned_mps)
-        now = time.monotonic()
         age = self.cfg.feed.added_age_s / self.cfg.speed
-        self._feed_queue.append((now + age, payload))
+        self._feed_queue.append((time.monotonic() + age, payload))
+
+    def _release_feed(self) -> None:
+        """Deliver samples whose added age has passed (checked at every wake-up)."""
+        now = time.monotonic()
         while self._feed_queue and self._feed_queue[0][0] <= now:
             data = self._feed_queue.popleft()[1]
             for i in range(self.world.n):

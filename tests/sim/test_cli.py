@@ -72,3 +72,25 @@ def test_demo_flies_and_lands(tmp_path, ports):
     summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
     assert all(not v["armed"] and v["landed"] for v in summary["final_state"])
     assert summary["separation"]["violation_steps"] == 0
+
+
+def test_sigint_stops_cleanly_and_writes_summary(tmp_path, ports):
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    p = subprocess.Popen([*SWARMD, "sim", "run", "--vehicles", "1", "--quiet", "--out", str(out),
+                          "--bind-base", str(ports["bind_base_port"]), "--send-base", str(ports["send_base_port"]),
+                          "--feed-base", str(ports["feed.base_port"])], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(2.5)
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, stderr
+    assert "Traceback" not in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sim_time_s"] > 0.5

@@ -393,3 +393,20 @@ def test_realism_noise_latency_and_battery(sim_factory):
         assert b1 < b0 and bs.current_consumed > 0
     finally:
         c.close()
+
+
+def test_bad_input_logging_is_rate_limited(caplog):
+    import logging
+
+    from sim.mavlink_endpoint import BadInputCounter
+
+    counter = BadInputCounter("vehicle 0")
+    with caplog.at_level(logging.WARNING, logger="swarmd.sim.mavlink"):
+        for k in range(100):
+            counter.add("malformed_frame", k * 0.01)  # 100 in one second
+        counter.add("non_finite_setpoint", 0.5)
+        counter.add("malformed_frame", 1.2)
+    assert counter.counts == {"malformed_frame": 101, "non_finite_setpoint": 1}
+    lines = [r.getMessage() for r in caplog.records]
+    assert sum("malformed_frame" in m for m in lines) == 2
+    assert sum("non_finite_setpoint" in m for m in lines) == 1
