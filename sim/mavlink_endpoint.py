@@ -51,6 +51,7 @@ DEFAULT_STREAMS_HZ = {
 _ZERO4 = [0.0, 0.0, 0.0, 0.0]
 _RATE_BITS = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
               | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+STREAM_GRID_S = 0.01  # streams are emitted on this grid: 100 Hz at most
 NOISE_BLOCK = 512  # estimate noise is drawn in blocks: one RNG call per 512 samples
 REQUESTABLE = set(DEFAULT_STREAMS_HZ) | {M.MAVLINK_MSG_ID_AUTOPILOT_VERSION}
 
@@ -123,6 +124,7 @@ class VehicleEndpoint:
         phase = (index * 0.618034) % 1.0
         self._next_due_s = {mid: phase * iv for mid, iv in self._interval_s.items()}
         self._earliest_due_s = 0.0
+        self._grid_phase_s = (index * 0.0037) % STREAM_GRID_S
         self._queue: deque[tuple[float, bytes]] = deque()
         self.last_sender: tuple[int, int] = (0, 0)
 
@@ -135,16 +137,20 @@ class VehicleEndpoint:
         self.stats["tx_messages"] += 1
 
     def poll(self, now_s: float) -> list[bytes]:
-        if now_s >= self._earliest_due_s:
+        # Streams go out on a per-vehicle 100 Hz grid, so everything due in one grid cell
+        # leaves in one datagram (PX4's mavlink module batches the same way).
+        g = STREAM_GRID_S
+        t_grid = math.floor((now_s - self._grid_phase_s) / g) * g + self._grid_phase_s + 1e-9
+        if t_grid >= self._earliest_due_s:
             for mid, due in self._next_due_s.items():
-                if due <= now_s:
+                if due <= t_grid:
                     iv = self._interval_s[mid]
                     try:
                         self._emit_bytes(now_s, self._build(mid, now_s))
                     except Exception as e:  # a telemetry bug must not take the simulator down
                         self.bad.add("telemetry_error", now_s, f"message {mid}: {e!r}")
                     nxt = due + iv
-                    self._next_due_s[mid] = nxt if nxt > now_s - iv else now_s + iv
+                    self._next_due_s[mid] = nxt if nxt > t_grid - max(iv, g) else t_grid + iv
             self._earliest_due_s = min(self._next_due_s.values())
         out: list[bytes] = []
         chunk = bytearray()
@@ -169,7 +175,7 @@ class VehicleEndpoint:
             self._interval_s[msg_id] = 1.0 / DEFAULT_STREAMS_HZ[msg_id]
             self._next_due_s[msg_id] = self.world.now_s
         elif interval_us > 0:
-            self._interval_s[msg_id] = max(interval_us * 1e-6, 1.0 / 500.0)
+            self._interval_s[msg_id] = max(interval_us * 1e-6, STREAM_GRID_S)
             self._next_due_s[msg_id] = self.world.now_s
         else:
             return DENIED

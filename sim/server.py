@@ -7,6 +7,8 @@ import asyncio
 import csv
 import json
 import logging
+import select
+import socket
 import threading
 import time
 from collections import deque
@@ -24,21 +26,54 @@ log = logging.getLogger("swarmd.sim")
 MAX_CATCHUP_S = 0.1  # behind by more than this, the simulation slips instead of bursting
 
 
-class _VehicleSocket(asyncio.DatagramProtocol):
-    def __init__(self, server: SimServer, index: int) -> None:
-        self.server = server
-        self.index = index
-        self.transport: asyncio.DatagramTransport | None = None
+class VehicleSockets:
+    """The vehicles' UDP sockets, drained once per wake-up instead of one loop callback per
+    datagram: a setpoint only takes effect at the next physics advance anyway, and 1000
+    setpoints/s as event-loop callbacks cost more CPU than the whole physics."""
 
-    def connection_made(self, transport) -> None:
-        self.transport = transport
+    def __init__(self, host: str, ports: list[int]) -> None:
+        self.socks: list[socket.socket] = []
+        self._epoll = select.epoll()
+        self._index: dict[int, int] = {}
+        try:
+            for i, port in enumerate(ports):
+                sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self.socks.append(sock)
+                sock.setblocking(False)
+                sock.bind((host, port))
+                self._epoll.register(sock.fileno(), select.EPOLLIN)
+                self._index[sock.fileno()] = i
+        except OSError:
+            self.close()
+            raise
+        self.send_errors = 0
+        self.recv_errors = 0
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        self.server.on_datagram(self.index, data)
+    def drain(self, on_datagram) -> None:
+        for fd, _ in self._epoll.poll(0):
+            i = self._index[fd]
+            sock = self.socks[i]
+            while True:
+                try:
+                    data = sock.recv(65536)
+                except BlockingIOError:
+                    break
+                except OSError:  # ICMP port unreachable from an earlier send: expected, counted
+                    self.recv_errors += 1
+                    break
+                on_datagram(i, data)
 
-    def error_received(self, exc: Exception) -> None:
-        # ICMP port unreachable while no companion listens: expected, counted.
-        self.server.send_errors += 1
+    def sendto(self, i: int, data: bytes, addr) -> None:
+        try:
+            self.socks[i].sendto(data, addr)
+        except OSError:  # no listener yet (ICMP) or a full buffer: telemetry is droppable
+            self.send_errors += 1
+
+    def close(self) -> None:
+        for sock in self.socks:
+            sock.close()
+        self.socks.clear()
+        self._epoll.close()
 
 
 class TrajectoryLog:
@@ -87,44 +122,42 @@ class SimServer:
         self.world = SimWorld(cfg)
         self.lock = threading.Lock()  # for readers on other threads (tests)
         self.log = TrajectoryLog(Path(log_dir), self.world) if log_dir else None
-        self._socks: list[_VehicleSocket] = []
+        self._socks: VehicleSockets | None = None
         self._remotes = [(cfg.host, cfg.send_base_port + i) for i in range(cfg.vehicles)]
-        self._feed_transport: asyncio.DatagramTransport | None = None
+        self._feed_sock: socket.socket | None = None
         self._feed_queue: deque[tuple[float, bytes]] = deque()
-        self.send_errors = 0
         self.slip_s = 0.0
         self.wakeups = 0
         self._wall0 = 0.0
 
     # --- sockets ---------------------------------------------------------------------
     async def open(self) -> None:
-        loop = asyncio.get_running_loop()
+        cfg = self.cfg
         try:
-            for i in range(self.cfg.vehicles):
-                proto = _VehicleSocket(self, i)
-                await loop.create_datagram_endpoint(lambda p=proto: p,
-                                                    local_addr=(self.cfg.host, self.cfg.bind_base_port + i))
-                self._socks.append(proto)
-            if self.cfg.feed.enabled:
-                self._feed_transport, _ = await loop.create_datagram_endpoint(
-                    asyncio.DatagramProtocol, local_addr=(self.cfg.host, 0))
+            self._socks = VehicleSockets(cfg.host, [cfg.bind_base_port + i for i in range(cfg.vehicles)])
+            if cfg.feed.enabled:
+                self._feed_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                self._feed_sock.setblocking(False)
+                self._feed_sock.bind((cfg.host, 0))
         except OSError as e:
             self.close_sockets()
             raise OSError(f"cannot bind the simulator's UDP ports ({e.strerror}): is another simulator or "
                           f"PX4 SITL running? Choose other bind/send bases.") from None
 
     def close_sockets(self) -> None:
-        for s in self._socks:
-            if s.transport:
-                s.transport.close()
-        self._socks.clear()
-        if self._feed_transport:
-            self._feed_transport.close()
-            self._feed_transport = None
+        if self._socks:
+            self._socks.close()
+            self._socks = None
+        if self._feed_sock:
+            self._feed_sock.close()
+            self._feed_sock = None
 
-    def on_datagram(self, i: int, data: bytes) -> None:
-        with self.lock:
-            self.world.receive(i, data, self.world.now_s)
+    @property
+    def send_errors(self) -> int:
+        return self._socks.send_errors if self._socks else 0
+
+    def _receive_locked(self, i: int, data: bytes) -> None:
+        self.world.receive(i, data, self.world.now_s)
 
     # --- pacing ----------------------------------------------------------------------
     def sim_time_now(self) -> float:
@@ -152,11 +185,12 @@ class SimServer:
                 self.slip_s += behind - MAX_CATCHUP_S
                 target = world.now_s + MAX_CATCHUP_S
             with self.lock:
+                self._socks.drain(self._receive_locked)
                 world.advance(target)
                 out = world.poll(world.now_s)
             for i, data in out:
-                self._socks[i].transport.sendto(data, self._remotes[i])
-            if self._feed_transport:
+                self._socks.sendto(i, data, self._remotes[i])
+            if self._feed_sock:
                 if world.now_s >= next_feed:
                     next_feed = max(next_feed + feed_period, world.now_s)
                     self._sample_feed()
@@ -190,7 +224,10 @@ class SimServer:
         while self._feed_queue and self._feed_queue[0][0] <= now:
             data = self._feed_queue.popleft()[1]
             for i in range(self.world.n):
-                self._feed_transport.sendto(data, (self.cfg.host, self.cfg.feed.base_port + i))
+                try:
+                    self._feed_sock.sendto(data, (self.cfg.host, self.cfg.feed.base_port + i))
+                except OSError:  # nobody listening on that feed port (yet)
+                    pass
 
     def summary(self) -> dict:
         with self.lock:
