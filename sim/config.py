@@ -82,7 +82,8 @@ class SimConfig:
     physics_hz: float = 500.0
     control_hz: float = 250.0  # PX4 inner loops (attitude, rate, allocation); motors held between
     wake_hz: float = 250.0  # pacing loop wake-ups; physics substeps in between
-    engine: Literal["casadi", "numpy"] = "casadi"  # numpy: the readable reference, ~2x the CPU
+    engine: Literal["casadi", "numpy"] = "casadi"  # numpy: the readable reference, several times the CPU
+    compile_kernel: bool = True  # build the casadi tick to C once (cached); False: CasADi's interpreter
     failsafe_action: Literal["hold", "land"] = "hold"
     speed: float = 1.0  # demos and viewing only; daemons expect real time
     spawn_spacing_m: float = 2.0  # grid layout when spawn_ned_m is empty

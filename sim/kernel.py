@@ -246,15 +246,32 @@ def build_tick(af: Airframe, gains: Px4Gains, *, physics_dt_s: float, substeps: 
 
 
 class TickKernel:
-    """``build_tick`` mapped over N vehicles; call with the packed (46, N) input matrix."""
+    """``build_tick`` mapped over N vehicles; call with the packed (46, N) input matrix.
+
+    ``compile=True`` builds it to C once (cached, see ``flight.compiled``), else CasADi's
+    virtual machine evaluates it (about 5x slower, same numbers).
+    """
 
     def __init__(self, af: Airframe, gains: Px4Gains, n: int, *, physics_dt_s: float, substeps: int,
-                 drag: bool) -> None:
+                 drag: bool, compile: bool = True) -> None:
         self.n = n
         self.substeps = substeps
         f = build_tick(af, gains, physics_dt_s=physics_dt_s, substeps=substeps, drag=drag)
-        self._f = f.map(n) if n > 1 else f
-        self.inp = np.zeros((N_IN, n))
+        f = f.map(f"px4_tick_{n}", "serial", n, [], []) if n > 1 else f
+        self.how = "interpreted"
+        if compile:
+            from flight.compiled import compiled
+
+            f, self.how = compiled(f)
+        self._f = f
+        # Evaluate through a FunctionBuffer bound to these two arrays: ~1 us of call overhead
+        # instead of ~30 us for DM conversions. The arrays must never be rebound.
+        self.inp = np.zeros((N_IN, n), order="F")
+        self.out = np.zeros((f.size1_out(0), n), order="F")
+        self._buf, self._eval = f.buffer()
+        self._buf.set_arg(0, memoryview(self.inp.ravel(order="F")))
+        self._buf.set_res(0, memoryview(self.out.ravel(order="F")))
 
     def __call__(self) -> np.ndarray:
-        return np.asarray(self._f(self.inp))
+        self._eval()
+        return self.out

@@ -73,7 +73,7 @@ class SimWorld:
             from sim.kernel import TickKernel
 
             self._kernel = TickKernel(airframe, gains, n, physics_dt_s=self.dt_s, substeps=self._ctrl_every,
-                                      drag=cfg.drag)
+                                      drag=cfg.drag, compile=cfg.compile_kernel)
         self._saturated = np.zeros(n, dtype=bool)
         self._wind_now = np.zeros((n, 3))
         self.allocator = Allocator(airframe)

@@ -1,0 +1,68 @@
+"""Compile CasADi functions to C once and cache the shared library.
+
+The cache key is a hash of the generated C source (and the compiler flags), so a changed
+problem gets a new artifact and an unchanged one is never rebuilt. A lock file serializes
+builders and the library is compiled to a temporary name and renamed into place
+atomically, so ten daemons starting together build it once and never load a half-written
+file. Without a C compiler the interpreted CasADi function is returned, with a warning.
+Compilation never happens in a control loop: callers do this at start-up.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import casadi as ca
+
+log = logging.getLogger("swarmd.compiled")
+
+CFLAGS = ("-O2", "-fPIC", "-shared", "-march=x86-64")
+
+
+def cache_dir() -> Path:
+    """``$SWARMD_CACHE_DIR``, else systemd's ``$CACHE_DIRECTORY``, else ``~/.cache/swarmd``."""
+    env = os.environ.get("SWARMD_CACHE_DIR") or os.environ.get("CACHE_DIRECTORY")
+    return Path(env) if env else Path.home() / ".cache" / "swarmd"
+
+
+def compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+
+
+def compiled(fn: ca.Function, *, directory: Path | None = None) -> tuple[ca.Function, str]:
+    """Returns (function, how): how is 'compiled', 'cached' or 'interpreted'."""
+    cc = compiler()
+    if cc is None or os.environ.get("SWARMD_NO_COMPILE"):
+        log.warning("no C compiler found (or SWARMD_NO_COMPILE set): %s runs interpreted, slower", fn.name())
+        return fn, "interpreted"
+    root = (directory or cache_dir()) / "casadi"
+    root.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        name = fn.name()
+        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        gen.add(fn)
+        gen.generate(tmp + os.sep)
+        source = Path(tmp, f"{name}.c").read_bytes()
+        key = hashlib.sha256(source + " ".join((cc, *CFLAGS)).encode() + ca.__version__.encode()).hexdigest()[:20]
+        lib = root / f"{name}-{key}.so"
+        how = "cached"
+        if not lib.exists():
+            with open(root / f"{name}-{key}.lock", "w") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX)  # one builder; the others wait, then load
+                if not lib.exists():
+                    part = Path(tmp, f"{name}.so")
+                    r = subprocess.run([cc, *CFLAGS, "-o", str(part), str(Path(tmp, f"{name}.c"))],
+                                       capture_output=True, text=True)
+                    if r.returncode != 0:
+                        log.warning("compiling %s failed, running interpreted: %s", name, r.stderr.strip()[:500])
+                        return fn, "interpreted"
+                    os.replace(part, lib)  # atomic: readers see no file or the whole file
+                    how = "compiled"
+    return ca.external(name, str(lib)), how
