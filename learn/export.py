@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from learn.graph import graph_inputs
 from learn.models import ModelSpec, Planner
 
 BUNDLE_FORMAT = 1
@@ -30,37 +31,10 @@ class SwarmGraph(nn.Module):
         self.n_goals = n_goals
         self.n_robots = n_robots
 
-    def _nearest(self, rel: torch.Tensor, d2: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor,
-                                                                             torch.Tensor]:
-        n = d2.shape[0]
-        pad = torch.full((n, k), float("inf"), dtype=d2.dtype)
-        d2p = torch.cat([d2, pad], dim=1)
-        relp = torch.cat([rel, torch.zeros(n, k, 2, dtype=rel.dtype)], dim=1)
-        dist, idx = torch.topk(d2p, k, dim=1, largest=False, sorted=True)
-        mask = torch.isfinite(dist).to(rel.dtype)
-        sel = torch.gather(relp, 1, idx[..., None].expand(n, k, 2)) * mask[..., None]
-        return sel, mask, idx
-
-    def observations(self, robots: torch.Tensor, goals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor,
-                                                                               torch.Tensor]:
-        n = robots.shape[0]
-        scale = 2.0 * self.world_m
-        g_rel = (goals[None, :, :] - robots[:, None, :]) / scale
-        g_d2 = (g_rel ** 2).sum(-1)
-        g_sel, g_mask, _ = self._nearest(g_rel, g_d2, self.n_goals)
-        r_rel = (robots[None, :, :] - robots[:, None, :]) / scale
-        eye = torch.eye(n, dtype=robots.dtype) > 0.5
-        r_d2 = torch.where(eye, torch.full_like(r_rel[..., 0], float("inf")), (r_rel ** 2).sum(-1))
-        r_sel, r_mask, _ = self._nearest(r_rel, r_d2, self.n_robots)
-        m = self.planner.spec.neighbours
-        _, nb_mask, nb_idx = self._nearest(r_rel, r_d2, m)
-        nb_idx = torch.where(nb_mask > 0.5, nb_idx, torch.zeros_like(nb_idx))  # padding slots: masked
-        obs = torch.cat([robots / self.world_m, g_sel.reshape(n, -1), g_mask, r_sel.reshape(n, -1), r_mask], dim=1)
-        return obs, nb_idx, nb_mask
-
     def forward(self, robots: torch.Tensor, goals: torch.Tensor) -> torch.Tensor:
-        obs, idx, mask = self.observations(robots, goals)
-        return self.planner.forward_graph(obs, idx, mask)
+        obs, idx, mask = graph_inputs(robots[None], goals[None], world_m=self.world_m, n_goals=self.n_goals,
+                                      n_robots=self.n_robots, neighbours=self.planner.spec.neighbours)
+        return self.planner.forward_graph(obs[0], idx[0], mask[0])
 
 
 class _Encoder(nn.Module):

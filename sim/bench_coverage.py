@@ -1,0 +1,179 @@
+"""``swarmd bench coverage``: planner coverage exactly as DESIGN.md §6 defines it.
+
+Point robots in the 20 x 20 m area, N random starts and goals (evaluation seeds,
+disjoint from training), 10 Hz point-mass steps toward subgoals held between 2 Hz
+planner ticks; a goal counts when some robot is within c = 0.2 m at the instant T_f.
+Rows: the GATP bundles found (GATP-f1, GCN-f1, GATP-f2), the Hungarian expert (upper
+reference) and nearest-goal greedy (lower reference), the paper's figures beside ours.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from sim.planning import (
+    PlanningParams,
+    evaluation_seed,
+    expert_subgoals,
+    greedy_subgoals,
+    random_scenario,
+    rollout_coverage,
+)
+
+T_FINAL_S = [10.0, 20.0, 30.0, 40.0]
+TEAM_SIZES = [10, 20, 30, 40, 50]
+# Paper (Figs. 2-3), percent; the N=50 @ 40 s values follow from the reported drops.
+PAPER = {
+    "gatp-f1": {"n10": {10.0: 86.15, 40.0: 94.55}, "drop_10_50_at_40": 23.5},
+    "gcn-f1": {"n10": {10.0: 86.65, 40.0: 95.00}, "drop_10_50_at_40": 34.5},
+    "gatp-f2": {"n10": {10.0: 81.45, 40.0: 91.25}, "drop_10_50_at_40": 24.5},
+}
+ARCHS = ["gatp-f1", "gcn-f1", "gatp-f2"]
+
+
+def shipped_bundle(arch: str) -> Path | None:
+    try:
+        p = Path(str(resources.files("agent") / "models" / arch))
+    except (ModuleNotFoundError, TypeError):
+        return None
+    return p if (p / "manifest.json").is_file() else None
+
+
+def _gatp_policy(runtime, s_p: float):
+    from agent.observation import subgoal_from_output
+
+    def policy(pos, goals):
+        return subgoal_from_output(pos, runtime.swarm(pos, goals), s_p)
+    return policy
+
+
+def evaluate(policy, n: int, scenarios: int, params: PlanningParams, progress=None) -> np.ndarray:
+    """Coverage fractions (scenarios, len(T_FINAL_S))."""
+    out = []
+    for k in range(scenarios):
+        starts, goals = random_scenario(n, np.random.default_rng(evaluation_seed(n, k)), params)
+        out.append(rollout_coverage(policy, starts, goals, T_FINAL_S, params))
+        if progress:
+            progress(k + 1)
+    return np.array(out)
+
+
+def _plots(results: dict, out: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, r in results.items():
+        if "10" in r["coverage_pct"]:
+            ax.plot(T_FINAL_S, r["coverage_pct"]["10"], marker="o", label=name)
+    for arch, p in PAPER.items():
+        ax.scatter(list(p["n10"]), list(p["n10"].values()), marker="x", label=f"{arch} (paper)")
+    ax.set_xlabel("T_f (s)")
+    ax.set_ylabel("coverage (%)")
+    ax.set_title("Coverage vs T_f, N = 10")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "coverage_vs_tf.png", dpi=120)
+    files.append("coverage_vs_tf.png")
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, r in results.items():
+        ns = sorted(int(n) for n in r["coverage_pct"])
+        ax.plot(ns, [r["coverage_pct"][str(n)][-1] for n in ns], marker="o", label=name)
+    ax.set_xlabel("N robots")
+    ax.set_ylabel("coverage at T_f = 40 s (%)")
+    ax.set_title("Coverage vs N, T_f = 40 s")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "coverage_vs_n.png", dpi=120)
+    files.append("coverage_vs_n.png")
+    plt.close(fig)
+    return files
+
+
+def _table(results: dict, sizes: list[int]) -> str:
+    lines = ["| planner | " + " | ".join(f"N=10 @ {t:.0f} s" for t in T_FINAL_S) + " | "
+             + " | ".join(f"N={n} @ 40 s" for n in sizes if n != 10)
+             + " | drop 10→50 @ 40 s (points) | paper N=10 @ 10 s / 40 s | paper drop |",
+             "|" + "---|" * (3 + len(T_FINAL_S) + len([n for n in sizes if n != 10]) + 1)]
+    for name, r in results.items():
+        cov = r["coverage_pct"]
+        row = [f"{v:.2f}" for v in cov.get("10", [float("nan")] * 4)]
+        row += [f"{cov[str(n)][-1]:.2f}" if str(n) in cov else "" for n in sizes if n != 10]
+        drop = r.get("drop_10_50_at_40")
+        paper = PAPER.get(r.get("architecture", ""), {})
+        pn = paper.get("n10", {})
+        lines.append(f"| {name} | " + " | ".join(row) + f" | {'' if drop is None else f'{drop:.2f}'} | "
+                     + (f"{pn[10.0]} / {pn[40.0]}" if pn else "") + f" | {paper.get('drop_10_50_at_40', '')} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    from sim.bench import write_results
+
+    p = argparse.ArgumentParser(prog="swarmd bench coverage", description=__doc__)
+    p.add_argument("--scenarios", type=int, help="scenarios per N (default 200, as DESIGN.md §6; --quick: 10)")
+    p.add_argument("--sizes", type=int, nargs="+", default=TEAM_SIZES)
+    p.add_argument("--bundle", action="append", default=[], metavar="NAME=DIR",
+                   help="evaluate this bundle (repeatable); default: the shipped bundles")
+    p.add_argument("--quick", action="store_true", help="10 scenarios, N in {10, 50} (CI)")
+    p.add_argument("--out", default="bench_results")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.sizes = [10, 50]
+    if args.scenarios is None:
+        args.scenarios = 10 if args.quick else 200
+    params = PlanningParams()
+    s_p = params.spatial_horizon_m
+    planners: dict[str, tuple] = {}
+    bundles = dict(b.split("=", 1) for b in args.bundle) if args.bundle else {
+        a: str(shipped_bundle(a)) for a in ARCHS if shipped_bundle(a)}
+    missing = [a for a in ARCHS if a not in bundles]
+    from agent.gatp import GatpRuntime
+
+    for name, d in bundles.items():
+        rt = GatpRuntime.load(d)
+        planners[name] = (_gatp_policy(rt, s_p), rt.info.architecture)
+    planners["expert (Hungarian)"] = (lambda pos, g: expert_subgoals(pos, g, s_p), "")
+    planners["greedy (nearest goal)"] = (lambda pos, g: greedy_subgoals(pos, g, s_p), "")
+    results: dict = {}
+    t0 = time.monotonic()
+    for name, (policy, arch) in planners.items():
+        cov = {}
+        for n in args.sizes:
+            def progress(k, name=name, n=n):
+                print(f"\r[bench coverage] {name:<22} N={n:<3} scenario {k}/{args.scenarios} "
+                      f"({time.monotonic() - t0:.0f} s)", end="", flush=True)
+            cov[str(n)] = (100.0 * evaluate(policy, n, args.scenarios, params, progress).mean(axis=0)).tolist()
+        drop = cov["10"][-1] - cov["50"][-1] if "10" in cov and "50" in cov else None
+        results[name] = {"architecture": arch, "coverage_pct": cov, "drop_10_50_at_40": drop,
+                         "bundle": bundles.get(name)}
+    print()
+    table = _table(results, args.sizes)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = _plots(results, out)
+    note = ""
+    if missing:
+        note = "\n\nNo bundle for: " + ", ".join(missing) + " (not trained yet: no row rather than a made-up one)."
+    write_results(out, "coverage", {"scenarios": args.scenarios, "sizes": args.sizes, "t_final_s": T_FINAL_S,
+                                    "results": results, "paper": {k: {"n10": {str(t): v for t, v in p["n10"].items()},
+                                                                      "drop": p["drop_10_50_at_40"]}
+                                                                  for k, p in PAPER.items()},
+                                    "plots": files, "missing_bundles": missing}, table + note)
+    print(table + note)
+    print(f"[bench coverage] results in {out}/coverage.json, coverage.md, " + ", ".join(files))
+    return 0
+
+
+__all__ = ["main", "evaluate"]

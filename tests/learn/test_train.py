@@ -1,0 +1,79 @@
+"""Training: learns something, checkpoints every epoch, resumes, is deterministic, exports."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from agent.configtree import ConfigError
+from learn.graph import flatten_graphs, graph_inputs
+from learn.train import TrainConfig, Trainer, load_train_config
+
+TINY = dict(graphs=8, batch=4, steps=6, epochs=2, robots=4, threads=1)
+
+
+def test_loss_drops(tmp_path):
+    # expert rollouts, no dropout: the states are fixed, so the loss must fall
+    cfg = TrainConfig(**{**TINY, "epochs": 8, "betas": (0.0,) * 4, "lr": 3e-3, "lr_final": 3e-3,
+                         "drop_neighbour_p": 0.0, "drop_goal_p": 0.0})
+    t = Trainer(cfg, tmp_path / "a")
+    result = t.run()
+    assert t.history[-1]["loss"] < 0.95 * t.history[0]["loss"]
+    assert result["epochs"] == 8 and (tmp_path / "a" / "checkpoint.pt").exists()
+
+
+def test_checkpoint_resume_is_exact(tmp_path):
+    straight = Trainer(TrainConfig(**TINY), tmp_path / "s")
+    straight.run()
+    first = Trainer(TrainConfig(**TINY), tmp_path / "r")
+    first.run(stop_after_epoch=1)
+    assert first.epoch == 1
+    resumed = Trainer(TrainConfig(**TINY), tmp_path / "r")
+    assert resumed.epoch == 1
+    resumed.run()
+    for p, q in zip(straight.model.parameters(), resumed.model.parameters()):
+        assert torch.allclose(p, q)
+    with pytest.raises(ValueError, match="another training config"):
+        Trainer(TrainConfig(**{**TINY, "seed": 9}), tmp_path / "r")
+
+
+def test_graph_inputs_match_numpy_observation():
+    from agent.observation import ObservationSpec, build_observations, neighbour_graph
+
+    rng = np.random.default_rng(2)
+    robots, goals = rng.uniform(0, 20, (7, 2)), rng.uniform(0, 20, (7, 2))
+    obs, idx, mask = graph_inputs(torch.tensor(robots)[None], torch.tensor(goals)[None], world_m=20.0, n_goals=5,
+                                  n_robots=3, neighbours=2)
+    assert np.allclose(obs[0].numpy(), build_observations(ObservationSpec(), robots, goals), atol=1e-12)
+    ref_idx, ref_mask = neighbour_graph(robots, 2)
+    assert np.array_equal(idx[0].numpy(), ref_idx) and np.array_equal(mask[0].numpy(), ref_mask)
+    o, i, m = flatten_graphs(obs.repeat(2, 1, 1), idx.repeat(2, 1, 1), mask.repeat(2, 1, 1))
+    assert o.shape == (14, 26) and int(i[7:].min()) >= 7
+
+
+def test_config_errors(tmp_path):
+    with pytest.raises(ConfigError, match="architecture must be one of"):
+        load_train_config(None, architecture="transformer")
+    f = tmp_path / "t.toml"
+    f.write_text("[train]\nepochs = 0\n")
+    with pytest.raises(ConfigError, match="epochs >= 1"):
+        load_train_config(str(f))
+    r = subprocess.run([sys.executable, "-m", "agent.cli", "train", "--out", str(tmp_path / "x"), "--config", str(f)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "config error" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_trains_and_exports_a_loadable_bundle(tmp_path):
+    from agent.gatp import GatpRuntime
+
+    f = tmp_path / "t.toml"
+    f.write_text("[train]\n" + "\n".join(f"{k} = {v}" for k, v in TINY.items()) + '\narchitecture = "gcn-f1"\n')
+    r = subprocess.run([sys.executable, "-m", "agent.cli", "train", "--config", str(f), "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rt = GatpRuntime.load(tmp_path / "run" / "bundle")
+    assert rt.info.architecture == "gcn-f1"
+    assert rt.info.manifest["training"]["epochs"] == 2
+    assert rt.swarm(np.zeros((3, 2)) + [[1, 1], [5, 5], [9, 9]], np.ones((3, 2))).shape == (3, 2)
