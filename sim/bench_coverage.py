@@ -69,36 +69,33 @@ def _plots(results: dict, out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    files = []
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, r in results.items():
-        if "10" in r["coverage_pct"]:
-            ax.plot(T_FINAL_S, r["coverage_pct"]["10"], marker="o", label=name)
-    for arch, p in PAPER.items():
-        ax.scatter(list(p["n10"]), list(p["n10"].values()), marker="x", label=f"{arch} (paper)")
-    ax.set_xlabel("T_f (s)")
-    ax.set_ylabel("coverage (%)")
-    ax.set_title("Coverage vs T_f, N = 10")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "coverage_vs_tf.png", dpi=120)
-    files.append("coverage_vs_tf.png")
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for name, r in results.items():
-        ns = sorted(int(n) for n in r["coverage_pct"])
-        ax.plot(ns, [r["coverage_pct"][str(n)][-1] for n in ns], marker="o", label=name)
-    ax.set_xlabel("N robots")
-    ax.set_ylabel("coverage at T_f = 40 s (%)")
-    ax.set_title("Coverage vs N, T_f = 40 s")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "coverage_vs_n.png", dpi=120)
-    files.append("coverage_vs_n.png")
-    plt.close(fig)
-    return files
+    def figure(filename: str, xlabel: str, ylabel: str, title: str, draw) -> str:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        draw(ax)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / filename, dpi=120)
+        plt.close(fig)
+        return filename
+
+    def vs_tf(ax) -> None:
+        for name, r in results.items():
+            if "10" in r["coverage_pct"]:
+                ax.plot(T_FINAL_S, r["coverage_pct"]["10"], marker="o", label=name)
+        for arch, p in PAPER.items():
+            ax.scatter(list(p["n10"]), list(p["n10"].values()), marker="x", label=f"{arch} (paper)")
+
+    def vs_n(ax) -> None:
+        for name, r in results.items():
+            ns = sorted(int(n) for n in r["coverage_pct"])
+            ax.plot(ns, [r["coverage_pct"][str(n)][-1] for n in ns], marker="o", label=name)
+
+    return [figure("coverage_vs_tf.png", "T_f (s)", "coverage (%)", "Coverage vs T_f, N = 10", vs_tf),
+            figure("coverage_vs_n.png", "N robots", "coverage at T_f = 40 s (%)", "Coverage vs N, T_f = 40 s", vs_n)]
 
 
 def _table(results: dict, sizes: list[int]) -> str:
