@@ -77,3 +77,11 @@ def test_cli_trains_and_exports_a_loadable_bundle(tmp_path):
     assert rt.info.architecture == "gcn-f1"
     assert rt.info.manifest["training"]["epochs"] == 2
     assert rt.swarm(np.zeros((3, 2)) + [[1, 1], [5, 5], [9, 9]], np.ones((3, 2))).shape == (3, 2)
+
+
+def test_same_config_reproduces_the_same_weights(tmp_path):
+    a = Trainer(TrainConfig(**TINY), tmp_path / "a")
+    a.run()
+    b = Trainer(TrainConfig(**TINY), tmp_path / "b")
+    b.run()
+    assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters()))
