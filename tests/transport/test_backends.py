@@ -1,0 +1,162 @@
+"""One contract, every backend: real Zenoh sessions on 127.0.0.1 and the in-memory bus."""
+
+import itertools
+import os
+import time
+
+import pytest
+
+from transport.backend import SessionConfig, key_matches, open_backend
+from transport.impair import Impaired, LinkImpairment
+
+_PORTS = itertools.count(27447 + (os.getpid() % 500) * 10)
+
+
+@pytest.fixture(params=["memory", "zenoh"])
+def pair(request):
+    if request.param == "memory":
+        hub = f"hub-{next(_PORTS)}"
+        a = open_backend(SessionConfig(backend="memory", hub=hub))
+        b = open_backend(SessionConfig(backend="memory", hub=hub))
+    else:
+        port = next(_PORTS)
+        a = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000))
+        b = open_backend(SessionConfig(connect=(f"tcp/127.0.0.1:{port}",), lease_ms=1000))
+    yield request.param, a, b
+    b.close()
+    a.close()
+
+
+def wait_drain(sub, n, timeout=3.0):
+    got = []
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and len(got) < n:
+        got += sub.drain()
+        time.sleep(0.01)
+    return got
+
+
+def ready(a, sub, key, timeout=5.0):
+    """Publish probes until the subscriber sees one: declarations have propagated."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        a.publish(key, b"probe")
+        time.sleep(0.05)
+        if sub.drain():
+            time.sleep(0.05)
+            sub.drain()
+            return
+    raise AssertionError("subscriber never became ready")
+
+
+def settle(kind):
+    if kind == "zenoh":
+        time.sleep(0.5)  # let the peers connect and propagate declarations
+
+
+def test_publish_subscribe_with_wildcards(pair):
+    kind, a, b = pair
+    sub = b.subscribe("swarmd/t/beacon/*")
+    other = b.subscribe("swarmd/t/emb/**")
+    ready(a, sub, "swarmd/t/beacon/9")
+    for i in range(5):
+        a.publish("swarmd/t/beacon/1", b"m%d" % i)
+    a.publish("swarmd/t/status/1", b"not for sub")
+    got = wait_drain(sub, 5)
+    assert [p for _, p in got] == [b"m%d" % i for i in range(5)]
+    assert all(k == "swarmd/t/beacon/1" for k, _ in got)
+    assert other.drain() == []
+
+
+def test_liveliness_put_and_delete(pair):
+    kind, a, b = pair
+    tok = a.declare_token("swarmd/t/alive/3")
+    settle(kind)
+    live = b.liveliness("swarmd/t/alive/*")
+    assert ("swarmd/t/alive/3", b"put") in wait_drain(live, 1)
+    tok.undeclare()
+    assert ("swarmd/t/alive/3", b"delete") in wait_drain(live, 1)
+
+
+def test_peer_loss_reported_within_lease():
+    """Zenoh only: the memory bus has no leases (a closed session undeclares its tokens)."""
+    port = next(_PORTS)
+    a = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{port}",), lease_ms=1000))
+    b = open_backend(SessionConfig(connect=(f"tcp/127.0.0.1:{port}",), lease_ms=1000))
+    token = a.declare_token("swarmd/t/alive/5")  # zenoh undeclares a token when it is dropped: keep it
+    settle("zenoh")
+    live = b.liveliness("swarmd/t/alive/*")
+    assert wait_drain(live, 1)
+    t0 = time.monotonic()
+    a.close()
+    got = wait_drain(live, 1, timeout=3.0)
+    b.close()
+    del token
+    assert ("swarmd/t/alive/5", b"delete") in got and time.monotonic() - t0 < 2.0
+
+
+def test_slow_consumer_drops_oldest(pair):
+    kind, a, b = pair
+    sub = b.subscribe("swarmd/t/beacon/*", capacity=4)
+    ready(a, sub, "swarmd/t/beacon/9")
+    for i in range(50):
+        a.publish("swarmd/t/beacon/1", b"%d" % i)
+    time.sleep(0.3)
+    got = sub.drain()
+    assert 1 <= len(got) <= 4 and got[-1][1] == b"49"
+
+
+def test_key_matching():
+    assert key_matches("swarmd/a/*/3", "swarmd/a/beacon/3")
+    assert key_matches("swarmd/**", "swarmd/a/beacon/3")
+    assert not key_matches("swarmd/a/*", "swarmd/a/beacon/3")
+    assert not key_matches("swarmd/b/**", "swarmd/a/beacon/3")
+
+
+def test_bad_session_config():
+    with pytest.raises(ValueError, match="backend"):
+        SessionConfig(backend="carrier-pigeon")
+    with pytest.raises(ValueError, match="lease_ms"):
+        SessionConfig(lease_ms=5)
+
+
+class FakeClock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_impairment_delay_loss_and_order():
+    hub = f"hub-imp-{next(_PORTS)}"
+    a = open_backend(SessionConfig(backend="memory", hub=hub))
+    clock = FakeClock()
+    b = Impaired(open_backend(SessionConfig(backend="memory", hub=hub)), 2,
+                 {"emb": LinkImpairment(delay_s=0.1, jitter_s=0.0)}, clock, seed=1)
+    sub = b.subscribe("swarmd/t/**")
+    a.publish("swarmd/t/emb/1", b"late")
+    a.publish("swarmd/t/beacon/1", b"now")
+    assert sub.drain() == [("swarmd/t/beacon/1", b"now")]  # beacons undelayed
+    clock.t = 0.099
+    assert sub.drain() == []
+    clock.t = 0.1
+    assert sub.drain() == [("swarmd/t/emb/1", b"late")]
+    lossy = Impaired(open_backend(SessionConfig(backend="memory", hub=hub)), 3,
+                     {"emb": LinkImpairment(loss=0.3)}, clock, seed=4)
+    s2 = lossy.subscribe("swarmd/t/emb/*", capacity=5000)
+    for i in range(2000):
+        a.publish("swarmd/t/emb/1", b"x")
+    n = len(s2.drain())
+    assert abs(n / 2000 - 0.7) < 0.04
+    ordered = Impaired(open_backend(SessionConfig(backend="memory", hub=hub)), 4,
+                       {"emb": LinkImpairment(delay_s=0.05, jitter_s=0.2, reorder=False)}, clock, seed=2)
+    s3 = ordered.subscribe("swarmd/t/emb/*", capacity=500)
+    got = []
+    for i in range(100):
+        a.publish("swarmd/t/emb/1", b"%d" % i)
+        got += s3.drain()  # arrival is stamped when the loop drains the subscription
+        clock.t += 0.01
+    clock.t += 1.0
+    got += s3.drain()
+    assert [int(p) for _, p in got] == list(range(100))

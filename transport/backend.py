@@ -1,0 +1,274 @@
+"""Pub/sub backends behind one small interface (python-can style), looked up by name.
+
+``zenoh``: real Zenoh sessions (peer mode; explicit endpoints with multicast scouting off
+for a laptop swarm, or multicast scouting for a WiFi swarm). ``memory``: an in-process
+bus with the same semantics for tests and single-process harnesses; it does not model
+the network (no loss, no reordering, no transport latency — use the impairment wrapper),
+and it only connects sessions of one process.
+
+zenoh-python has no asyncio API and runs callbacks on its own threads; every subscription
+here is a bounded ring buffer the event loop *drains* (``drain()``), so a slow consumer
+drops the oldest messages instead of blocking anyone (DESIGN.md §8 measured this as the
+cheaper bridge with ten daemons on two cores).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Protocol
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    backend: str = "zenoh"  # "zenoh" | "memory"
+    listen: tuple[str, ...] = ()  # e.g. ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False  # True for a real WiFi swarm without known endpoints
+    lease_ms: int = 3000  # shortened lease: a dead peer's liveliness token vanishes within it
+    hub: str = "default"  # memory backend: sessions with the same hub name see each other
+
+    def __post_init__(self) -> None:
+        if self.backend not in ("zenoh", "memory"):
+            raise ValueError(f"backend must be 'zenoh' or 'memory', got {self.backend!r}")
+        if not 200 <= self.lease_ms <= 60000:
+            raise ValueError("lease_ms must be in [200, 60000]")
+
+
+class Subscription(Protocol):
+    def drain(self) -> list[tuple[str, bytes]]: ...
+    def close(self) -> None: ...
+
+
+class Token(Protocol):
+    def undeclare(self) -> None: ...
+
+
+class Backend(Protocol):
+    def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None: ...
+    def subscribe(self, key_expr: str, capacity: int = 256) -> Subscription: ...
+    def declare_token(self, key: str) -> Token: ...
+    def liveliness(self, key_expr: str, capacity: int = 256) -> Subscription: ...
+    def close(self) -> None: ...
+
+
+def open_backend(cfg: SessionConfig) -> Backend:
+    if cfg.backend == "memory":
+        return MemoryBackend(cfg.hub)
+    return ZenohBackend(cfg)
+
+
+# --- key matching (the subset of Zenoh's key-expression language swarmd uses) ----------
+def key_matches(expr: str, key: str) -> bool:
+    e, k = expr.split("/"), key.split("/")
+
+    def match(i: int, j: int) -> bool:
+        if i == len(e):
+            return j == len(k)
+        if e[i] == "**":
+            return any(match(i + 1, jj) for jj in range(j, len(k) + 1))
+        if j == len(k):
+            return False
+        return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
+    return match(0, 0)
+
+
+class _Ring:
+    """Bounded FIFO filled from any thread, drained by the event loop; drops the oldest."""
+
+    def __init__(self, capacity: int) -> None:
+        self._q: deque = deque(maxlen=capacity)
+        self._lock = threading.Lock()
+        self.dropped = 0
+        self.closed = False
+
+    def push(self, item) -> None:
+        with self._lock:
+            if len(self._q) == self._q.maxlen:
+                self.dropped += 1
+            self._q.append(item)
+
+    def drain(self) -> list:
+        with self._lock:
+            out = list(self._q)
+            self._q.clear()
+        return out
+
+
+# --- memory ----------------------------------------------------------------------------
+@dataclass
+class _Hub:
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    subs: list = field(default_factory=list)  # (expr, ring)
+    live_subs: list = field(default_factory=list)
+    tokens: set = field(default_factory=set)
+
+
+_HUBS: dict[str, _Hub] = {}
+_HUBS_LOCK = threading.Lock()
+
+
+class _MemSub:
+    def __init__(self, hub: _Hub, registry: list, expr: str, capacity: int) -> None:
+        self.expr = expr
+        self.ring = _Ring(capacity)
+        self._hub, self._registry = hub, registry
+        with hub.lock:
+            registry.append(self)
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        return self.ring.drain()
+
+    @property
+    def dropped(self) -> int:
+        return self.ring.dropped
+
+    def close(self) -> None:
+        with self._hub.lock:
+            if self in self._registry:
+                self._registry.remove(self)
+
+
+class _MemToken:
+    def __init__(self, backend: MemoryBackend, key: str) -> None:
+        self.key, self._b = key, backend
+
+    def undeclare(self) -> None:
+        self._b._undeclare(self.key)
+
+
+class MemoryBackend:
+    def __init__(self, hub: str = "default") -> None:
+        with _HUBS_LOCK:
+            self._hub = _HUBS.setdefault(hub, _Hub())
+        self._tokens: set[str] = set()
+        self._subs: list[_MemSub] = []
+
+    def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None:
+        with self._hub.lock:
+            targets = [s for s in self._hub.subs if key_matches(s.expr, key)]
+        for s in targets:
+            s.ring.push((key, bytes(payload)))
+
+    def subscribe(self, key_expr: str, capacity: int = 256) -> _MemSub:
+        s = _MemSub(self._hub, self._hub.subs, key_expr, capacity)
+        self._subs.append(s)
+        return s
+
+    def declare_token(self, key: str) -> _MemToken:
+        with self._hub.lock:
+            self._hub.tokens.add(key)
+            targets = [s for s in self._hub.live_subs if key_matches(s.expr, key)]
+        self._tokens.add(key)
+        for s in targets:
+            s.ring.push((key, b"put"))
+        return _MemToken(self, key)
+
+    def _undeclare(self, key: str) -> None:
+        with self._hub.lock:
+            self._hub.tokens.discard(key)
+            targets = [s for s in self._hub.live_subs if key_matches(s.expr, key)]
+        self._tokens.discard(key)
+        for s in targets:
+            s.ring.push((key, b"delete"))
+
+    def liveliness(self, key_expr: str, capacity: int = 256) -> _MemSub:
+        s = _MemSub(self._hub, self._hub.live_subs, key_expr, capacity)
+        with self._hub.lock:
+            alive = [k for k in self._hub.tokens if key_matches(key_expr, k)]
+        for k in alive:  # history: tokens declared before we subscribed
+            s.ring.push((k, b"put"))
+        self._subs.append(s)
+        return s
+
+    def close(self) -> None:
+        for k in list(self._tokens):
+            self._undeclare(k)
+        for s in self._subs:
+            s.close()
+
+
+# --- zenoh -------------------------------------------------------------------------------
+def zenoh_config(cfg: SessionConfig):
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "true" if cfg.multicast_scouting else "false")
+    if cfg.listen:
+        c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    if cfg.connect:
+        c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    c.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    return c
+
+
+class _ZSub:
+    def __init__(self, handle, live: bool) -> None:
+        self._h = handle
+        self._live = live
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        while True:
+            s = self._h.try_recv()
+            if s is None:
+                return out
+            if self._live:
+                out.append((str(s.key_expr), b"delete" if str(s.kind).endswith("DELETE") else b"put"))
+            else:
+                out.append((str(s.key_expr), s.payload.to_bytes()))
+
+    def close(self) -> None:
+        try:
+            self._h.undeclare()
+        except Exception:  # already closed with its session
+            pass
+
+
+class ZenohBackend:
+    def __init__(self, cfg: SessionConfig) -> None:
+        import zenoh
+
+        self._z = zenoh
+        try:
+            self._session = zenoh.open(zenoh_config(cfg))
+        except Exception as e:
+            raise OSError(f"cannot open a Zenoh session (listen {list(cfg.listen)}, connect {list(cfg.connect)}): "
+                          f"{e}") from None
+        self._pubs: dict[tuple[str, bool], object] = {}
+        self._subs: list[_ZSub] = []
+
+    def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None:
+        pub = self._pubs.get((key, realtime))
+        if pub is None:
+            z = self._z
+            # beacons and embeddings: express and droppable; commands: real-time priority
+            pub = self._session.declare_publisher(
+                key, express=True,
+                congestion_control=z.CongestionControl.BLOCK if realtime else z.CongestionControl.DROP,
+                priority=z.Priority.REAL_TIME if realtime else z.Priority.DATA)
+            self._pubs[(key, realtime)] = pub
+        pub.put(payload)
+
+    def subscribe(self, key_expr: str, capacity: int = 256) -> _ZSub:
+        s = _ZSub(self._session.declare_subscriber(key_expr, self._z.handlers.RingChannel(capacity)), live=False)
+        self._subs.append(s)
+        return s
+
+    def declare_token(self, key: str):
+        return self._session.liveliness().declare_token(key)
+
+    def liveliness(self, key_expr: str, capacity: int = 256) -> _ZSub:
+        h = self._session.liveliness().declare_subscriber(key_expr, self._z.handlers.RingChannel(capacity),
+                                                          history=True)
+        s = _ZSub(h, live=True)
+        self._subs.append(s)
+        return s
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+        self._session.close()
