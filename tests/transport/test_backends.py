@@ -145,7 +145,7 @@ def test_impairment_delay_loss_and_order():
     lossy = Impaired(open_backend(SessionConfig(backend="memory", hub=hub)), 3,
                      {"emb": LinkImpairment(loss=0.3)}, clock, seed=4)
     s2 = lossy.subscribe("swarmd/t/emb/*", capacity=5000)
-    for i in range(2000):
+    for _ in range(2000):
         a.publish("swarmd/t/emb/1", b"x")
     n = len(s2.drain())
     assert abs(n / 2000 - 0.7) < 0.04
