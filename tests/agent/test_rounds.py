@@ -1,0 +1,92 @@
+"""The round core against the centralized swarm graph, with losses and dead neighbours."""
+
+import numpy as np
+import pytest
+import torch
+
+from agent.gatp import GatpRuntime
+from agent.observation import ObservationSpec, build_observation, neighbour_graph
+from agent.rounds import RoundConfig, RoundEngine, round_id
+from learn.export import export_bundle
+from learn.models import ModelSpec, Planner
+
+
+@pytest.fixture(scope="module")
+def runtime(tmp_path_factory):
+    torch.manual_seed(3)
+    planner = Planner(ModelSpec())
+    with torch.no_grad():
+        for p in planner.parameters():
+            p.mul_(2.0)
+    return GatpRuntime.load(export_bundle(planner, tmp_path_factory.mktemp("b"), world_m=20.0, n_goals=5,
+                                          n_robots=3, spatial_horizon_m=4.0))
+
+
+def run_swarm(rt, robots, goals, cfg, deliver=lambda msg, to: True, dead=(), max_t=2.0, dt=0.01):
+    n = len(robots)
+    idx, mask = neighbour_graph(robots, rt.info.neighbours)
+    engines = {i: RoundEngine(i, rt, cfg) for i in range(n) if i not in dead}
+    outbox = []
+    for i, e in engines.items():
+        obs = build_observation(ObservationSpec(), robots[i], goals, np.delete(robots, i, axis=0))
+        nb = [int(j) if m else -1 for j, m in zip(idx[i], mask[i])]
+        outbox += e.start_round(7, obs, nb, 0.0, 0.0)
+    results = {}
+    t = 0.0
+    while t < max_t and len(results) < len(engines):
+        for msg in outbox:
+            for j, e in engines.items():
+                if j != msg.vehicle_id and deliver(msg, j):
+                    e.on_embedding(msg)
+        outbox = []
+        t += dt
+        for i, e in engines.items():
+            out, done = e.poll(t, t)
+            outbox += out
+            for d in done:
+                results[i] = d
+    return results
+
+
+@pytest.mark.parametrize("n", [4, 10])
+def test_rounds_equal_centralized_graph(runtime, n):
+    rng = np.random.default_rng(n)
+    robots, goals = rng.uniform(0, 20, (n, 2)), rng.uniform(0, 20, (n, 2))
+    res = run_swarm(runtime, robots, goals, RoundConfig(layer_deadline_s=2.0))
+    central = runtime.swarm(robots, goals)
+    local = np.stack([res[i].s_tilde for i in range(n)])
+    assert np.max(np.abs(local - central)) <= 1e-5
+    assert all(s.received == s.expected == 2 and not s.timed_out for r in res.values() for s in r.layers)
+
+
+def test_dead_neighbour_times_out_and_everyone_finishes(runtime):
+    rng = np.random.default_rng(1)
+    robots, goals = rng.uniform(0, 20, (6, 2)), rng.uniform(0, 20, (6, 2))
+    cfg = RoundConfig(layer_deadline_s=0.1)
+    res = run_swarm(runtime, robots, goals, cfg, dead={2})
+    assert set(res) == {0, 1, 3, 4, 5}
+    for r in res.values():
+        assert r.finished_s - r.started_s <= 2 * cfg.layer_deadline_s + 0.02
+        assert all(np.isfinite(r.s_tilde))
+    idx, _ = neighbour_graph(robots, 2)
+    waited = [i for i in res if 2 in idx[i]]
+    assert waited and all(res[i].layers[0].timed_out and res[i].layers[0].received == 1 for i in waited)
+
+
+def test_loss_fraction_of_full_layers(runtime):
+    rng = np.random.default_rng(5)
+    robots, goals = rng.uniform(0, 20, (10, 2)), rng.uniform(0, 20, (10, 2))
+    drop = np.random.default_rng(0)
+    full = total = 0
+    for _ in range(40):
+        res = run_swarm(runtime, robots, goals, RoundConfig(layer_deadline_s=0.05),
+                        deliver=lambda msg, to: drop.random() >= 0.3)
+        for r in res.values():
+            for s in r.layers:
+                total += 1
+                full += s.received == s.expected
+    assert abs(full / total - 0.7 ** 2) < 0.05
+
+
+def test_old_rounds_discarded_and_round_id():
+    assert round_id(10.74, 0.5) == 21 and round_id(-0.1, 0.5) == -1
