@@ -1,0 +1,88 @@
+"""Pose beacons over the transport, and the flight stack's NeighbourSource built on them.
+
+The flight stack (flight.neighbours.NeighbourSource) reads neighbour states; this is its
+implementation over Zenoh (or any backend): every vehicle publishes a Beacon on
+``swarmd/<swarm>/beacon/<id>``; the source drains them from the loop, validates them
+(the wire decoder), keeps the newest per vehicle, and rejects stamps from the future.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+from flight.neighbours import NeighbourMode, NeighbourState
+from transport import keys
+from transport.wire import Beacon, WireError, decode, encode
+
+log = logging.getLogger("swarmd.beacons")
+FUTURE_TOLERANCE_S = 0.05  # a stamp further ahead than this (beyond the clock bound) is refused
+
+
+class RejectCounter:
+    """Counts rejected messages per kind; logs each kind at most once per second."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.counts: dict[str, int] = {}
+        self._last: dict[str, float] = {}
+
+    def add(self, kind: str, now_s: float, detail: str = "") -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        if now_s - self._last.get(kind, -math.inf) >= 1.0:
+            self._last[kind] = now_s
+            log.warning("%s: rejected %s %s (%d so far)", self.label, kind, detail, self.counts[kind])
+
+
+class BeaconPublisher:
+    def __init__(self, backend, swarm: str, vehicle_id: int) -> None:
+        self.backend = backend
+        self.key = keys.key(swarm, "beacon", vehicle_id)
+        self.vehicle_id = vehicle_id
+        self.seq = 0
+
+    def publish(self, stamp_s: float, pos_ned_m, vel_ned_mps, mode: NeighbourMode) -> None:
+        self.seq += 1
+        self.backend.publish(self.key, encode(Beacon(self.vehicle_id, self.seq, stamp_s, tuple(map(float, pos_ned_m)),
+                                                     tuple(map(float, vel_ned_mps)), int(mode))))
+
+
+class BeaconNeighbourSource:
+    def __init__(self, backend, swarm: str, own_id: int, clock_bound_s=lambda: 0.0) -> None:
+        self.own_id = own_id
+        self._sub = backend.subscribe(keys.all_of(swarm, "beacon"), capacity=1024)
+        self._latest: dict[int, NeighbourState] = {}
+        self._seq: dict[int, int] = {}
+        self._bound = clock_bound_s
+        self.rejected = RejectCounter(f"vehicle {own_id} beacons")
+
+    def poll(self, t_swarm_s: float) -> int:
+        """Drain pending beacons; returns how many were accepted."""
+        n = 0
+        for key, payload in self._sub.drain():
+            try:
+                _, _, ident = keys.parse(key)
+                b = decode(payload, expected=Beacon, key_id=ident)
+            except (WireError, ValueError) as e:
+                self.rejected.add(getattr(e, "kind", "bad_key"), t_swarm_s, key)
+                continue
+            if b.vehicle_id == self.own_id:
+                continue
+            if b.stamp_s > t_swarm_s + FUTURE_TOLERANCE_S + self._bound():
+                self.rejected.add("future_stamp", t_swarm_s, f"vehicle {b.vehicle_id}")
+                continue
+            if b.seq <= self._seq.get(b.vehicle_id, -1) and b.stamp_s <= self._latest[b.vehicle_id].stamp_s:
+                continue  # older than what we have (reordered)
+            mode = NeighbourMode(b.mode) if b.mode in NeighbourMode._value2member_map_ else NeighbourMode.UNKNOWN
+            self._latest[b.vehicle_id] = NeighbourState(b.vehicle_id, b.pos_ned_m, b.vel_ned_mps, b.stamp_s, mode)
+            self._seq[b.vehicle_id] = b.seq
+            n += 1
+        return n
+
+    def latest(self) -> dict[int, NeighbourState]:
+        return dict(self._latest)
+
+    def forget(self, vehicle_id: int) -> None:
+        """Liveliness reported the vehicle gone."""
+        self._latest.pop(vehicle_id, None)
+        self._seq.pop(vehicle_id, None)

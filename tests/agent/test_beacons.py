@@ -1,0 +1,31 @@
+import msgpack
+
+from agent.beacons import BeaconNeighbourSource, BeaconPublisher
+from flight.neighbours import NeighbourMode
+from transport.backend import SessionConfig, open_backend
+from transport.wire import WIRE_VERSION
+
+
+def test_neighbour_source_over_beacons_rejects_bad_ones():
+    hub = "beacons-test"
+    a = open_backend(SessionConfig(backend="memory", hub=hub))
+    b = open_backend(SessionConfig(backend="memory", hub=hub))
+    src = BeaconNeighbourSource(b, "s1", own_id=0)
+    pub = BeaconPublisher(a, "s1", 3)
+    pub.publish(100.0, (1.0, 2.0, -2.0), (0.5, 0.0, 0.0), NeighbourMode.MISSION)
+    pub.publish(100.05, (1.1, 2.0, -2.0), (0.5, 0.0, 0.0), NeighbourMode.FALLBACK)
+    BeaconPublisher(a, "s1", 4).publish(500.0, (0.0, 0.0, -1.0), (0, 0, 0), NeighbourMode.MISSION)  # future
+    spoof = msgpack.packb([WIRE_VERSION, "beacon", {"id": 9, "seq": 1, "t": 100.0, "p": [0, 0, 0], "v": [0, 0, 0],
+                                                    "mode": 1}])
+    a.publish("swarmd/s1/beacon/5", spoof)  # id in payload differs from the key
+    a.publish("swarmd/s1/beacon/6", b"\xc1garbage")
+    nan = msgpack.packb([WIRE_VERSION, "beacon", {"id": 7, "seq": 1, "t": 100.0, "p": [float("nan"), 0, 0],
+                                                  "v": [0, 0, 0], "mode": 1}])
+    a.publish("swarmd/s1/beacon/7", nan)
+    assert src.poll(100.1) == 2
+    latest = src.latest()
+    assert set(latest) == {3}
+    assert latest[3].pos_ned_m == (1.1, 2.0, -2.0) and latest[3].mode is NeighbourMode.FALLBACK
+    assert src.rejected.counts == {"future_stamp": 1, "id_mismatch": 1, "malformed": 1, "non_finite": 1}
+    src.forget(3)
+    assert src.latest() == {}
