@@ -122,11 +122,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--period", type=float, default=0.5)
     p.add_argument("--clock-offset", type=float, default=0.0, help="add this to the swarm clock (tests)")
     p.add_argument("--start-at", type=float, help="swarm time of the first round (every node the same)")
+    p.add_argument("--delay", type=float, default=0.0, help="one-way delay added to received embeddings, s")
+    p.add_argument("--jitter", type=float, default=0.0)
+    p.add_argument("--loss", type=float, default=0.0, help="probability a received embedding is dropped")
+    p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     scen = json.loads(open(args.scenario).read())
     robots, goals = np.array(scen["robots"]), np.array(scen["goals"])
     backend = open_backend(SessionConfig(listen=tuple(args.listen), connect=tuple(args.connect), lease_ms=1000))
+    if args.delay or args.jitter or args.loss:
+        from transport.impair import Impaired, LinkImpairment
+
+        backend = Impaired(backend, args.id, {"emb": LinkImpairment(args.delay, args.jitter, args.loss)},
+                           time.monotonic, seed=args.seed)
     rt = GatpRuntime.load(args.bundle)
     node = RoundNode(backend, args.swarm, args.id, rt, RoundConfig(period_s=args.period,
                                                                    layer_deadline_s=args.deadline),

@@ -62,3 +62,18 @@ def test_processes_over_zenoh_equal_centralized(tmp_path, bundle, n):
             assert np.max(np.abs(np.array(r["s_tilde"]) - central[node["id"]])) <= 1e-5
             assert all(s["received"] == s["expected"] == 2 and not s["timed_out"] for s in r["layers"])
         assert node["rejected"] == {}
+
+
+def test_layer_delay_is_measured_and_within_deadline(tmp_path, bundle):
+    rng = np.random.default_rng(7)
+    robots, goals = rng.uniform(0, 20, (4, 2)), rng.uniform(0, 20, (4, 2))
+    port = 31000 + (os.getpid() % 300) * 10 + 7
+    out = run_nodes(tmp_path, bundle, robots, goals, port, rounds=3,
+                    extra=lambda i: ["--delay", "0.1", "--deadline", "0.15", "--seed", str(i)])
+    delays = []
+    for node in out:
+        for r in node["results"]:
+            for s in r["layers"]:
+                assert s["received"] == s["expected"] and not s["timed_out"]
+                delays.append(s["comm_delay_s"])
+    assert abs(float(np.median(delays)) - 0.100) <= 0.010
