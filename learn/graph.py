@@ -22,11 +22,12 @@ def _nearest(rel: torch.Tensor, d2: torch.Tensor, k: int) -> tuple[torch.Tensor,
 
 
 def graph_inputs(robots: torch.Tensor, goals: torch.Tensor, *, world_m: float, n_goals: int, n_robots: int,
-                 neighbours: int, goal_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor,
-                                                                                   torch.Tensor]:
+                 neighbours: int, goal_valid: torch.Tensor | None = None,
+                 robot_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """robots (B, N, 2), goals (B, G, 2) -> obs (B, N, D), neighbour idx (B, N, M), mask (B, N, M).
 
-    ``goal_valid`` (B, N, G) optionally hides goals from individual robots (training dropout).
+    ``goal_valid`` (B, N, G) hides goals from individual robots (training dropout, padding);
+    ``robot_valid`` (B, N) marks padding robots, which nobody sees or talks to.
     """
     b, n = robots.shape[0], robots.shape[1]
     scale = 2.0 * world_m
@@ -36,8 +37,10 @@ def graph_inputs(robots: torch.Tensor, goals: torch.Tensor, *, world_m: float, n
         g_d2 = torch.where(goal_valid, g_d2, torch.full_like(g_d2, float("inf")))
     g_sel, g_mask, _ = _nearest(g_rel, g_d2, n_goals)
     r_rel = (robots[:, None, :, :] - robots[:, :, None, :]) / scale
-    eye = (torch.eye(n, dtype=robots.dtype) > 0.5)[None].expand(b, n, n)
-    r_d2 = torch.where(eye, torch.full_like(r_rel[..., 0], float("inf")), (r_rel ** 2).sum(-1))
+    hidden = (torch.eye(n, dtype=robots.dtype) > 0.5)[None].expand(b, n, n)
+    if robot_valid is not None:
+        hidden = hidden | ~robot_valid[:, None, :]
+    r_d2 = torch.where(hidden, torch.full_like(r_rel[..., 0], float("inf")), (r_rel ** 2).sum(-1))
     r_sel, r_mask, _ = _nearest(r_rel, r_d2, n_robots)
     _, nb_mask, nb_idx = _nearest(r_rel, r_d2, neighbours)
     nb_idx = torch.where(nb_mask > 0.5, nb_idx, torch.zeros_like(nb_idx))  # padding slots are masked

@@ -144,10 +144,12 @@ class Trainer:
         s_p = cfg.spatial_horizon_m
         for _ in range(cfg.steps):
             pos = torch.tensor(pos_np, dtype=torch.float32)
-            goal_valid = torch.tensor(rng.random((*valid.shape, valid.shape[1])) >= cfg.drop_goal_p)
+            # padding goals are nobody's; real ones are hidden from a robot with drop_goal_p
+            goal_valid = torch.tensor((rng.random((*valid.shape, valid.shape[1])) >= cfg.drop_goal_p)
+                                      & valid[:, None, :])
             obs, idx, mask = graph_inputs(pos, goals, world_m=cfg.world_m, n_goals=cfg.n_goals,
                                           n_robots=cfg.n_robots_obs, neighbours=cfg.model.neighbours,
-                                          goal_valid=goal_valid)
+                                          goal_valid=goal_valid, robot_valid=valid_t)
             mask = mask * torch.tensor(rng.random(mask.shape) >= cfg.drop_neighbour_p, dtype=mask.dtype)
             o, i, m = flatten_graphs(obs, idx, mask)
             pred = self.model.forward_graph(o, i, m).reshape(pos.shape)
