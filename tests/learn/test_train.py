@@ -85,3 +85,21 @@ def test_same_config_reproduces_the_same_weights(tmp_path):
     b = Trainer(TrainConfig(**TINY), tmp_path / "b")
     b.run()
     assert all(torch.equal(p, q) for p, q in zip(a.model.parameters(), b.model.parameters()))
+
+
+def test_padding_robots_and_goals_are_masked_not_huge():
+    from learn.train import _pad_batch
+
+    rng = np.random.default_rng(0)
+    small = (rng.uniform(0, 20, (3, 2)), rng.uniform(0, 20, (3, 2)))
+    full = (rng.uniform(0, 20, (6, 2)), rng.uniform(0, 20, (6, 2)))
+    pos, goals, valid = _pad_batch([small, full])
+    valid_t = torch.tensor(valid)
+    goal_valid = valid_t[:, None, :].expand(2, 6, 6)
+    obs, idx, mask = graph_inputs(torch.tensor(pos), torch.tensor(goals), world_m=20.0, n_goals=5, n_robots=3,
+                                  neighbours=2, goal_valid=goal_valid, robot_valid=valid_t)
+    real = obs[0, :3]
+    assert float(real[:, 2:].abs().max()) <= 1.0  # no offset to a padding robot or goal
+    assert real[:, 12:17].sum(-1).tolist() == [3.0, 3.0, 3.0]  # 3 real goals seen, 2 masked
+    assert real[:, 23:26].sum(-1).tolist() == [2.0, 2.0, 2.0]  # 2 other real robots
+    assert set(idx[0, :3][mask[0, :3] > 0.5].tolist()) <= {0, 1, 2}
