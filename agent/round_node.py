@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import sys
 import time
 
@@ -43,12 +44,29 @@ class RoundNode:
         self._emb_key = keys.key(swarm, "emb", vehicle_id)
         self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
         self.results: list[RoundResult] = []
+        # liveliness: our token (kept alive by holding it) and everyone else's comings and goings
+        self._token = backend.declare_token(keys.key(swarm, "alive", vehicle_id))
+        self._live_sub = backend.liveliness(keys.all_of(swarm, "alive"))
+        self.liveliness_events: list[tuple[float, int, str]] = []  # (swarm time, vehicle, "put"/"delete")
+        self.die_at_s: float | None = None
+        self.linger_s = 0.0
         self.spec = ObservationSpec(world_m=runtime.info.world_m, n_goals=runtime.info.n_goals,
                                     n_robots=runtime.info.n_robots, n_neighbours=runtime.info.neighbours)
 
     def _publish(self, msgs: list[Embedding]) -> None:
         for m in msgs:
             self.backend.publish(self._emb_key, encode(m))
+
+    def _liveliness(self, t_sw: float) -> None:
+        for key, kind in self._live_sub.drain():
+            try:
+                vid = int(keys.parse(key)[2])
+            except ValueError:
+                continue
+            if vid != self.id:
+                self.liveliness_events.append((t_sw, vid, kind.decode()))
+                if kind == b"delete":
+                    self.neighbours.forget(vid)
 
     def _receive(self) -> None:
         for key, payload in self._emb_sub.drain():
@@ -72,6 +90,7 @@ class RoundNode:
         goals = np.asarray(goals_ne_m, dtype=float)
         stop = stop or asyncio.Event()
         next_beacon = 0.0
+        self._linger_until = 0.0
         t_wait_end = time.monotonic() + wait_peers_s
         started: set[int] = set()
         first_round = None if start_at_s is None else round_id(start_at_s, self.cfg.period_s) + 1
@@ -82,26 +101,32 @@ class RoundNode:
                 next_beacon = now + self.beacon_period_s
                 self.beacons.publish(t_sw, (own[0], own[1], -2.0), (0.0, 0.0, 0.0), NeighbourMode.MISSION)
             self.neighbours.poll(t_sw)
+            self._liveliness(t_sw)
             peers = self.neighbours.latest()
-            ready = len(peers) >= expect_peers or now >= t_wait_end
             rid = round_id(t_sw, self.cfg.period_s)
-            if ready and rid not in started and (first_round is None or rid < first_round + rounds):
-                if first_round is None:
-                    first_round = rid + 1  # start on a round boundary everyone shares
-                if rid >= first_round:
-                    started.add(rid)
-                    ids = sorted(peers)
-                    pos = np.array([own] + [peers[j].pos_ned_m[:2] for j in ids])
-                    idx, mask = neighbour_graph(pos, self.runtime.info.neighbours)
-                    nb = [ids[int(k) - 1] if m else -1 for k, m in zip(idx[0], mask[0])]
-                    obs = build_observation(self.spec, own, goals, pos[1:])
-                    self._publish(self.engine.start_round(rid, obs, nb, now, t_sw))
+            if first_round is None and (len(peers) >= expect_peers or now >= t_wait_end):
+                first_round = rid + 1  # start on a round boundary everyone shares
+            # once started, rounds follow the swarm clock whoever is still around
+            if first_round is not None and first_round <= rid < first_round + rounds and rid not in started:
+                started.add(rid)
+                ids = sorted(peers)
+                pos = np.array([own] + [peers[j].pos_ned_m[:2] for j in ids])
+                idx, mask = neighbour_graph(pos, self.runtime.info.neighbours)
+                nb = [ids[int(k) - 1] if m else -1 for k, m in zip(idx[0], mask[0])]
+                obs = build_observation(self.spec, own, goals, pos[1:])
+                self._publish(self.engine.start_round(rid, obs, nb, now, t_sw))
             self._receive()
             out, done = self.engine.poll(time.monotonic(), self.clock())
             self._publish(out)
             self.results += done
-            if first_round is not None and len(self.results) >= rounds:
+            finished = (first_round is not None and rid >= first_round + rounds - 1
+                        and (first_round + rounds - 1) in started and not self.engine.active_rounds)
+            if finished and not self._linger_until:
+                self._linger_until = time.monotonic() + self.linger_s
+            if finished and now >= self._linger_until:
                 break
+            if self.die_at_s is not None and t_sw >= self.die_at_s:
+                os._exit(3)  # a crash: no goodbye, no undeclared token (tests of peer loss)
             await asyncio.sleep(self.poll_s)
         return self.results
 
@@ -126,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jitter", type=float, default=0.0)
     p.add_argument("--loss", type=float, default=0.0, help="probability a received embedding is dropped")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--die-at", type=float, help="crash (os._exit) at this swarm time (peer-loss tests)")
+    p.add_argument("--linger", type=float, default=0.0, help="keep running this long after the last round, s")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     scen = json.loads(open(args.scenario).read())
@@ -140,13 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     node = RoundNode(backend, args.swarm, args.id, rt, RoundConfig(period_s=args.period,
                                                                    layer_deadline_s=args.deadline),
                      swarm_clock=lambda: time.time() + args.clock_offset)
+    node.die_at_s = args.die_at
+    node.linger_s = args.linger
     res = asyncio.run(node.run(robots[args.id], goals, rounds=args.rounds, expect_peers=len(robots) - 1,
                                wait_peers_s=10.0, start_at_s=args.start_at))
     out = [{"round": r.round_id, "s_tilde": r.s_tilde.tolist(),
             "layers": [{"received": s.received, "expected": s.expected, "comm_delay_s": s.comm_delay_s,
                         "timed_out": s.timed_out} for s in r.layers]} for r in res]
     with open(args.out, "w") as f:
-        json.dump({"id": args.id, "results": out, "rejected": node.rejected.counts}, f)
+        json.dump({"id": args.id, "results": out, "rejected": node.rejected.counts,
+                   "liveliness": node.liveliness_events}, f)
     backend.close()
     return 0
 

@@ -26,7 +26,7 @@ def bundle(tmp_path_factory):
                          spatial_horizon_m=4.0)
 
 
-def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeout=120):
+def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeout=120, crashed=()):
     scen = tmp_path / "scenario.json"
     scen.write_text(json.dumps({"robots": robots.tolist(), "goals": goals.tolist()}))
     procs = []
@@ -35,7 +35,7 @@ def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeo
         ep = ["--listen", f"tcp/127.0.0.1:{port}"] if i == 0 else ["--connect", f"tcp/127.0.0.1:{port}"]
         cmd = [sys.executable, "-m", "agent.round_node", "--id", str(i), "--bundle", str(bundle), "--scenario",
                str(scen), "--rounds", str(rounds), "--out", str(tmp_path / f"node{i}.json"), *ep,
-               "--start-at", str(start_at), *(extra(i) if extra else [])]
+               "--start-at", str(start_at), *(extra(i, start_at) if extra else [])]
         procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
     try:
         for p in procs:
@@ -45,8 +45,8 @@ def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeo
             if p.poll() is None:
                 p.kill()
     for i, p in enumerate(procs):
-        assert p.returncode == 0, f"node {i}: {p.stderr.read()[-2000:]}"
-    return [json.loads((tmp_path / f"node{i}.json").read_text()) for i in range(len(robots))]
+        assert p.returncode == (3 if i in crashed else 0), f"node {i}: {p.stderr.read()[-2000:]}"
+    return [json.loads((tmp_path / f"node{i}.json").read_text()) for i in range(len(robots)) if i not in crashed]
 
 
 @pytest.mark.parametrize("n", [4, 10])
@@ -69,7 +69,7 @@ def test_layer_delay_is_measured_and_within_deadline(tmp_path, bundle):
     robots, goals = rng.uniform(0, 20, (4, 2)), rng.uniform(0, 20, (4, 2))
     port = 31000 + (os.getpid() % 300) * 10 + 7
     out = run_nodes(tmp_path, bundle, robots, goals, port, rounds=3,
-                    extra=lambda i: ["--delay", "0.1", "--deadline", "0.15", "--seed", str(i)])
+                    extra=lambda i, _: ["--delay", "0.1", "--deadline", "0.15", "--seed", str(i)])
     delays = []
     for node in out:
         for r in node["results"]:
@@ -77,3 +77,29 @@ def test_layer_delay_is_measured_and_within_deadline(tmp_path, bundle):
                 assert s["received"] == s["expected"] and not s["timed_out"]
                 delays.append(s["comm_delay_s"])
     assert abs(float(np.median(delays)) - 0.100) <= 0.010
+
+
+def test_neighbour_killed_mid_round(tmp_path, bundle):
+    """Node 3 crashes 50 ms into the first round: the others finish within the deadline, liveliness
+    reports the loss within the lease, nothing raises."""
+    rng = np.random.default_rng(9)
+    robots, goals = rng.uniform(0, 20, (5, 2)), rng.uniform(0, 20, (5, 2))
+    port = 31000 + (os.getpid() % 300) * 10 + 8
+    deadline = 0.3
+
+    def extra(i, start_at):
+        first = (np.floor(start_at / 0.5) + 1) * 0.5
+        args = ["--deadline", str(deadline), "--linger", "2.0", "--delay", "0.1"]  # node 3 dies between layers
+        return args + (["--die-at", str(first + 0.05)] if i == 3 else [])
+
+    out = run_nodes(tmp_path, bundle, robots, goals, port, extra=extra, rounds=2, crashed={3})
+    for node in out:
+        assert len(node["results"]) == 2
+        first = node["results"][0]
+        assert all(np.isfinite(first["s_tilde"]))
+        gone = [t for t, vid, kind in node["liveliness"] if vid == 3 and kind == "delete"]
+        assert gone, f"node {node['id']} never saw node 3 leave"
+    waited = [n for n in out if any(s["timed_out"] for s in n["results"][0]["layers"])]
+    assert waited  # somebody had node 3 as a neighbour and timed out on it
+    for n in waited:
+        assert all(s["comm_delay_s"] <= deadline + 0.05 for s in n["results"][0]["layers"])
