@@ -9,29 +9,14 @@ implementation over Zenoh (or any backend): every vehicle publishes a Beacon on
 from __future__ import annotations
 
 import logging
-import math
 
 from flight.neighbours import NeighbourMode, NeighbourState
 from transport import keys
+from transport.counters import RejectCounter
 from transport.wire import Beacon, WireError, decode, encode
 
 log = logging.getLogger("swarmd.beacons")
 FUTURE_TOLERANCE_S = 0.05  # a stamp further ahead than this (beyond the clock bound) is refused
-
-
-class RejectCounter:
-    """Counts rejected messages per kind; logs each kind at most once per second."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.counts: dict[str, int] = {}
-        self._last: dict[str, float] = {}
-
-    def add(self, kind: str, now_s: float, detail: str = "") -> None:
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        if now_s - self._last.get(kind, -math.inf) >= 1.0:
-            self._last[kind] = now_s
-            log.warning("%s: rejected %s %s (%d so far)", self.label, kind, detail, self.counts[kind])
 
 
 class BeaconPublisher:
@@ -54,7 +39,7 @@ class BeaconNeighbourSource:
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
         self._bound = clock_bound_s
-        self.rejected = RejectCounter(f"vehicle {own_id} beacons")
+        self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
 
     def poll(self, t_swarm_s: float) -> int:
         """Drain pending beacons; returns how many were accepted."""

@@ -18,11 +18,12 @@ import time
 
 import numpy as np
 
-from agent.beacons import BeaconNeighbourSource, BeaconPublisher, RejectCounter
+from agent.beacons import BeaconNeighbourSource, BeaconPublisher
 from agent.observation import ObservationSpec, build_observation, neighbour_graph
 from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
 from flight.neighbours import NeighbourMode
 from transport import keys
+from transport.counters import RejectCounter
 from transport.wire import Embedding, WireError, decode, encode
 
 

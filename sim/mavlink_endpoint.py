@@ -26,6 +26,7 @@ from sim.commander import (
     NavState,
     nav_state_from_custom,
 )
+from transport.counters import RejectCounter
 
 if TYPE_CHECKING:
     from sim.world import SimWorld
@@ -83,22 +84,6 @@ def _i16(x: float) -> int:
     return int(min(max(x, -32767.0), 32767.0))
 
 
-class BadInputCounter:
-    """Counts bad input per kind; logs each kind at most once per second."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.counts: dict[str, int] = {}
-        self._last_log_s: dict[str, float] = {}
-
-    def add(self, kind: str, now_s: float, detail: str = "") -> None:
-        self.counts[kind] = self.counts.get(kind, 0) + 1
-        if now_s - self._last_log_s.get(kind, -math.inf) >= 1.0:
-            self._last_log_s[kind] = now_s
-            log.warning("%s: %s%s (%d so far)", self.label, kind, f": {detail}" if detail else "",
-                        self.counts[kind])
-
-
 class VehicleEndpoint:
     def __init__(self, world: SimWorld, index: int, commander: Commander, rng: np.random.Generator) -> None:
         self.world = world
@@ -108,7 +93,7 @@ class VehicleEndpoint:
         self.commander = commander
         self.encoder = Encoder(self.sysid, self.compid)
         self.parser = DatagramParser()
-        self.bad = BadInputCounter(f"vehicle {index} (sysid {self.sysid})")
+        self.bad = RejectCounter(f"vehicle {index} (sysid {self.sysid})", log)
         self.stats = {"rx_messages": 0, "tx_messages": 0}
         self._rng = rng
         self._noise = np.zeros((NOISE_BLOCK, 6))

@@ -398,9 +398,10 @@ def test_realism_noise_latency_and_battery(sim_factory):
 def test_bad_input_logging_is_rate_limited(caplog):
     import logging
 
-    from sim.mavlink_endpoint import BadInputCounter
+    from sim.mavlink_endpoint import log
+    from transport.counters import RejectCounter
 
-    counter = BadInputCounter("vehicle 0")
+    counter = RejectCounter("vehicle 0", log)
     with caplog.at_level(logging.WARNING, logger="swarmd.sim.mavlink"):
         for k in range(100):
             counter.add("malformed_frame", k * 0.01)  # 100 in one second
