@@ -111,7 +111,6 @@ class VehicleEndpoint:
         self._earliest_due_s = 0.0
         self._grid_phase_s = (index * 0.0037) % STREAM_GRID_S
         self._queue: deque[tuple[float, bytes]] = deque()
-        self.last_sender: tuple[int, int] = (0, 0)
 
     # --- outgoing ------------------------------------------------------------------
     def _emit(self, now_s: float, msg) -> None:
@@ -293,7 +292,7 @@ class VehicleEndpoint:
             return
         mid = msg.get_msgId()
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            self.last_sender = src
+            pass  # a companion's or GCS's heartbeat: nothing in the simulator depends on it
         elif mid == M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
             self._on_attitude_target(msg, now_s)
         elif mid == M.MAVLINK_MSG_ID_COMMAND_LONG or mid == M.MAVLINK_MSG_ID_COMMAND_INT:

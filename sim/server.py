@@ -12,7 +12,6 @@ import socket
 import threading
 import time
 from collections import deque
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -301,14 +300,3 @@ class SimThread:
     def snapshot(self):
         with self.server.lock:
             return self.world.truth.copy(), self.world.now_s
-
-
-@contextmanager
-def running(cfg: SimConfig, **kw):
-    t = SimThread(cfg, **kw).start()
-    try:
-        yield t
-    finally:
-        t.stop()
-
-

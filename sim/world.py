@@ -67,7 +67,6 @@ class SimWorld:
         dt_ctrl = self.dt_s * self._ctrl_every
         self.rate_ctrl = RateController(n, dt_ctrl, gains)
         self.pos_ctrl = PositionController(n, dt_ctrl, gains, airframe.hover_thrust_norm, airframe.gravity_mps2)
-        self._motors = np.zeros((n, 4))
         self._kernel = None
         if cfg.engine == "casadi":
             from sim.kernel import TickKernel
@@ -149,9 +148,6 @@ class SimWorld:
         lat = o.lat_deg + math.degrees(swarm[0] / EARTH_RADIUS_M)
         lon = o.lon_deg + math.degrees(swarm[1] / (EARTH_RADIUS_M * math.cos(math.radians(o.lat_deg))))
         return lat, lon, o.alt_m - float(swarm[2])
-
-    def control_mode(self, i: int) -> Control:
-        return self._control[i]
 
     # --- inputs ----------------------------------------------------------------------
     def receive(self, i: int, data: bytes, now_s: float) -> None:
@@ -256,7 +252,6 @@ class SimWorld:
         self._sat_neg = achieved > torque + 1e-6
         motors[~powered] = 0.0
         saturated = powered & np.any((motors <= 0.0) | (motors >= 1.0), axis=1)
-        self._motors = motors
         for _ in range(self._ctrl_every):
             self.physics.step(motors, self._wind_now)
             self._after_physics_step(s.pos_ned_m, s.on_ground, saturated, self.physics.last_touchdown_speed_mps)
@@ -295,7 +290,6 @@ class SimWorld:
         rc._ang_acc = y[24:27].T.copy()
         self._sat_pos = y[27:30].T > 0.5
         self._sat_neg = y[30:33].T > 0.5
-        self._motors = y[33:37].T.copy()
         saturated = y[37] > 0.5
         base = 38
         for k in range(self._ctrl_every):
