@@ -2,24 +2,16 @@
 
 import numpy as np
 import pytest
-import torch
 
 from agent.gatp import GatpRuntime
 from agent.observation import ObservationSpec, build_observation, neighbour_graph
 from agent.rounds import RoundConfig, RoundEngine, round_id
-from learn.export import export_bundle
-from learn.models import ModelSpec, Planner
+from tests.bundles import random_bundle
 
 
 @pytest.fixture(scope="module")
 def runtime(tmp_path_factory):
-    torch.manual_seed(3)
-    planner = Planner(ModelSpec())
-    with torch.no_grad():
-        for p in planner.parameters():
-            p.mul_(2.0)
-    return GatpRuntime.load(export_bundle(planner, tmp_path_factory.mktemp("b"), world_m=20.0, n_goals=5,
-                                          n_robots=3, spatial_horizon_m=4.0))
+    return GatpRuntime.load(random_bundle(tmp_path_factory.mktemp("b"), seed=3)[1])
 
 
 def run_swarm(rt, robots, goals, cfg, deliver=lambda msg, to: True, dead=(), max_t=2.0, dt=0.01):

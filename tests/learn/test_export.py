@@ -9,23 +9,15 @@ import torch
 
 from agent.gatp import BundleError, GatpRuntime, PlannerInputError
 from agent.observation import ObservationSpec, build_observation, neighbour_graph
-from learn.export import export_bundle
-from learn.models import ARCHITECTURES, ModelSpec, Planner
+from learn.models import ARCHITECTURES
+from tests.bundles import random_bundle
 
 SPEC = ObservationSpec()
 
 
 @pytest.fixture(scope="module", params=ARCHITECTURES)
 def bundle(request, tmp_path_factory):
-    torch.manual_seed(7)
-    planner = Planner(ModelSpec(architecture=request.param))
-    # larger weights than the default init so the test is not trivially near zero
-    with torch.no_grad():
-        for p in planner.parameters():
-            p.mul_(2.0)
-    d = export_bundle(planner, tmp_path_factory.mktemp(request.param), world_m=20.0, n_goals=5, n_robots=3,
-                      spatial_horizon_m=4.0)
-    return planner.eval(), d
+    return random_bundle(tmp_path_factory.mktemp(request.param), seed=7, architecture=request.param)
 
 
 def test_stages_match_torch(bundle):

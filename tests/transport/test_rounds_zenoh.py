@@ -8,22 +8,14 @@ import time
 
 import numpy as np
 import pytest
-import torch
 
 from agent.gatp import GatpRuntime
-from learn.export import export_bundle
-from learn.models import ModelSpec, Planner
+from tests.bundles import random_bundle
 
 
 @pytest.fixture(scope="module")
 def bundle(tmp_path_factory):
-    torch.manual_seed(11)
-    planner = Planner(ModelSpec())
-    with torch.no_grad():
-        for p in planner.parameters():
-            p.mul_(2.0)
-    return export_bundle(planner, tmp_path_factory.mktemp("bundle"), world_m=20.0, n_goals=5, n_robots=3,
-                         spatial_horizon_m=4.0)
+    return random_bundle(tmp_path_factory.mktemp("bundle"), seed=11)[1]
 
 
 def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeout=120, crashed=()):
