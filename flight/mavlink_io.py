@@ -190,3 +190,27 @@ class DatagramParser:
         elif self._mav.buf_index:
             self._reset()
         return result
+
+
+class StreamParser:
+    """Parses a byte stream (serial): a frame cut at the end of a chunk is kept for the next."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+
+    def parse(self, data: bytes) -> ParseResult:
+        result = ParseResult()
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception:
+            self._mav.buf = bytearray()
+            self._mav.buf_index = 0
+            result.bad_frames = 1
+            return result
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data):
+                result.bad_frames += 1
+            else:
+                result.messages.append(m)
+        return result

@@ -1,0 +1,322 @@
+"""One vehicle's control step, sans-I/O: reference, neighbours, ECBF-NMPC, failure ladder, setpoint.
+
+:meth:`FlightController.tick` takes the newest vehicle state, the neighbours, the local
+monotonic time and the swarm-clock time, and returns the attitude (or body-rate) and
+normalized-thrust setpoint to send, the ladder rung and the events of this tick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from flight import quaternion as quat
+from flight.airframe import SIH_QUADX, Airframe
+from flight.ladder import FailureLadder, LadderConfig, Rung
+from flight.model import POS, QUAT, RATE, VEL
+from flight.neighbours import NeighbourMode, NeighbourState
+from flight.nmpc import EcbfNmpc, NmpcConfig, NmpcResult
+from flight.reference import MinJerk
+from flight.safety import SafetyConfig, design, right_hand_offset
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    output: Literal["attitude", "rates"] = "attitude"
+    lookahead_s: float = 0.2  # the setpoint is the prediction this far ahead (PX4's loops lag it)
+    v_max_mps: float = 2.0
+    a_ref_mps2: float = 3.0
+    t_min_s: float = 0.5
+    yaw_rad: float = 0.0
+    hover_thrust_norm: float = 0.0  # 0: the airframe's (or PX4's MPC_THR_HOVER once read)
+    observer_bandwidth_radps: float = 14.0
+    disturbance_max_mps2: float = 5.0
+    telemetry_latency_s: float = 0.0  # added to the state's age for the forward prediction
+    fence_lo_ned_m: tuple[float, float, float] = (-1e3, -1e3, -120.0)
+    fence_hi_ned_m: tuple[float, float, float] = (1e3, 1e3, 1e3)
+    future_stamp_tolerance_s: float = 0.05  # a neighbour stamped further ahead than this is rejected
+    neighbour_max_age_s: float = 1.0
+    symmetry_clear_m: float = 2.0  # encounters predicted closer than this are resolved to the right
+    symmetry_horizon_s: float = 3.0
+    symmetry_gain_m: float = 1.5
+    symmetry_filter_s: float = 0.5
+    brake_mps2: float = 3.0
+    land_speed_mps: float = 0.5
+    nmpc: NmpcConfig = field(default_factory=NmpcConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    ladder: LadderConfig = field(default_factory=LadderConfig)
+
+    def __post_init__(self) -> None:
+        if self.output not in ("attitude", "rates"):
+            raise ValueError("controller.output must be 'attitude' or 'rates'")
+        if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:
+            raise ValueError("controller.lookahead_s must be in [0, horizon/2]")
+        if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
+            raise ValueError("controller fence: every lower bound must be below its upper bound")
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    kind: Literal["attitude", "rates"]
+    q_nb: np.ndarray
+    rates_frd_radps: np.ndarray
+    thrust_norm: float
+    rung: Rung
+    solved: bool  # the setpoint comes from a solve completed in this tick
+    solve_s: float
+
+
+@dataclass(frozen=True)
+class ControlEvent:
+    t_s: float
+    kind: str
+    text: str
+
+
+class DisturbanceObserver:
+    """Second-order velocity observer: v_hat' = a_model + d_hat, both corrected by v_meas - v_hat."""
+
+    def __init__(self, bandwidth_radps: float, limit_mps2: float) -> None:
+        self.w = bandwidth_radps
+        self.limit = limit_mps2
+        self.v_hat: np.ndarray | None = None
+        self.d_hat = np.zeros(3)
+
+    def update(self, v_meas: np.ndarray, a_model: np.ndarray, dt_s: float) -> np.ndarray:
+        if self.v_hat is None or dt_s <= 0 or dt_s > 0.2:
+            self.v_hat = v_meas.copy()
+            return self.d_hat
+        self.v_hat = self.v_hat + (a_model + self.d_hat) * dt_s
+        e = v_meas - self.v_hat
+        self.v_hat = self.v_hat + 2.0 * self.w * dt_s * e
+        self.d_hat = np.clip(self.d_hat + self.w * self.w * dt_s * e, -self.limit, self.limit)
+        return self.d_hat
+
+
+class FlightController:
+    def __init__(self, cfg: ControllerConfig = ControllerConfig(), airframe: Airframe = SIH_QUADX, *,
+                 nmpc: EcbfNmpc | None = None, compile: bool = True) -> None:
+        self.cfg = cfg
+        self.af = airframe
+        self.nmpc = nmpc or EcbfNmpc(airframe, cfg.nmpc, compile=compile)
+        self.ecbf = design(cfg.safety)
+        self.ladder = FailureLadder(cfg.ladder)
+        self.observer = DisturbanceObserver(cfg.observer_bandwidth_radps, cfg.disturbance_max_mps2)
+        self.hover_norm = cfg.hover_thrust_norm or airframe.hover_thrust_norm
+        self.fence_lo = np.asarray(cfg.fence_lo_ned_m, dtype=float)
+        self.fence_hi = np.asarray(cfg.fence_hi_ned_m, dtype=float)
+        self.reference: MinJerk | None = None
+        self.landing = False
+        self.events: list[ControlEvent] = []
+        self.last: NmpcResult | None = None
+        self._last_ok_s = -math.inf
+        self._last_tick_s: float | None = None
+        self._last_thrust_n = airframe.mass_kg * airframe.gravity_mps2
+        self._brake_hold: np.ndarray | None = None
+        self._offset = np.zeros(3)
+        self.inject_failures = 0  # tests: the next n solves count as failed
+        self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
+                      "neighbours_rejected": 0, "subgoals_rejected": 0, "subgoals_clipped": 0}
+
+    # --- commands ---------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the flight so far (called at takeoff): observer, solver warm start, ladder."""
+        self.observer = DisturbanceObserver(self.cfg.observer_bandwidth_radps, self.cfg.disturbance_max_mps2)
+        self.nmpc.w_bar = None
+        self.ladder = FailureLadder(self.cfg.ladder)
+        self.reference = None
+        self.landing = False
+        self.last = None
+        self._last_tick_s = None
+        self._brake_hold = None
+        self._offset = np.zeros(3)
+
+    def _event(self, now_s: float, kind: str, text: str) -> None:
+        self.events.append(ControlEvent(now_s, kind, text))
+
+    def set_fence(self, lo_ned_m, hi_ned_m) -> None:
+        self.fence_lo = np.asarray(lo_ned_m, dtype=float)
+        self.fence_hi = np.asarray(hi_ned_m, dtype=float)
+
+    def set_hover_thrust(self, hover_norm: float) -> None:
+        if 0.05 <= hover_norm <= 0.95:
+            self.hover_norm = float(hover_norm)
+
+    def set_subgoal(self, goal_ned_m, now_s: float, state_vec: np.ndarray, *, v_max_mps: float | None = None) -> bool:
+        """Re-plan the minimum-jerk reference from the current state to ``goal_ned_m``.
+
+        Non-finite goals are rejected and goals outside the geofence are clipped into it;
+        both are reported as events. Returns whether a new reference was planned.
+        """
+        g = np.asarray(goal_ned_m, dtype=float).reshape(-1)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            self.stats["subgoals_rejected"] += 1
+            self._event(now_s, "subgoal_rejected", f"non-finite or malformed subgoal {goal_ned_m!r}")
+            return False
+        clipped = np.clip(g, self.fence_lo, self.fence_hi)
+        if not np.allclose(clipped, g):
+            self.stats["subgoals_clipped"] += 1
+            self._event(now_s, "subgoal_clipped", f"subgoal {np.round(g, 2).tolist()} outside the geofence, "
+                                                  f"clipped to {np.round(clipped, 2).tolist()}")
+        a0 = np.zeros(3)
+        if self.reference is not None:
+            a0 = self.reference.sample(now_s)[2][0]
+        self.reference = MinJerk.plan(now_s, state_vec[POS], state_vec[VEL], a0, clipped,
+                                      v_max_mps=v_max_mps or self.cfg.v_max_mps, a_ref_mps2=self.cfg.a_ref_mps2,
+                                      t_min_s=self.cfg.t_min_s)
+        return True
+
+    # --- neighbours -------------------------------------------------------------------
+    def neighbour_slots(self, own: np.ndarray, neighbours: dict[int, NeighbourState], swarm_now_s: float,
+                        now_s: float) -> tuple[list, np.ndarray, np.ndarray]:
+        cfg = self.cfg
+        radius = self.ecbf.sensing_radius_m
+        cand = []
+        for nb in neighbours.values():
+            age = swarm_now_s - nb.stamp_s
+            if age < -cfg.future_stamp_tolerance_s or age > cfg.neighbour_max_age_s:
+                self.stats["neighbours_rejected"] += 1
+                self._event(now_s, "neighbour_rejected",
+                            f"vehicle {nb.vehicle_id}: state {'from the future' if age < 0 else 'too old'} "
+                            f"(age {age * 1e3:.0f} ms)")
+                continue
+            age = max(0.0, age)
+            p = np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age
+            dist = float(np.linalg.norm(p - own[POS]))
+            if dist <= radius:
+                cand.append((dist, nb, age))
+        cand.sort(key=lambda c: (c[0], c[1].vehicle_id))
+        cand = cand[: cfg.safety.max_neighbours]
+        slots, pos, vel = [], [], []
+        for _, nb, age in cand:
+            share = cfg.safety.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
+            deff = self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, cfg.safety)
+            slots.append((np.asarray(nb.pos_ned_m), np.asarray(nb.vel_ned_mps), age, share, deff))
+            pos.append(np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age)
+            vel.append(np.asarray(nb.vel_ned_mps))
+        return slots, np.array(pos).reshape(-1, 3), np.array(vel).reshape(-1, 3)
+
+    # --- the control tick ---------------------------------------------------------------
+    def tick(self, now_s: float, state_vec: np.ndarray, state_stamp_s: float,
+             neighbours: dict[int, NeighbourState], swarm_now_s: float) -> Setpoint:
+        cfg, af = self.cfg, self.af
+        self.stats["ticks"] += 1
+        elapsed = 0.0 if self._last_tick_s is None else now_s - self._last_tick_s
+        self._last_tick_s = now_s
+        age = now_s - state_stamp_s
+        x = np.array(state_vec, dtype=float)
+        if np.isfinite(age) and age >= 0:  # predict the position to now at constant velocity
+            x[POS] += x[VEL] * (age + cfg.telemetry_latency_s)
+        # the observer sees the thrust commanded on the previous tick
+        a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - self._last_thrust_n / af.mass_kg * quat.body_z_ned(
+            x[QUAT]) - af.drag_linear_n_per_mps / af.mass_kg * x[VEL]
+        d_hat = self.observer.update(x[VEL], a_model, elapsed)
+        if self.reference is None:
+            self.reference = MinJerk.hold(now_s, x[POS])
+        slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
+        solved, result, solve_s = False, None, 0.0
+        if self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s:
+            result = self._solve(now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed)
+            solve_s = result.solve_s
+            solved = result.ok and self.inject_failures <= 0
+            if self.inject_failures > 0:
+                self.inject_failures -= 1
+        rung = self.ladder.update(now_s, state_age_s=age, solve_ok=solved if result is not None else None)
+        for ev in self.ladder.take_events():
+            self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
+        if solved:
+            self.stats["solved"] += 1
+            self.last = result
+            self._last_ok_s = now_s
+            if result.slack_max > 1e-3:
+                self.stats["slack_ticks"] += 1
+        elif result is not None:
+            self.stats["failed"] += 1
+        if rung is Rung.NOMINAL and solved:
+            sp = self._from_solution(result, cfg.lookahead_s, rung, True, solve_s)
+        elif rung is Rung.SHIFTED and self.last is not None:
+            sp = self._from_solution(self.last, now_s - self._last_ok_s + cfg.lookahead_s, rung, False, solve_s)
+        elif rung is Rung.HOLD:
+            sp = self._level(rung, solve_s, x)  # not sent: the session commands PX4 Hold
+        else:
+            sp = self._brake(x, nb_pos, nb_vel, rung, solve_s, descend=rung is Rung.LANDING)
+        if not sp.solved:
+            self.stats["fallback_ticks"] += 1
+        self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
+        return sp
+
+    def _solve(self, now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed) -> NmpcResult:
+        cfg, nm = self.cfg, self.nmpc
+        t = now_s + nm.stage_times_s()
+        p_ref, v_ref, _ = self.reference.sample(t)
+        target = np.zeros(3)
+        if len(nb_pos):
+            target = right_hand_offset(x[POS], x[VEL], nb_pos, nb_vel, clear_m=cfg.symmetry_clear_m,
+                                       horizon_s=cfg.symmetry_horizon_s, gain_m=cfg.symmetry_gain_m)
+        # low-pass: the offset must not jump when an encounter starts or ends
+        self._offset += (target - self._offset) * min(1.0, elapsed / cfg.symmetry_filter_s)
+        p_ref = p_ref + self._offset
+        n = nm.cfg.nodes
+        x_ref = np.zeros((n + 1, 13))
+        x_ref[:, POS] = p_ref
+        x_ref[:, VEL] = v_ref
+        q_ref = np.array([math.cos(cfg.yaw_rad / 2), 0.0, 0.0, math.sin(cfg.yaw_rad / 2)])
+        if np.dot(q_ref, x[QUAT]) < 0:
+            q_ref = -q_ref
+        x_ref[:, QUAT] = q_ref
+        hover_n = self.af.mass_kg * max(1.0, self.af.gravity_mps2 + d_hat[2]) / 4.0
+        u_ref = np.full((n, 4), hover_n)
+        nb_rows = nm.neighbour_rows(slots)
+        t0 = time.perf_counter()
+        res = nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
+                      (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed)
+        res.solve_s = time.perf_counter() - t0
+        return res
+
+    def _thrust_norm(self, thrust_n: float) -> float:
+        return float(np.clip(thrust_n / (self.af.mass_kg * self.af.gravity_mps2) * self.hover_norm, 0.0, 1.0))
+
+    def _from_solution(self, res: NmpcResult, t_s: float, rung: Rung, solved: bool, solve_s: float) -> Setpoint:
+        dt = self.nmpc.cfg.dt_s
+        xs = res.state_at(t_s, dt)
+        q = quat.normalize(xs[QUAT])
+        k = min(int(max(0.0, t_s - self.cfg.lookahead_s) / dt), len(res.u_traj) - 1)
+        thrust = self._thrust_norm(float(np.sum(res.u_traj[k])))
+        rates = np.clip(xs[RATE], -np.asarray(self.cfg.nmpc.rate_max_radps), np.asarray(self.cfg.nmpc.rate_max_radps))
+        return Setpoint(self.cfg.output, q, rates, thrust, rung, solved, solve_s)
+
+    def _level(self, rung: Rung, solve_s: float, x: np.ndarray) -> Setpoint:
+        yaw = quat.to_euler(x[QUAT])[2]
+        return Setpoint("attitude", quat.from_euler(0.0, 0.0, yaw), np.zeros(3), self.hover_norm, rung, False,
+                        solve_s)
+
+    def _brake(self, x: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray, rung: Rung, solve_s: float, *,
+               descend: bool) -> Setpoint:
+        """Analytic fallback: stop, keep away from every neighbour (full responsibility), optionally descend."""
+        cfg, af = self.cfg, self.af
+        p, v = x[POS], x[VEL]
+        if self._brake_hold is None or rung is Rung.NOMINAL:
+            self._brake_hold = p + v * np.linalg.norm(v) / (2 * cfg.brake_mps2)
+        a = 2.0 * (self._brake_hold - p) - 3.0 * v
+        if descend:
+            a[2] = 2.0 * (cfg.land_speed_mps - v[2])
+        k0, k1, d = self.ecbf.k0, self.ecbf.k1, self.ecbf.d_eff_m
+        for pj, vj in zip(nb_pos, nb_vel):  # one closed-form ECBF projection per neighbour, nearest first
+            pr, vr = p - pj, v - vj
+            h = pr @ pr - d * d
+            need = -(2 * vr @ vr + k1 * 2 * pr @ vr + k0 * h)  # 2 pr . a >= need
+            if 2 * pr @ a < need:
+                a = a + (need - 2 * pr @ a) / max(4 * pr @ pr, 1e-6) * 2 * pr
+        a_max = af.gravity_mps2 * math.tan(math.radians(cfg.nmpc.tilt_max_deg))
+        a_h = a[:2]
+        if np.linalg.norm(a_h) > a_max:
+            a[:2] = a_h / np.linalg.norm(a_h) * a_max
+        # m a = m g e3 - T R(q) e3 - k_dv v, so the thrust vector T R(q) e3 is f below
+        f = af.mass_kg * (np.array([0.0, 0.0, af.gravity_mps2]) - a) - af.drag_linear_n_per_mps * v
+        thrust_n = float(np.linalg.norm(f))
+        q = quat.from_body_z_and_yaw(f / max(thrust_n, 1e-6), quat.to_euler(x[QUAT])[2])
+        return Setpoint("attitude", q, np.zeros(3), self._thrust_norm(max(0.0, thrust_n)), rung, False, solve_s)

@@ -1,0 +1,137 @@
+"""Asyncio adapters that carry a flight session's MAVLink bytes: UDP in/out and serial.
+
+``udpin://HOST:PORT`` binds HOST:PORT and answers whoever sent the last datagram (PX4
+SITL's companion layout: PX4 sends to 14540+i from 14580+i). ``udpout://HOST:PORT`` sends
+to HOST:PORT from an ephemeral port. ``serial:///dev/ttyX?baud=921600`` opens a serial
+port raw (termios), the way a companion computer talks to a flight controller.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import termios
+import time
+import tty
+from collections.abc import Callable
+from dataclasses import dataclass
+from urllib.parse import parse_qs, urlparse
+
+
+class LinkUrlError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    scheme: str  # udpin, udpout, serial
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 921600
+
+    @classmethod
+    def parse(cls, text: str) -> LinkUrl:
+        u = urlparse(text)
+        if u.scheme in ("udpin", "udpout"):
+            if not u.hostname or not u.port:
+                raise LinkUrlError(f"{text!r}: expected {u.scheme}://HOST:PORT")
+            return cls(u.scheme, u.hostname, u.port)
+        if u.scheme == "serial":
+            dev = u.path or u.netloc
+            if not dev:
+                raise LinkUrlError(f"{text!r}: expected serial:///dev/ttyX?baud=921600")
+            q = parse_qs(u.query)
+            try:
+                baud = int(q.get("baud", ["921600"])[0])
+            except ValueError as e:
+                raise LinkUrlError(f"{text!r}: baud must be an integer") from e
+            if not hasattr(termios, f"B{baud}"):
+                raise LinkUrlError(f"{text!r}: unsupported baud rate {baud}")
+            return cls("serial", device=dev, baud=baud)
+        raise LinkUrlError(f"{text!r}: unknown link scheme (use udpin://, udpout:// or serial://)")
+
+
+class _Udp(asyncio.DatagramProtocol):
+    def __init__(self, on_bytes: Callable[[bytes, float], None], fixed_peer, *, learn_peer: bool) -> None:
+        self.on_bytes = on_bytes
+        self.peer = fixed_peer
+        self.learn_peer = learn_peer
+        self.transport: asyncio.DatagramTransport | None = None
+        self.send_errors = 0
+
+    def connection_made(self, transport) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr) -> None:
+        if self.learn_peer:
+            self.peer = addr
+        self.on_bytes(data, time.monotonic())
+
+    def error_received(self, exc) -> None:  # ICMP port unreachable while PX4 is not up yet
+        self.send_errors += 1
+
+
+class MavTransport:
+    """Send bytes to the vehicle; received bytes go to ``on_bytes(data, now_s)``."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        self.url = url
+        self._udp: _Udp | None = None
+        self._fd: int | None = None
+        self.stream = url.scheme == "serial"
+
+    async def open(self, on_bytes: Callable[[bytes, float], None]) -> None:
+        loop = asyncio.get_running_loop()
+        u = self.url
+        if u.scheme == "udpin":
+            proto = _Udp(on_bytes, None, learn_peer=True)
+            await loop.create_datagram_endpoint(lambda: proto, local_addr=(u.host, u.port))
+            self._udp = proto
+        elif u.scheme == "udpout":
+            proto = _Udp(on_bytes, (u.host, u.port), learn_peer=False)
+            await loop.create_datagram_endpoint(lambda: proto, remote_addr=(u.host, u.port))
+            self._udp = proto
+        else:
+            fd = os.open(u.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = getattr(termios, f"B{u.baud}")
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+            self._fd = fd
+
+            def readable() -> None:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    return
+                if data:
+                    on_bytes(data, time.monotonic())
+
+            loop.add_reader(fd, readable)
+
+    def send(self, data: bytes) -> bool:
+        if self._udp is not None:
+            if self._udp.transport is None or self._udp.peer is None:
+                return False  # udpin before the vehicle's first datagram: nobody to answer yet
+            if self.url.scheme == "udpout":
+                self._udp.transport.sendto(data)
+            else:
+                self._udp.transport.sendto(data, self._udp.peer)
+            return True
+        if self._fd is not None:
+            try:
+                os.write(self._fd, data)
+                return True
+            except BlockingIOError:
+                return False
+        return False
+
+    def close(self) -> None:
+        if self._udp is not None and self._udp.transport is not None:
+            self._udp.transport.close()
+        if self._fd is not None:
+            asyncio.get_event_loop().remove_reader(self._fd)
+            os.close(self._fd)
+            self._fd = None

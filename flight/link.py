@@ -1,0 +1,354 @@
+"""PX4 offboard link, sans-I/O: MAVLink bytes in, vehicle state and events out.
+
+The core never touches a socket or a clock. ``receive(data, now_s)`` parses one datagram
+(or one chunk of a serial stream) and updates :attr:`Px4Link.state`; ``poll(now_s)``
+returns the datagrams due now (heartbeat as onboard controller, stream-rate requests,
+parameter reads and command retries until acknowledged). Setpoints and commands are
+encoded on demand. Everything is converted to SI units and to the swarm frame here, once:
+PX4 reports LOCAL_POSITION_NED/ODOMETRY relative to its own EKF origin, and the
+configured origin offset places that origin in the swarm frame (DESIGN.md §3).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import struct
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from flight.mavlink_io import (
+    COMPANION_COMPID,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_OFFBOARD,
+    PX4_SUB_AUTO_LAND,
+    DatagramParser,
+    Encoder,
+    StreamParser,
+    decode_px4_custom_mode,
+    mavlink,
+)
+
+M = mavlink
+log = logging.getLogger("swarmd.link")
+
+ATTITUDE_MASK = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                 | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)  # 7
+RATES_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
+CHECKED_PARAMS = ("COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MPC_THR_HOVER")
+_INT32 = struct.Struct("<i")
+_F32 = struct.Struct("<f")
+
+
+class LandedState(enum.IntEnum):
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    sysid: int = 1  # the vehicle's MAVLink system id; the companion uses it with compid 191
+    origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the vehicle's EKF origin in the swarm frame
+    odometry_hz: float = 100.0
+    extended_sys_state_hz: float = 5.0
+    sys_status_hz: float = 5.0
+    heartbeat_timeout_s: float = 1.5
+    command_retry_s: float = 0.25
+    command_retries: int = 8
+    signing_key_hex: str = ""  # 64 hex chars enable MAVLink 2 signing on outgoing frames
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.sysid <= 250:
+            raise ValueError("link.sysid must be in [1, 250]")
+        if not 20.0 <= self.odometry_hz <= 250.0:
+            raise ValueError("link.odometry_hz must be in [20, 250]")
+        if len(self.origin_ned_m) != 3 or not all(map(math.isfinite, self.origin_ned_m)):
+            raise ValueError("link.origin_ned_m must be three finite numbers")
+        if self.signing_key_hex and len(bytes.fromhex(self.signing_key_hex)) != 32:
+            raise ValueError("link.signing_key_hex must be 64 hex characters (32 bytes)")
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The newest estimate, swarm frame, SI units; ``stamp_s`` is the local receive time."""
+
+    pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    vel_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    q_nb: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))
+    rates_frd_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    stamp_s: float = -math.inf
+    armed: bool = False
+    landed: LandedState = LandedState.UNDEFINED
+    main_mode: int = 0
+    sub_mode: int = 0
+    system_status: int = 0
+    heartbeat_s: float = -math.inf
+    battery_remaining_pct: float = math.nan
+    battery_voltage_v: float = math.nan
+
+    @property
+    def offboard(self) -> bool:
+        return self.main_mode == PX4_MAIN_OFFBOARD
+
+    @property
+    def landing(self) -> bool:
+        return self.main_mode == PX4_MAIN_AUTO and self.sub_mode == PX4_SUB_AUTO_LAND
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed in (LandedState.IN_AIR, LandedState.LANDING, LandedState.TAKEOFF)
+
+    def state_vector(self) -> np.ndarray:
+        return np.concatenate([self.pos_ned_m, self.vel_ned_mps, self.q_nb, self.rates_frd_radps])
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    kind: str  # heartbeat_up, link_lost, command_result, command_timeout, param, stream_set, rejected
+    detail: dict = field(default_factory=dict)
+
+
+@dataclass
+class _Pending:
+    cmd: int
+    params: tuple
+    sent_s: float
+    tries: int = 0
+
+
+class Px4Link:
+    def __init__(self, cfg: LinkConfig = LinkConfig()) -> None:
+        self.cfg = cfg
+        self.enc = Encoder(cfg.sysid, COMPANION_COMPID)
+        if cfg.signing_key_hex:
+            self.enc.mav.signing.secret_key = bytes.fromhex(cfg.signing_key_hex)
+            self.enc.mav.signing.sign_outgoing = True
+            self.enc.mav.signing.link_id = 1
+        self.parser = DatagramParser()
+        self.stream_parser = StreamParser()
+        self.state = VehicleState()
+        self.params: dict[str, float | int] = {}
+        self._origin = np.asarray(cfg.origin_ned_m, dtype=float)
+        self._pending: dict[int, _Pending] = {}
+        self._streams_wanted = {
+            M.MAVLINK_MSG_ID_ODOMETRY: cfg.odometry_hz,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: cfg.extended_sys_state_hz,
+            M.MAVLINK_MSG_ID_SYS_STATUS: cfg.sys_status_hz,
+            # the rest of the default set is not needed by the controller: switched off
+            M.MAVLINK_MSG_ID_ATTITUDE: -1.0,
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: -1.0,
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: -1.0,
+        }
+        self._streams_set: set[int] = set()
+        self._stream_sent_s: dict[int, float] = {}
+        self._param_sent_s: dict[str, float] = {}
+        self._next_heartbeat_s = -math.inf
+        self._link_up = False
+        self._events: list[LinkEvent] = []
+        self._t0_s: float | None = None
+        self.counters = {"messages": 0, "bad_frames": 0, "foreign": 0, "setpoints": 0}
+
+    # --- input ------------------------------------------------------------------------
+    def receive(self, data: bytes, now_s: float, *, stream: bool = False) -> list[LinkEvent]:
+        res = (self.stream_parser if stream else self.parser).parse(data)
+        self.counters["bad_frames"] += res.bad_frames
+        for m in res.messages:
+            self._handle(m, now_s)
+        out, self._events = self._events, []
+        return out
+
+    def _handle(self, m, now_s: float) -> None:
+        src = m.get_srcSystem()
+        if src != self.cfg.sysid:
+            self.counters["foreign"] += 1
+            return
+        self.counters["messages"] += 1
+        t = m.get_type()
+        st = self.state
+        if t == "ODOMETRY":
+            pos = np.array([m.x, m.y, m.z]) + self._origin
+            vel = np.array([m.vx, m.vy, m.vz])
+            q = np.array(m.q, dtype=float)
+            rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
+            if m.child_frame_id == M.MAV_FRAME_BODY_FRD:  # velocity in body axes: rotate to NED
+                from flight.quaternion import rotate
+
+                vel = rotate(q, vel)
+            if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(q)):
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q / np.linalg.norm(q),
+                                     rates_frd_radps=rates, stamp_s=now_s)
+        elif t == "LOCAL_POSITION_NED":
+            pos = np.array([m.x, m.y, m.z]) + self._origin
+            self.state = replace(st, pos_ned_m=pos, vel_ned_mps=np.array([m.vx, m.vy, m.vz]), stamp_s=now_s)
+        elif t == "ATTITUDE_QUATERNION":
+            self.state = replace(st, q_nb=np.array([m.q1, m.q2, m.q3, m.q4]),
+                                 rates_frd_radps=np.array([m.rollspeed, m.pitchspeed, m.yawspeed]))
+        elif t == "HEARTBEAT":
+            if m.get_srcComponent() != M.MAV_COMP_ID_AUTOPILOT1:
+                return
+            main, sub = decode_px4_custom_mode(m.custom_mode)
+            armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.state = replace(st, armed=armed, main_mode=main, sub_mode=sub, system_status=m.system_status,
+                                 heartbeat_s=now_s)
+            if not self._link_up:
+                self._link_up = True
+                self._events.append(LinkEvent("heartbeat_up", {"armed": armed, "main_mode": main}))
+        elif t == "EXTENDED_SYS_STATE":
+            landed = m.landed_state if m.landed_state in LandedState._value2member_map_ else 0
+            self.state = replace(st, landed=LandedState(landed))
+        elif t == "SYS_STATUS":
+            self.state = replace(st, battery_remaining_pct=float(m.battery_remaining),
+                                 battery_voltage_v=m.voltage_battery / 1000.0)
+        elif t == "COMMAND_ACK":
+            p = self._pending.get(m.command)
+            if m.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+                return  # acknowledged per stream below via the pending table
+            if p is not None:
+                del self._pending[m.command]
+                self._events.append(LinkEvent("command_result", {"command": m.command, "result": m.result}))
+        elif t == "PARAM_VALUE":
+            name = m.param_id.rstrip("\0") if isinstance(m.param_id, str) else m.param_id.decode().rstrip("\0")
+            if m.param_type == M.MAV_PARAM_TYPE_INT32:
+                value: float | int = _INT32.unpack(_F32.pack(m.param_value))[0]
+            else:
+                value = float(m.param_value)
+            self.params[name] = value
+            self._events.append(LinkEvent("param", {"name": name, "value": value}))
+        elif t == "MESSAGE_INTERVAL":
+            hz = self._streams_wanted.get(m.message_id)
+            if hz is not None and (m.interval_us == -1 if hz < 0 else abs(m.interval_us * hz * 1e-6 - 1.0) < 0.05):
+                self._streams_set.add(m.message_id)
+
+    # --- output -----------------------------------------------------------------------
+    def poll(self, now_s: float) -> list[bytes]:
+        out: list[bytes] = []
+        if self._t0_s is None:
+            self._t0_s = now_s
+        if now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + 1.0
+            out.append(self.enc.pack(M.MAVLink_heartbeat_message(
+                M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE, 3)))
+        if self._link_up and now_s - self.state.heartbeat_s > self.cfg.heartbeat_timeout_s:
+            self._link_up = False
+            self._events.append(LinkEvent("link_lost", {"silent_s": now_s - self.state.heartbeat_s}))
+        if self._link_up:
+            out += self._poll_streams(now_s)
+            out += self._poll_params(now_s)
+        for p in list(self._pending.values()):
+            if now_s - p.sent_s >= self.cfg.command_retry_s:
+                if p.tries >= self.cfg.command_retries:
+                    del self._pending[p.cmd]
+                    self._events.append(LinkEvent("command_timeout", {"command": p.cmd}))
+                    continue
+                out.append(self._command_bytes(p.cmd, p.params, confirmation=p.tries))
+                p.tries += 1
+                p.sent_s = now_s
+        return out
+
+    def events(self) -> list[LinkEvent]:
+        out, self._events = self._events, []
+        return out
+
+    def _poll_streams(self, now_s: float) -> list[bytes]:
+        out = []
+        for mid, hz in self._streams_wanted.items():
+            if mid in self._streams_set:
+                continue
+            if now_s - self._stream_sent_s.get(mid, -math.inf) < 0.5:
+                continue
+            self._stream_sent_s[mid] = now_s
+            interval_us = -1.0 if hz < 0 else 1e6 / hz
+            out.append(self._command_bytes(M.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval_us)))
+            out.append(self._command_bytes(M.MAV_CMD_GET_MESSAGE_INTERVAL, (mid,)))
+        return out
+
+    def _poll_params(self, now_s: float) -> list[bytes]:
+        out = []
+        for name in CHECKED_PARAMS:
+            if name in self.params or now_s - self._param_sent_s.get(name, -math.inf) < 0.5:
+                continue
+            self._param_sent_s[name] = now_s
+            out.append(self.enc.pack(M.MAVLink_param_request_read_message(self.cfg.sysid, 1, name.encode(), -1)))
+        return out
+
+    @property
+    def streams_ready(self) -> bool:
+        return all(mid in self._streams_set for mid, hz in self._streams_wanted.items() if hz > 0)
+
+    @property
+    def params_ready(self) -> bool:
+        return all(n in self.params for n in CHECKED_PARAMS)
+
+    @property
+    def link_up(self) -> bool:
+        return self._link_up
+
+    def _command_bytes(self, cmd: int, params: tuple, confirmation: int = 0) -> bytes:
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        return self.enc.pack(M.MAVLink_command_long_message(self.cfg.sysid, 1, cmd, confirmation % 256, *p))
+
+    def command(self, cmd: int, *params: float, now_s: float) -> bytes:
+        """Encode a COMMAND_LONG and retry it from poll() until acknowledged or timed out."""
+        self._pending[cmd] = _Pending(cmd, params, now_s, 1)
+        return self._command_bytes(cmd, params)
+
+    def set_offboard(self, now_s: float) -> bytes:
+        return self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0,
+                            now_s=now_s)
+
+    def arm(self, now_s: float) -> bytes:
+        return self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 0, now_s=now_s)
+
+    def disarm(self, now_s: float) -> bytes:
+        return self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, now_s=now_s)
+
+    def land(self, now_s: float) -> bytes:
+        return self.command(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, now_s=now_s)
+
+    def terminate(self, now_s: float) -> bytes:
+        return self.command(M.MAV_CMD_DO_FLIGHTTERMINATION, 1, now_s=now_s)
+
+    def attitude_setpoint(self, now_s: float, q_nb: np.ndarray, thrust_norm: float) -> bytes:
+        return self._setpoint(now_s, ATTITUDE_MASK, q_nb, (0.0, 0.0, 0.0), thrust_norm)
+
+    def rates_setpoint(self, now_s: float, rates_frd_radps: np.ndarray, thrust_norm: float) -> bytes:
+        return self._setpoint(now_s, RATES_MASK, (1.0, 0.0, 0.0, 0.0), rates_frd_radps, thrust_norm)
+
+    def _setpoint(self, now_s: float, mask: int, q, rates, thrust: float) -> bytes:
+        vals = [*map(float, q), *map(float, rates), float(thrust)]
+        if not all(map(math.isfinite, vals)) or not 0.0 <= thrust <= 1.0:
+            raise ValueError(f"refusing to send a non-finite or out-of-range setpoint: {vals}")
+        self.counters["setpoints"] += 1
+        t_ms = int(max(0.0, now_s - (self._t0_s or now_s)) * 1000) & 0xFFFFFFFF
+        cls = M.MAVLink_set_attitude_target_message
+        args = (t_ms, self.cfg.sysid, 1, mask, [float(v) for v in q], float(rates[0]), float(rates[1]),
+                float(rates[2]), float(thrust))
+        if self.cfg.signing_key_hex:
+            return self.enc.pack(cls(*args))
+        return self.enc.pack_fields(cls, *args)
+
+
+def unsafe_params(params: dict[str, float | int]) -> list[str]:
+    """Reasons the vehicle is unsafe to arm for a swarm without RC (DESIGN.md §9)."""
+    out = []
+    act = params.get("COM_OBL_RC_ACT")
+    if act is None:
+        out.append("COM_OBL_RC_ACT unknown")
+    elif int(act) not in (4, 5):  # 0-3 fall back to modes that need RC (Position, Altitude, Manual, RTL..)
+        out.append(f"COM_OBL_RC_ACT = {int(act)}: offboard loss would need RC; set 4 (Land) or 5 (Hold)")
+    loss = params.get("COM_OF_LOSS_T")
+    if loss is None:
+        out.append("COM_OF_LOSS_T unknown")
+    elif not 0.1 <= float(loss) <= 3.0:
+        out.append(f"COM_OF_LOSS_T = {loss}: outside [0.1, 3] s")
+    hover = params.get("MPC_THR_HOVER")
+    if hover is None:
+        out.append("MPC_THR_HOVER unknown")
+    elif not 0.1 <= float(hover) <= 0.8:
+        out.append(f"MPC_THR_HOVER = {hover}: outside [0.1, 0.8]")
+    return out

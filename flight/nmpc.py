@@ -1,0 +1,364 @@
+"""ECBF-NMPC solved by SQP-RTI: one hpipm QP per control step.
+
+Sans-I/O: :meth:`EcbfNmpc.step` takes the measured state, the reference, the neighbours,
+the disturbance estimate and the geofence, and returns the new solution; it never reads a
+clock (the caller passes the time since the previous step for the warm-start shift).
+
+The QP is in delta form around the linearization point w_bar (the previous solution,
+shifted by the elapsed time). Variables per stage k < N: [dx_k (13), du_k (4), ds_k (1)],
+then dx_N: ``ds_k`` is one exact-penalty slack shared by the ECBF rows of stage k, zero
+whenever a safe solution exists. Constraint rows in hpipm's order: the 13 dynamics rows
+of stage k, then stage k's general rows (ECBF rows against every slot of the safety set
+and the tilt row; none at stage 0, where thrust inputs cannot satisfy an ECBF row).
+The QP-data function (defects, row values, the constraint Jacobian) is code-generated and
+compiled once (flight.compiled); hpipm is called directly from Python because embedding
+it in a CasADi Function or generated C crashes (measured, see the issue).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from flight import model
+from flight.airframe import SIH_QUADX, Airframe
+from flight.compiled import compiled
+from flight.model import NU, NX, POS, QUAT, RATE, VEL
+
+log = logging.getLogger("swarmd.nmpc")
+
+NB_FIELDS = 10  # per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff
+BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every QP fail)
+
+
+@dataclass(frozen=True)
+class NmpcConfig:
+    horizon_s: float = 1.5
+    nodes: int = 15
+    rk4_substeps: int = 1
+    tilt_max_deg: float = 45.0
+    rate_max_radps: tuple[float, float, float] = (3.0, 3.0, 1.5)  # < PX4 MC_*RATE_MAX (220, 220, 200 deg/s)
+    speed_box_mps: float = 3.0  # |v| per axis from stage 2 on (1.5 v_max)
+    terminal_speed_mps: float = 0.5  # terminal braking constraint: stop within the horizon
+    max_neighbours: int = 6
+    q_pos: tuple[float, float, float] = (200.0, 200.0, 200.0)
+    q_vel: tuple[float, float, float] = (15.0, 15.0, 15.0)
+    q_att: tuple[float, float, float, float] = (0.0, 10.0, 10.0, 10.0)
+    q_rate: tuple[float, float, float] = (0.2, 0.2, 0.2)
+    r_thrust: float = 1.0
+    terminal_factor: float = 5.0
+    ecbf_first_stage: int = 2  # ECBF rows from this stage on (stage 0 is infeasible with thrust inputs)
+    prox_thrust: float = 0.0  # RTI step damping on the motor thrusts (N^-2)
+    slack_l1: float = 5e3
+    slack_l2: float = 50.0
+    hpipm_mode: str = "speed_abs"
+    hpipm_iter_max: int = 30
+    hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17
+
+    def __post_init__(self) -> None:
+        if not 0.2 <= self.horizon_s <= 5.0:
+            raise ValueError("nmpc.horizon_s must be in [0.2, 5]")
+        if not 3 <= self.nodes <= 60:
+            raise ValueError("nmpc.nodes must be in [3, 60]")
+        if not 1 <= self.max_neighbours <= 12:
+            raise ValueError("nmpc.max_neighbours must be in [1, 12]")
+        if not 1 <= self.ecbf_first_stage < self.nodes:
+            raise ValueError("nmpc.ecbf_first_stage must be in [1, nodes)")
+        if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
+            raise ValueError("nmpc.hpipm_mode must be speed_abs, speed, balance or robust")
+
+    @property
+    def dt_s(self) -> float:
+        return self.horizon_s / self.nodes
+
+
+@dataclass
+class NmpcResult:
+    ok: bool
+    status: str
+    x_traj: np.ndarray  # (N+1, 13)
+    u_traj: np.ndarray  # (N, 4) motor thrusts, N
+    slack_max: float
+    solve_s: float
+    qp_iterations: int = -1
+    ecbf_rows_active: int = 0
+
+    def state_at(self, t_s: float, dt_s: float) -> np.ndarray:
+        """Linear interpolation of the predicted state at ``t_s`` after stage 0."""
+        k = min(int(t_s / dt_s), len(self.x_traj) - 2)
+        a = min(1.0, max(0.0, t_s / dt_s - k))
+        return (1 - a) * self.x_traj[k] + a * self.x_traj[k + 1]
+
+
+@dataclass
+class _Layout:
+    n: int
+    nb: int
+    stage: int = NX + NU + 1
+
+    @property
+    def n_w(self) -> int:
+        return self.n * self.stage + NX
+
+    def x(self, k: int) -> slice:
+        return slice(k * self.stage, k * self.stage + NX)
+
+    def u(self, k: int) -> slice:
+        return slice(k * self.stage + NX, k * self.stage + NX + NU)
+
+    def s(self, k: int) -> int:
+        return k * self.stage + NX + NU
+
+
+@dataclass
+class _Problem:
+    fn: ca.Function
+    how: str
+    rows_eq: np.ndarray  # bool mask of dynamics rows
+    rows_ecbf: np.ndarray  # bool mask
+    rows_tilt: np.ndarray
+    ecbf_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+
+def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout) -> tuple[ca.Function, list[str], int]:
+    n, dt = lay.n, cfg.dt_s
+    w = ca.SX.sym("w", lay.n_w)
+    nbp = ca.SX.sym("nb", lay.nb * NB_FIELDS)
+    d = ca.SX.sym("d", 3)
+    gains = ca.SX.sym("gains", 6)  # k0, k1, p1, own velocity at t0 (3)
+    xs = [w[lay.x(k)] for k in range(n + 1)]
+    us = [w[lay.u(k)] for k in range(n)]
+    ss = [w[lay.s(k)] for k in range(n)]
+    xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
+    step = ca.Function("f", [xk, uk, d], [model.rk4_step(af, xk, uk, d, dt, cfg.rk4_substeps)])
+    rows, kinds = [], []
+    for k in range(n):
+        rows.append(step(xs[k], us[k], d) - xs[k + 1])
+        kinds += ["eq"] * NX
+        if k >= 1:
+            a_i = model.acceleration(af, xs[k], us[k], d)
+            for j in range(lay.nb):
+                o = j * NB_FIELDS
+                pj, vj = nbp[o:o + 3], nbp[o + 3:o + 6]
+                age, share, active, deff = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9]
+                p_rel = xs[k][POS] - (pj + vj * (age + k * dt))
+                v_rel = xs[k][VEL] - vj
+                h = ca.dot(p_rel, p_rel) - deff * deff
+                hd = 2 * ca.dot(p_rel, v_rel)
+                row = 2 * ca.dot(p_rel, a_i) + share * (2 * ca.dot(v_rel, v_rel) + gains[1] * hd + gains[0] * h)
+                on = active if k >= cfg.ecbf_first_stage else 0.0
+                rows.append(on * row + (1 - on) * 1e3 + ss[k])
+                kinds.append(f"ecbf{j}")
+                # the ECBF's first nested set, psi1 = h' + p1 h >= 0, as a state constraint: it has no
+                # instantaneous thrust lever, so a plan cannot meet it with an acceleration it never flies
+                v0 = gains[3:6]
+                psi1 = 2 * ca.dot(p_rel, xs[k][VEL] - v0) + share * (2 * ca.dot(p_rel, v0 - vj) + gains[2] * h)
+                rows.append(active * psi1 + (1 - active) * 1e3 + ss[k])
+                kinds.append(f"psi{j}")
+        if k >= 1:
+            q = xs[k][QUAT]
+            rows.append(q[1] * q[1] + q[2] * q[2])
+            kinds.append("tilt")
+    q = xs[n][QUAT]
+    rows.append(q[1] * q[1] + q[2] * q[2])
+    kinds.append("tilt")
+    g = ca.vertcat(*rows)
+    jac = ca.jacobian(g, w)
+    fn = ca.Function("swarmd_nmpc_qp", [w, nbp, d, gains], [g, jac], ["w", "nb", "d", "gains"], ["g", "jac"])
+    return fn, kinds, jac.sparsity()
+
+
+class EcbfNmpc:
+    def __init__(self, airframe: Airframe = SIH_QUADX, cfg: NmpcConfig = NmpcConfig(), *, compile: bool = True,
+                 cache_dir=None) -> None:
+        self.af = airframe
+        self.cfg = cfg
+        n = cfg.nodes
+        self.lay = _Layout(n, cfg.max_neighbours)
+        fn, kinds, jac_sp = _build(airframe, cfg, self.lay)
+        self._kinds = np.array(kinds)
+        if compile:
+            fn, how = compiled(fn, directory=cache_dir)
+        else:
+            how = "interpreted"
+        self.how = how
+        self._fn = fn
+        self._rows_eq = self._kinds == "eq"
+        self._rows_tilt = self._kinds == "tilt"
+        self._rows_ecbf = np.char.startswith(self._kinds, "ecbf") | np.char.startswith(self._kinds, "psi")
+        self._H = self._hessian()
+        ng = [0] + [2 * cfg.max_neighbours + 1] * (n - 1) + [1]
+        opts = {"N": n, "nx": [NX] * (n + 1), "nu": [NU + 1] * n + [0], "ng": ng, "inf": BIG,
+                "error_on_fail": False, "print_problem": False,
+                "hpipm": {"mode": cfg.hpipm_mode, "iter_max": cfg.hpipm_iter_max, "mu0": cfg.hpipm_mu0}}
+        self._qp = ca.conic("swarmd_nmpc", "hpipm", {"h": self._H.sparsity(), "a": jac_sp}, opts)
+        self._hdiag = np.asarray(ca.diag(self._H)).ravel() - self._prox
+        self._tilt_ub = (1.0 - math.cos(math.radians(cfg.tilt_max_deg))) / 2.0
+        self._static_bounds()
+        self.w_bar: np.ndarray | None = None
+        self.hover_u_n = airframe.hover_motor_thrust_n
+
+    def clone(self) -> EcbfNmpc:
+        """Another solver over the same built problem (shared compiled functions), with its own warm start."""
+        other = object.__new__(EcbfNmpc)
+        other.__dict__.update(self.__dict__)
+        other.w_bar = None
+        return other
+
+    # --- set-up -------------------------------------------------------------------------
+    def _hessian(self) -> ca.DM:
+        c, lay = self.cfg, self.lay
+        q = np.concatenate([c.q_pos, c.q_vel, c.q_att, c.q_rate])
+        diag = np.zeros(lay.n_w)
+        for k in range(lay.n):
+            diag[lay.x(k)] = q
+            diag[lay.u(k)] = c.r_thrust
+            diag[lay.s(k)] = c.slack_l2
+        diag[lay.x(lay.n)] = q * c.terminal_factor
+        diag[lay.x(0)] = np.maximum(diag[lay.x(0)], 1e-6)
+        self._prox = np.zeros(lay.n_w)
+        for k in range(lay.n):
+            self._prox[lay.u(k)] = c.prox_thrust
+        # the proximal term penalizes the step, not the deviation from the reference: it enters H only
+        return ca.DM(ca.diag(ca.DM(np.maximum(diag + self._prox, 1e-8))))
+
+    def _static_bounds(self) -> None:
+        cfg, lay, n = self.cfg, self.lay, self.lay.n
+        lo, hi = np.full(lay.n_w, -BIG), np.full(lay.n_w, BIG)
+        rate_max = np.asarray(cfg.rate_max_radps)
+        pos_idx = []
+        for k in range(1, n + 1):
+            xs = np.arange(lay.n_w)[lay.x(k)]
+            pos_idx.append(xs[POS])
+            lo[xs[RATE]], hi[xs[RATE]] = -rate_max, rate_max
+            lo[xs[QUAT]], hi[xs[QUAT]] = -1.5, 1.5
+            v = cfg.terminal_speed_mps if k == n else (cfg.speed_box_mps if k >= 2 else BIG)
+            lo[xs[VEL]], hi[xs[VEL]] = -v, v
+        for k in range(n):
+            lo[lay.u(k)], hi[lay.u(k)] = 0.0, self.af.motor_thrust_max_n
+            lo[lay.s(k)], hi[lay.s(k)] = 0.0, (BIG if k >= 1 else 0.0)
+        self._lo, self._hi = lo, hi
+        self._pos_idx = np.concatenate(pos_idx).reshape(n, 3)
+        self._g_slack = np.zeros(lay.n_w)
+        self._g_slack[[lay.s(k) for k in range(n)]] = cfg.slack_l1
+
+    def reset(self, x_meas: np.ndarray) -> None:
+        lay = self.lay
+        w = np.zeros(lay.n_w)
+        for k in range(lay.n + 1):
+            w[lay.x(k)] = x_meas
+            w[lay.x(k)][VEL] = 0.0
+            w[lay.x(k)][RATE] = 0.0
+        w[lay.x(0)] = x_meas
+        for k in range(lay.n):
+            w[lay.u(k)] = self.hover_u_n
+        self.w_bar = w
+
+    def _shift(self, elapsed_s: float) -> None:
+        """Move the linearization point ``elapsed_s`` along the previous solution."""
+        lay, dt = self.lay, self.cfg.dt_s
+        a = min(1.0, max(0.0, elapsed_s / dt))
+        if a == 0.0:
+            return
+        w = self.w_bar
+        st = lay.stage
+        body = w[:lay.n * st].reshape(lay.n, st)
+        xs = np.vstack([body[:, :NX], w[lay.x(lay.n)]])
+        us = body[:, NX:]
+        xs_new = xs.copy()
+        xs_new[:-1] = (1 - a) * xs[:-1] + a * xs[1:]
+        us_new = us.copy()
+        us_new[:-1] = (1 - a) * us[:-1] + a * us[1:]
+        out = np.empty_like(w)
+        out[:lay.n * st] = np.hstack([xs_new[:-1], us_new]).ravel()
+        out[lay.x(lay.n)] = xs_new[-1]
+        self.w_bar = out
+
+    # --- one RTI step -----------------------------------------------------------------------
+    def step(self, x_meas: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, neighbours: np.ndarray,
+             d_ned_mps2: np.ndarray, fence_lo_ned_m: np.ndarray, fence_hi_ned_m: np.ndarray,
+             gains: tuple[float, float, float], elapsed_s: float) -> NmpcResult:
+        """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`."""
+        t0 = time.perf_counter()
+        cfg, lay = self.cfg, self.lay
+        n = lay.n
+        if self.w_bar is None or elapsed_s > 2 * cfg.dt_s:
+            self.reset(x_meas)
+        else:
+            self._shift(elapsed_s)
+        w = self.w_bar
+        x_meas = np.asarray(x_meas, dtype=float)
+        # keep the quaternion in the hemisphere of the previous solution (q and -q are one attitude)
+        if np.dot(x_meas[QUAT], w[lay.x(0)][QUAT]) < 0:
+            x_meas = x_meas.copy()
+            x_meas[QUAT] *= -1
+        par = np.concatenate([np.asarray(gains, dtype=float), x_meas[VEL]])
+        g_val, jac = self._fn(w, neighbours.ravel(), d_ned_mps2, par)
+        g_val = g_val.full().ravel()
+        # bounds of the rows
+        lba = np.full(g_val.shape, -BIG)
+        uba = np.full(g_val.shape, BIG)
+        eq = self._rows_eq
+        lba[eq] = -g_val[eq]
+        uba[eq] = -g_val[eq]
+        ec = self._rows_ecbf
+        lba[ec] = -g_val[ec]
+        tl = self._rows_tilt
+        uba[tl] = self._tilt_ub - g_val[tl]
+        # variable bounds (static parts precomputed; the fence and x0 change per step)
+        p0 = x_meas[POS]
+        lo, hi = self._lo.copy(), self._hi.copy()
+        lo[self._pos_idx] = np.minimum(fence_lo_ned_m, p0 - 0.05)
+        hi[self._pos_idx] = np.maximum(fence_hi_ned_m, p0 + 0.05)
+        x0s = lay.x(0)
+        lo[x0s] = x_meas
+        hi[x0s] = x_meas
+        lbx = np.clip(lo - w, -BIG, BIG)
+        ubx = np.clip(hi - w, -BIG, BIG)
+        # a state bound the linearization point already violates is relaxed to it
+        bad = lbx > ubx
+        lbx[bad] = ubx[bad] = 0.0
+        # gradient of the tracking cost at w_bar
+        ref = np.empty(lay.n_w)
+        ref[:n * lay.stage] = np.hstack([x_ref[:n], u_ref, np.zeros((n, 1))]).ravel()
+        ref[lay.x(n)] = x_ref[n]
+        grad = self._hdiag * (w - ref) + self._g_slack
+        sol = self._qp(h=self._H, g=grad, a=jac, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        stats = self._qp.stats()
+        dw = sol["x"].full().ravel()
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(dw)))
+        status = str(stats.get("return_status", "unknown"))
+        iters = int(stats.get("iter_count", -1)) if isinstance(stats.get("iter_count", -1), int) else -1
+        if ok:
+            w = w + dw
+            w[x0s] = x_meas
+            self.w_bar = w
+        body = w[:n * lay.stage].reshape(n, lay.stage)
+        x_traj = np.vstack([body[:, :NX], w[lay.x(n)]])
+        u_traj = body[:, NX:NX + NU].copy()
+        slack = float(np.max(body[:, NX + NU])) if ok else math.nan
+        active = int(np.count_nonzero(neighbours[:, 8] > 0.5))
+        return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active)
+
+    # --- helpers for callers ----------------------------------------------------------------
+    def neighbour_rows(self, slots: list[tuple[np.ndarray, np.ndarray, float, float, float]]) -> np.ndarray:
+        """(max_neighbours, NB_FIELDS) from (pos, vel, age_s, share, d_eff_m) tuples, nearest first."""
+        out = np.zeros((self.cfg.max_neighbours, NB_FIELDS))
+        out[:, 0] = 1e3  # inactive slots far away (their rows are switched off anyway)
+        out[:, 9] = 1.0
+        for j, (p, v, age, share, deff) in enumerate(slots[: self.cfg.max_neighbours]):
+            out[j, 0:3] = p
+            out[j, 3:6] = v
+            out[j, 6] = age
+            out[j, 7] = share
+            out[j, 8] = 1.0
+            out[j, 9] = deff
+        return out
+
+    def stage_times_s(self) -> np.ndarray:
+        return np.arange(self.cfg.nodes + 1) * self.cfg.dt_s

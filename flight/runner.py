@@ -1,0 +1,126 @@
+"""The asyncio adapter around one :class:`~flight.vehicle.FlightSession`.
+
+Received bytes are fed to the session from the transport callback; a control task wakes
+on a fixed 100 Hz grid of slots (local monotonic clock) and sends what the session's tick
+returns. A tick is *on time* only when its setpoint comes from a solve completed inside
+its own slot (DESIGN.md §6); ticks served by the failure ladder are counted separately,
+and slots the loop slept through count as missed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight.io import LinkUrl, MavTransport
+from flight.neighbours import NeighbourSource, NeighbourState
+from flight.vehicle import FlightSession
+
+
+@dataclass
+class TickStats:
+    slots: int = 0
+    on_time: int = 0
+    missed: int = 0  # late or skipped slots, and solves that did not finish within their slot
+    fallback: int = 0  # setpoints from the failure ladder (shifted solution, braking)
+    idle: int = 0  # ticks outside flight (no solve expected)
+    solve_s: list = field(default_factory=list)
+    tick_s: list = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        def q(v, p):
+            return round(float(np.percentile(v, p)) * 1e3, 3) if v else None
+
+        flying = self.on_time + self.missed + self.fallback
+        return {"slots": self.slots, "on_time": self.on_time, "missed": self.missed, "fallback": self.fallback,
+                "idle": self.idle, "missed_pct": round(100.0 * self.missed / flying, 3) if flying else 0.0,
+                "solve_ms_median": q(self.solve_s, 50), "solve_ms_p99": q(self.solve_s, 99),
+                "tick_ms_median": q(self.tick_s, 50), "tick_ms_p99": q(self.tick_s, 99)}
+
+
+class NoNeighbours:
+    def latest(self) -> dict[int, NeighbourState]:
+        return {}
+
+
+class VehicleRunner:
+    def __init__(self, url: str | LinkUrl, session: FlightSession, *, neighbours: NeighbourSource | None = None,
+                 rate_hz: float = 100.0, swarm_clock: Callable[[], float] = time.time) -> None:
+        self.url = url if isinstance(url, LinkUrl) else LinkUrl.parse(url)
+        self.session = session
+        self.neighbours = neighbours or NoNeighbours()
+        self.period_s = 1.0 / rate_hz
+        self.swarm_clock = swarm_clock
+        self.transport = MavTransport(self.url)
+        self.stats = TickStats()
+        self.on_tick: Callable[[float], None] | None = None  # after each tick (commands, display)
+
+    def _on_bytes(self, data: bytes, now_s: float) -> None:
+        self.session.receive(data, now_s, stream=self.transport.stream)
+
+    def send(self, packets: list[bytes]) -> None:
+        for p in packets:
+            self.transport.send(p)
+
+    async def run(self, stop: asyncio.Event) -> None:
+        await self.transport.open(self._on_bytes)
+        try:
+            next_slot = time.monotonic()
+            while not stop.is_set():
+                now = time.monotonic()
+                if now < next_slot:
+                    await asyncio.sleep(next_slot - now)
+                    continue
+                late_slots = int((now - next_slot) / self.period_s)
+                if late_slots:
+                    self.stats.missed += late_slots
+                    self.stats.slots += late_slots
+                    next_slot += late_slots * self.period_s
+                slot_end = next_slot + self.period_s
+                self._tick(time.monotonic(), slot_end)
+                next_slot = slot_end
+                if self.on_tick is not None:
+                    self.on_tick(time.monotonic())
+                await asyncio.sleep(0)  # let received datagrams in before the next slot
+        finally:
+            self.transport.close()
+
+    def _tick(self, now: float, slot_end: float) -> None:
+        ses = self.session
+        before = ses.on_time_ticks + ses.fallback_ticks
+        out = ses.tick(now, self.swarm_clock(), self.neighbours.latest())
+        self.send(out)
+        done = time.monotonic()
+        st = self.stats
+        st.slots += 1
+        st.tick_s.append(done - now)
+        if ses.on_time_ticks + ses.fallback_ticks == before:
+            st.idle += 1
+            return
+        sp = ses.last_setpoint
+        st.solve_s.append(sp.solve_s)
+        if not sp.solved:
+            st.fallback += 1
+        elif done <= slot_end:
+            st.on_time += 1
+        else:
+            st.missed += 1
+        if len(st.tick_s) > 200_000:  # bounded memory on long flights
+            del st.tick_s[:100_000]
+            del st.solve_s[:100_000]
+
+
+def parse_point(text: str, *, n: int = 3, name: str = "point") -> tuple[float, ...]:
+    parts = [p for p in text.split(",") if p.strip()]
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError as e:
+        raise ValueError(f"{name} {text!r}: expected comma-separated numbers") from e
+    if len(vals) not in (n - 1, n) or not all(map(math.isfinite, vals)):
+        raise ValueError(f"{name} {text!r}: expected {n - 1} or {n} finite numbers")
+    return vals

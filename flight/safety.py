@@ -1,0 +1,152 @@
+"""The ECBF design: inflated radius, gains, the safety set and symmetry breaking.
+
+The calculation is written out in docs/flight.md#safety; this module is that calculation,
+so the numbers in the docs and in the controller are the same numbers.
+
+Barrier h = ||p_ij||^2 - d_eff^2 with the exponential CBF row h'' + k1 h' + k0 h >= 0,
+written as psi1 = h' + p1 h and psi1' + p2 psi1 >= 0 (k1 = p1 + p2, k0 = p1 p2). On the
+boundary psi1 = 0 the row asks for the radial relative acceleration
+
+    r''_req(r) = p1^2 (r^4 - d^4) / (4 r^3),
+
+which grows with r up to the distance r_c where psi1 = 0 meets the closing speed
+v_c = 2 v_max (p1 (r_c^2 - d^2) = 2 v_c r_c). Each robot supplies half (reciprocal
+responsibility), so p1 is chosen so that r''_req(r_c) / 2 stays below the deceleration one
+robot can deliver under the tilt bound once its attitude lag is paid for:
+a_eff = a_tilt v_max / (v_max + 2 a_tilt tau_att), a_tilt = g tan(tilt_max).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from flight.airframe import GRAVITY_MPS2
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    d_safe_m: float = 0.5
+    v_max_mps: float = 2.0
+    horizon_s: float = 1.5
+    tilt_max_deg: float = 45.0
+    attitude_lag_s: float = 0.3  # time to reach a commanded tilt through PX4's loops (sim-step bench: 0.25 s)
+    clock_offset_bound_s: float = 0.020  # DESIGN.md §3 takeoff limit
+    tracking_margin_m: float = 0.05  # inner-loop tracking error bound (docs/flight.md#tracking)
+    discretization_margin_m: float = 0.05  # 100 Hz solves, 0.1 s prediction stages
+    estimate_margin_m: float = 0.05  # position estimate error (2 sigma of the realism profile's 0.02 m)
+    neighbour_accel_mps2: float = 5.0  # bound on a neighbour's acceleration, for the age margin
+    gain_fraction: float = 0.8  # p1 at this fraction of the largest feasible value
+    max_neighbours: int = 6
+    share: float = 0.5  # reciprocal responsibility; 1.0 toward a neighbour not running its ECBF
+
+    def __post_init__(self) -> None:
+        for name in ("d_safe_m", "v_max_mps", "horizon_s", "attitude_lag_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"safety.{name} must be > 0")
+        if not 5.0 <= self.tilt_max_deg <= 60.0:
+            raise ValueError("safety.tilt_max_deg must be in [5, 60]")
+        if not 0.0 < self.gain_fraction <= 1.0 or not 0.0 < self.share <= 1.0:
+            raise ValueError("safety.gain_fraction and safety.share must be in (0, 1]")
+        if not 1 <= self.max_neighbours <= 12:
+            raise ValueError("safety.max_neighbours must be in [1, 12]")
+
+
+@dataclass(frozen=True)
+class EcbfDesign:
+    d_eff_m: float
+    p1: float
+    p2: float
+    a_tilt_mps2: float
+    a_eff_mps2: float
+    r_c_m: float
+    demand_per_robot_mps2: float
+    sensing_radius_m: float
+
+    @property
+    def k1(self) -> float:
+        return self.p1 + self.p2
+
+    @property
+    def k0(self) -> float:
+        return self.p1 * self.p2
+
+    def age_margin_m(self, age_s: float, cfg: SafetyConfig) -> float:
+        """Constant-velocity prediction error over a neighbour state's age, plus the clock bound."""
+        age = max(0.0, age_s) + cfg.clock_offset_bound_s
+        return 0.5 * cfg.neighbour_accel_mps2 * age * age
+
+    def as_dict(self) -> dict:
+        return {k: round(v, 4) for k, v in self.__dict__.items()} | {"k0": round(self.k0, 4),
+                                                                      "k1": round(self.k1, 4)}
+
+
+def _r_c(p1: float, d: float, v_c: float) -> float:
+    return (v_c + math.sqrt(v_c * v_c + p1 * p1 * d * d)) / p1
+
+
+def _demand(p1: float, d: float, v_c: float) -> float:
+    r = _r_c(p1, d, v_c)
+    return p1 * p1 * (r**4 - d**4) / (4.0 * r**3)
+
+
+def design(cfg: SafetyConfig = SafetyConfig()) -> EcbfDesign:
+    d_eff = (cfg.d_safe_m + cfg.v_max_mps * cfg.clock_offset_bound_s + cfg.tracking_margin_m
+             + cfg.discretization_margin_m + cfg.estimate_margin_m)
+    a_tilt = GRAVITY_MPS2 * math.tan(math.radians(cfg.tilt_max_deg))
+    a_eff = a_tilt * cfg.v_max_mps / (cfg.v_max_mps + 2.0 * a_tilt * cfg.attitude_lag_s)
+    v_c = 2.0 * cfg.v_max_mps
+    lo, hi = 1e-3, 50.0  # demand/2 grows monotonically with p1: bisect for demand/2 = a_eff
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if 0.5 * _demand(mid, d_eff, v_c) <= a_eff else (lo, mid)
+    p1 = cfg.gain_fraction * lo
+    sensing = cfg.d_safe_m + 2.0 * cfg.v_max_mps * cfg.horizon_s
+    r_c = _r_c(p1, d_eff, v_c)
+    if r_c > sensing:
+        raise ValueError(f"ECBF design: a robot closing at 2 v_max must be seen by {r_c:.2f} m, beyond the "
+                         f"safety-set radius {sensing:.2f} m; lower v_max or raise the tilt bound")
+    return EcbfDesign(d_eff_m=d_eff, p1=p1, p2=p1, a_tilt_mps2=a_tilt, a_eff_mps2=a_eff, r_c_m=r_c,
+                      demand_per_robot_mps2=0.5 * _demand(p1, d_eff, v_c), sensing_radius_m=sensing)
+
+
+def safety_set(own_pos_ned_m: np.ndarray, others_pos_ned_m: np.ndarray, radius_m: float, limit: int) -> np.ndarray:
+    """Indices of the robots within ``radius_m``, nearest first, at most ``limit`` (DESIGN.md §5)."""
+    if len(others_pos_ned_m) == 0:
+        return np.zeros(0, dtype=int)
+    dist = np.linalg.norm(np.asarray(others_pos_ned_m) - own_pos_ned_m, axis=1)
+    order = np.argsort(dist, kind="stable")
+    return order[dist[order] <= radius_m][:limit]
+
+
+def right_hand_offset(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, others_pos_ned_m: np.ndarray,
+                      others_vel_ned_mps: np.ndarray, *, clear_m: float, horizon_s: float, gain_m: float) -> np.ndarray:
+    """A lateral reference offset that breaks symmetric encounters: everyone keeps right.
+
+    For each neighbour whose constant-velocity closest approach lies within ``horizon_s``
+    and closer than ``clear_m``, shift the reference to the right of our motion relative
+    to it, more for nearer and sooner encounters. Everyone applying the same rule turns a
+    head-on or antipodal deadlock into a roundabout (in the north-east plane).
+    """
+    out = np.zeros(3)
+    for pj, vj in zip(np.asarray(others_pos_ned_m), np.asarray(others_vel_ned_mps)):
+        r = pj[:2] - own_pos_ned_m[:2]
+        w = own_vel_ned_mps[:2] - vj[:2]
+        ww = float(w @ w)
+        if ww < 0.04:  # slower than 0.2 m/s relative: no encounter to resolve
+            continue
+        t_star = float(r @ w) / ww
+        if not 0.0 < t_star < horizon_s:
+            continue
+        miss = float(np.hypot(*(r - w * t_star)))
+        if miss >= clear_m:
+            continue
+        w_hat = w / math.sqrt(ww)
+        weight = (1.0 - miss / clear_m) * min(1.0, t_star / 0.5) * (1.0 - t_star / horizon_s)
+        out[:2] += gain_m * weight * np.array([-w_hat[1], w_hat[0]])  # right of the relative motion
+    norm = float(np.hypot(out[0], out[1]))
+    if norm > gain_m:
+        out *= gain_m / norm
+    return out
