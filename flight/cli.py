@@ -176,6 +176,9 @@ async def _fly(args, url, origin, goto, fence) -> int:
     report["final_pos_ned_m"] = link.state.pos_ned_m.round(3).tolist()
     report["d_hat_mps2"] = ctrl.observer.d_hat.round(3).tolist()
     report["ecbf"] = ctrl.ecbf.as_dict()
+    wall = time.monotonic() - t_start
+    report["cpu"] = {"process_s": round(time.process_time(), 3), "wall_s": round(wall, 3),
+                     "core_pct": round(100.0 * time.process_time() / max(wall, 1e-9), 2)}
     if args.summary:
         Path(args.summary).write_text(json.dumps(report, indent=2))
     if session.phase is Phase.PREFLIGHT_FAILED:

@@ -35,6 +35,7 @@ class ControllerConfig:
     hover_thrust_norm: float = 0.0  # 0: the airframe's (or PX4's MPC_THR_HOVER once read)
     observer_bandwidth_radps: float = 14.0
     disturbance_max_mps2: float = 5.0
+    filter_velocity: bool = True
     telemetry_latency_s: float = 0.0  # added to the state's age for the forward prediction
     fence_lo_ned_m: tuple[float, float, float] = (-1e3, -1e3, -120.0)
     fence_hi_ned_m: tuple[float, float, float] = (1e3, 1e3, 1e3)
@@ -215,6 +216,8 @@ class FlightController:
         a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - self._last_thrust_n / af.mass_kg * quat.body_z_ned(
             x[QUAT]) - af.drag_linear_n_per_mps / af.mass_kg * x[VEL]
         d_hat = self.observer.update(x[VEL], a_model, elapsed)
+        if cfg.filter_velocity and self.observer.v_hat is not None:
+            x[VEL] = self.observer.v_hat  # the observer's velocity: the model-based filter of a noisy estimate
         if self.reference is None:
             self.reference = MinJerk.hold(now_s, x[POS])
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -76,6 +76,10 @@ class NmpcConfig:
     def dt_s(self) -> float:
         return self.horizon_s / self.nodes
 
+    def slot_variants(self) -> list[int]:
+        """Problems built: rows for 0, 2 and max_neighbours neighbours; a solve uses the smallest that fits."""
+        return sorted({0, min(2, self.max_neighbours), self.max_neighbours})
+
 
 @dataclass
 class NmpcResult:
@@ -117,18 +121,21 @@ class _Layout:
 
 @dataclass
 class _Problem:
+    """One built QP: the compiled QP-data function and its hpipm solver, for ``slots`` neighbours."""
+
+    slots: int
     fn: ca.Function
     how: str
-    rows_eq: np.ndarray  # bool mask of dynamics rows
-    rows_ecbf: np.ndarray  # bool mask
+    qp: ca.Function
+    rows_eq: np.ndarray  # bool masks over the constraint rows
+    rows_ecbf: np.ndarray
     rows_tilt: np.ndarray
-    ecbf_index: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
 
-def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout) -> tuple[ca.Function, list[str], int]:
+def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.Function, list[str], ca.Sparsity]:
     n, dt = lay.n, cfg.dt_s
     w = ca.SX.sym("w", lay.n_w)
-    nbp = ca.SX.sym("nb", lay.nb * NB_FIELDS)
+    nbp = ca.SX.sym("nb", slots * NB_FIELDS)
     d = ca.SX.sym("d", 3)
     gains = ca.SX.sym("gains", 6)  # k0, k1, p1, own velocity at t0 (3)
     xs = [w[lay.x(k)] for k in range(n + 1)]
@@ -142,7 +149,7 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout) -> tuple[ca.Function, li
         kinds += ["eq"] * NX
         if k >= 1:
             a_i = model.acceleration(af, xs[k], us[k], d)
-            for j in range(lay.nb):
+            for j in range(slots):
                 o = j * NB_FIELDS
                 pj, vj = nbp[o:o + 3], nbp[o + 3:o + 6]
                 age, share, active, deff = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9]
@@ -169,7 +176,8 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout) -> tuple[ca.Function, li
     kinds.append("tilt")
     g = ca.vertcat(*rows)
     jac = ca.jacobian(g, w)
-    fn = ca.Function("swarmd_nmpc_qp", [w, nbp, d, gains], [g, jac], ["w", "nb", "d", "gains"], ["g", "jac"])
+    fn = ca.Function(f"swarmd_nmpc_qp_n{n}_s{slots}", [w, nbp, d, gains], [g, jac], ["w", "nb", "d", "gains"],
+                     ["g", "jac"])
     return fn, kinds, jac.sparsity()
 
 
@@ -180,23 +188,9 @@ class EcbfNmpc:
         self.cfg = cfg
         n = cfg.nodes
         self.lay = _Layout(n, cfg.max_neighbours)
-        fn, kinds, jac_sp = _build(airframe, cfg, self.lay)
-        self._kinds = np.array(kinds)
-        if compile:
-            fn, how = compiled(fn, directory=cache_dir)
-        else:
-            how = "interpreted"
-        self.how = how
-        self._fn = fn
-        self._rows_eq = self._kinds == "eq"
-        self._rows_tilt = self._kinds == "tilt"
-        self._rows_ecbf = np.char.startswith(self._kinds, "ecbf") | np.char.startswith(self._kinds, "psi")
         self._H = self._hessian()
-        ng = [0] + [2 * cfg.max_neighbours + 1] * (n - 1) + [1]
-        opts = {"N": n, "nx": [NX] * (n + 1), "nu": [NU + 1] * n + [0], "ng": ng, "inf": BIG,
-                "error_on_fail": False, "print_problem": False,
-                "hpipm": {"mode": cfg.hpipm_mode, "iter_max": cfg.hpipm_iter_max, "mu0": cfg.hpipm_mu0}}
-        self._qp = ca.conic("swarmd_nmpc", "hpipm", {"h": self._H.sparsity(), "a": jac_sp}, opts)
+        self._problems = [self._problem(k, compile, cache_dir) for k in cfg.slot_variants()]
+        self.how = self._problems[-1].how
         self._hdiag = np.asarray(ca.diag(self._H)).ravel() - self._prox
         self._tilt_ub = (1.0 - math.cos(math.radians(cfg.tilt_max_deg))) / 2.0
         self._static_bounds()
@@ -211,6 +205,21 @@ class EcbfNmpc:
         return other
 
     # --- set-up -------------------------------------------------------------------------
+    def _problem(self, slots: int, compile: bool, cache_dir) -> _Problem:
+        cfg, n = self.cfg, self.lay.n
+        fn, kinds, jac_sp = _build(self.af, cfg, self.lay, slots)
+        how = "interpreted"
+        if compile:
+            fn, how = compiled(fn, directory=cache_dir)
+        kinds = np.array(kinds)
+        ng = [0] + [2 * slots + 1] * (n - 1) + [1]
+        opts = {"N": n, "nx": [NX] * (n + 1), "nu": [NU + 1] * n + [0], "ng": ng, "inf": BIG,
+                "error_on_fail": False, "print_problem": False,
+                "hpipm": {"mode": cfg.hpipm_mode, "iter_max": cfg.hpipm_iter_max, "mu0": cfg.hpipm_mu0}}
+        qp = ca.conic(f"swarmd_nmpc_s{slots}", "hpipm", {"h": self._H.sparsity(), "a": jac_sp}, opts)
+        ecbf = np.char.startswith(kinds, "ecbf") | np.char.startswith(kinds, "psi")
+        return _Problem(slots, fn, how, qp, kinds == "eq", ecbf, kinds == "tilt")
+
     def _hessian(self) -> ca.DM:
         c, lay = self.cfg, self.lay
         q = np.concatenate([c.q_pos, c.q_vel, c.q_att, c.q_rate])
@@ -298,17 +307,19 @@ class EcbfNmpc:
             x_meas = x_meas.copy()
             x_meas[QUAT] *= -1
         par = np.concatenate([np.asarray(gains, dtype=float), x_meas[VEL]])
-        g_val, jac = self._fn(w, neighbours.ravel(), d_ned_mps2, par)
+        active = int(np.count_nonzero(neighbours[:, 8] > 0.5))
+        prob = next(p for p in self._problems if p.slots >= active)
+        g_val, jac = prob.fn(w, neighbours[:prob.slots].ravel(), d_ned_mps2, par)
         g_val = g_val.full().ravel()
         # bounds of the rows
         lba = np.full(g_val.shape, -BIG)
         uba = np.full(g_val.shape, BIG)
-        eq = self._rows_eq
+        eq = prob.rows_eq
         lba[eq] = -g_val[eq]
         uba[eq] = -g_val[eq]
-        ec = self._rows_ecbf
+        ec = prob.rows_ecbf
         lba[ec] = -g_val[ec]
-        tl = self._rows_tilt
+        tl = prob.rows_tilt
         uba[tl] = self._tilt_ub - g_val[tl]
         # variable bounds (static parts precomputed; the fence and x0 change per step)
         p0 = x_meas[POS]
@@ -328,8 +339,8 @@ class EcbfNmpc:
         ref[:n * lay.stage] = np.hstack([x_ref[:n], u_ref, np.zeros((n, 1))]).ravel()
         ref[lay.x(n)] = x_ref[n]
         grad = self._hdiag * (w - ref) + self._g_slack
-        sol = self._qp(h=self._H, g=grad, a=jac, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        stats = self._qp.stats()
+        sol = prob.qp(h=self._H, g=grad, a=jac, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        stats = prob.qp.stats()
         dw = sol["x"].full().ravel()
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(dw)))
         status = str(stats.get("return_status", "unknown"))
@@ -342,7 +353,6 @@ class EcbfNmpc:
         x_traj = np.vstack([body[:, :NX], w[lay.x(n)]])
         u_traj = body[:, NX:NX + NU].copy()
         slack = float(np.max(body[:, NX + NU])) if ok else math.nan
-        active = int(np.count_nonzero(neighbours[:, 8] > 0.5))
         return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active)
 
     # --- helpers for callers ----------------------------------------------------------------

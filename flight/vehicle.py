@@ -50,6 +50,7 @@ class SessionConfig:
     stream_before_offboard_s: float = 1.2  # PX4 needs >= 1 s of setpoints before OFFBOARD
     takeoff_tolerance_m: float = 0.2
     land_below_ground_m: float = 0.3  # the landing reference ends this far below the takeoff point
+    touchdown_alt_m: float = 0.15  # below this height a landing vehicle sinks at 0.6 hover thrust
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
 
     def __post_init__(self) -> None:
@@ -279,6 +280,12 @@ class FlightSession:
             out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.0))
             if not st.armed:
                 self._go(now_s, Phase.LANDED, "touched down and disarmed")
+            return out
+        if self.phase is Phase.LANDING and self._ground_z is not None and \
+                st.pos_ned_m[2] > self._ground_z - self.cfg.touchdown_alt_m:
+            # the last few centimetres: level, a little under hover thrust, until PX4 detects the ground
+            # (an NMPC pushing towards a target below the ground would cut the motors to zero on touchdown)
+            out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.6 * self.ctrl.hover_norm))
             return out
         sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s)
         self.last_setpoint = sp
