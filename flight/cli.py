@@ -35,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yaw-deg", type=float, default=0.0)
     p.add_argument("--output", choices=("attitude", "rates"), default=None, help="setpoint type (default: rates)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate")
+    p.add_argument("--nodes", type=int, default=None, help="NMPC shooting nodes over the 1.5 s horizon (default 15)")
     p.add_argument("--feed-port", type=int, default=0, help="UDP port of the simulator's ground-truth feed")
     p.add_argument("--land-after", type=float, default=None, help="land this many seconds after reaching the goal")
     p.add_argument("--timeout", type=float, default=600.0, help="land after this many seconds in the air")
@@ -71,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--alt must be in [0.5, 120] m")
         if not 20 <= args.rate_hz <= 250:
             raise ValueError("--rate-hz must be in [20, 250]")
+        if args.nodes is not None and not 5 <= args.nodes <= 40:
+            raise ValueError("--nodes must be in [5, 40]")
     except (LinkUrlError, ValueError) as e:
         return _fail(str(e))
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,
@@ -85,10 +88,13 @@ async def _fly(args, url, origin, goto, fence) -> int:
     from flight.controller import ControllerConfig, FlightController
     from flight.link import LinkConfig, Px4Link
     from flight.neighbours import TruthFeedReceiver
+    from flight.nmpc import NmpcConfig
     from flight.runner import VehicleRunner
     from flight.vehicle import FlightSession, Phase
 
     kw = {"yaw_rad": math.radians(args.yaw_deg)}
+    if args.nodes:
+        kw["nmpc"] = NmpcConfig(nodes=args.nodes)
     if args.output:
         kw["output"] = args.output
     if fence:

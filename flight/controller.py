@@ -46,6 +46,7 @@ class ControllerConfig:
     symmetry_gain_m: float = 1.5
     symmetry_filter_s: float = 0.5
     brake_mps2: float = 3.0
+    brake_solve_every: int = 5  # while braking, attempt a solve every this many ticks
     land_speed_mps: float = 0.5
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -121,7 +122,7 @@ class FlightController:
         self._offset = np.zeros(3)
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
-                      "neighbours_rejected": 0, "subgoals_rejected": 0, "subgoals_clipped": 0}
+                      "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0}
 
     # --- commands ---------------------------------------------------------------------
     def reset(self) -> None:
@@ -203,7 +204,9 @@ class FlightController:
 
     # --- the control tick ---------------------------------------------------------------
     def tick(self, now_s: float, state_vec: np.ndarray, state_stamp_s: float,
-             neighbours: dict[int, NeighbourState], swarm_now_s: float) -> Setpoint:
+             neighbours: dict[int, NeighbourState], swarm_now_s: float, budget_s: float = math.inf) -> Setpoint:
+        """``budget_s``: time left in this tick's slot; a solve that does not fit (or a tick that starts
+        late, budget <= 0) is an overrun, which the ladder treats like a solver failure."""
         cfg, af = self.cfg, self.af
         self.stats["ticks"] += 1
         elapsed = 0.0 if self._last_tick_s is None else now_s - self._last_tick_s
@@ -222,13 +225,23 @@ class FlightController:
             self.reference = MinJerk.hold(now_s, x[POS])
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
         solved, result, solve_s = False, None, 0.0
-        if self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s:
+        can_solve = self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s
+        late = budget_s <= 0.0
+        # braking sheds load (a starved CPU is a common cause): it retries a solve every few ticks
+        shed = self.ladder.rung is Rung.BRAKING and self.stats["ticks"] % cfg.brake_solve_every != 0
+        if can_solve and not late and not shed:
             result = self._solve(now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed)
             solve_s = result.solve_s
             solved = result.ok and self.inject_failures <= 0
             if self.inject_failures > 0:
                 self.inject_failures -= 1
-        rung = self.ladder.update(now_s, state_age_s=age, solve_ok=solved if result is not None else None)
+            if solved and solve_s > budget_s:
+                self.stats["overruns"] += 1
+                self.last, self._last_ok_s = result, now_s  # late but valid: the shifted fallback uses it
+                solved = False
+        elif can_solve and late:
+            self.stats["overruns"] += 1
+        rung = self.ladder.update(now_s, state_age_s=age, solve_ok=solved if can_solve else None)
         for ev in self.ladder.take_events():
             self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
         if solved:
@@ -237,7 +250,7 @@ class FlightController:
             self._last_ok_s = now_s
             if result.slack_max > 1e-3:
                 self.stats["slack_ticks"] += 1
-        elif result is not None:
+        elif result is not None and not result.ok:
             self.stats["failed"] += 1
         if rung is Rung.NOMINAL and solved:
             sp = self._from_solution(result, cfg.lookahead_s, rung, True, solve_s)

@@ -245,7 +245,10 @@ class EcbfNmpc:
             xs = np.arange(lay.n_w)[lay.x(k)]
             pos_idx.append(xs[POS])
             lo[xs[RATE]], hi[xs[RATE]] = -rate_max, rate_max
-            lo[xs[QUAT]], hi[xs[QUAT]] = -1.5, 1.5
+            # |q_x|, |q_y| <= sin(tilt/2) as boxes: the quadratic tilt row has a zero gradient at level
+            # attitude, so from hover the first QP would not see it; the boxes bind from the start
+            qb = math.sin(math.radians(cfg.tilt_max_deg) / 2.0)
+            lo[xs[QUAT]], hi[xs[QUAT]] = (-1.5, -qb, -qb, -1.5), (1.5, qb, qb, 1.5)
             v = cfg.terminal_speed_mps if k == n else (cfg.speed_box_mps if k >= 2 else BIG)
             lo[xs[VEL]], hi[xs[VEL]] = -v, v
         for k in range(n):

@@ -93,7 +93,7 @@ class VehicleRunner:
     def _tick(self, now: float, slot_end: float) -> None:
         ses = self.session
         before = ses.on_time_ticks + ses.fallback_ticks
-        out = ses.tick(now, self.swarm_clock(), self.neighbours.latest())
+        out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
         self.send(out)
         done = time.monotonic()
         st = self.stats

@@ -220,7 +220,8 @@ class FlightSession:
             self._event(now_s, "link_lost", f"no heartbeat for {ev.detail['silent_s']:.1f} s")
 
     # --- the tick -----------------------------------------------------------------------------
-    def tick(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState]) -> list[bytes]:
+    def tick(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
+             budget_s: float = math.inf) -> list[bytes]:
         out = self.link.poll(now_s)
         for ev in self.link.events():
             self._on_link_event(ev, now_s)
@@ -252,7 +253,7 @@ class FlightSession:
                 elif now_s - self._phase_since_s > 5.0:
                     self._go(now_s, Phase.READY, "not armed within 5 s")
         elif ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING):
-            out += self._fly(now_s, swarm_now_s, neighbours)
+            out += self._fly(now_s, swarm_now_s, neighbours, budget_s)
         return out
 
     def _level_q(self) -> np.ndarray:
@@ -270,7 +271,8 @@ class FlightSession:
         self._target = target
         self._go(now_s, Phase.TAKEOFF, f"armed in OFFBOARD; climbing to {self._takeoff_alt_m:.1f} m")
 
-    def _fly(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState]) -> list[bytes]:
+    def _fly(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
+             budget_s: float) -> list[bytes]:
         st = self.link.state
         out: list[bytes] = []
         if self.phase is Phase.LANDING and (st.landed is LandedState.ON_GROUND or not st.armed):
@@ -287,7 +289,7 @@ class FlightSession:
             # (an NMPC pushing towards a target below the ground would cut the motors to zero on touchdown)
             out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.6 * self.ctrl.hover_norm))
             return out
-        sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s)
+        sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
         self.last_setpoint = sp
         if sp.solved:
             self.on_time_ticks += 1

@@ -36,6 +36,7 @@ class SwarmFlight:
     output: str | None = None
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rate_hz: float = 100.0
+    nodes: int | None = None
 
 
 def antipodal(n: int, radius_m: float = 4.0, center_ne_m=(5.0, 5.0)) -> SwarmFlight:
@@ -68,6 +69,8 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
                     "--summary", str(out_dir / f"vehicle{i}.json"), "--quiet"]
             if flight.output:
                 args += ["--output", flight.output]
+            if flight.nodes:
+                args += ["--nodes", str(flight.nodes)]
             log = open(out_dir / f"vehicle{i}.log", "w")
             procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                           start_new_session=True))

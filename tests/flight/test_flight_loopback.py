@@ -1,0 +1,188 @@
+"""Flight stack against the built-in simulator in virtual time (real MAVLink bytes, no sockets)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flight.controller import ControllerConfig
+from flight.ladder import LadderConfig, Rung
+from flight.neighbours import NeighbourMode, NeighbourState
+from flight.vehicle import Phase
+from sim.config import load_sim_config
+from sim.flight_harness import LoopbackFlight
+
+PORTS = {"bind_base_port": 33000, "send_base_port": 33050, "feed.base_port": 33100}
+
+
+def harness(n=1, realism=True, seed=1, ctrl=None, **over):
+    cfg = load_sim_config(vehicles=n, **PORTS, **{"realism.enabled": realism, "realism.seed": seed}, **over)
+    return LoopbackFlight(cfg, ctrl)
+
+
+@pytest.fixture(scope="module")
+def flown():
+    """One takeoff shared by the hover and step checks (realism on: noise, latency, gusts)."""
+    h = harness()
+    assert h.takeoff(2.0)
+    h.run_for(2.0)
+    hover_target = h.sessions[0].target_ned_m.copy()
+    n0 = len(h.trace.t_s)
+    h.run_for(10.0)
+    hover = np.linalg.norm(np.array(h.trace.pos_ned_m)[n0:, 0] - hover_target, axis=1)
+    goal = hover_target + np.array([4.0, 0.0, 0.0])
+    t0 = h.now_s
+    h.goto([goal])
+    n1 = len(h.trace.t_s)
+    h.run_for(6.0)
+    step = np.array(h.trace.pos_ned_m)[n1:, 0]
+    t = np.array(h.trace.t_s)[n1:] - t0
+    return h, hover, goal, step, t
+
+
+def test_hover_holds_within_10_cm_two_sigma_with_gusts(flown):
+    _, hover, *_ = flown
+    assert np.percentile(hover, 95) <= 0.10, np.percentile(hover, 95)
+
+
+def test_4_m_step_reaches_within_c_in_4_s_with_little_overshoot(flown):
+    h, _, goal, step, t = flown
+    err = np.linalg.norm(step - goal, axis=1)
+    assert np.any(err <= 0.2)
+    assert t[np.argmax(err <= 0.2)] <= 4.0
+    assert (step[:, 0] - goal[0]).max() <= 0.1
+    c = h.sessions[0].ctrl
+    assert c.stats["failed"] == 0 and c.stats["solved"] > 1000
+
+
+def test_motor_saturation_is_rare_and_setpoints_stay_in_range(flown):
+    h, *_ = flown
+    w = h.world
+    assert w.saturated_steps[0] / w.airborne_steps[0] <= 0.01
+    sp = h.sessions[0].last_setpoint
+    assert 0.0 <= sp.thrust_norm <= 1.0
+    assert np.all(np.abs(sp.rates_frd_radps) <= math.radians(220.0))
+
+
+def test_mean_wind_offset_is_removed_by_the_disturbance_estimate():
+    h = harness(realism=True, **{"realism.wind_mean_ned_mps": (2.0, -1.0, 0.0), "realism.gust_sigma_mps": 0.0})
+    assert h.takeoff(2.0)
+    h.run_for(6.0)
+    target = h.sessions[0].target_ned_m
+    n0 = len(h.trace.t_s)
+    h.run_for(3.0)
+    mean_err = np.array(h.trace.pos_ned_m)[n0:, 0].mean(axis=0) - target
+    assert np.linalg.norm(mean_err) < 0.05, mean_err
+    d = h.sessions[0].ctrl.observer.d_hat
+    assert d[0] > 1.0 and d[1] < -0.5  # drag on 2 m/s and -1 m/s of wind, 1 N/(m/s) on 1 kg
+
+
+def test_bad_subgoals_are_rejected_or_clipped_and_flight_continues():
+    ctrl = ControllerConfig(fence_lo_ned_m=(-5.0, -5.0, -10.0), fence_hi_ned_m=(5.0, 5.0, 1.0))
+    h = harness(realism=False, ctrl=ctrl)
+    assert h.takeoff(2.0)
+    s = h.sessions[0]
+    assert not s.goto(h.now_s, [math.nan, 0.0, -2.0])
+    assert s.goto(h.now_s, [20.0, 0.0, -2.0])
+    h.run_for(6.0)
+    kinds = [e.kind for e in s.take_events()]
+    assert "subgoal_rejected" in kinds and "subgoal_clipped" in kinds
+    pos = h.world.truth.pos_ned_m[0]
+    assert pos[0] == pytest.approx(5.0, abs=0.15)  # at the fence, not beyond it
+    assert s.phase is Phase.FLYING
+
+
+def test_neighbour_from_the_future_or_too_old_is_rejected_with_an_event():
+    h = harness(realism=False)
+    assert h.takeoff(2.0)
+    c = h.sessions[0].ctrl
+    own = h.sessions[0].link.state.state_vector()
+    now = h.now_s
+    nbs = {5: NeighbourState(5, (1.0, 0.0, -2.0), (0.0, 0.0, 0.0), now + 1.0, NeighbourMode.MISSION),
+           6: NeighbourState(6, (0.0, 1.0, -2.0), (0.0, 0.0, 0.0), now - 5.0, NeighbourMode.MISSION),
+           7: NeighbourState(7, (0.0, -1.5, -2.0), (0.0, 0.0, 0.0), now - 0.02, NeighbourMode.FALLBACK)}
+    slots, pos, _ = c.neighbour_slots(own, nbs, now, now)
+    assert len(slots) == 1 and slots[0][3] == 1.0  # only 7, with full responsibility (it runs no ECBF)
+    texts = " ".join(e.text for e in c.events if e.kind == "neighbour_rejected")
+    assert "vehicle 5" in texts and "future" in texts and "vehicle 6" in texts
+    with pytest.raises(ValueError):
+        NeighbourState(8, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), now)
+
+
+def test_injected_solver_failures_walk_the_ladder_to_a_landing():
+    ctrl = ControllerConfig(ladder=LadderConfig(shifted_max=5, brake_s=1.0))
+    h = harness(realism=False, ctrl=ctrl)
+    assert h.takeoff(2.0)
+    s = h.sessions[0]
+    s.take_events()
+    s.ctrl.inject_failures = 3  # short fault: shifted solution, then back to nominal
+    rungs = []
+    for _ in range(10):
+        h.step()
+        rungs.append(s.last_setpoint.rung)
+    assert rungs[:3] == [Rung.SHIFTED] * 3 and rungs[-1] is Rung.NOMINAL
+    s.ctrl.inject_failures = 10_000  # the solver never recovers
+    modes = set()
+    for _ in range(100):
+        h.step()
+        modes.add(s.neighbour_mode())
+    assert s.last_setpoint.rung is Rung.BRAKING and NeighbourMode.FALLBACK in modes
+    assert h.wait_phase(Phase.LANDED, 20.0)
+    ladder = [e.text for e in s.take_events() if e.kind == "ladder"]
+    assert any("nominal -> shifted" in t for t in ladder)
+    assert any("shifted -> braking" in t for t in ladder)
+    assert any("braking -> landing" in t for t in ladder)
+    assert not h.world.commanders[0].armed
+
+
+def test_stale_state_estimate_commands_px4_hold_and_does_not_retake_control():
+    h = harness(realism=False)
+    assert h.takeoff(2.0)
+    s = h.sessions[0]
+    real_receive = s.receive
+    s.receive = lambda data, now_s, stream=False: None  # telemetry lost
+    h.run_for(0.6)
+    assert s.phase is Phase.EXTERNAL
+    s.receive = real_receive
+    h.run_for(2.0)
+    from sim.commander import NavState
+    assert h.world.commanders[0].nav_state is NavState.AUTO_LOITER
+    assert s.phase is Phase.EXTERNAL  # telemetry back, still PX4's: never re-enters OFFBOARD by itself
+    assert any("stale" in e.text for e in s.take_events())
+
+
+def test_unsafe_failsafe_parameter_refuses_to_arm():
+    h = harness(realism=False)
+    h.world.params[0].set("COM_OBL_RC_ACT", 0)
+    assert h.wait_phase(Phase.PREFLIGHT_FAILED, 5.0)
+    assert "COM_OBL_RC_ACT = 0" in h.sessions[0].preflight_problems[0]
+    assert not h.sessions[0].takeoff(h.now_s, 2.0)
+    h.run_for(2.0)
+    assert not h.world.commanders[0].armed
+
+
+def test_vehicle_armed_at_link_up_is_observe_only():
+    h = harness(realism=False)
+    assert h.takeoff(2.0)
+    from flight.controller import FlightController
+    from flight.link import LinkConfig, Px4Link
+    from flight.vehicle import FlightSession
+
+    # a restarted daemon meets the vehicle in the air
+    before = int(h.world.setpoints_accepted[0])
+    link = Px4Link(LinkConfig(sysid=1, origin_ned_m=tuple(h.world.spawn_ned_m[0])))
+    h.sessions[0] = FlightSession(link, FlightController(nmpc=h.sessions[0].ctrl.nmpc.clone()))
+    h.run_for(3.0)
+    s = h.sessions[0]
+    assert s.phase is Phase.OBSERVE_ONLY and s.neighbour_mode() is NeighbourMode.OBSERVE_ONLY
+    assert int(h.world.setpoints_accepted[0]) == before  # it sent nothing that flies the vehicle
+    assert not s.takeoff(h.now_s, 2.0)
+
+
+def test_rates_output_option_flies_too():
+    h = harness(realism=False, ctrl=ControllerConfig(output="rates", lookahead_s=0.1))
+    assert h.takeoff(2.0)
+    h.goto([h.sessions[0].target_ned_m + np.array([2.0, 0.0, 0.0])])
+    h.run_for(4.0)
+    assert h.sessions[0].last_setpoint.kind == "rates"
+    assert h.sessions[0].position_error_m() < 0.2

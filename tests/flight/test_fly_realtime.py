@@ -1,0 +1,75 @@
+"""Acceptance over real MAVLink/UDP in real time, realism on: `swarmd fly` processes against the simulator."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.flight_swarm import SwarmFlight, antipodal, fly_swarm
+
+pytestmark = pytest.mark.slow
+
+
+def _check_swarm(result, n, *, within_s=20.0):
+    sep = result["sim"]["separation"]
+    assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # every physics step
+    assert result["returncodes"] == [0] * n
+    for v in result["vehicles"]:
+        assert v["phase"] == "landed"
+        assert v["reached_s"] is not None and v["reached_s"] <= within_s, v["reached_s"]
+        assert v["ticks"]["missed_pct"] < 10.0
+
+
+def test_one_vehicle_hovers_steps_and_lands_over_udp(ports, tmp_path):
+    fl = SwarmFlight(spawn_ne_m=((0.0, 0.0),), goals_ne_m=((4.0, 0.0),), hold_s=10.0)
+    r = fly_swarm(fl, ports, tmp_path)
+    v = r["vehicles"][0]
+    assert r["returncodes"] == [0] and v["phase"] == "landed"
+    assert v["reached_s"] <= 4.0  # a 4 m step to within c = 0.2 m
+    goal = np.array(v["goal_ned_m"])
+    t, pos = r["truth_t"], r["truth_pos"][:, 0]
+    reach_t = t[np.argmax(np.linalg.norm(pos - goal, axis=1) <= 0.2)]
+    after = (t > reach_t) & (t < reach_t + 9.0)
+    assert (pos[after, 0] - goal[0]).max() <= 0.1  # overshoot
+    hover = np.linalg.norm(pos[(t > reach_t + 1.0) & (t < reach_t + 9.0)] - goal, axis=1)
+    assert np.percentile(hover, 95) <= 0.10  # "2 sigma": 95 % of ground-truth samples within 10 cm
+    assert max(r["sim"]["motor_saturation_fraction"]) <= 0.01
+    assert v["ticks"]["missed_pct"] < 2.0
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_antipodal_swap_with_ecbf_keeps_half_a_metre(n, ports, tmp_path):
+    r = fly_swarm(antipodal(n), ports, tmp_path)
+    _check_swarm(r, n)
+
+
+def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
+    # ten NMPC processes at 100 Hz do not fit two cores (docs/flight.md#cpu): this runs the
+    # measured alternative, 10 nodes at 50 Hz, which does
+    fl = dataclasses.replace(antipodal(10), rate_hz=50.0, nodes=10)
+    base = 45000 + (os.getpid() % 100) * 60  # ten vehicles need wider port blocks than the fixture's
+    r = fly_swarm(fl, {"bind_base_port": base, "send_base_port": base + 20, "feed.base_port": base + 40}, tmp_path)
+    _check_swarm(r, 10)
+
+
+def test_fly_rejects_bad_arguments_without_a_traceback():
+    for args in (["--connect", "tcp://x:1"], ["--goto", "1,a"], ["--alt", "500"], ["--fence", "1,1,0,0"]):
+        p = subprocess.run([sys.executable, "-m", "flight.cli", *args], capture_output=True, text=True, timeout=60)
+        assert p.returncode == 2, args
+        assert "error:" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_fly_refuses_an_unsafe_vehicle(sim_factory, tmp_path):
+    sim = sim_factory(vehicles=1)
+    sim.world.params[0].set("COM_OBL_RC_ACT", 0)
+    out = tmp_path / "s.json"
+    p = subprocess.run([sys.executable, "-m", "flight.cli", "--connect",
+                        f"udpin://127.0.0.1:{sim.server.cfg.send_base_port}", "--summary", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 3 and "COM_OBL_RC_ACT" in p.stderr
+    assert json.loads(out.read_text())["phase"] == "preflight_failed"
+    assert not sim.world.commanders[0].armed

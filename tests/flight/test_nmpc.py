@@ -1,0 +1,79 @@
+import numpy as np
+import pytest
+
+from flight.nmpc import EcbfNmpc, NmpcConfig
+from flight.safety import design
+
+D = design()
+FENCE = (np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0]))
+
+
+@pytest.fixture(scope="module")
+def nmpc():
+    return EcbfNmpc()
+
+
+def problem(m, target_n=1.0):
+    n = m.cfg.nodes
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[2] = -2.0
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 0] = target_n
+    return x, xr, np.full((n, 4), m.hover_u_n)
+
+
+def solve(m, x, xr, ur, slots, steps=40):
+    m.w_bar = None
+    nb = m.neighbour_rows(slots)
+    for _ in range(steps):
+        r = m.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+    return r
+
+
+def test_hover_is_an_equilibrium(nmpc):
+    x, xr, ur = problem(nmpc, target_n=0.0)
+    r = solve(nmpc, x, xr, ur, [])
+    assert r.ok and r.slack_max < 1e-6
+    np.testing.assert_allclose(r.u_traj, nmpc.hover_u_n, atol=1e-3)
+    np.testing.assert_allclose(r.x_traj[:, :3], np.tile(x[:3], (nmpc.cfg.nodes + 1, 1)), atol=1e-4)
+
+
+def test_plan_moves_toward_the_reference_within_the_bounds(nmpc):
+    x, xr, ur = problem(nmpc, target_n=3.0)
+    r = solve(nmpc, x, xr, ur, [], steps=1)
+    assert r.ok
+    assert r.x_traj[-1, 0] > 0.3
+    assert np.all(r.u_traj >= -1e-6) and np.all(r.u_traj <= 5.0 + 1e-6)
+    assert np.all(np.abs(r.x_traj[1:, 10:13]) <= np.asarray(nmpc.cfg.rate_max_radps) + 1e-4)
+    tilt_ub = (1 - np.cos(np.radians(45.0))) / 2
+    assert np.all(r.x_traj[1:, 7] ** 2 + r.x_traj[1:, 8] ** 2 <= tilt_ub + 1e-4)
+    assert abs(r.x_traj[-1, 3]) <= nmpc.cfg.terminal_speed_mps + 1e-4  # terminal braking
+
+
+def test_a_neighbour_on_the_path_stops_the_plan_at_the_barrier(nmpc):
+    x, xr, ur = problem(nmpc, target_n=3.0)
+    slot = (np.array([1.5, 0.0, -2.0]), np.zeros(3), 0.0, 1.0, D.d_eff_m)
+    r = solve(nmpc, x, xr, ur, [slot], steps=60)
+    assert r.ok
+    gap = np.linalg.norm(r.x_traj[:, :3] - slot[0], axis=1)
+    assert gap.min() >= D.d_eff_m - 0.02
+    free = solve(nmpc, x, xr, ur, [])
+    assert np.linalg.norm(free.x_traj[:, :3] - slot[0], axis=1).min() < 0.3  # without it the plan goes through
+
+
+def test_interpreted_fallback_gives_the_same_step(nmpc, monkeypatch):
+    monkeypatch.setenv("SWARMD_NO_COMPILE", "1")
+    slow = EcbfNmpc(cfg=NmpcConfig())
+    assert slow.how == "interpreted"
+    x, xr, ur = problem(nmpc, target_n=2.0)
+    a = solve(nmpc, x, xr, ur, [], steps=3)
+    b = solve(slow, x, xr, ur, [], steps=3)
+    np.testing.assert_allclose(a.x_traj, b.x_traj, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad", [dict(nodes=2), dict(horizon_s=10.0), dict(hpipm_mode="fast"),
+                                 dict(ecbf_first_stage=0)])
+def test_config_is_validated(bad):
+    with pytest.raises(ValueError):
+        NmpcConfig(**bad)

@@ -1,0 +1,100 @@
+import math
+
+import numpy as np
+import pytest
+
+from flight.ladder import FailureLadder, LadderConfig, Rung
+from flight.neighbours import NeighbourMode
+from flight.safety import SafetyConfig, _demand, design, right_hand_offset, safety_set
+
+
+def test_design_numbers_follow_the_documented_calculation():
+    cfg = SafetyConfig()
+    d = design(cfg)
+    # margins add up to d_eff
+    assert d.d_eff_m == pytest.approx(0.5 + 2.0 * 0.02 + 0.05 + 0.05 + 0.05)
+    # lag-adjusted deceleration available to one robot under the 45 deg tilt bound
+    a_tilt = 9.80665
+    assert d.a_eff_mps2 == pytest.approx(a_tilt * 2.0 / (2.0 + 2.0 * a_tilt * 0.3))
+    # at a closing speed of 2 v_max each robot's share of the demand fits what it can deliver
+    assert d.demand_per_robot_mps2 <= d.a_eff_mps2
+    assert 0.5 * _demand(d.p1 / cfg.gain_fraction, d.d_eff_m, 4.0) == pytest.approx(d.a_eff_mps2, rel=1e-6)
+    # a robot closing at 2 v_max is inside the safety set before the barrier has to act
+    assert d.r_c_m <= d.sensing_radius_m == pytest.approx(0.5 + 2 * 2.0 * 1.5)
+    assert d.k1 == pytest.approx(d.p1 + d.p2) and d.k0 == pytest.approx(d.p1 * d.p2)
+
+
+def test_design_refuses_settings_it_cannot_make_safe():
+    with pytest.raises(ValueError, match="safety-set radius"):
+        design(SafetyConfig(v_max_mps=2.0, horizon_s=0.2, tilt_max_deg=10.0))
+    with pytest.raises(ValueError):
+        SafetyConfig(tilt_max_deg=80.0)
+
+
+def test_safety_set_is_nearest_first_within_the_radius_and_bounded():
+    own = np.zeros(3)
+    others = np.array([[3.0, 0, 0], [1.0, 0, 0], [7.0, 0, 0], [2.0, 0, 0], [0.5, 0, 0]])
+    assert safety_set(own, others, 6.5, 6).tolist() == [4, 1, 3, 0]
+    assert safety_set(own, others, 6.5, 2).tolist() == [4, 1]
+    assert safety_set(own, np.zeros((0, 3)), 6.5, 6).tolist() == []
+
+
+def test_head_on_encounter_is_resolved_to_the_right_by_both():
+    a, b = np.array([0.0, 0, 0]), np.array([4.0, 0, 0])
+    va, vb = np.array([2.0, 0, 0]), np.array([-2.0, 0, 0])
+    off_a = right_hand_offset(a, va, b[None], vb[None], clear_m=2.0, horizon_s=3.0, gain_m=1.5)
+    off_b = right_hand_offset(b, vb, a[None], va[None], clear_m=2.0, horizon_s=3.0, gain_m=1.5)
+    assert off_a[1] > 0.1  # flying north, right is east
+    assert off_b[1] < -0.1  # flying south, right is west: they pass each other on the left
+    # receding or parallel neighbours are left alone
+    assert not right_hand_offset(a, -va, b[None], vb[None] * 0, clear_m=2.0, horizon_s=3.0, gain_m=1.5).any()
+
+
+def test_ladder_walks_shifted_braking_landing_and_recovers_from_short_faults():
+    lad = FailureLadder(LadderConfig(shifted_max=3, brake_s=1.0, recover_ticks=5))
+    t = 0.0
+    for _ in range(3):
+        t += 0.01
+        assert lad.update(t, state_age_s=0.01, solve_ok=False) is Rung.SHIFTED
+    assert lad.neighbour_mode() is NeighbourMode.FALLBACK
+    t += 0.01
+    assert lad.update(t, state_age_s=0.01, solve_ok=True) is Rung.NOMINAL  # a short fault recovers at once
+    assert lad.neighbour_mode() is NeighbourMode.MISSION
+    for _ in range(4):
+        t += 0.01
+        lad.update(t, state_age_s=0.01, solve_ok=False)
+    assert lad.rung is Rung.BRAKING
+    for _ in range(4):  # good solves, but fewer than recover_ticks: still braking
+        t += 0.01
+        assert lad.update(t, state_age_s=0.01, solve_ok=True) is Rung.BRAKING
+    while t < 2.5:
+        t += 0.01
+        lad.update(t, state_age_s=0.01, solve_ok=False)
+    assert lad.rung is Rung.LANDING
+    assert lad.neighbour_mode() is NeighbourMode.LANDING
+    kinds = [(e.old, e.new) for e in lad.take_events()]
+    assert kinds == [(Rung.NOMINAL, Rung.SHIFTED), (Rung.SHIFTED, Rung.NOMINAL), (Rung.NOMINAL, Rung.SHIFTED),
+                     (Rung.SHIFTED, Rung.BRAKING), (Rung.BRAKING, Rung.LANDING)]
+
+
+def test_ladder_stale_state_holds_then_lands_and_never_retakes_control():
+    lad = FailureLadder(LadderConfig(stale_s=0.25, lost_s=1.0))
+    assert lad.update(0.0, state_age_s=0.3, solve_ok=None) is Rung.HOLD
+    assert lad.update(0.5, state_age_s=0.01, solve_ok=True) is Rung.HOLD  # fresh again: still holding
+    lad2 = FailureLadder(LadderConfig(stale_s=0.25, lost_s=1.0))
+    lad2.update(0.0, state_age_s=0.3, solve_ok=None)
+    assert lad2.update(1.2, state_age_s=1.5, solve_ok=None) is Rung.LANDING
+
+
+@pytest.mark.parametrize("bad", [dict(shifted_max=-1), dict(stale_s=2.0, lost_s=1.0), dict(brake_s=0.0)])
+def test_ladder_config_is_validated(bad):
+    with pytest.raises(ValueError):
+        LadderConfig(**bad)
+
+
+def test_tilt_bound_matches_the_quaternion_row():
+    # the NMPC bounds q_x^2 + q_y^2 <= (1 - cos(tilt)) / 2: exact for a pure tilt
+    from flight import quaternion as quat
+
+    q = quat.from_euler(math.radians(45.0), 0.0, 0.7)
+    assert q[1] ** 2 + q[2] ** 2 == pytest.approx((1 - math.cos(math.radians(45.0))) / 2, rel=1e-9)
