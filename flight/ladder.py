@@ -26,8 +26,8 @@ class Rung(enum.Enum):
 
 @dataclass(frozen=True)
 class LadderConfig:
-    shifted_max: int = 5  # ticks served by the previous solution before braking
-    recover_ticks: int = 50  # consecutive good solves that bring a braking vehicle back to nominal
+    shifted_max: int = 10  # ticks served by the previous solution before braking
+    recover_ticks: int = 10  # consecutive good solves that bring a braking vehicle back to nominal
     brake_s: float = 3.0  # braking this long without recovery -> land
     stale_s: float = 0.25  # state estimate older than this -> hold
     lost_s: float = 2.0  # stale this long -> land
