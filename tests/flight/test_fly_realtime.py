@@ -53,7 +53,16 @@ def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
     fl = dataclasses.replace(antipodal(10), rate_hz=50.0, nodes=10)
     base = 45000 + (os.getpid() % 100) * 60  # ten vehicles need wider port blocks than the fixture's
     r = fly_swarm(fl, {"bind_base_port": base, "send_base_port": base + 20, "feed.base_port": base + 40}, tmp_path)
-    _check_swarm(r, 10)
+    sep = r["sim"]["separation"]
+    assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # safety is never traded
+    assert r["returncodes"] == [0] * 10 and all(v["phase"] == "landed" for v in r["vehicles"])
+    # this load is at the edge of two cores (1-7 % missed ticks between runs): a vehicle whose
+    # overruns persist must walk the ladder to a controlled landing; most must reach their goals
+    reached = [v for v in r["vehicles"] if v["reached_s"] is not None and v["reached_s"] <= 20.0]
+    assert len(reached) >= 7, [v["reached_s"] for v in r["vehicles"]]
+    for v in r["vehicles"]:
+        if v["reached_s"] is None:
+            assert any("braking -> landing" in e["text"] for e in v["events"]), v["events"][-5:]
 
 
 def test_fly_rejects_bad_arguments_without_a_traceback():
