@@ -118,7 +118,35 @@ def _decoder(msgid: int) -> tuple | None:
     return dec
 
 
-class DatagramParser:
+class _RobustParser:
+    """pymavlink's byte-wise parser in robust mode; subclasses decide what happens to a partial frame."""
+
+    def __init__(self) -> None:
+        self._mav = mavlink.MAVLink(None)
+        self._mav.robust_parsing = True
+
+    def _reset(self) -> None:
+        self._mav.buf = bytearray()
+        self._mav.buf_index = 0
+        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+
+    def _robust(self, data: bytes) -> ParseResult:
+        result = ParseResult()
+        try:
+            msgs = self._mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed headers even in robust mode
+            self._reset()
+            result.bad_frames = 1
+            return result
+        for m in msgs:
+            if isinstance(m, mavlink.MAVLink_bad_data):
+                result.bad_frames += 1
+            else:
+                result.messages.append(m)
+        return result
+
+
+class DatagramParser(_RobustParser):
     """Parses whole datagrams.
 
     Datagrams made only of unsigned MAVLink 2 frames of numeric messages (the setpoint and
@@ -126,10 +154,6 @@ class DatagramParser:
     faster than pymavlink's byte-wise parser; anything else (MAVLink 1, signed frames,
     strings, damage) goes through pymavlink's robust parser, so results are the same.
     """
-
-    def __init__(self) -> None:
-        self._mav = mavlink.MAVLink(None)
-        self._mav.robust_parsing = True
 
     def _fast(self, data: bytes) -> list | None:
         if _crc16 is None:
@@ -162,27 +186,11 @@ class DatagramParser:
             o = stop
         return out
 
-    def _reset(self) -> None:
-        self._mav.buf = bytearray()
-        self._mav.buf_index = 0
-        self._mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-
     def parse(self, data: bytes) -> ParseResult:
         fast = self._fast(data)
         if fast is not None:
             return ParseResult(messages=fast)
-        result = ParseResult()
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed headers even in robust mode
-            self._reset()
-            result.bad_frames = 1
-            return result
-        for m in msgs:
-            if isinstance(m, mavlink.MAVLink_bad_data):
-                result.bad_frames += 1
-            else:
-                result.messages.append(m)
+        result = self._robust(data)
         leftover = self._mav.buf_len()
         if leftover:
             result.truncated_bytes = leftover
@@ -192,25 +200,8 @@ class DatagramParser:
         return result
 
 
-class StreamParser:
+class StreamParser(_RobustParser):
     """Parses a byte stream (serial): a frame cut at the end of a chunk is kept for the next."""
 
-    def __init__(self) -> None:
-        self._mav = mavlink.MAVLink(None)
-        self._mav.robust_parsing = True
-
     def parse(self, data: bytes) -> ParseResult:
-        result = ParseResult()
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception:
-            self._mav.buf = bytearray()
-            self._mav.buf_index = 0
-            result.bad_frames = 1
-            return result
-        for m in msgs:
-            if isinstance(m, mavlink.MAVLink_bad_data):
-                result.bad_frames += 1
-            else:
-                result.messages.append(m)
-        return result
+        return self._robust(data)
