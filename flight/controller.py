@@ -21,7 +21,7 @@ from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.nmpc import EcbfNmpc, NmpcConfig, NmpcResult
 from flight.reference import MinJerk
-from flight.safety import SafetyConfig, design, right_hand_offset
+from flight.safety import SafetyConfig, design, right_hand_offset, safety_set
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,8 @@ class FlightController:
         self.cfg = cfg
         self.af = airframe
         self.nmpc = nmpc or EcbfNmpc(airframe, cfg.nmpc, compile=compile)
-        self.ecbf = design(cfg.safety)
+        self.ecbf = design(cfg.safety, v_max_mps=cfg.v_max_mps, horizon_s=cfg.nmpc.horizon_s,
+                           tilt_max_deg=cfg.nmpc.tilt_max_deg)
         self.ladder = FailureLadder(cfg.ladder)
         self.observer = DisturbanceObserver(cfg.observer_bandwidth_radps, cfg.disturbance_max_mps2)
         self.hover_norm = cfg.hover_thrust_norm or airframe.hover_thrust_norm
@@ -176,9 +177,8 @@ class FlightController:
     def neighbour_slots(self, own: np.ndarray, neighbours: dict[int, NeighbourState], swarm_now_s: float,
                         now_s: float) -> tuple[list, np.ndarray, np.ndarray]:
         cfg = self.cfg
-        radius = self.ecbf.sensing_radius_m
-        cand = []
-        for nb in neighbours.values():
+        valid = []  # (state, age, position predicted to now), in id order so distance ties go by id
+        for nb in sorted(neighbours.values(), key=lambda n: n.vehicle_id):
             age = swarm_now_s - nb.stamp_s
             if age < -cfg.future_stamp_tolerance_s or age > cfg.neighbour_max_age_s:
                 self.stats["neighbours_rejected"] += 1
@@ -187,20 +187,19 @@ class FlightController:
                             f"(age {age * 1e3:.0f} ms)")
                 continue
             age = max(0.0, age)
-            p = np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age
-            dist = float(np.linalg.norm(p - own[POS]))
-            if dist <= radius:
-                cand.append((dist, nb, age))
-        cand.sort(key=lambda c: (c[0], c[1].vehicle_id))
-        cand = cand[: cfg.safety.max_neighbours]
-        slots, pos, vel = [], [], []
-        for _, nb, age in cand:
+            valid.append((nb, age, np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age))
+        if not valid:
+            return [], np.zeros((0, 3)), np.zeros((0, 3))
+        pred = np.array([v[2] for v in valid])
+        chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
+        slots = []
+        for k in chosen:
+            nb, age, _ = valid[k]
             share = cfg.safety.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
             deff = self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, cfg.safety)
             slots.append((np.asarray(nb.pos_ned_m), np.asarray(nb.vel_ned_mps), age, share, deff))
-            pos.append(np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age)
-            vel.append(np.asarray(nb.vel_ned_mps))
-        return slots, np.array(pos).reshape(-1, 3), np.array(vel).reshape(-1, 3)
+        vel = np.array([valid[k][0].vel_ned_mps for k in chosen]).reshape(-1, 3)
+        return slots, pred[chosen].reshape(-1, 3), vel
 
     # --- the control tick ---------------------------------------------------------------
     def tick(self, now_s: float, state_vec: np.ndarray, state_stamp_s: float,

@@ -67,6 +67,8 @@ class NmpcConfig:
             raise ValueError("nmpc.nodes must be in [3, 60]")
         if not 1 <= self.max_neighbours <= 12:
             raise ValueError("nmpc.max_neighbours must be in [1, 12]")
+        if not 5.0 <= self.tilt_max_deg <= 60.0:
+            raise ValueError("nmpc.tilt_max_deg must be in [5, 60]")
         if not 1 <= self.ecbf_first_stage < self.nodes:
             raise ValueError("nmpc.ecbf_first_stage must be in [1, nodes)")
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):

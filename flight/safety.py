@@ -28,10 +28,10 @@ from flight.airframe import GRAVITY_MPS2
 
 @dataclass(frozen=True)
 class SafetyConfig:
+    """The safety-specific settings; v_max, the horizon and the tilt bound come from the controller
+    and the NMPC (one value each, passed to :func:`design`)."""
+
     d_safe_m: float = 0.5
-    v_max_mps: float = 2.0
-    horizon_s: float = 1.5
-    tilt_max_deg: float = 45.0
     attitude_lag_s: float = 0.3  # time to reach a commanded tilt through PX4's loops (sim-step bench: 0.25 s)
     clock_offset_bound_s: float = 0.020  # DESIGN.md §3 takeoff limit
     tracking_margin_m: float = 0.05  # inner-loop tracking error bound (docs/flight.md#tracking)
@@ -39,19 +39,14 @@ class SafetyConfig:
     estimate_margin_m: float = 0.05  # position estimate error (2 sigma of the realism profile's 0.02 m)
     neighbour_accel_mps2: float = 5.0  # bound on a neighbour's acceleration, for the age margin
     gain_fraction: float = 0.8  # p1 at this fraction of the largest feasible value
-    max_neighbours: int = 6
     share: float = 0.5  # reciprocal responsibility; 1.0 toward a neighbour not running its ECBF
 
     def __post_init__(self) -> None:
-        for name in ("d_safe_m", "v_max_mps", "horizon_s", "attitude_lag_s"):
+        for name in ("d_safe_m", "attitude_lag_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name} must be > 0")
-        if not 5.0 <= self.tilt_max_deg <= 60.0:
-            raise ValueError("safety.tilt_max_deg must be in [5, 60]")
         if not 0.0 < self.gain_fraction <= 1.0 or not 0.0 < self.share <= 1.0:
             raise ValueError("safety.gain_fraction and safety.share must be in (0, 1]")
-        if not 1 <= self.max_neighbours <= 12:
-            raise ValueError("safety.max_neighbours must be in [1, 12]")
 
 
 @dataclass(frozen=True)
@@ -92,18 +87,21 @@ def _demand(p1: float, d: float, v_c: float) -> float:
     return p1 * p1 * (r**4 - d**4) / (4.0 * r**3)
 
 
-def design(cfg: SafetyConfig = SafetyConfig()) -> EcbfDesign:
-    d_eff = (cfg.d_safe_m + cfg.v_max_mps * cfg.clock_offset_bound_s + cfg.tracking_margin_m
+def design(cfg: SafetyConfig = SafetyConfig(), *, v_max_mps: float = 2.0, horizon_s: float = 1.5,
+           tilt_max_deg: float = 45.0) -> EcbfDesign:
+    if not (v_max_mps > 0 and horizon_s > 0 and 0 < tilt_max_deg < 90):
+        raise ValueError("ECBF design: v_max and the horizon must be > 0 and the tilt bound in (0, 90) deg")
+    d_eff = (cfg.d_safe_m + v_max_mps * cfg.clock_offset_bound_s + cfg.tracking_margin_m
              + cfg.discretization_margin_m + cfg.estimate_margin_m)
-    a_tilt = GRAVITY_MPS2 * math.tan(math.radians(cfg.tilt_max_deg))
-    a_eff = a_tilt * cfg.v_max_mps / (cfg.v_max_mps + 2.0 * a_tilt * cfg.attitude_lag_s)
-    v_c = 2.0 * cfg.v_max_mps
+    a_tilt = GRAVITY_MPS2 * math.tan(math.radians(tilt_max_deg))
+    a_eff = a_tilt * v_max_mps / (v_max_mps + 2.0 * a_tilt * cfg.attitude_lag_s)
+    v_c = 2.0 * v_max_mps
     lo, hi = 1e-3, 50.0  # demand/2 grows monotonically with p1: bisect for demand/2 = a_eff
     for _ in range(60):
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if 0.5 * _demand(mid, d_eff, v_c) <= a_eff else (lo, mid)
     p1 = cfg.gain_fraction * lo
-    sensing = cfg.d_safe_m + 2.0 * cfg.v_max_mps * cfg.horizon_s
+    sensing = cfg.d_safe_m + 2.0 * v_max_mps * horizon_s
     r_c = _r_c(p1, d_eff, v_c)
     if r_c > sensing:
         raise ValueError(f"ECBF design: a robot closing at 2 v_max must be seen by {r_c:.2f} m, beyond the "

@@ -5,6 +5,7 @@ import pytest
 
 from flight.ladder import FailureLadder, LadderConfig, Rung
 from flight.neighbours import NeighbourMode
+from flight.nmpc import NmpcConfig
 from flight.safety import SafetyConfig, _demand, design, right_hand_offset, safety_set
 
 
@@ -26,9 +27,9 @@ def test_design_numbers_follow_the_documented_calculation():
 
 def test_design_refuses_settings_it_cannot_make_safe():
     with pytest.raises(ValueError, match="safety-set radius"):
-        design(SafetyConfig(v_max_mps=2.0, horizon_s=0.2, tilt_max_deg=10.0))
+        design(SafetyConfig(), v_max_mps=2.0, horizon_s=0.2, tilt_max_deg=10.0)
     with pytest.raises(ValueError):
-        SafetyConfig(tilt_max_deg=80.0)
+        NmpcConfig(tilt_max_deg=80.0)
 
 
 def test_safety_set_is_nearest_first_within_the_radius_and_bounded():
