@@ -113,7 +113,6 @@ class FlightController:
         self.fence_lo = np.asarray(cfg.fence_lo_ned_m, dtype=float)
         self.fence_hi = np.asarray(cfg.fence_hi_ned_m, dtype=float)
         self.reference: MinJerk | None = None
-        self.landing = False
         self.events: list[ControlEvent] = []
         self.last: NmpcResult | None = None
         self._last_ok_s = -math.inf
@@ -132,7 +131,6 @@ class FlightController:
         self.nmpc.w_bar = None
         self.ladder = FailureLadder(self.cfg.ladder)
         self.reference = None
-        self.landing = False
         self.last = None
         self._last_tick_s = None
         self._brake_hold = None
@@ -279,7 +277,7 @@ class FlightController:
         x_ref = np.zeros((n + 1, 13))
         x_ref[:, POS] = p_ref
         x_ref[:, VEL] = v_ref
-        q_ref = np.array([math.cos(cfg.yaw_rad / 2), 0.0, 0.0, math.sin(cfg.yaw_rad / 2)])
+        q_ref = quat.from_euler(0.0, 0.0, cfg.yaw_rad)
         if np.dot(q_ref, x[QUAT]) < 0:
             q_ref = -q_ref
         x_ref[:, QUAT] = q_ref

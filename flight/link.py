@@ -30,6 +30,7 @@ from flight.mavlink_io import (
     decode_px4_custom_mode,
     mavlink,
 )
+from flight.quaternion import rotate
 
 M = mavlink
 log = logging.getLogger("swarmd.link")
@@ -176,8 +177,6 @@ class Px4Link:
             q = np.array(m.q, dtype=float)
             rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
             if m.child_frame_id == M.MAV_FRAME_BODY_FRD:  # velocity in body axes: rotate to NED
-                from flight.quaternion import rotate
-
                 vel = rotate(q, vel)
             if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(q)):
                 self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q / np.linalg.norm(q),

@@ -104,7 +104,6 @@ class NmpcResult:
 @dataclass
 class _Layout:
     n: int
-    nb: int
     stage: int = NX + NU + 1
 
     @property
@@ -189,7 +188,7 @@ class EcbfNmpc:
         self.af = airframe
         self.cfg = cfg
         n = cfg.nodes
-        self.lay = _Layout(n, cfg.max_neighbours)
+        self.lay = _Layout(n)
         self._H = self._hessian()
         self._problems = [self._problem(k, compile, cache_dir) for k in cfg.slot_variants()]
         self.how = self._problems[-1].how

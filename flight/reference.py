@@ -95,9 +95,6 @@ class MinJerk:
             a[done] = 0.0
         return p, v, a
 
-    def rest_to_rest_duration(self, v_max_mps: float) -> float:
-        return 1.875 * float(np.linalg.norm(self.goal_ned_m - self.coeffs[0])) / v_max_mps
-
     @property
     def end_s(self) -> float:
         return self.start_s + self.duration_s

@@ -17,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flight import quaternion as quat
 from flight.controller import FlightController, Setpoint
 from flight.ladder import Rung
 from flight.link import LandedState, Px4Link, mavlink, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
-from flight.model import POS
 from flight.neighbours import NeighbourMode, NeighbourState
 
 M = mavlink
@@ -166,7 +166,6 @@ class FlightSession:
             target = self.link.state.pos_ned_m.copy()
             target[2] = ground + self.cfg.land_below_ground_m
             self.ctrl.set_subgoal(target, now_s, self.link.state.state_vector(), v_max_mps=self.ctrl.cfg.land_speed_mps)
-            self.ctrl.landing = True
             self._go(now_s, Phase.LANDING, "land requested")
             return []
         if self.phase in (Phase.EXTERNAL, Phase.OBSERVE_ONLY) and self.link.state.armed:
@@ -257,8 +256,7 @@ class FlightSession:
         return out
 
     def _level_q(self) -> np.ndarray:
-        yaw = self.ctrl.cfg.yaw_rad
-        return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+        return quat.from_euler(0.0, 0.0, self.ctrl.cfg.yaw_rad)
 
     def _start_takeoff(self, now_s: float) -> None:
         st = self.link.state
@@ -320,4 +318,4 @@ class FlightSession:
     def position_error_m(self) -> float:
         if self._target is None:
             return math.nan
-        return float(np.linalg.norm(self.link.state.pos_ned_m[POS] - self._target))
+        return float(np.linalg.norm(self.link.state.pos_ned_m - self._target))
