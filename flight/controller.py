@@ -8,7 +8,6 @@ normalized-thrust setpoint to send, the ladder rung and the events of this tick.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -284,11 +283,8 @@ class FlightController:
         hover_n = self.af.mass_kg * max(1.0, self.af.gravity_mps2 + d_hat[2]) / 4.0
         u_ref = np.full((n, 4), hover_n)
         nb_rows = nm.neighbour_rows(slots)
-        t0 = time.perf_counter()
-        res = nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
-                      (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed)
-        res.solve_s = time.perf_counter() - t0
-        return res
+        return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
+                       (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed)
 
     def _thrust_norm(self, thrust_n: float) -> float:
         return float(np.clip(thrust_n / (self.af.mass_kg * self.af.gravity_mps2) * self.hover_norm, 0.0, 1.0))
