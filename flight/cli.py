@@ -92,7 +92,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
     from flight.runner import VehicleRunner
     from flight.vehicle import FlightSession, Phase
 
-    kw = {"yaw_rad": math.radians(args.yaw_deg)}
+    kw = {"yaw_rad": math.radians(args.yaw_deg), "rate_hz": args.rate_hz}
     if args.nodes:
         kw["nmpc"] = NmpcConfig(nodes=args.nodes)
     if args.output:
@@ -101,7 +101,8 @@ async def _fly(args, url, origin, goto, fence) -> int:
         kw["fence_lo_ned_m"] = (fence[0], fence[1], -120.0)
         kw["fence_hi_ned_m"] = (fence[2], fence[3], 1e3)
     ctrl = FlightController(ControllerConfig(**kw))
-    link = Px4Link(LinkConfig(sysid=args.sysid, origin_ned_m=tuple(origin)))
+    # state at the control rate: a faster stream only costs parsing here and sending in PX4
+    link = Px4Link(LinkConfig(sysid=args.sysid, origin_ned_m=tuple(origin), odometry_hz=args.rate_hz))
     session = FlightSession(link, ctrl)
     loop = asyncio.get_running_loop()
     feed = None
@@ -138,6 +139,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
             alt = goto[2] if goto and len(goto) == 3 else args.alt
             session.takeoff(now, alt)
             state["airborne_at"] = now
+            state["cpu_airborne"] = (now, time.process_time())
         if ph is Phase.FLYING and goto is not None and state["goto_sent_s"] is None:
             ground = session._ground_z or 0.0
             alt = goto[2] if len(goto) == 3 else args.alt
@@ -155,6 +157,9 @@ async def _fly(args, url, origin, goto, fence) -> int:
         if state["airborne_at"] is not None and session.flying and now - state["airborne_at"] > args.timeout:
             runner.send(session.land(now))
         if ph in (Phase.LANDED, Phase.PREFLIGHT_FAILED, Phase.ESTOP):
+            if "cpu_airborne" in state and "cpu_flying" not in state:
+                t0, c0 = state["cpu_airborne"]
+                state["cpu_flying"] = (now - t0, time.process_time() - c0)
             stop.set()
         if ph is Phase.EXTERNAL and not link.state.armed:
             stop.set()
@@ -185,6 +190,9 @@ async def _fly(args, url, origin, goto, fence) -> int:
     wall = time.monotonic() - t_start
     report["cpu"] = {"process_s": round(time.process_time(), 3), "wall_s": round(wall, 3),
                      "core_pct": round(100.0 * time.process_time() / max(wall, 1e-9), 2)}
+    if "cpu_flying" in state:  # takeoff to touchdown: the control loop's own cost, start-up excluded
+        fw, fc = state["cpu_flying"]
+        report["cpu"]["flying_core_pct"] = round(100.0 * fc / max(fw, 1e-9), 2)
     if args.summary:
         Path(args.summary).write_text(json.dumps(report, indent=2))
     if session.phase is Phase.PREFLIGHT_FAILED:

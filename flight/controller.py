@@ -26,6 +26,7 @@ from flight.safety import SafetyConfig, design, right_hand_offset, safety_set
 @dataclass(frozen=True)
 class ControllerConfig:
     output: Literal["attitude", "rates"] = "attitude"
+    rate_hz: float = 100.0  # control rate; the ECBF design pays one period of setpoint hold
     lookahead_s: float = 0.2  # the setpoint is the prediction this far ahead (PX4's loops lag it)
     v_max_mps: float = 2.0
     a_ref_mps2: float = 3.0
@@ -52,6 +53,8 @@ class ControllerConfig:
     ladder: LadderConfig = field(default_factory=LadderConfig)
 
     def __post_init__(self) -> None:
+        if not 20.0 <= self.rate_hz <= 250.0:
+            raise ValueError("controller.rate_hz must be in [20, 250]")
         if self.output not in ("attitude", "rates"):
             raise ValueError("controller.output must be 'attitude' or 'rates'")
         if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:
@@ -105,7 +108,7 @@ class FlightController:
         self.af = airframe
         self.nmpc = nmpc or EcbfNmpc(airframe, cfg.nmpc, compile=compile)
         self.ecbf = design(cfg.safety, v_max_mps=cfg.v_max_mps, horizon_s=cfg.nmpc.horizon_s,
-                           tilt_max_deg=cfg.nmpc.tilt_max_deg)
+                           tilt_max_deg=cfg.nmpc.tilt_max_deg, control_period_s=1.0 / cfg.rate_hz)
         self.ladder = FailureLadder(cfg.ladder)
         self.observer = DisturbanceObserver(cfg.observer_bandwidth_radps, cfg.disturbance_max_mps2)
         self.hover_norm = cfg.hover_thrust_norm or airframe.hover_thrust_norm

@@ -13,7 +13,9 @@ which grows with r up to the distance r_c where psi1 = 0 meets the closing speed
 v_c = 2 v_max (p1 (r_c^2 - d^2) = 2 v_c r_c). Each robot supplies half (reciprocal
 responsibility), so p1 is chosen so that r''_req(r_c) / 2 stays below the deceleration one
 robot can deliver under the tilt bound once its attitude lag is paid for:
-a_eff = a_tilt v_max / (v_max + 2 a_tilt tau_att), a_tilt = g tan(tilt_max).
+a_eff = a_tilt v_max / (v_max + 2 a_tilt tau), a_tilt = g tan(tilt_max), where the lag tau is
+PX4's attitude response plus one control period (a setpoint is held that long before the next
+one can react), so a slower control rate gets gentler gains and an earlier barrier.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ class SafetyConfig:
     and the NMPC (one value each, passed to :func:`design`)."""
 
     d_safe_m: float = 0.5
-    attitude_lag_s: float = 0.3  # time to reach a commanded tilt through PX4's loops (sim-step bench: 0.25 s)
+    attitude_lag_s: float = 0.29  # time to reach a commanded tilt through PX4's loops (sim-step bench: 0.25 s)
     clock_offset_bound_s: float = 0.020  # DESIGN.md §3 takeoff limit
     tracking_margin_m: float = 0.05  # inner-loop tracking error bound (docs/flight.md#tracking)
     discretization_margin_m: float = 0.05  # 100 Hz solves, 0.1 s prediction stages
@@ -88,13 +90,15 @@ def _demand(p1: float, d: float, v_c: float) -> float:
 
 
 def design(cfg: SafetyConfig = SafetyConfig(), *, v_max_mps: float = 2.0, horizon_s: float = 1.5,
-           tilt_max_deg: float = 45.0) -> EcbfDesign:
-    if not (v_max_mps > 0 and horizon_s > 0 and 0 < tilt_max_deg < 90):
-        raise ValueError("ECBF design: v_max and the horizon must be > 0 and the tilt bound in (0, 90) deg")
+           tilt_max_deg: float = 45.0, control_period_s: float = 0.01) -> EcbfDesign:
+    if not (v_max_mps > 0 and horizon_s > 0 and 0 < tilt_max_deg < 90 and 0 < control_period_s <= 0.1):
+        raise ValueError("ECBF design: v_max and the horizon must be > 0, the tilt bound in (0, 90) deg and "
+                         "the control period in (0, 0.1] s")
     d_eff = (cfg.d_safe_m + v_max_mps * cfg.clock_offset_bound_s + cfg.tracking_margin_m
              + cfg.discretization_margin_m + cfg.estimate_margin_m)
     a_tilt = GRAVITY_MPS2 * math.tan(math.radians(tilt_max_deg))
-    a_eff = a_tilt * v_max_mps / (v_max_mps + 2.0 * a_tilt * cfg.attitude_lag_s)
+    lag_s = cfg.attitude_lag_s + control_period_s
+    a_eff = a_tilt * v_max_mps / (v_max_mps + 2.0 * a_tilt * lag_s)
     v_c = 2.0 * v_max_mps
     lo, hi = 1e-3, 50.0  # demand/2 grows monotonically with p1: bisect for demand/2 = a_eff
     for _ in range(60):

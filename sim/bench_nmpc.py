@@ -5,7 +5,7 @@ vehicle flies its own plan toward a goal past neighbours, back to back and paced
 100 Hz, with 0 and 6 active neighbours, for the shipped discretization (15 nodes over
 1.5 s) and the alternative (10 nodes). ``--swarm``: 10 ``swarmd fly`` processes in an
 antipodal swap against the simulator in real time, CPU per vehicle and missed ticks, at
-(100 Hz, 15 nodes) and (50 Hz, 10 nodes).
+(100 Hz, 15 nodes), (50 Hz, 10 nodes) and (25 Hz, 10 nodes).
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def _swarm(rate_hz: float, nodes: int, base_port: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         r = fly_swarm(fl, ports, Path(tmp))
     vs = [v for v in r["vehicles"] if v]
-    cpu = [v["cpu"]["core_pct"] for v in vs]
+    cpu = [v["cpu"].get("flying_core_pct", v["cpu"]["core_pct"]) for v in vs]
     return {"rate_hz": rate_hz, "nodes": nodes, "vehicles": 10, "completed": len(vs),
             "cpu_pct_per_vehicle_median": round(float(np.median(cpu)), 2) if cpu else None,
             "cpu_pct_total": round(float(np.sum(cpu)), 1) if cpu else None,
@@ -111,7 +111,7 @@ def main(argv: list[str]) -> int:
                 rows.append(row)
     swarm = []
     if args.swarm:
-        for rate, nodes in ((100.0, 15), (50.0, 10)):
+        for rate, nodes in ((100.0, 15), (50.0, 10), (25.0, 10)):
             print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, real time ...", flush=True)
             swarm.append(_swarm(rate, nodes, args.base_port))
     lines = ["| nodes | neighbours | mode | median (ms) | p99 (ms) | QP iterations "
@@ -121,8 +121,9 @@ def main(argv: list[str]) -> int:
         lines.append(f"| {r['nodes']} | {r['neighbours']} | {r['mode']} | {r['median_ms']} | {r['p99_ms']} | "
                      f"{r['qp_iterations_median']:g} | {ACADOS['c_core_ms']} / {ACADOS['from_python_ms']} (N=15) |")
     if swarm:
-        lines += ["", "| 10 vehicles | CPU per vehicle (% of a core) | total | missed ticks median / max (%) | "
-                  "fallback ticks | min separation (m) | all reached |", "|---|---|---|---|---|---|---|"]
+        lines += ["", "| 10 vehicles | CPU per vehicle in flight (% of a core) | total "
+                  "| missed ticks median / max (%) | fallback ticks | min separation (m) | all reached |",
+                  "|---|---|---|---|---|---|---|"]
         for s in swarm:
             lines.append(f"| {s['rate_hz']:g} Hz, N={s['nodes']} | {s['cpu_pct_per_vehicle_median']} | "
                          f"{s['cpu_pct_total']} | {s['missed_pct_median']} / {s['missed_pct_max']} | "

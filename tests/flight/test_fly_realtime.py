@@ -48,21 +48,23 @@ def test_antipodal_swap_with_ecbf_keeps_half_a_metre(n, ports, tmp_path):
 
 
 def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
-    # ten NMPC processes at 100 Hz do not fit two cores (docs/flight.md#cpu): this runs the
-    # measured alternative, 10 nodes at 50 Hz, which does
-    fl = dataclasses.replace(antipodal(10), rate_hz=50.0, nodes=10)
+    # ten NMPC processes at 100 Hz or 50 Hz do not fit two cores (docs/flight.md#cpu: 50 Hz left
+    # 1-8 % missed ticks and vehicles ladder-landing); 25 Hz with 10 nodes does, with the ECBF
+    # design paying the longer setpoint hold (gentler gains)
+    fl = dataclasses.replace(antipodal(10), rate_hz=25.0, nodes=10)
     base = 45000 + (os.getpid() % 100) * 60  # ten vehicles need wider port blocks than the fixture's
     r = fly_swarm(fl, {"bind_base_port": base, "send_base_port": base + 20, "feed.base_port": base + 40}, tmp_path)
     sep = r["sim"]["separation"]
     assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # safety is never traded
     assert r["returncodes"] == [0] * 10 and all(v["phase"] == "landed" for v in r["vehicles"])
-    # this load is at the edge of two cores (1-7 % missed ticks between runs): a vehicle whose
-    # overruns persist must walk the ladder to a controlled landing; most must reach their goals
+    # a vehicle whose overruns persist (a loaded CI host) must walk the ladder to a controlled
+    # landing rather than fly on; at this rate nearly all reach their goals
     reached = [v for v in r["vehicles"] if v["reached_s"] is not None and v["reached_s"] <= 20.0]
-    assert len(reached) >= 7, [v["reached_s"] for v in r["vehicles"]]
+    assert len(reached) >= 9, [v["reached_s"] for v in r["vehicles"]]
     for v in r["vehicles"]:
         if v["reached_s"] is None:
             assert any("braking -> landing" in e["text"] for e in v["events"]), v["events"][-5:]
+        assert v["ticks"]["missed_pct"] < 2.0, v["ticks"]
 
 
 def test_fly_rejects_bad_arguments_without_a_traceback():

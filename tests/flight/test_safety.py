@@ -16,13 +16,21 @@ def test_design_numbers_follow_the_documented_calculation():
     assert d.d_eff_m == pytest.approx(0.5 + 2.0 * 0.02 + 0.05 + 0.05 + 0.05)
     # lag-adjusted deceleration available to one robot under the 45 deg tilt bound
     a_tilt = 9.80665
-    assert d.a_eff_mps2 == pytest.approx(a_tilt * 2.0 / (2.0 + 2.0 * a_tilt * 0.3))
+    assert d.a_eff_mps2 == pytest.approx(a_tilt * 2.0 / (2.0 + 2.0 * a_tilt * (0.29 + 0.01)))
     # at a closing speed of 2 v_max each robot's share of the demand fits what it can deliver
     assert d.demand_per_robot_mps2 <= d.a_eff_mps2
     assert 0.5 * _demand(d.p1 / cfg.gain_fraction, d.d_eff_m, 4.0) == pytest.approx(d.a_eff_mps2, rel=1e-6)
     # a robot closing at 2 v_max is inside the safety set before the barrier has to act
     assert d.r_c_m <= d.sensing_radius_m == pytest.approx(0.5 + 2 * 2.0 * 1.5)
     assert d.k1 == pytest.approx(d.p1 + d.p2) and d.k0 == pytest.approx(d.p1 * d.p2)
+
+
+def test_a_slower_control_rate_gets_gentler_gains_and_an_earlier_barrier():
+    fast, slow = design(control_period_s=0.01), design(control_period_s=0.04)
+    assert slow.a_eff_mps2 < fast.a_eff_mps2 and slow.p1 < fast.p1 and slow.r_c_m > fast.r_c_m
+    assert slow.r_c_m <= slow.sensing_radius_m
+    with pytest.raises(ValueError, match="control period"):
+        design(control_period_s=0.5)
 
 
 def test_design_refuses_settings_it_cannot_make_safe():
