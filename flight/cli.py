@@ -141,7 +141,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
             state["airborne_at"] = now
             state["cpu_airborne"] = (now, time.process_time())
         if ph is Phase.FLYING and goto is not None and state["goto_sent_s"] is None:
-            ground = session._ground_z or 0.0
+            ground = session.ground_z_ned_m or 0.0
             alt = goto[2] if len(goto) == 3 else args.alt
             goal = np.array([goto[0], goto[1], ground - alt])
             session.goto(now, goal)

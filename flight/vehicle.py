@@ -49,6 +49,7 @@ class Phase(enum.Enum):
 class SessionConfig:
     stream_before_offboard_s: float = 1.2  # PX4 needs >= 1 s of setpoints before OFFBOARD
     takeoff_tolerance_m: float = 0.2
+    takeoff_settle_mps: float = 0.3  # and slower than this: a re-plan from a fast climb overshoots the altitude
     land_below_ground_m: float = 0.3  # the landing reference ends this far below the takeoff point
     touchdown_alt_m: float = 0.15  # below this height a landing vehicle sinks at 0.6 hover thrust
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
@@ -307,9 +308,15 @@ class FlightSession:
         else:
             out.append(self.link.attitude_setpoint(now_s, sp.q_nb, sp.thrust_norm))
         if self.phase is Phase.TAKEOFF and self._target is not None and \
-                np.linalg.norm(st.pos_ned_m - self._target) <= self.cfg.takeoff_tolerance_m:
+                np.linalg.norm(st.pos_ned_m - self._target) <= self.cfg.takeoff_tolerance_m and \
+                np.linalg.norm(st.vel_ned_mps) <= self.cfg.takeoff_settle_mps:
             self._go(now_s, Phase.FLYING, f"at {-st.pos_ned_m[2] + (self._ground_z or 0.0):.2f} m")
         return out
+
+    @property
+    def ground_z_ned_m(self) -> float | None:
+        """NED z of the take-off point (None before the first take-off)."""
+        return self._ground_z
 
     @property
     def target_ned_m(self) -> np.ndarray | None:

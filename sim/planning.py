@@ -11,8 +11,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
+
+from agent.planner import clamp_norm, hungarian_targets  # one assignment rule for expert and daemon
 
 
 @dataclass(frozen=True)
@@ -51,19 +52,6 @@ def random_scenario(n_robots: int, rng: np.random.Generator, params: PlanningPar
     starts = _spread_points(n_robots, rng, params.world_m, params.d_safe_m)
     goals = _spread_points(n_robots if n_goals is None else n_goals, rng, params.world_m, params.d_safe_m)
     return starts, goals
-
-
-def clamp_norm(v: np.ndarray, max_norm: float) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v * np.minimum(1.0, max_norm / np.maximum(n, 1e-12))
-
-
-def hungarian_targets(pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """Goal assigned to each robot by minimum total Euclidean distance (unassigned: own position)."""
-    rows, cols = linear_sum_assignment(cdist(pos, goals))
-    target = pos.copy()
-    target[rows] = goals[cols]
-    return target
 
 
 def expert_subgoals(pos: np.ndarray, goals: np.ndarray, spatial_horizon_m: float) -> np.ndarray:

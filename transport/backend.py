@@ -49,6 +49,7 @@ class Token(Protocol):
 class Backend(Protocol):
     def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None: ...
     def subscribe(self, key_expr: str, capacity: int = 256) -> Subscription: ...
+    def subscribe_callback(self, key_expr: str, fn) -> Subscription: ...
     def declare_token(self, key: str) -> Token: ...
     def liveliness(self, key_expr: str, capacity: int = 256) -> Subscription: ...
     def close(self) -> None: ...
@@ -131,6 +132,17 @@ class _MemSub:
                 self._registry.remove(self)
 
 
+class _CallbackRing:
+    """The memory backend's stand-in for a ring: delivery calls ``fn(key, payload)`` at once."""
+
+    def __init__(self, fn) -> None:
+        self.fn = fn
+        self.dropped = 0
+
+    def push(self, item) -> None:
+        self.fn(*item)
+
+
 class _MemToken:
     def __init__(self, backend: MemoryBackend, key: str) -> None:
         self.key, self._b = key, backend
@@ -154,6 +166,14 @@ class MemoryBackend:
 
     def subscribe(self, key_expr: str, capacity: int = 256) -> _MemSub:
         s = _MemSub(self._hub, self._hub.subs, key_expr, capacity)
+        self._subs.append(s)
+        return s
+
+    def subscribe_callback(self, key_expr: str, fn) -> _MemSub:
+        """``fn(key, payload)`` runs on the publisher's thread, for work that must not wait for the loop
+        (the clock ping/pong stamps arrival times there)."""
+        s = _MemSub(self._hub, self._hub.subs, key_expr, 1)
+        s.ring = _CallbackRing(fn)
         self._subs.append(s)
         return s
 
@@ -255,6 +275,13 @@ class ZenohBackend:
 
     def subscribe(self, key_expr: str, capacity: int = 256) -> _ZSub:
         s = _ZSub(self._session.declare_subscriber(key_expr, self._z.handlers.RingChannel(capacity)), live=False)
+        self._subs.append(s)
+        return s
+
+    def subscribe_callback(self, key_expr: str, fn) -> _ZSub:
+        """``fn(key, payload)`` runs on a Zenoh thread (see MemoryBackend.subscribe_callback)."""
+        h = self._session.declare_subscriber(key_expr, lambda smp: fn(str(smp.key_expr), smp.payload.to_bytes()))
+        s = _ZSub(h, live=False)
         self._subs.append(s)
         return s
 

@@ -96,6 +96,10 @@ class Impaired:
     def subscribe(self, key_expr: str, capacity: int = 256) -> _ImpairedSub:
         return _ImpairedSub(self.inner.subscribe(key_expr, capacity), self)
 
+    def subscribe_callback(self, key_expr: str, fn):
+        """Not impaired: callbacks serve the clock exchange, whose point is to measure the link as it is."""
+        return self.inner.subscribe_callback(key_expr, fn)
+
     def declare_token(self, key: str):
         return self.inner.declare_token(key)
 

@@ -1,0 +1,188 @@
+"""The daemon's config: one TOML file per drone, one frozen typed tree (DESIGN.md §4 defaults).
+
+Unknown keys and bad values are refused with the key path and the reason
+(``agent.configtree``); CLI overrides for the common keys go through the same checks.
+
+    id = 3
+    swarm = "lab"
+    [link]        connect = "serial:///dev/ttyAMA0:921600", origin_ned_m = [0, 4, 0]
+    [transport]   listen = ["tcp/0.0.0.0:7447"], connect = [...], multicast_scouting = false
+    [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1
+    [control]     rate_hz = 100, nodes = 15
+    [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from agent.configtree import ConfigError, build, load_toml
+from flight.io import LinkUrl, LinkUrlError
+
+
+@dataclass(frozen=True)
+class LinkSection:
+    connect: str = "udpin://127.0.0.1:14540"  # PX4 SITL's offboard port; serial:///dev/ttyX:921600 on a drone
+    sysid: int = 0  # 0: the vehicle id
+    origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the vehicle's EKF origin in the swarm frame
+    signing_key_hex: str = ""
+
+    def __post_init__(self) -> None:
+        try:
+            LinkUrl.parse(self.connect)
+        except LinkUrlError as e:
+            raise ValueError(f"connect: {e}") from None
+        if not 0 <= self.sysid <= 250:
+            raise ValueError("sysid must be in [0, 250] (0: the vehicle id)")
+
+
+@dataclass(frozen=True)
+class ImpairSection:
+    """Receive-side link impairment (tests and the delay study): off unless set."""
+
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    streams: tuple[str, ...] = ("emb",)  # the paper's delay study delays embeddings only
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.delay_s < 0 or self.jitter_s < 0 or not 0 <= self.loss < 1:
+            raise ValueError("delay_s and jitter_s must be >= 0 and loss in [0, 1)")
+        bad = [s for s in self.streams if s not in ("emb", "beacon", "status", "mission", "cmd")]
+        if bad:
+            raise ValueError(f"streams: unknown stream {bad[0]!r}")
+
+    @property
+    def active(self) -> bool:
+        return self.delay_s > 0 or self.jitter_s > 0 or self.loss > 0
+
+
+@dataclass(frozen=True)
+class TransportSection:
+    backend: Literal["zenoh", "memory"] = "zenoh"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = ()
+    multicast_scouting: bool = False  # true for a WiFi swarm without known endpoints
+    lease_ms: int = 1000
+    beacon_hz: float = 20.0
+    status_hz: float = 2.0
+    ping_hz: float = 1.0
+    impair: ImpairSection = field(default_factory=ImpairSection)
+
+    def __post_init__(self) -> None:
+        if not 200 <= self.lease_ms <= 60000:
+            raise ValueError("lease_ms must be in [200, 60000]")
+        for name in ("beacon_hz", "status_hz", "ping_hz"):
+            if not 0.1 <= getattr(self, name) <= 100:
+                raise ValueError(f"{name} must be in [0.1, 100]")
+        if self.backend == "zenoh" and not (self.listen or self.connect or self.multicast_scouting):
+            raise ValueError("a zenoh session needs listen or connect endpoints, or multicast_scouting = true")
+
+
+@dataclass(frozen=True)
+class PlannerSection:
+    kind: Literal["gatp", "hungarian"] = "gatp"
+    bundle: str = ""  # a model bundle folder; empty: the shipped GATP-f1
+    period_s: float = 0.5
+    layer_deadline_s: float = 0.1
+    spatial_horizon_m: float = 4.0  # S_p = v_max T_p
+
+    def __post_init__(self) -> None:
+        if not 0.05 <= self.period_s <= 10 or not 0 < self.layer_deadline_s <= 10:
+            raise ValueError("period_s must be in [0.05, 10] s and layer_deadline_s in (0, 10] s")
+        if not 0.5 <= self.spatial_horizon_m <= 50:
+            raise ValueError("spatial_horizon_m must be in [0.5, 50] m")
+
+
+@dataclass(frozen=True)
+class ControlSection:
+    rate_hz: float = 100.0
+    nodes: int = 15
+    output: Literal["attitude", "rates"] = "attitude"
+    fence_margin_m: float = 2.0  # the geofence is the mission area plus this
+
+    def __post_init__(self) -> None:
+        if not 20 <= self.rate_hz <= 250:
+            raise ValueError("rate_hz must be in [20, 250]")
+        if not 5 <= self.nodes <= 40:
+            raise ValueError("nodes must be in [5, 40]")
+        if not 0.5 <= self.fence_margin_m <= 100:
+            raise ValueError("fence_margin_m must be in [0.5, 100] m")
+
+
+@dataclass(frozen=True)
+class SafetySection:
+    battery_land_pct: float = 20.0
+    clock_offset_limit_s: float = 0.020  # DESIGN.md §3: refuse take-off beyond it
+    min_neighbours: int = 0  # systemd READY waits for this many neighbours
+    mission_end: Literal["hold", "land"] = "hold"  # after the mission completes or times out
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.battery_land_pct < 100:
+            raise ValueError("battery_land_pct must be in [0, 100)")
+        if not 0.001 <= self.clock_offset_limit_s <= 1.0:
+            raise ValueError("clock_offset_limit_s must be in [0.001, 1] s")
+        if self.min_neighbours < 0:
+            raise ValueError("min_neighbours must be >= 0")
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    id: int = 1
+    swarm: str = "default"
+    area_ne_m: tuple[float, float, float, float] = (0.0, 0.0, 20.0, 20.0)  # planning area: n0, e0, n1, e1
+    altitude_m: float = 2.0  # flight altitude when the mission does not say
+    clock_offset_s: float = 0.0  # added to the swarm clock (tests of the clock check only)
+    link: LinkSection = field(default_factory=LinkSection)
+    transport: TransportSection = field(default_factory=lambda: TransportSection(multicast_scouting=True))
+    planner: PlannerSection = field(default_factory=PlannerSection)
+    control: ControlSection = field(default_factory=ControlSection)
+    safety: SafetySection = field(default_factory=SafetySection)
+
+    def __post_init__(self) -> None:
+        from transport.keys import KeyExprError, check_swarm
+
+        if not 1 <= self.id <= 250:
+            raise ValueError("id must be in [1, 250]")
+        try:
+            check_swarm(self.swarm)
+        except KeyExprError as e:
+            raise ValueError(str(e)) from None
+        n0, e0, n1, e1 = self.area_ne_m
+        if not (n1 > n0 and e1 > e0):
+            raise ValueError("area_ne_m must be [north_min, east_min, north_max, east_max] with max > min")
+        if not 0.5 <= self.altitude_m <= 120:
+            raise ValueError("altitude_m must be in [0.5, 120] m")
+        if not math.isfinite(self.clock_offset_s) or abs(self.clock_offset_s) > 10:
+            raise ValueError("clock_offset_s must be within +-10 s")
+
+    @property
+    def sysid(self) -> int:
+        return self.link.sysid or self.id
+
+
+def _set(tree: dict, dotted: str, value: Any) -> None:
+    node = tree
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"agent.{dotted}: {p} is not a table")
+    node[parts[-1]] = value
+
+
+def load_agent_config(path: str | Path | None = None, **overrides: Any) -> AgentConfig:
+    """The file's tree (top level, or an ``[agent]`` table), then ``overrides`` by dotted key."""
+    data: dict = {}
+    if path:
+        raw = load_toml(path)
+        data = dict(raw["agent"]) if set(raw) == {"agent"} else dict(raw)
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for k, v in overrides.items():
+        if v is not None:
+            _set(data, k, v)
+    return build(AgentConfig, data, "agent")

@@ -1,0 +1,501 @@
+"""``swarmd agent``: one asyncio daemon per drone (DESIGN.md §1, §9).
+
+Composition: the PX4 link and the ECBF-NMPC loop (``flight``, driven by VehicleRunner at
+``control.rate_hz``), pose beacons and liveliness, the planner (GATP rounds or the
+assignment baseline) every planning period, the mission (from Zenoh, re-published so a
+late joiner gets it), swarm-clock ping/pong, commands and the status key. Everything runs
+in the control loop's ``on_tick`` hook or between ticks; nothing here blocks.
+
+Lifecycle: boot -> link up -> preflight -> ready -> (mission received, clock bound and
+battery fine) takeoff -> mission -> hold or land. SIGTERM/SIGINT land under control while
+beaconing, then exit. A vehicle already flying at start is observe-only.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import signal
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agent.beacons import BeaconNeighbourSource, BeaconPublisher
+from agent.clock import ClockOffsetEstimator
+from agent.config import AgentConfig
+from agent.mission import MissionError, MissionPlan, MissionProgress
+from agent.notify import Notifier
+from flight.controller import ControllerConfig, FlightController
+from flight.ladder import Rung
+from flight.link import LinkConfig, Px4Link
+from flight.nmpc import NmpcConfig
+from flight.runner import VehicleRunner
+from flight.vehicle import FlightSession, Phase
+from transport import keys
+from transport.wire import Command, Mission, Ping, Pong, Status, WireError, decode, encode
+
+log = logging.getLogger("swarmd.agent")
+BEACON_FRESH_S = 1.0
+MISSION_REPUBLISH_S = 1.0
+
+
+@dataclass
+class AgentReport:
+    events: list = field(default_factory=list)
+    refusal: str | None = None
+    mission_id: str | None = None
+    outcome: str | None = None
+    stages: list = field(default_factory=list)
+    takeoff_s: float | None = None
+
+
+class Agent:
+    """The daemon's decisions, called once per control tick with both clocks (no I/O of its own:
+    the backend it publishes to is injected)."""
+
+    def __init__(self, cfg: AgentConfig, backend, session: FlightSession, planner, *, swarm_clock) -> None:
+        self.cfg = cfg
+        self.backend = backend
+        self.session = session
+        self.planner = planner
+        self.clock = swarm_clock
+        sw, vid = cfg.swarm, cfg.id
+        self.beacons = BeaconPublisher(backend, sw, vid)
+        self.offsets = ClockOffsetEstimator(vid)
+        self.neighbours = BeaconNeighbourSource(backend, sw, vid, clock_bound_s=lambda: self._clock_bound)
+        self._clock_bound = 0.0
+        self._token = backend.declare_token(keys.key(sw, "alive", vid))
+        self._subs = {name: backend.subscribe(keys.all_of(sw, name), capacity=cap)
+                      for name, cap in (("mission", 16), ("cmd", 64))}
+        # the clock exchange runs on the transport's thread: a ping is answered and a pong stamped on
+        # arrival, not at the next control tick (that would add up to a tick to every round trip)
+        self._pong_key = keys.key(sw, "pong", vid)
+        self._pongs: deque = deque(maxlen=1024)
+        self._subs["ping"] = backend.subscribe_callback(keys.all_of(sw, "ping"), self._on_ping)
+        self._subs["pong"] = backend.subscribe_callback(keys.all_of(sw, "pong"), self._on_pong)
+        self._live = backend.liveliness(keys.all_of(sw, "alive"))
+        self.report = AgentReport()
+        self.plan: MissionPlan | None = None
+        self._mission_rec: Mission | None = None
+        self.progress: MissionProgress | None = None
+        self.mission_done = False
+        self.held_by_command = False
+        self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0}
+        self._seq = {"status": 0, "mission": 0}
+        self._last_refusal: str | None = None
+        self._cmd_seen: dict[str, int] = {}
+        self.last_command: str = ""
+        self.healthy = False
+        self._pending: list[bytes] = []  # MAVLink bytes from commands, sent with the next tick
+
+    # --- helpers ----------------------------------------------------------------------------
+    def _event(self, now_s: float, kind: str, text: str, *, logged: bool = False) -> None:
+        self.report.events.append({"t_s": round(now_s, 3), "kind": kind, "text": text})
+        if not logged:
+            log.info("agent %d: %s: %s", self.cfg.id, kind, text)
+
+    def peers_ne(self, t_sw: float) -> dict[int, np.ndarray]:
+        return {j: np.asarray(s.pos_ned_m[:2]) for j, s in self.neighbours.latest().items()
+                if t_sw - s.stamp_s <= BEACON_FRESH_S}
+
+    def own_ne(self) -> np.ndarray:
+        return np.asarray(self.session.state.pos_ned_m[:2], dtype=float)
+
+    # --- inputs from the transport ------------------------------------------------------------------
+    def _on_ping(self, key: str, payload: bytes) -> None:  # transport thread
+        t2 = self.clock()
+        try:
+            p = decode(payload, expected=Ping, key_id=keys.parse(key)[2])
+        except (WireError, ValueError):
+            return
+        if p.target_id == self.cfg.id:
+            self.backend.publish(self._pong_key, encode(ClockOffsetEstimator.answer(self.cfg.id, p, t2, self.clock())))
+
+    def _on_pong(self, key: str, payload: bytes) -> None:  # transport thread
+        t4 = self.clock()
+        try:
+            self._pongs.append((decode(payload, expected=Pong, key_id=keys.parse(key)[2]), t4))
+        except (WireError, ValueError):
+            pass
+
+    def _drain(self, now_s: float, t_sw: float) -> None:
+        self.neighbours.poll(t_sw)
+        for key, kind in self._live.drain():
+            try:
+                vid = int(keys.parse(key)[2])
+            except ValueError:
+                continue
+            if vid != self.cfg.id and kind == b"delete":
+                self.neighbours.forget(vid)
+                self._event(now_s, "neighbour", f"vehicle {vid} left (liveliness)")
+        while self._pongs:
+            self.offsets.on_pong(*self._pongs.popleft())
+        self._clock_bound = self.offsets.bound_s(now_s=self.clock())
+        for _key, payload in self._subs["mission"].drain():
+            try:
+                m = decode(payload, expected=Mission)
+                plan = MissionPlan.from_wire(m)
+            except (WireError, ValueError, MissionError) as e:
+                self._event(now_s, "refused", f"mission rejected: {e}")
+                continue
+            if self._mission_rec is None or (m.mission_id != self._mission_rec.mission_id
+                                             and m.stamp_s > self._mission_rec.stamp_s):
+                self._mission_rec, self.plan = m, plan
+                self.progress, self.mission_done = None, False
+                self.report.mission_id = m.mission_id
+                self._event(now_s, "mission", f"mission {m.mission_id!r}: {m.task}, {len(m.goals_ne_m)} goals, "
+                            f"{len(plan.stages)} stage(s), limit {m.time_limit_s:g} s")
+        for _key, payload in self._subs["cmd"].drain():
+            try:
+                c = decode(payload, expected=Command)
+            except (WireError, ValueError):
+                continue
+            if c.target_id not in (-1, self.cfg.id) or self._cmd_seen.get(c.sender, -1) >= c.seq:
+                continue  # not ours, or a repeat (commands are idempotent and re-sent)
+            self._cmd_seen[c.sender] = c.seq
+            self.command(now_s, c.command, c.sender)
+
+    # --- commands (Zenoh, signals) -------------------------------------------------------------------
+    def command(self, now_s: float, cmd: str, sender: str = "local") -> list[bytes]:
+        self.last_command = f"{cmd} from {sender}"[:64]
+        self._event(now_s, "command", self.last_command)
+        out: list[bytes] = []
+        if cmd == "hold":
+            self.held_by_command = True
+            self.session.hold(now_s)
+        elif cmd == "land":
+            self.held_by_command = True
+            out = self.session.land(now_s)
+        elif cmd == "estop":
+            self.held_by_command = True
+            out = self.session.estop(now_s)
+        self._pending += out
+        return out
+
+    # --- the tick ------------------------------------------------------------------------------------
+    def tick(self, now_s: float) -> list[bytes]:
+        t_sw = self.clock()
+        self._drain(now_s, t_sw)
+        s = self.session
+        st = s.state
+        out, self._pending = self._pending, []
+        if now_s >= self._next["beacon"]:
+            self._next["beacon"] = now_s + 1.0 / self.cfg.transport.beacon_hz
+            if s.state_fresh(now_s):
+                self.beacons.publish(t_sw, st.pos_ned_m, st.vel_ned_mps, s.neighbour_mode())
+        if now_s >= self._next["ping"]:
+            self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
+            for j in self.neighbours.latest():
+                self.backend.publish(keys.key(self.cfg.swarm, "ping", self.cfg.id),
+                                     encode(self.offsets.ping(j, t_sw)))
+        if self._mission_rec is not None and now_s >= self._next["mission"]:
+            self._next["mission"] = now_s + MISSION_REPUBLISH_S
+            self.backend.publish(keys.key(self.cfg.swarm, "mission", self.cfg.id), encode(self._mission_rec))
+        if s.phase is Phase.READY and self.plan is not None and not self.mission_done and not self.held_by_command:
+            out += self._maybe_take_off(now_s, t_sw)
+        if s.phase is Phase.FLYING and self.plan is not None and not self.mission_done and not self.held_by_command:
+            self._fly_mission(now_s, t_sw)
+        if s.flying and not self.held_by_command and st.battery_remaining_pct == st.battery_remaining_pct \
+                and st.battery_remaining_pct < self.cfg.safety.battery_land_pct:
+            self._event(now_s, "battery", f"battery {st.battery_remaining_pct:.0f} % below "
+                        f"{self.cfg.safety.battery_land_pct:g} %: leaving the mission to land")
+            self.held_by_command = True
+            out += s.land(now_s)
+        self.healthy = self._healthy(now_s)
+        if now_s >= self._next["status"]:
+            self._next["status"] = now_s + 1.0 / self.cfg.transport.status_hz
+            self._publish_status(t_sw)
+        return out
+
+    def _healthy(self, now_s: float) -> bool:
+        """The watchdog's question: is the control loop doing its job?"""
+        s = self.session
+        if not s.state_fresh(now_s) or s.phase in (Phase.PREFLIGHT_FAILED,):
+            return False
+        sp = s.last_setpoint
+        if s.flying and sp is not None and sp.rung in (Rung.HOLD,):
+            return False
+        return True
+
+    def _refuse(self, now_s: float, why: str) -> None:
+        self.report.refusal = why
+        if why != self._last_refusal:
+            self._last_refusal = why
+            self._event(now_s, "refused", f"takeoff refused: {why}")
+
+    def _maybe_take_off(self, now_s: float, t_sw: float) -> list[bytes]:
+        st = self.session.state
+        peers = self.neighbours.latest()
+        sampled = self.offsets.offsets(t_sw)
+        if any(j not in sampled for j in peers):
+            return []  # wait for a clock sample from every neighbour seen (a ping period)
+        ok, why = self.offsets.takeoff_allowed(t_sw, self.cfg.safety.clock_offset_limit_s)
+        if not ok:
+            self._refuse(now_s, why)
+            return []
+        if st.battery_remaining_pct == st.battery_remaining_pct and \
+                st.battery_remaining_pct < self.cfg.safety.battery_land_pct:
+            self._refuse(now_s, f"battery {st.battery_remaining_pct:.0f} % below "
+                         f"{self.cfg.safety.battery_land_pct:g} %")
+            return []
+        alt = self.plan.altitude_m
+        if self.session.takeoff(now_s, alt):
+            self.report.refusal = None
+            self.report.takeoff_s = now_s
+            self._event(now_s, "mission", f"taking off to {alt:g} m ({why})")
+        return []
+
+    def _fly_mission(self, now_s: float, t_sw: float) -> None:
+        if self.progress is None:
+            self.progress = MissionProgress(self.plan, t_sw)
+        peers = self.peers_ne(t_sw)
+        own = self.own_ne()
+        goals = self.progress.goals_ne_m
+        sub = self.planner.tick(now_s, t_sw, own, peers, goals)
+        if sub is not None:
+            ground = self.session.ground_z_ned_m or 0.0
+            lo, hi = np.array(self.cfg.area_ne_m[:2]), np.array(self.cfg.area_ne_m[2:])
+            clipped = np.clip(sub, lo, hi)
+            if np.linalg.norm(clipped - sub) > 1e-6:
+                self._event(now_s, "subgoal", f"subgoal {sub.round(2).tolist()} clipped to the mission area")
+            self.session.goto(now_s, np.array([clipped[0], clipped[1], ground - self.plan.altitude_m]))
+        robots = np.array([own] + list(peers.values()))
+        text = self.progress.update(t_sw, robots)
+        if text:
+            self._event(now_s, "mission", text)
+        if self.progress.outcome:
+            self.mission_done = True
+            self.report.outcome = self.progress.outcome
+            self.report.stages = self.progress.stage_results
+            if self.cfg.safety.mission_end == "land":
+                self._pending += self.session.land(now_s)
+            else:
+                self.session.hold(now_s)
+
+    def _publish_status(self, t_sw: float) -> None:
+        s = self.session
+        st = s.state
+        sp = s.last_setpoint
+        info = {"phase": s.phase.value, "rung": sp.rung.value if sp else "-", "mode": int(s.neighbour_mode()),
+                "n_m": round(float(st.pos_ned_m[0]), 3), "e_m": round(float(st.pos_ned_m[1]), 3),
+                "alt_m": round(float((s.ground_z_ned_m or 0.0) - st.pos_ned_m[2]), 3),
+                "battery_pct": float(st.battery_remaining_pct) if st.battery_remaining_pct == st.battery_remaining_pct
+                else -1.0,
+                "clock_bound_ms": round(1e3 * self._clock_bound, 2), "neighbours": len(self.neighbours.latest()),
+                "mission": (self.report.mission_id or "")[:64], "outcome": self.report.outcome or "",
+                "stage": self.progress.stage if self.progress else -1, "healthy": self.healthy,
+                "planner": self.planner.kind, "rounds": self.planner.stats.rounds,
+                "last_command": self.last_command, "refusal": (self.report.refusal or "")[:64]}
+        self._seq["status"] += 1
+        self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
+                             encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))
+
+    def close(self) -> None:
+        self._token.undeclare()
+        for sub in self._subs.values():
+            sub.close()
+        self._live.close()
+        self.planner.close()
+
+
+# --- wiring --------------------------------------------------------------------------------------------
+def shipped_bundle() -> Path | None:
+    p = Path(__file__).parent / "models" / "gatp-f1"
+    return p if (p / "manifest.json").is_file() else None
+
+
+def make_planner(cfg: AgentConfig, backend):
+    from agent.planner import GatpPlanner, HungarianPlanner
+
+    pc = cfg.planner
+    if pc.kind == "hungarian":
+        return HungarianPlanner(cfg.id, pc.period_s, pc.spatial_horizon_m)
+    from agent.gatp import GatpRuntime
+    from agent.rounds import RoundConfig
+
+    bundle = Path(pc.bundle) if pc.bundle else shipped_bundle()
+    if bundle is None:
+        raise ValueError("planner.kind = 'gatp' needs planner.bundle: no trained GATP bundle is shipped yet "
+                         "(docs/planner.md); train one with `swarmd train` or use planner.kind = 'hungarian'")
+    rt = GatpRuntime.load(bundle)
+    rt.warm_up()
+    return GatpPlanner(backend, cfg.swarm, cfg.id, rt, RoundConfig(period_s=pc.period_s,
+                                                                   layer_deadline_s=pc.layer_deadline_s),
+                       pc.spatial_horizon_m)
+
+
+def open_transport(cfg: AgentConfig):
+    from transport.backend import SessionConfig, open_backend
+
+    t = cfg.transport
+    backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
+                                         multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
+                                         hub=cfg.swarm))
+    if t.impair.active:
+        from transport.impair import Impaired, LinkImpairment
+
+        rule = LinkImpairment(t.impair.delay_s, t.impair.jitter_s, t.impair.loss)
+        backend = Impaired(backend, cfg.id, {s: rule for s in t.impair.streams}, time.monotonic, seed=t.impair.seed)
+    return backend
+
+
+def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
+    n0, e0, n1, e1 = cfg.area_ne_m
+    m = cfg.control.fence_margin_m
+    return (n0 - m, e0 - m, -120.0), (n1 + m, e1 + m, 1e3)
+
+
+async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False) -> int:
+    backend = open_transport(cfg)
+    try:
+        planner = make_planner(cfg, backend)
+    except ValueError as e:
+        backend.close()
+        print(f"swarmd agent: config error: {e}", file=sys.stderr)
+        return 2
+    lo, hi = _area_fence(cfg)
+    ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
+                                             nmpc=NmpcConfig(nodes=cfg.control.nodes),
+                                             fence_lo_ned_m=lo, fence_hi_ned_m=hi))
+    link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
+                              signing_key_hex=cfg.link.signing_key_hex))
+    session = FlightSession(link, ctrl)
+    offset = cfg.clock_offset_s
+    clock = (lambda: time.time() + offset) if offset else time.time
+    agent = Agent(cfg, backend, session, planner, swarm_clock=clock)
+
+    class _Nbrs:  # the NMPC's neighbours: beacons, validated by the controller
+        def latest(self):
+            return agent.neighbours.latest()
+
+    runner = VehicleRunner(cfg.link.connect, session, neighbours=_Nbrs(), rate_hz=cfg.control.rate_hz,
+                           swarm_clock=clock)
+    notify = Notifier()
+    stop = asyncio.Event()
+    state = {"quit_at": None, "ready_sent": False, "next_wd": 0.0, "took_control": False}
+    t_start = time.monotonic()
+    ph_cpu = {"airborne": None, "landed": None}  # CPU from take-off to touchdown: the loop's own cost
+
+    def on_signal() -> None:
+        if state["quit_at"] is None:
+            state["quit_at"] = time.monotonic()
+            notify.send("STOPPING=1", "STATUS=landing (signal)")
+            agent.held_by_command = True
+            agent._event(time.monotonic() - t_start, "signal", "stop requested: landing under control")
+            runner.send(session.land(time.monotonic()))
+            if not session.flying and session.phase is not Phase.LANDING:
+                stop.set()
+
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, on_signal)
+
+    def on_tick(now: float) -> None:
+        runner.send(agent.tick(now))
+        for e in session.take_events():
+            agent._event(now - t_start, e.kind, e.text, logged=e.kind != "ladder")  # the flight stack logged it
+        if ph_cpu["airborne"] is None and session.flying:
+            ph_cpu["airborne"] = (now, time.process_time())
+        elif ph_cpu["airborne"] is not None and ph_cpu["landed"] is None and session.phase is Phase.LANDED:
+            ph_cpu["landed"] = (now, time.process_time())
+        ph = session.phase
+        if take_control and not state["took_control"] and ph is Phase.OBSERVE_ONLY:
+            state["took_control"] = session.take_control(now)
+        if not state["ready_sent"] and session.state_fresh(now) and ph not in (Phase.BOOT, Phase.PREFLIGHT) \
+                and len(agent.neighbours.latest()) >= cfg.safety.min_neighbours:
+            state["ready_sent"] = notify.send("READY=1", f"STATUS={ph.value}") or not notify.enabled
+        if agent.healthy and now >= state["next_wd"]:
+            state["next_wd"] = now + (notify.watchdog_s or 2.0) / 4.0
+            notify.send("WATCHDOG=1", f"STATUS={ph.value}")
+        if state["quit_at"] is not None:
+            if ph in (Phase.LANDED, Phase.BOOT, Phase.PREFLIGHT, Phase.READY, Phase.PREFLIGHT_FAILED,
+                      Phase.ESTOP, Phase.OBSERVE_ONLY) or (ph is Phase.EXTERNAL and not session.state.armed):
+                stop.set()
+            elif now - state["quit_at"] > 90.0:
+                stop.set()
+        if ph is Phase.ESTOP and not session.state.armed:
+            stop.set()
+
+    runner.on_tick = on_tick
+    try:
+        await runner.run(stop)
+    finally:
+        rep = agent.report
+        out = {"id": cfg.id, "phase": session.phase.value, "events": rep.events, "refusal": rep.refusal,
+               "mission": rep.mission_id, "outcome": rep.outcome, "stages": rep.stages,
+               "ticks": runner.stats.as_dict(), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
+               "clock_bound_ms": round(1e3 * agent._clock_bound, 3),
+               "clock_offsets_ms": {str(j): round(1e3 * o.offset_s, 3)
+                                    for j, o in agent.offsets.offsets(clock()).items()},
+               "neighbours_rejected": agent.neighbours.rejected.counts,
+               "preflight_problems": session.preflight_problems,
+               "cpu": {"process_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - t_start, 3)}}
+        if ph_cpu["airborne"]:
+            (a_t, a_c), (b_t, b_c) = ph_cpu["airborne"], ph_cpu["landed"] or (time.monotonic(), time.process_time())
+            out["cpu"]["flying_core_pct"] = round(100.0 * (b_c - a_c) / max(b_t - a_t, 1e-9), 2)
+        agent.close()
+        backend.close()
+        notify.close()
+        if summary_path:
+            tmp = Path(summary_path).with_suffix(".tmp")
+            tmp.write_text(json.dumps(out, indent=1))
+            tmp.replace(summary_path)
+    if session.phase is Phase.PREFLIGHT_FAILED:
+        print("swarmd agent: refusing to fly: " + "; ".join(session.preflight_problems), file=sys.stderr)
+        return 3
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from agent.config import load_agent_config
+    from agent.configtree import ConfigError
+    from flight.runner import parse_point
+
+    p = argparse.ArgumentParser(prog="swarmd agent", description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", help="the drone's TOML file (every key optional; defaults from DESIGN.md §4)")
+    p.add_argument("--id", type=int, help="vehicle id (agent.id)")
+    p.add_argument("--swarm", help="swarm name: the Zenoh namespace")
+    p.add_argument("--connect", help="PX4 link URL (link.connect): udpin://host:port, udpout://..., serial://dev:baud")
+    p.add_argument("--origin", help="the vehicle's local origin in the swarm frame, n,e[,d] metres")
+    p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on (repeatable)")
+    p.add_argument("--peer", action="append", help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--rate-hz", type=float, help="control rate (control.rate_hz)")
+    p.add_argument("--nodes", type=int, help="NMPC shooting nodes (control.nodes)")
+    p.add_argument("--planner", choices=["gatp", "hungarian"])
+    p.add_argument("--bundle", help="GATP model bundle folder")
+    p.add_argument("--take-control", action="store_true",
+                   help="take over a vehicle found flying at start (otherwise observe-only)")
+    p.add_argument("--summary", help="write a JSON report here at exit")
+    p.add_argument("--log-level", default="INFO")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        stream=sys.stdout)
+    over = {"id": args.id, "swarm": args.swarm, "link.connect": args.connect, "control.rate_hz": args.rate_hz,
+            "control.nodes": args.nodes, "planner.kind": args.planner, "planner.bundle": args.bundle}
+    try:
+        if args.origin:
+            o = parse_point(args.origin, name="--origin")
+            over["link.origin_ned_m"] = [o[0], o[1], o[2] if len(o) == 3 else 0.0]
+        if args.listen or args.peer:
+            over["transport.listen"] = args.listen or []
+            over["transport.connect"] = args.peer or []
+            over["transport.multicast_scouting"] = False
+        cfg = load_agent_config(args.config, **over)
+    except (ConfigError, ValueError) as e:
+        print(f"swarmd agent: config error: {e}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(run_agent(cfg, summary_path=args.summary, take_control=args.take_control))
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Tasks as data (paper §VI-B): circle formation, zone coverage, a sequence of shapes, goals
+from a file. Sans-I/O: a task spec becomes goal points in the swarm frame's (north, east)
+plane, checked for spacing (DESIGN.md §5: points closer than d_eff + 2c cannot all be covered
+at once), and a :class:`MissionPlan` of stages that every daemon advances the same way.
+
+A mission travels on Zenoh as one ``transport.wire.Mission`` record: the goals of every
+stage concatenated, the stage sizes and time limits in ``params`` (comma-separated).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flight.safety import design
+from transport.wire import Mission
+
+COVERAGE_M = 0.2  # c, DESIGN.md §4
+D_EFF_M = design().d_eff_m  # the flight stack's inflated radius (docs/flight.md#safety)
+MIN_GOAL_SPACING_M = D_EFF_M + 2 * COVERAGE_M
+
+
+class MissionError(ValueError):
+    """A task spec that cannot be flown; the message says why."""
+
+
+@dataclass(frozen=True)
+class Stage:
+    task: str
+    goals_ne_m: np.ndarray  # (G, 2)
+    time_limit_s: float
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    mission_id: str
+    stages: tuple[Stage, ...]
+    altitude_m: float
+
+    @property
+    def time_limit_s(self) -> float:
+        return float(sum(s.time_limit_s for s in self.stages))
+
+    def to_wire(self, seq: int, stamp_s: float) -> Mission:
+        goals = np.vstack([s.goals_ne_m for s in self.stages])
+        params = {"stage_sizes": ",".join(str(len(s.goals_ne_m)) for s in self.stages),
+                  "stage_limits": ",".join(f"{s.time_limit_s:g}" for s in self.stages),
+                  "stage_tasks": ",".join(s.task for s in self.stages)}
+        return Mission(self.mission_id, seq, stamp_s, "sequence" if len(self.stages) > 1 else self.stages[0].task,
+                       goals, self.altitude_m, self.time_limit_s, params)
+
+    @classmethod
+    def from_wire(cls, m: Mission) -> MissionPlan:
+        goals = np.asarray(m.goals_ne_m, dtype=float)
+        try:
+            sizes = [int(x) for x in str(m.params.get("stage_sizes", len(goals))).split(",")]
+            limits = [float(x) for x in str(m.params.get("stage_limits", m.time_limit_s)).split(",")]
+            tasks = str(m.params.get("stage_tasks", m.task)).split(",")
+        except ValueError:
+            raise MissionError(f"mission {m.mission_id!r}: malformed stage parameters") from None
+        if sum(sizes) != len(goals) or not (len(sizes) == len(limits) == len(tasks)) or min(sizes) < 1:
+            raise MissionError(f"mission {m.mission_id!r}: stage sizes do not add up to the goals")
+        if not all(math.isfinite(t) and t > 0 for t in limits):
+            raise MissionError(f"mission {m.mission_id!r}: stage time limits must be > 0")
+        cuts = np.cumsum([0] + sizes)
+        stages = tuple(Stage(t, goals[a:b], lim) for t, a, b, lim in zip(tasks, cuts[:-1], cuts[1:], limits))
+        return cls(m.mission_id, stages, m.altitude_m)
+
+
+# --- shapes ----------------------------------------------------------------------------------
+def default_circle_radius_m(n: int) -> float:
+    """DESIGN.md §5: max(4 m, N (d_eff + 2c) / (2 pi))."""
+    return max(4.0, n * MIN_GOAL_SPACING_M / (2 * math.pi))
+
+
+def circle(n: int, center_ne_m=(10.0, 10.0), radius_m: float | None = None, phase_rad: float = 0.0) -> np.ndarray:
+    r = default_circle_radius_m(n) if radius_m is None else float(radius_m)
+    a = phase_rad + 2 * math.pi * np.arange(n) / n
+    return np.column_stack([center_ne_m[0] + r * np.cos(a), center_ne_m[1] + r * np.sin(a)])
+
+
+def _inside(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Even-odd rule, vectorized over points."""
+    x, y = pts[:, 0], pts[:, 1]
+    inside = np.zeros(len(pts), dtype=bool)
+    for (x1, y1), (x2, y2) in zip(poly, np.roll(poly, -1, axis=0)):
+        crosses = (y1 > y) != (y2 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xi = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+        inside ^= crosses & (x < xi)
+    return inside
+
+
+def zone(n: int, polygon_ne_m) -> np.ndarray:
+    """``n`` goals evenly spread over a polygon (a rectangle is four corners): Lloyd iterations
+    on a dense grid of the polygon's interior, from a farthest-point start (deterministic)."""
+    poly = np.asarray(polygon_ne_m, dtype=float)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+        raise MissionError("zone: the polygon needs at least 3 (north, east) corners")
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    step = max(float(np.max(hi - lo)) / 120.0, 0.02)
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0] + step, step), np.arange(lo[1], hi[1] + step, step))
+    grid = np.column_stack([gx.ravel(), gy.ravel()])
+    grid = grid[_inside(poly, grid)]
+    if len(grid) < n:
+        raise MissionError(f"zone: the polygon is too small for {n} goals")
+    pick = [int(np.argmin(np.linalg.norm(grid - grid.mean(axis=0), axis=1)))]
+    dist = np.linalg.norm(grid - grid[pick[0]], axis=1)
+    for _ in range(n - 1):
+        pick.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(grid - grid[pick[-1]], axis=1))
+    pts = grid[pick].copy()
+    for _ in range(40):
+        owner = np.argmin(((grid[:, None, :] - pts[None]) ** 2).sum(-1), axis=1)
+        for k in range(n):
+            mine = grid[owner == k]
+            if len(mine):
+                pts[k] = mine.mean(axis=0)
+    return pts
+
+
+def check_spacing(goals_ne_m: np.ndarray, what: str, min_m: float = MIN_GOAL_SPACING_M) -> None:
+    g = np.asarray(goals_ne_m, dtype=float)
+    if g.ndim != 2 or g.shape[1] != 2 or len(g) == 0 or not np.all(np.isfinite(g)):
+        raise MissionError(f"{what}: goals must be finite (north, east) pairs")
+    if len(g) > 1:
+        d = np.linalg.norm(g[:, None] - g[None], axis=-1) + np.eye(len(g)) * 1e9
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] < min_m:
+            raise MissionError(f"{what}: goals {i} and {j} are {d[i, j]:.2f} m apart; points closer than "
+                               f"d_eff + 2c = {min_m:.2f} m cannot all be covered at once")
+
+
+def stage_from_spec(spec: dict, n_agents: int, where: str) -> Stage:
+    """One shape from a mapping: ``{task = "circle" | "zone" | "file", ...}``."""
+    task = spec.get("task")
+    n = int(spec.get("goals", n_agents))
+    limit = float(spec.get("time_limit_s", 60.0))
+    if not limit > 0:
+        raise MissionError(f"{where}.time_limit_s: must be > 0")
+    if n < 1:
+        raise MissionError(f"{where}.goals: need at least one goal")
+    if task == "circle":
+        g = circle(n, tuple(spec.get("center_ne_m", (10.0, 10.0))), spec.get("radius_m"))
+    elif task == "zone":
+        if "polygon_ne_m" in spec:
+            poly = spec["polygon_ne_m"]
+        else:
+            r = spec.get("rect_ne_m", (4.0, 4.0, 16.0, 16.0))
+            if len(r) != 4 or r[0] >= r[2] or r[1] >= r[3]:
+                raise MissionError(f"{where}.rect_ne_m: expected [north_min, east_min, north_max, east_max]")
+            poly = [(r[0], r[1]), (r[2], r[1]), (r[2], r[3]), (r[0], r[3])]
+        g = zone(n, poly)
+    elif task == "file":
+        g = goals_from_file(spec.get("path", ""))
+    else:
+        raise MissionError(f"{where}.task: must be circle, zone or file, got {task!r}")
+    check_spacing(g, where)
+    return Stage(task, np.asarray(g, dtype=float), limit)
+
+
+def goals_from_file(path: str | Path) -> np.ndarray:
+    """A JSON list of [north, east] pairs, or a CSV/text file of ``north,east`` lines."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as e:
+        raise MissionError(f"goals file {p}: {e.strerror or e}") from None
+    try:
+        if p.suffix == ".json":
+            g = np.array(json.loads(text), dtype=float)
+        else:
+            rows = [ln.split(",") for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+            g = np.array(rows, dtype=float)
+    except (ValueError, TypeError) as e:
+        raise MissionError(f"goals file {p}: not a list of (north, east) pairs ({e})") from None
+    if g.ndim != 2 or g.shape[1] != 2:
+        raise MissionError(f"goals file {p}: not a list of (north, east) pairs")
+    return g
+
+
+def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_limit_s: float = 60.0,
+                   mission_id: str = "m1", stages: list[dict] | None = None, **spec) -> MissionPlan:
+    """``task``: circle, zone, file, or sequence (``stages``: a list of shape specs)."""
+    if not 0.5 <= altitude_m <= 120.0:
+        raise MissionError(f"mission altitude {altitude_m} m outside [0.5, 120] m")
+    if task == "sequence":
+        if not stages:
+            raise MissionError("sequence: needs a non-empty list of stages")
+        st = tuple(stage_from_spec({"time_limit_s": time_limit_s, **s}, n_agents, f"stages[{k}]")
+                   for k, s in enumerate(stages))
+    else:
+        st = (stage_from_spec({"task": task, "time_limit_s": time_limit_s, **spec}, n_agents, task),)
+    return MissionPlan(mission_id, st, float(altitude_m))
+
+
+# --- progress, the same rule in every daemon ------------------------------------------------------
+def covered(goals_ne_m: np.ndarray, robots_ne_m: np.ndarray, c_m: float = COVERAGE_M) -> np.ndarray:
+    """Per goal: some robot within c (horizontal distance; altitudes are the mission's)."""
+    if len(robots_ne_m) == 0:
+        return np.zeros(len(goals_ne_m), dtype=bool)
+    d = np.linalg.norm(np.asarray(goals_ne_m)[:, None, :] - np.asarray(robots_ne_m)[None, :, :2], axis=-1)
+    return d.min(axis=1) < c_m
+
+
+class MissionProgress:
+    """Which stage is active: a stage ends when all its goals are covered at once (held for
+    ``hold_s``) or its time limit passes; after the last stage the mission is complete or timed out."""
+
+    def __init__(self, plan: MissionPlan, started_s: float, hold_s: float = 1.0) -> None:
+        self.plan = plan
+        self.stage = 0
+        self.stage_started_s = started_s
+        self.hold_s = hold_s
+        self._all_since: float | None = None
+        self.outcome: str | None = None  # "complete" | "timeout"
+        self.stage_results: list[dict] = []
+
+    @property
+    def goals_ne_m(self) -> np.ndarray:
+        return self.plan.stages[min(self.stage, len(self.plan.stages) - 1)].goals_ne_m
+
+    def update(self, t_s: float, robots_ne_m: np.ndarray) -> str | None:
+        """Returns an event text when the stage changes or the mission ends."""
+        if self.outcome:
+            return None
+        st = self.plan.stages[self.stage]
+        cov = covered(st.goals_ne_m, robots_ne_m)
+        if cov.all():
+            self._all_since = t_s if self._all_since is None else self._all_since
+        else:
+            self._all_since = None
+        done = self._all_since is not None and t_s - self._all_since >= self.hold_s
+        late = t_s - self.stage_started_s >= st.time_limit_s
+        if not (done or late):
+            return None
+        self.stage_results.append({"stage": self.stage, "task": st.task, "covered": bool(done),
+                                   "time_s": round((self._all_since if done else t_s) - self.stage_started_s, 3),
+                                   "uncovered_goals": [] if done else np.flatnonzero(~cov).tolist()})
+        text = f"stage {self.stage} ({st.task}) " + ("covered" if done else "timed out")
+        self.stage += 1
+        self.stage_started_s = t_s
+        self._all_since = None
+        if self.stage >= len(self.plan.stages):
+            self.stage -= 1
+            self.outcome = "complete" if all(r["covered"] for r in self.stage_results) else "timeout"
+            text += f"; mission {self.outcome}"
+        return text

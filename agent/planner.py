@@ -1,0 +1,163 @@
+"""Subgoal planners the daemon runs every planning period, behind one small interface.
+
+``gatp``: the paper's decentralized GATP (Algorithm 1) — the round engine over the
+transport, one round per period of the swarm clock, embeddings exchanged with the M
+nearest neighbours seen in the beacons. ``hungarian``: a baseline that needs no trained
+model — each daemon solves the minimum-distance assignment on the positions in its own
+beacons and flies toward its share; daemons that see the same beacons agree. Both return
+the subgoal (north, east) in the swarm frame, within S_p of the robot.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from agent.observation import ObservationSpec, build_observation, neighbour_graph, subgoal_from_output
+from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
+from transport import keys
+from transport.counters import RejectCounter
+from transport.wire import Embedding, WireError, decode, encode
+
+
+def clamp_norm(v: np.ndarray, max_norm: float) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, max_norm / np.maximum(n, 1e-12))
+
+
+def hungarian_targets(pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """Goal assigned to each robot by minimum total Euclidean distance (unassigned: own position)."""
+    cost = np.linalg.norm(pos[:, None, :] - goals[None, :, :], axis=-1)
+    rows, cols = linear_sum_assignment(cost)
+    target = pos.copy()
+    target[rows] = goals[cols]
+    return target
+
+
+@dataclass
+class PlanStats:
+    rounds: int = 0
+    layers_full: int = 0
+    layers_total: int = 0
+    round_ms: list = field(default_factory=list)
+    inference_ms: list = field(default_factory=list)
+    comm_delay_ms: list = field(default_factory=list)
+
+    def add(self, r: RoundResult) -> None:
+        self.rounds += 1
+        self.round_ms.append(1e3 * (r.finished_s - r.started_s))
+        self.inference_ms.append(1e3 * (r.encode_s + r.decode_s + sum(s.inference_s for s in r.layers)))
+        for s in r.layers:
+            self.layers_total += 1
+            self.layers_full += s.received == s.expected
+            self.comm_delay_ms.append(1e3 * s.comm_delay_s)
+        for lst in (self.round_ms, self.inference_ms, self.comm_delay_ms):
+            if len(lst) > 20000:
+                del lst[:10000]
+
+    def as_dict(self) -> dict:
+        q = lambda v, p: round(float(np.percentile(v, p)), 3) if v else None
+        return {"rounds": self.rounds, "layers_full_fraction": round(self.layers_full / self.layers_total, 4)
+                if self.layers_total else None,
+                "round_ms_median": q(self.round_ms, 50), "round_ms_p99": q(self.round_ms, 99),
+                "inference_ms_median": q(self.inference_ms, 50), "comm_delay_ms_median": q(self.comm_delay_ms, 50),
+                "comm_delay_ms_p99": q(self.comm_delay_ms, 99)}
+
+
+class HungarianPlanner:
+    kind = "hungarian"
+
+    def __init__(self, vehicle_id: int, period_s: float, spatial_horizon_m: float) -> None:
+        self.id = vehicle_id
+        self.period_s = period_s
+        self.s_p = spatial_horizon_m
+        self.stats = PlanStats()
+        self._last_round: int | None = None
+
+    def tick(self, now_s: float, t_swarm_s: float, own_ne_m: np.ndarray, peers_ne_m: dict[int, np.ndarray],
+             goals_ne_m: np.ndarray) -> np.ndarray | None:
+        rid = round_id(t_swarm_s, self.period_s)
+        if rid == self._last_round:
+            return None
+        self._last_round = rid
+        ids = [self.id] + sorted(peers_ne_m)
+        pos = np.array([own_ne_m] + [peers_ne_m[j] for j in ids[1:]], dtype=float)
+        t0 = time.perf_counter()
+        target = hungarian_targets(pos, np.asarray(goals_ne_m, dtype=float))[0]
+        self.stats.rounds += 1
+        self.stats.inference_ms.append(1e3 * (time.perf_counter() - t0))
+        return own_ne_m + clamp_norm(target - own_ne_m, self.s_p)
+
+    def close(self) -> None:
+        pass
+
+
+class GatpPlanner:
+    """The round engine over a transport backend (embeddings on ``swarmd/<swarm>/emb/<id>``)."""
+
+    kind = "gatp"
+
+    def __init__(self, backend, swarm: str, vehicle_id: int, runtime, cfg: RoundConfig,
+                 spatial_horizon_m: float) -> None:
+        self.backend = backend
+        self.id = vehicle_id
+        self.runtime = runtime
+        self.cfg = cfg
+        self.s_p = spatial_horizon_m
+        self.engine = RoundEngine(vehicle_id, runtime, cfg)
+        self._sub = backend.subscribe(keys.all_of(swarm, "emb"), capacity=4096)
+        self._key = keys.key(swarm, "emb", vehicle_id)
+        self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
+        self.spec = ObservationSpec(world_m=runtime.info.world_m, n_goals=runtime.info.n_goals,
+                                    n_robots=runtime.info.n_robots, n_neighbours=runtime.info.neighbours)
+        self.stats = PlanStats()
+        self._started: set[int] = set()
+        self._own_at_start: dict[int, np.ndarray] = {}
+
+    def _publish(self, msgs: list[Embedding]) -> None:
+        for m in msgs:
+            self.backend.publish(self._key, encode(m))
+
+    def tick(self, now_s: float, t_swarm_s: float, own_ne_m: np.ndarray, peers_ne_m: dict[int, np.ndarray],
+             goals_ne_m: np.ndarray) -> np.ndarray | None:
+        rid = round_id(t_swarm_s, self.cfg.period_s)
+        if rid not in self._started:
+            self._started.add(rid)
+            self._started = {r for r in self._started if r > rid - 8}
+            ids = sorted(peers_ne_m)
+            pos = np.array([own_ne_m] + [peers_ne_m[j] for j in ids], dtype=float).reshape(-1, 2)
+            idx, mask = neighbour_graph(pos, self.runtime.info.neighbours)
+            nb = [ids[int(k) - 1] if m else -1 for k, m in zip(idx[0], mask[0])]
+            obs = build_observation(self.spec, own_ne_m, goals_ne_m, pos[1:])
+            self._own_at_start[rid] = np.asarray(own_ne_m, dtype=float).copy()
+            self._publish(self.engine.start_round(rid, obs, nb, now_s, t_swarm_s))
+        for key, payload in self._sub.drain():
+            try:
+                _, _, ident = keys.parse(key)
+                msg = decode(payload, expected=Embedding, key_id=ident)
+            except (WireError, ValueError) as e:
+                self.rejected.add(getattr(e, "kind", "bad_key"), now_s, key)
+                continue
+            if msg.vehicle_id == self.id:
+                continue
+            if msg.h.shape != (self.runtime.info.features,):
+                self.rejected.add("shape", now_s, key)
+                continue
+            self.engine.on_embedding(msg)
+        out, done = self.engine.poll(now_s, t_swarm_s)
+        self._publish(out)
+        sub = None
+        for r in done:
+            self.stats.add(r)
+            start = self._own_at_start.pop(r.round_id, own_ne_m)
+            # the subgoal is relative to where the robot was when the round observed it
+            sub = subgoal_from_output(start, r.s_tilde.reshape(-1)[:2], self.s_p)
+        for old in [k for k in self._own_at_start if k < rid - 8]:
+            del self._own_at_start[old]
+        return sub
+
+    def close(self) -> None:
+        self._sub.close()

@@ -1,0 +1,400 @@
+"""``swarmd launch``: the one-laptop swarm — the built-in simulator plus N ``swarmd agent`` processes.
+
+Each daemon runs in its own process session on 127.0.0.1 with its own Zenoh endpoint,
+joined through the launcher's endpoint; the launcher publishes the mission (the daemons
+re-publish it, so a late joiner gets it), shows live progress from ground truth and the
+daemons' status, and at the end commands a landing, stops the daemons, then the simulator,
+and writes the run folder: ``summary.json``, ``trajectories.png``, ``run.mcap`` (Foxglove),
+the simulator's logs and every daemon's log and report. Ctrl-C lands everyone first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
+from sim.config import load_sim_config
+from sim.server import SimThread
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    agents: int = 10
+    task: str = "circle"
+    goals_file: str = ""
+    seed: int = 0
+    rate_hz: float = 25.0  # 10 daemons on 2 cores: docs/flight.md#cpu
+    nodes: int = 10
+    planner: str = "auto"  # gatp when a bundle is available, else hungarian (said so)
+    bundle: str = ""
+    time_limit_s: float = 60.0
+    altitude_m: float = 2.0
+    realism: bool = True
+    swarm: str = "launch"
+    base_port: int = 15000  # MAVLink, feed and Zenoh ports are allocated from here
+    emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
+    layer_deadline_s: float = 0.1
+    clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.agents <= 50:
+            raise ValueError("--agents must be in [1, 50]")
+        if self.planner not in ("auto", "gatp", "hungarian"):
+            raise ValueError("--planner must be auto, gatp or hungarian")
+        if not 1024 <= self.base_port <= 65535 - 200:
+            raise ValueError("--base-port must leave 200 ports below 65535")
+        if not 5 <= self.time_limit_s <= 3600:
+            raise ValueError("--time-limit must be in [5, 3600] s")
+
+
+def spawn_points(n: int, seed: int, area=(1.0, 1.0, 19.0, 19.0), min_m: float = 1.6) -> np.ndarray:
+    """Seeded random spawn points in the area's south-west half, at least ``min_m`` apart."""
+    rng = np.random.default_rng([seed, 7])
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = rng.uniform(area[:2], area[2:])
+        if all(np.linalg.norm(p - q) >= min_m for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+class _Agents:
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen] = []
+
+    def signal_all(self, sig) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+
+    def wait(self, timeout_s: float) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if all(p.poll() is not None for p in self.procs):
+                return True
+            time.sleep(0.1)
+        return False
+
+
+def _resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
+    from agent.daemon import shipped_bundle
+
+    bundle = cfg.bundle or (str(shipped_bundle()) if shipped_bundle() else "")
+    if cfg.planner == "gatp" and not bundle:
+        raise ValueError("--planner gatp needs --bundle: no trained GATP bundle is shipped yet (docs/planner.md)")
+    if cfg.planner == "auto":
+        if bundle:
+            return "gatp", bundle, "GATP bundle " + bundle
+        return "hungarian", "", "hungarian assignment baseline (no trained GATP bundle is shipped yet)"
+    return cfg.planner, bundle, cfg.planner
+
+
+def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None) -> dict:
+    from transport import keys
+    from transport.backend import SessionConfig, open_backend
+    from transport.wire import Command, Status, WireError, decode, encode
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan = _plan(cfg)
+    planner, bundle, planner_text = _resolve_planner(cfg)
+    n = cfg.agents
+    spawn = spawn_points(n, cfg.seed)
+    b = cfg.base_port
+    zp = b + 150
+    sim_cfg = load_sim_config(vehicles=n, spawn_ne_m=tuple(map(tuple, spawn.tolist())), bind_base_port=b,
+                              send_base_port=b + 50, **{"feed.enabled": False, "realism.enabled": cfg.realism,
+                                                        "realism.seed": cfg.seed})
+    print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
+          f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
+          f"{cfg.rate_hz:g} Hz / {cfg.nodes} nodes, run folder {out_dir}", file=progress, flush=True)
+    sim = SimThread(sim_cfg, log_dir=out_dir / "sim").start()
+    bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), lease_ms=1000))
+    status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
+    agents = _Agents()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    t0 = time.monotonic()
+    statuses: dict[int, dict] = {}
+    truth_t, truth_p = [], []
+    cov = {"active_at": None, "covered_at": None, "end_reason": None}
+    interrupted = False
+    try:
+        for i in range(n):
+            vid = i + 1
+            args = [sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
+                    "--connect", f"udpin://127.0.0.1:{b + 50 + i}",
+                    "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
+                    "--listen", f"tcp/127.0.0.1:{zp + vid}", "--peer", f"tcp/127.0.0.1:{zp}",
+                    "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
+                    "--summary", str(out_dir / f"agent{vid}.json")]
+            if bundle:
+                args += ["--bundle", bundle]
+            cfg_path = _agent_toml(cfg, out_dir, vid, i)
+            if cfg_path:
+                args += ["--config", str(cfg_path)]
+            log = open(out_dir / f"agent{vid}.log", "w")
+            agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                                 start_new_session=True))
+        mission_rec = plan.to_wire(1, time.time())
+        goals3 = [np.column_stack([s.goals_ne_m, np.full(len(s.goals_ne_m), -plan.altitude_m)]) for s in plan.stages]
+        stage = 0
+        next_pub, next_print, next_sample = 0.0, 0.0, 0.0
+        deadline = time.monotonic() + 60.0 + plan.time_limit_s + 30.0
+        landing_since = None
+        reached_alt = np.zeros(n, dtype=bool)
+        while True:
+            now = time.monotonic()
+            if stop_flag is not None and stop_flag():
+                interrupted = True
+                cov["end_reason"] = "interrupted"
+                break
+            if now >= next_pub:  # until every daemon has it (they gossip it on, too)
+                next_pub = now + 1.0
+                if not all(s.get("mission") == plan.mission_id for s in statuses.values()) or len(statuses) < n:
+                    bus.publish(keys.key(cfg.swarm, "mission", 0), encode(mission_rec))
+            for key, payload in status_sub.drain():
+                try:
+                    st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
+                except (WireError, ValueError):
+                    continue
+                statuses[st.vehicle_id] = {"state": st.state, **st.info}
+            truth, t_sim = sim.snapshot()
+            pos = truth.pos_ned_m
+            if now >= next_sample:
+                next_sample = now + 0.05
+                truth_t.append(now - t0)
+                truth_p.append(pos.copy())
+            # the mission is active once every vehicle has reached its altitude (each the first time)
+            reached_alt |= np.abs(pos[:, 2] + plan.altitude_m) < 0.3
+            if cov["active_at"] is None and reached_alt.all():
+                cov["active_at"] = now - t0
+            if cov["active_at"] is not None and cov["covered_at"] is None and landing_since is None:
+                d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
+                if (d < COVERAGE_M).all():
+                    if stage + 1 < len(goals3):
+                        stage += 1
+                    else:
+                        cov["covered_at"] = now - t0
+            done_agents = [s for s in statuses.values() if s.get("outcome")]
+            exited = [p for p in agents.procs if p.poll() is not None]
+            if landing_since is None:
+                reason = None
+                if cov["covered_at"] is not None and now - t0 - cov["covered_at"] > 2.0:
+                    reason = "covered"
+                elif len(done_agents) == n:
+                    reason = "agents report the mission " + ",".join(sorted({s["outcome"] for s in done_agents}))
+                elif cov["active_at"] is not None and now - t0 - cov["active_at"] > plan.time_limit_s + 5.0:
+                    reason = "time limit"
+                elif now > deadline:
+                    reason = "launcher deadline (agents never all reached altitude)"
+                elif len(exited) == n:
+                    reason = "all agents exited"
+                if reason:
+                    cov["end_reason"] = reason
+                    landing_since = now
+                    bus.publish(keys.key(cfg.swarm, "cmd", 0), encode(Command(-1, 1, time.time(), "land", "launch")))
+                    print(f"\n[launch] {reason}: landing every vehicle", file=progress, flush=True)
+            else:
+                if now - landing_since > 1.0 and int(now - landing_since) % 2 == 0:
+                    bus.publish(keys.key(cfg.swarm, "cmd", 0), encode(Command(-1, 1, time.time(), "land", "launch")))
+                down = [s for s in statuses.values() if s.get("phase") in ("landed", "ready", "preflight_failed",
+                                                                            "estop", "observe_only")]
+                if len(down) == n or len(exited) == n or now - landing_since > 40.0:
+                    break
+            if now >= next_print:
+                next_print = now + 0.5
+                _print_progress(progress, now - t0, plan, stage, goals3, pos, sim, statuses, n)
+            time.sleep(0.02)
+    except KeyboardInterrupt:
+        interrupted = True
+        cov["end_reason"] = "interrupted"
+    finally:
+        if interrupted:
+            print("\n[launch] interrupted: every vehicle lands under control, then the daemons stop", file=progress,
+                  flush=True)
+        agents.signal_all(signal.SIGTERM)  # a flying daemon lands under control before it exits
+        clean = agents.wait(60.0)
+        if not clean:
+            agents.signal_all(signal.SIGKILL)
+            agents.wait(5.0)
+        status_sub.close()
+        bus.close()
+        sim_summary = sim.stop() or {}
+    reports = {}
+    for i in range(n):
+        f = out_dir / f"agent{i + 1}.json"
+        reports[i + 1] = json.loads(f.read_text()) if f.exists() else None
+    summary = _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agents, clean, t0)
+    summary = json.loads(json.dumps(summary, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    tp = np.array(truth_p)
+    np.savez_compressed(out_dir / "truth.npz", t_s=np.array(truth_t), pos_ned_m=tp)
+    try:
+        from sim.launch_report import plot_trajectories, write_mcap
+
+        plot_trajectories(out_dir / "trajectories.png", tp, plan, summary)
+        write_mcap(out_dir / "run.mcap", out_dir)
+    except Exception as e:  # a report artifact must not lose the run's numbers
+        print(f"[launch] could not write the plot or the MCAP log: {e}", file=progress)
+    _print_summary(progress, summary, out_dir)
+    return summary
+
+
+def _plan(cfg: LaunchConfig) -> MissionPlan:
+    kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
+    if cfg.task == "file":
+        kw["path"] = cfg.goals_file
+    if cfg.task == "sequence":
+        kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
+    return plan_from_task(cfg.task, cfg.agents, **kw)
+
+
+def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
+    lines = []
+    if cfg.clock_offset_s and i < len(cfg.clock_offset_s) and cfg.clock_offset_s[i]:
+        lines.append(f"clock_offset_s = {cfg.clock_offset_s[i]}")
+    if cfg.emb_delay_s or cfg.layer_deadline_s != 0.1:
+        lines.append("[planner]")
+        lines.append(f"layer_deadline_s = {cfg.layer_deadline_s}")
+    if cfg.emb_delay_s:
+        lines += ["[transport]", "multicast_scouting = false", "[transport.impair]", f"delay_s = {cfg.emb_delay_s}",
+                  'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
+    if not lines:
+        return None
+    p = out_dir / f"agent{vid}.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _print_progress(out, t: float, plan, stage: int, goals3, pos, sim, statuses: dict, n: int) -> None:
+    d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
+    sep = sim.server.world.separation.as_dict()
+    phases: dict[str, int] = {}
+    for s in statuses.values():
+        phases[s.get("phase", "?")] = phases.get(s.get("phase", "?"), 0) + 1
+    ph = " ".join(f"{k}:{v}" for k, v in sorted(phases.items())) or "starting"
+    md = sep.get("min_distance_m")
+    md_text = f"{md:.2f} m" if md is not None else "-"
+    print(f"\r[launch] t {t:6.1f} s  goals {int((d < COVERAGE_M).sum()):2d}/{len(d)} (stage {stage + 1}/{len(goals3)})"
+          f"  min sep {md_text:>7}  agents {len(statuses)}/{n} {ph}   ",
+          end="", file=out, flush=True)
+
+
+def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agents, clean, t0) -> dict:
+    sep = sim_summary.get("separation", {})
+    ticks = [r["ticks"] for r in reports.values() if r]
+    cpu = [r["cpu"] for r in reports.values() if r]
+    plans = [r["planner"] for r in reports.values() if r]
+    ct = None
+    if cov["covered_at"] is not None and cov["active_at"] is not None:
+        ct = round(cov["covered_at"] - cov["active_at"], 3)
+    last = plan.stages[-1]
+    final = [s["final_state"] for s in [sim_summary]][0] if sim_summary.get("final_state") else []
+    uncovered = []
+    if ct is None and final:
+        pos = np.array([f["pos_ned_m"][:2] for f in final])
+        d = np.linalg.norm(last.goals_ne_m[:, None] - pos[None], axis=-1).min(axis=1)
+        uncovered = [{"goal": k, "ne_m": last.goals_ne_m[k].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
+                     for k in np.flatnonzero(d >= COVERAGE_M)]
+    med = lambda xs: round(float(np.median(xs)), 3) if xs else None
+    return {
+        "machine": _machine(), "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
+        "planner": planner_text, "mission": {"id": plan.mission_id, "stages": [s.task for s in plan.stages],
+                                             "goals": [len(s.goals_ne_m) for s in plan.stages],
+                                             "altitude_m": plan.altitude_m, "time_limit_s": plan.time_limit_s},
+        "end_reason": cov["end_reason"], "mission_active_s": cov["active_at"], "coverage_time_s": ct,
+        "all_covered": ct is not None, "uncovered_at_end": uncovered,
+        "min_separation_m": sep.get("min_distance_m"), "min_pair": sep.get("min_pair"),
+        "violation_steps": sep.get("violation_steps"), "physics_steps": sep.get("steps"),
+        "motor_saturation_max": max(sim_summary.get("motor_saturation_fraction", [0.0]) or [0.0]),
+        "missed_ticks_pct_max": max((t["missed_pct"] for t in ticks), default=None),
+        "missed_ticks_pct_median": med([t["missed_pct"] for t in ticks]),
+        "nmpc_solve_ms_median": med([t["solve_ms_median"] for t in ticks if t["solve_ms_median"] is not None]),
+        "nmpc_solve_ms_p99_max": max((t["solve_ms_p99"] for t in ticks if t["solve_ms_p99"] is not None), default=None),
+        "planner_rounds_median": med([p["rounds"] for p in plans]),
+        "planner_round_ms_median": med([p["round_ms_median"] for p in plans if p.get("round_ms_median") is not None]),
+        # in flight (take-off to touchdown), start-up excluded; whole life beside it
+        "agent_cpu_pct_of_core_flying": [c.get("flying_core_pct") for c in cpu],
+        "agent_cpu_pct_of_core_life": [round(100 * c["process_s"] / max(c["wall_s"], 1e-9), 1) for c in cpu],
+        "total_cpu_pct_of_machine": round(sum(c.get("flying_core_pct") or 0.0 for c in cpu)
+                                          / (os.cpu_count() or 1), 1) if cpu else None,
+        "agents_reported": sum(r is not None for r in reports.values()), "clean_shutdown": clean,
+        "agent_phases_at_end": {str(k): (r or {}).get("phase") for k, r in reports.items()},
+        "refusals": {str(k): r["refusal"] for k, r in reports.items() if r and r.get("refusal")},
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
+
+
+def _machine() -> str:
+    import platform
+
+    return f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _print_summary(out, s: dict, out_dir: Path) -> None:
+    ct = s["coverage_time_s"]
+    print(f"\n[launch] coverage time {ct if ct is not None else 'not all covered'} s"
+          f" | min separation {s['min_separation_m']} m, violations {s['violation_steps']}"
+          f" | missed ticks max {s['missed_ticks_pct_max']} % | NMPC median {s['nmpc_solve_ms_median']} ms"
+          f" | agents' CPU in flight {s['total_cpu_pct_of_machine']} % of the machine | end: {s['end_reason']}",
+          file=out, flush=True)
+    for u in s["uncovered_at_end"]:
+        print(f"[launch] uncovered: goal {u['goal']} at {u['ne_m']} (nearest robot {u['nearest_m']} m)", file=out)
+    for k, why in s["refusals"].items():
+        print(f"[launch] agent {k} refused: {why}", file=out)
+    print(f"[launch] run folder: {out_dir} (summary.json, trajectories.png, run.mcap)", file=out, flush=True)
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="swarmd launch", description=__doc__.split("\n\n")[0])
+    p.add_argument("--agents", type=int, default=10)
+    p.add_argument("--task", default="circle", choices=["circle", "zone", "sequence", "file"])
+    p.add_argument("--goals-file", default="", help="for --task file: JSON [[n, e], ...] or CSV n,e lines")
+    p.add_argument("--seed", type=int, default=0, help="spawn layout and realism noise")
+    p.add_argument("--rate-hz", type=float, default=25.0, help="control rate (25 Hz fits 10 agents on 2 cores)")
+    p.add_argument("--nodes", type=int, default=10)
+    p.add_argument("--planner", default="auto", choices=["auto", "gatp", "hungarian"])
+    p.add_argument("--bundle", default="")
+    p.add_argument("--time-limit", type=float, default=60.0)
+    p.add_argument("--altitude", type=float, default=2.0)
+    p.add_argument("--no-realism", action="store_true")
+    p.add_argument("--base-port", type=int, default=15000)
+    p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
+    p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
+    a = p.parse_args(argv)
+    try:
+        cfg = LaunchConfig(agents=a.agents, task=a.task, goals_file=a.goals_file, seed=a.seed, rate_hz=a.rate_hz,
+                           nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
+                           altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
+                           emb_delay_s=a.emb_delay)
+        _plan(cfg)
+        _resolve_planner(cfg)
+    except (ValueError, MissionError) as e:
+        print(f"swarmd launch: {e}", file=sys.stderr)
+        return 2
+    out = Path(a.out) if a.out else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
+    stop = {"n": 0}
+
+    def on_int(signum, frame):
+        stop["n"] += 1
+        if stop["n"] > 1:
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_int)
+    signal.signal(signal.SIGTERM, on_int)
+    s = run_launch(cfg, out, stop_flag=lambda: stop["n"] > 0)
+    ok = s["violation_steps"] == 0 and s["agents_reported"] == cfg.agents
+    return 0 if ok and not stop["n"] else (130 if stop["n"] else 1)
