@@ -73,8 +73,11 @@ class MissionPlan:
 
 # --- shapes ----------------------------------------------------------------------------------
 def default_circle_radius_m(n: int) -> float:
-    """DESIGN.md §5: max(4 m, N (d_eff + 2c) / (2 pi))."""
-    return max(4.0, n * MIN_GOAL_SPACING_M / (2 * math.pi))
+    """DESIGN.md §5 asks max(4 m, N (d_eff + 2c) / (2 pi)): that spaces the goals by d_eff + 2c along
+    the arc, but the chord between neighbours is shorter, so the rule is applied to the chord."""
+    if n < 2:
+        return 4.0
+    return max(4.0, MIN_GOAL_SPACING_M / (2 * math.sin(math.pi / n)))
 
 
 def circle(n: int, center_ne_m=(10.0, 10.0), radius_m: float | None = None, phase_rad: float = 0.0) -> np.ndarray:

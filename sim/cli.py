@@ -34,6 +34,11 @@ def _parser() -> argparse.ArgumentParser:
         s.add_argument("--out", help="run folder (default ./runs/<timestamp>-sim)")
         s.add_argument("--duration", type=float, help="stop after this many simulated seconds")
         s.add_argument("--quiet", action="store_true", help="no live status lines")
+        s.add_argument("--truth-connect", action="append", metavar="ENDPOINT",
+                       help="publish ground truth on Zenoh through this endpoint (repeatable), e.g. tcp/127.0.0.1:7447")
+        s.add_argument("--truth-swarm", default="default", help="swarm namespace of the ground-truth key")
+        s.add_argument("--truth-hz", type=float, default=20.0)
+        s.add_argument("--truth-id", type=int, default=0, help="first vehicle id of this simulator (multi-host)")
         if name == "demo":
             s.add_argument("--alt", type=float, default=2.5, help="hover altitude, m (default 2.5)")
             s.add_argument("--hover", type=float, default=5.0, help="hover time, s (default 5)")
@@ -74,6 +79,9 @@ async def _serve(args, cfg, out: Path) -> tuple[int, dict]:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    truth_task = None
+    if getattr(args, "truth_connect", None):
+        truth_task = asyncio.create_task(_publish_truth(server, args))
     print(f"swarmd sim: {cfg.vehicles} vehicle(s); vehicle i listens on udp://{cfg.host}:{cfg.bind_base_port}+i, "
           f"sends to {cfg.send_base_port}+i; sysid i+1; run folder {out}", flush=True)
     rc = 0
@@ -89,8 +97,32 @@ async def _serve(args, cfg, out: Path) -> tuple[int, dict]:
         else:
             await server.run(duration_s=args.duration, stop=stop, on_status=_status_printer(args.quiet))
     finally:
+        if truth_task is not None:
+            truth_task.cancel()
         summary = server.finish()
     return rc, summary
+
+
+async def _publish_truth(server, args) -> None:
+    """Ground truth (all vehicles, swarm frame) on ``swarmd/<swarm>/truth/<first id>``, so a launcher
+    or another host can follow the swarm and measure separation across simulators."""
+    import numpy as np
+
+    from flight.neighbours import encode_truth_feed
+    from transport import keys
+    from transport.backend import SessionConfig, open_backend
+
+    bus = open_backend(SessionConfig(connect=tuple(args.truth_connect), lease_ms=1000))
+    key = keys.key(args.truth_swarm, "truth", args.truth_id)
+    period = 1.0 / max(1.0, min(args.truth_hz, 200.0))
+    try:
+        while True:
+            w = server.world
+            t = w.truth
+            bus.publish(key, encode_truth_feed(w.now_s, args.truth_id + np.arange(w.n), t.pos_ned_m, t.vel_ned_mps))
+            await asyncio.sleep(period)
+    finally:
+        bus.close()
 
 
 def main(argv: list[str]) -> int:
@@ -113,3 +145,7 @@ def main(argv: list[str]) -> int:
           f"{sep['violation_steps']} violation step(s) below {sep['threshold_m']} m, "
           f"bad input {summary['bad_input'] or 'none'}; written to {out}/summary.json")
     return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

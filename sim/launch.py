@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -24,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
+from flight.neighbours import FeedError, decode_truth_feed
 from sim.config import load_sim_config
-from sim.server import SimThread
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,10 @@ class LaunchConfig:
             raise ValueError("--base-port must leave 200 ports below 65535")
         if not 5 <= self.time_limit_s <= 3600:
             raise ValueError("--time-limit must be in [5, 3600] s")
+
+
+def spawn_ne_to_ned(spawn: np.ndarray) -> np.ndarray:
+    return np.column_stack([spawn, np.zeros(len(spawn))])
 
 
 def spawn_points(n: int, seed: int, area=(1.0, 1.0, 19.0, 19.0), min_m: float = 1.6) -> np.ndarray:
@@ -115,17 +120,28 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     spawn = spawn_points(n, cfg.seed)
     b = cfg.base_port
     zp = b + 150
-    sim_cfg = load_sim_config(vehicles=n, spawn_ne_m=tuple(map(tuple, spawn.tolist())), bind_base_port=b,
-                              send_base_port=b + 50, **{"feed.enabled": False, "realism.enabled": cfg.realism,
-                                                        "realism.seed": cfg.seed})
+    sim_toml = out_dir / "sim.toml"
+    sim_toml.write_text("[sim]\n" + f"vehicles = {n}\nbind_base_port = {b}\nsend_base_port = {b + 50}\n"
+                        f"spawn_ne_m = {json.dumps(spawn.round(4).tolist())}\n"
+                        f"[sim.feed]\nenabled = false\n[sim.realism]\nenabled = {str(cfg.realism).lower()}\n"
+                        f"seed = {cfg.seed}\n")
+    load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
           f"{cfg.rate_hz:g} Hz / {cfg.nodes} nodes, run folder {out_dir}", file=progress, flush=True)
-    sim = SimThread(sim_cfg, log_dir=out_dir / "sim").start()
     bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), lease_ms=1000))
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
+    truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
     agents = _Agents()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    # the simulator is a process of its own: nothing the launcher does can stall its physics
+    sim_log = open(out_dir / "sim.log", "w")
+    sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(sim_toml), "--out",
+                            str(out_dir / "sim"), "--quiet", "--truth-connect", f"tcp/127.0.0.1:{zp}",
+                            "--truth-swarm", cfg.swarm], stdout=sim_log, stderr=subprocess.STDOUT, env=env,
+                           start_new_session=True)
+    pos = spawn_ne_to_ned(spawn)
+    live_min = [math.inf]
     t0 = time.monotonic()
     statuses: dict[int, dict] = {}
     truth_t, truth_p = [], []
@@ -171,8 +187,18 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 except (WireError, ValueError):
                     continue
                 statuses[st.vehicle_id] = {"state": st.state, **st.info}
-            truth, t_sim = sim.snapshot()
-            pos = truth.pos_ned_m
+            for _key, payload in truth_sub.drain():
+                try:
+                    _, states = decode_truth_feed(payload)
+                except FeedError:
+                    continue
+                if len(states) == n:
+                    pos = np.array([st.pos_ned_m for st in states])
+                    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(n) * 1e9
+                    live_min[0] = min(live_min[0], float(d.min()))
+            if sim.poll() is not None:
+                cov["end_reason"] = f"the simulator exited (code {sim.returncode}); see {out_dir / 'sim.log'}"
+                break
             if now >= next_sample:
                 next_sample = now + 0.05
                 truth_t.append(now - t0)
@@ -204,6 +230,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     reason = "all agents exited"
                 if reason:
                     cov["end_reason"] = reason
+                    cov["pos_at_end"] = pos.copy()
                     landing_since = now
                     bus.publish(keys.key(cfg.swarm, "cmd", 0), encode(Command(-1, 1, time.time(), "land", "launch")))
                     print(f"\n[launch] {reason}: landing every vehicle", file=progress, flush=True)
@@ -216,7 +243,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     break
             if now >= next_print:
                 next_print = now + 0.5
-                _print_progress(progress, now - t0, plan, stage, goals3, pos, sim, statuses, n)
+                _print_progress(progress, now - t0, plan, stage, goals3, pos, live_min[0], statuses, n)
             time.sleep(0.02)
     except KeyboardInterrupt:
         interrupted = True
@@ -230,9 +257,19 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         if not clean:
             agents.signal_all(signal.SIGKILL)
             agents.wait(5.0)
+        if sim.poll() is None:
+            sim.send_signal(signal.SIGTERM)  # it writes its summary (separation at every physics step)
+            try:
+                sim.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(sim.pid, signal.SIGKILL)
+                sim.wait()
+        sim_log.close()
         status_sub.close()
+        truth_sub.close()
         bus.close()
-        sim_summary = sim.stop() or {}
+        f = out_dir / "sim" / "summary.json"
+        sim_summary = json.loads(f.read_text()) if f.exists() else {}
     reports = {}
     for i in range(n):
         f = out_dir / f"agent{i + 1}.json"
@@ -279,15 +316,13 @@ def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | No
     return p
 
 
-def _print_progress(out, t: float, plan, stage: int, goals3, pos, sim, statuses: dict, n: int) -> None:
+def _print_progress(out, t: float, plan, stage: int, goals3, pos, live_min: float, statuses: dict, n: int) -> None:
     d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
-    sep = sim.server.world.separation.as_dict()
     phases: dict[str, int] = {}
     for s in statuses.values():
         phases[s.get("phase", "?")] = phases.get(s.get("phase", "?"), 0) + 1
     ph = " ".join(f"{k}:{v}" for k, v in sorted(phases.items())) or "starting"
-    md = sep.get("min_distance_m")
-    md_text = f"{md:.2f} m" if md is not None else "-"
+    md_text = f"{live_min:.2f} m" if math.isfinite(live_min) else "-"
     print(f"\r[launch] t {t:6.1f} s  goals {int((d < COVERAGE_M).sum()):2d}/{len(d)} (stage {stage + 1}/{len(goals3)})"
           f"  min sep {md_text:>7}  agents {len(statuses)}/{n} {ph}   ",
           end="", file=out, flush=True)
@@ -302,11 +337,11 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
     if cov["covered_at"] is not None and cov["active_at"] is not None:
         ct = round(cov["covered_at"] - cov["active_at"], 3)
     last = plan.stages[-1]
-    final = [s["final_state"] for s in [sim_summary]][0] if sim_summary.get("final_state") else []
     uncovered = []
-    if ct is None and final:
-        pos = np.array([f["pos_ned_m"][:2] for f in final])
-        d = np.linalg.norm(last.goals_ne_m[:, None] - pos[None], axis=-1).min(axis=1)
+    if ct is None and cov.get("pos_at_end") is not None:  # where everyone was when the mission ended
+        pos = cov["pos_at_end"]
+        d = np.linalg.norm(np.column_stack([last.goals_ne_m, np.full(len(last.goals_ne_m), -plan.altitude_m)])[:, None]
+                           - pos[None], axis=-1).min(axis=1)
         uncovered = [{"goal": k, "ne_m": last.goals_ne_m[k].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
                      for k in np.flatnonzero(d >= COVERAGE_M)]
     med = lambda xs: round(float(np.median(xs)), 3) if xs else None

@@ -1,0 +1,83 @@
+import json
+
+import numpy as np
+import pytest
+
+from agent.mission import (MIN_GOAL_SPACING_M, MissionError, MissionPlan, MissionProgress, check_spacing, circle,
+                           default_circle_radius_m, goals_from_file, plan_from_task, zone)
+from transport.wire import decode, encode
+
+
+def _min_dist(g):
+    d = np.linalg.norm(g[:, None] - g[None], axis=-1) + np.eye(len(g)) * 1e9
+    return d.min()
+
+
+def test_circle_default_radius_follows_the_spacing_rule():
+    assert default_circle_radius_m(10) == 4.0
+    r = default_circle_radius_m(60)
+    assert r >= 60 * MIN_GOAL_SPACING_M / (2 * np.pi)  # DESIGN.md's arc rule, applied to the chord
+    g = circle(60, (10, 10))
+    assert _min_dist(g) >= MIN_GOAL_SPACING_M - 1e-9
+    assert np.allclose(np.linalg.norm(g - 10.0, axis=1), r)
+
+
+def test_zone_spreads_goals_evenly_inside_the_polygon():
+    g = zone(10, [(4, 4), (16, 4), (16, 16), (4, 16)])
+    assert g.shape == (10, 2)
+    assert np.all((g > 4) & (g < 16))
+    assert _min_dist(g) > 2.5  # evenly spread over 144 m^2, not clumped
+    tri = zone(6, [(0, 0), (10, 0), (0, 10)])
+    assert np.all(tri.sum(axis=1) < 10)  # inside the triangle
+    with pytest.raises(MissionError, match="too small"):
+        zone(50, [(0, 0), (0.1, 0), (0, 0.1)])
+
+
+def test_goals_closer_than_deff_plus_2c_are_refused():
+    with pytest.raises(MissionError, match="cannot all be covered"):
+        check_spacing(np.array([[0.0, 0.0], [0.5, 0.0]]), "file")
+    with pytest.raises(MissionError, match="cannot all be covered"):
+        plan_from_task("circle", 10, radius_m=1.0)
+
+
+def test_sequence_travels_the_wire_and_comes_back_identical():
+    plan = plan_from_task("sequence", 6, stages=[{"task": "circle"}, {"task": "zone", "time_limit_s": 30}],
+                          altitude_m=3.0, time_limit_s=45)
+    m = decode(encode(plan.to_wire(7, 100.0)))
+    back = MissionPlan.from_wire(m)
+    assert [s.task for s in back.stages] == ["circle", "zone"]
+    assert [s.time_limit_s for s in back.stages] == [45, 30]
+    assert back.altitude_m == 3.0 and back.time_limit_s == 75
+    for a, b in zip(plan.stages, back.stages):
+        assert np.allclose(a.goals_ne_m, b.goals_ne_m)
+
+
+def test_goals_from_file_json_and_csv_and_bad_files(tmp_path):
+    (tmp_path / "g.json").write_text(json.dumps([[1, 2], [5, 6]]))
+    (tmp_path / "g.csv").write_text("# north,east\n1,2\n5,6\n")
+    (tmp_path / "bad.csv").write_text("1,2,3\n")
+    (tmp_path / "text.csv").write_text("a,b\n")
+    assert np.allclose(goals_from_file(tmp_path / "g.json"), goals_from_file(tmp_path / "g.csv"))
+    for name, why in (("bad.csv", "pairs"), ("text.csv", "pairs"), ("missing.json", "No such file")):
+        with pytest.raises(MissionError, match=why):
+            goals_from_file(tmp_path / name)
+    with pytest.raises(MissionError, match="task"):
+        plan_from_task("spiral", 4)
+    with pytest.raises(MissionError, match="altitude"):
+        plan_from_task("circle", 4, altitude_m=0.1)
+
+
+def test_progress_advances_stages_on_coverage_and_times_out_naming_what_was_left():
+    plan = plan_from_task("sequence", 2, stages=[{"task": "circle", "goals": 2, "time_limit_s": 10},
+                                                 {"task": "circle", "goals": 2, "radius_m": 6.0, "time_limit_s": 5}])
+    pr = MissionProgress(plan, started_s=0.0, hold_s=1.0)
+    g0 = plan.stages[0].goals_ne_m
+    assert pr.update(1.0, g0 + 0.05) is None  # covered, but not yet held for 1 s
+    text = pr.update(2.1, g0 + 0.05)
+    assert "stage 0" in text and "covered" in text and pr.stage == 1
+    away = np.array([[0.0, 0.0], [1.0, 1.0]])
+    assert pr.update(5.0, away) is None
+    text = pr.update(7.2, away)
+    assert "timed out" in text and pr.outcome == "timeout"
+    assert pr.stage_results[1]["uncovered_goals"] == [0, 1]
+    assert pr.stage_results[0]["covered"] and pr.stage_results[0]["time_s"] == pytest.approx(1.0)
