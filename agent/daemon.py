@@ -409,7 +409,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         if not state["ready_sent"] and session.state_fresh(now) and ph not in (Phase.BOOT, Phase.PREFLIGHT) \
                 and len(agent.neighbours.latest()) >= cfg.safety.min_neighbours:
             state["ready_sent"] = notify.send("READY=1", f"STATUS={ph.value}") or not notify.enabled
-        if agent.healthy and now >= state["next_wd"]:
+        if state["ready_sent"] and agent.healthy and now >= state["next_wd"]:
             state["next_wd"] = now + (notify.watchdog_s or 2.0) / 4.0
             notify.send("WATCHDOG=1", f"STATUS={ph.value}")
         if state["quit_at"] is not None:

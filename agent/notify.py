@@ -16,6 +16,7 @@ class Notifier:
         self._sock: socket.socket | None = None
         if self.address:
             self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._sock.setblocking(False)  # a reader that stops reading must never stall the control loop
         usec = os.environ.get("WATCHDOG_USEC", "")
         pid = os.environ.get("WATCHDOG_PID", "")
         ok_pid = not pid or pid == str(os.getpid())
@@ -34,8 +35,8 @@ class Notifier:
         try:
             self._sock.sendto("\n".join(fields).encode(), addr)
             return True
-        except OSError:
-            return False  # systemd gone (shutdown): nothing to tell
+        except OSError:  # BlockingIOError: the reader's queue is full; or systemd is gone (shutdown)
+            return False
 
     def close(self) -> None:
         if self._sock is not None:

@@ -171,6 +171,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         deadline = time.monotonic() + 60.0 + plan.time_limit_s + 30.0
         landing_since = None
         reached_alt = np.zeros(n, dtype=bool)
+        refusing_since = None
         while True:
             now = time.monotonic()
             if stop_flag is not None and stop_flag():
@@ -215,6 +216,9 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     else:
                         cov["covered_at"] = now - t0
             done_agents = [s for s in statuses.values() if s.get("outcome")]
+            refusing = len(statuses) == n and all(s.get("refusal") and s.get("phase") == "ready"
+                                                  for s in statuses.values())
+            refusing_since = (refusing_since or now) if refusing else None
             exited = [p for p in agents.procs if p.poll() is not None]
             if landing_since is None:
                 reason = None
@@ -224,6 +228,9 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     reason = "agents report the mission " + ",".join(sorted({s["outcome"] for s in done_agents}))
                 elif cov["active_at"] is not None and now - t0 - cov["active_at"] > plan.time_limit_s + 5.0:
                     reason = "time limit"
+                elif refusing_since is not None and now - refusing_since > 5.0:
+                    why = next(iter(s.get("refusal") for s in statuses.values()))
+                    reason = f"every agent refuses takeoff ({why})"
                 elif now > deadline:
                     reason = "launcher deadline (agents never all reached altitude)"
                 elif len(exited) == n:
@@ -257,6 +264,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         if not clean:
             agents.signal_all(signal.SIGKILL)
             agents.wait(5.0)
+        sim_cpu_s = _proc_cpu_s(sim.pid)
         if sim.poll() is None:
             sim.send_signal(signal.SIGTERM)  # it writes its summary (separation at every physics step)
             try:
@@ -275,6 +283,9 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         f = out_dir / f"agent{i + 1}.json"
         reports[i + 1] = json.loads(f.read_text()) if f.exists() else None
     summary = _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agents, clean, t0)
+    wall = max(time.monotonic() - t0, 1e-9)
+    summary["simulator_cpu_pct_of_core"] = round(100 * sim_cpu_s / wall, 1) if sim_cpu_s is not None else None
+    summary["launcher_cpu_pct_of_core"] = round(100 * time.process_time() / wall, 1)
     summary = json.loads(json.dumps(summary, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     tp = np.array(truth_p)
@@ -373,6 +384,15 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
     }
 
 
+def _proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a child from /proc (Linux); None elsewhere."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 def _machine() -> str:
     import platform
 
@@ -384,7 +404,9 @@ def _print_summary(out, s: dict, out_dir: Path) -> None:
     print(f"\n[launch] coverage time {ct if ct is not None else 'not all covered'} s"
           f" | min separation {s['min_separation_m']} m, violations {s['violation_steps']}"
           f" | missed ticks max {s['missed_ticks_pct_max']} % | NMPC median {s['nmpc_solve_ms_median']} ms"
-          f" | agents' CPU in flight {s['total_cpu_pct_of_machine']} % of the machine | end: {s['end_reason']}",
+          f" | agents' CPU in flight {s['total_cpu_pct_of_machine']} % of the machine (simulator "
+          f"{s['simulator_cpu_pct_of_core']} %, launcher {s['launcher_cpu_pct_of_core']} % of a core)"
+          f" | end: {s['end_reason']}",
           file=out, flush=True)
     for u in s["uncovered_at_end"]:
         print(f"[launch] uncovered: goal {u['goal']} at {u['ne_m']} (nearest robot {u['nearest_m']} m)", file=out)

@@ -3,8 +3,18 @@ import json
 import numpy as np
 import pytest
 
-from agent.mission import (MIN_GOAL_SPACING_M, MissionError, MissionPlan, MissionProgress, check_spacing, circle,
-                           default_circle_radius_m, goals_from_file, plan_from_task, zone)
+from agent.mission import (
+    MIN_GOAL_SPACING_M,
+    MissionError,
+    MissionPlan,
+    MissionProgress,
+    check_spacing,
+    circle,
+    default_circle_radius_m,
+    goals_from_file,
+    plan_from_task,
+    zone,
+)
 from transport.wire import decode, encode
 
 

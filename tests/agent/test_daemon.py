@@ -1,0 +1,233 @@
+"""The daemon as a user runs it: real processes, real Zenoh on 127.0.0.1, the simulator over MAVLink/UDP."""
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from agent.daemon import main as agent_main
+from agent.mission import plan_from_task
+from flight.neighbours import NeighbourMode
+from transport import keys
+from transport.backend import SessionConfig, open_backend
+from transport.wire import Beacon, Status, decode, encode
+
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+@pytest.mark.parametrize("text, message", [
+    ("colour = 1", "agent.colour: unknown key"),
+    ("id = 0", "agent: id must be in [1, 250]"),
+    ("[control]\nrate_hz = 1000", "agent.control: rate_hz must be in [20, 250]"),
+    ('[link]\nconnect = "tcp://x:1"', "agent.link: connect:"),
+    ("id = ", "not valid TOML"),
+    ('[planner]\nkind = "magic"', "agent.planner.kind: must be one of"),
+    ('[transport]\nlisten = "tcp/127.0.0.1:7447"', "agent.transport.listen: expected an array"),
+    ('swarm = "a b"', "swarm name"),
+    ("[transport]\nbeacon_hz = 10", "needs listen or connect endpoints"),
+    ('area_ne_m = [0, 0, -1, 5]', "area_ne_m must be"),
+    ("[safety]\nbattery_land_pct = 120", "battery_land_pct must be in [0, 100)"),
+])
+def test_a_bad_config_file_gives_one_clear_error_line(tmp_path, capsys, text, message):
+    f = tmp_path / "drone.toml"
+    f.write_text(text + "\n")
+    assert agent_main(["--config", str(f)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0], err
+    assert err[0].startswith("swarmd agent: config error:")
+
+
+def test_missing_file_and_missing_bundle_are_one_line_errors_without_a_traceback(tmp_path):
+    p = subprocess.run([sys.executable, "-m", "agent.daemon", "--config", str(tmp_path / "nope.toml")],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "no such config file" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "agent.daemon", "--listen", "tcp/127.0.0.1:0", "--planner", "gatp"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "no trained GATP bundle" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+class _Rig:
+    """One simulated vehicle (its own process), a test-side Zenoh session and daemons started on demand."""
+
+    def __init__(self, tmp_path, base: int) -> None:
+        self.tmp, self.base, self.zp = tmp_path, base, base + 150
+        cfg = tmp_path / "sim.toml"
+        cfg.write_text(f"[sim]\nvehicles = 1\nbind_base_port = {base}\nsend_base_port = {base + 50}\n"
+                       "spawn_ne_m = [[5.0, 5.0]]\n[sim.feed]\nenabled = false\n")
+        self.sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(cfg), "--out",
+                                     str(tmp_path / "sim"), "--quiet"], stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+        self.bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{self.zp}",), lease_ms=1000))
+        self.status = self.bus.subscribe(keys.all_of("t", "status"), capacity=1024)
+        self.beacons = self.bus.subscribe(keys.all_of("t", "beacon"), capacity=4096)
+        self.procs: list[subprocess.Popen] = []
+        self.last: dict = {}
+
+    def daemon(self, k: int, env=None, extra=()) -> subprocess.Popen:
+        args = [sys.executable, "-m", "agent.daemon", "--id", "1", "--swarm", "t", "--planner", "hungarian",
+                "--connect", f"udpin://127.0.0.1:{self.base + 50}", "--origin", "5,5,0",
+                "--listen", f"tcp/127.0.0.1:{self.zp + 1 + k}", "--peer", f"tcp/127.0.0.1:{self.zp}",
+                "--rate-hz", "25", "--nodes", "10", "--summary", str(self.tmp / f"agent{k}.json"), *extra]
+        log = open(self.tmp / f"agent{k}.log", "w")
+        p = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env or ENV, start_new_session=True)
+        self.procs.append(p)
+        return p
+
+    def mission(self, goal_ne=(7.0, 5.0)) -> None:
+        g = self.tmp / "goal.json"
+        g.write_text(json.dumps([list(goal_ne)]))
+        plan = plan_from_task("file", 1, path=str(g), altitude_m=2.0, time_limit_s=60)
+        self.bus.publish(keys.key("t", "mission", 0), encode(plan.to_wire(1, time.time())))
+
+    def poll_status(self) -> dict:
+        for _key, payload in self.status.drain():
+            st = decode(payload, expected=Status)
+            self.last = {"state": st.state, **st.info}
+        return self.last
+
+    def wait_phase(self, phases, timeout_s: float, publish_mission: bool = False) -> dict:
+        end = time.monotonic() + timeout_s
+        next_pub = 0.0
+        while time.monotonic() < end:
+            if publish_mission and time.monotonic() >= next_pub:
+                next_pub = time.monotonic() + 1.0
+                self.mission()
+            st = self.poll_status()
+            if st.get("phase") in phases:
+                return st
+            time.sleep(0.05)
+        raise AssertionError(f"phase never in {phases}: last status {st}")
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        self.status.close()
+        self.beacons.close()
+        self.bus.close()
+        if self.sim.poll() is None:
+            self.sim.send_signal(signal.SIGTERM)
+            self.sim.wait(20)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = _Rig(tmp_path, 30000 + (os.getpid() % 200) * 100 % 20000)
+    yield r
+    r.close()
+
+
+def test_notify_ready_and_watchdog_then_sigterm_lands_while_beaconing(rig, tmp_path):
+    sock_path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(sock_path)
+    sock.settimeout(0.2)
+    env = dict(ENV, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="2000000")
+    p = rig.daemon(0, env=env)
+    got: list[str] = []
+    end = time.monotonic() + 40
+    while time.monotonic() < end and not ("READY=1" in got and "WATCHDOG=1" in got):
+        try:
+            got += sock.recv(4096).decode().splitlines()
+        except TimeoutError:
+            pass
+    assert "READY=1" in got and "WATCHDOG=1" in got, got
+    assert got.index("READY=1") < got.index("WATCHDOG=1")  # the watchdog is pinged only once READY
+    rig.wait_phase({"flying"}, 60, publish_mission=True)
+    time.sleep(2.0)
+    rig.beacons.drain()
+    p.send_signal(signal.SIGTERM)
+    modes, alts = [], []
+    end = time.monotonic() + 60
+    while time.monotonic() < end and p.poll() is None:
+        for _key, payload in rig.beacons.drain():
+            b = decode(payload, expected=Beacon)
+            modes.append(b.mode)
+            alts.append(-b.pos_ned_m[2])
+        time.sleep(0.05)
+    assert p.wait(10) == 0
+    report = json.loads((tmp_path / "agent0.json").read_text())
+    assert report["phase"] == "landed"
+    assert any("stop requested" in e["text"] for e in report["events"])
+    # it kept beaconing all the way down, flagged as landing
+    assert modes.count(int(NeighbourMode.LANDING)) >= 20, modes[:10]
+    assert max(alts) > 1.5 and min(alts) < 0.2
+    sock.close()
+
+
+def test_a_daemon_started_beside_a_flying_vehicle_stays_observe_only(rig, tmp_path):
+    first = rig.daemon(0)
+    rig.wait_phase({"flying"}, 60, publish_mission=True)
+    time.sleep(1.0)
+    os.killpg(first.pid, signal.SIGKILL)  # a crash: PX4 loses offboard and holds
+    first.wait()
+    time.sleep(0.5)
+    rig.status.drain()  # the dead daemon's last words
+    rig.last = {}
+    second = rig.daemon(1)
+    st = rig.wait_phase({"observe_only", "ready", "flying", "takeoff"}, 40, publish_mission=True)
+    assert st["phase"] == "observe_only", st
+    t_end = time.monotonic() + 6.0
+    seen = set()
+    while time.monotonic() < t_end:  # the mission is there; it still must not take control
+        rig.mission()
+        seen.add(rig.poll_status().get("phase"))
+        time.sleep(0.3)
+    assert seen == {"observe_only"}, seen
+    rig.beacons.drain()
+    time.sleep(0.5)
+    modes = {decode(pl, expected=Beacon).mode for _k, pl in rig.beacons.drain()}
+    assert modes == {int(NeighbourMode.OBSERVE_ONLY)}, modes
+    second.send_signal(signal.SIGTERM)
+    assert second.wait(20) == 0
+
+
+def _free_base() -> int:
+    return 20000 + (os.getpid() % 97) * 200
+
+
+@pytest.mark.slow
+def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
+    from mcap.reader import make_reader
+
+    from sim.launch import LaunchConfig, run_launch
+
+    s = run_launch(LaunchConfig(agents=4, task="circle", time_limit_s=40, base_port=_free_base()), tmp_path,
+                   progress=open(os.devnull, "w"))
+    assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s  # ground truth, every physics step
+    assert s["physics_steps"] > 5000
+    assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == []
+    assert s["clean_shutdown"] and set(s["agent_phases_at_end"].values()) == {"landed"}
+    assert s["missed_ticks_pct_max"] < 5.0
+    for f in ("summary.json", "trajectories.png", "run.mcap", "sim/summary.json", "agent1.log"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    with open(tmp_path / "run.mcap", "rb") as fh:
+        topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
+    assert {"/vehicle1/pose", "/vehicle4/pose", "/agent1/events"} <= topics
+
+
+@pytest.mark.slow
+def test_clock_offsets_are_measured_and_a_large_one_blocks_takeoff(tmp_path):
+    from sim.launch import LaunchConfig, run_launch
+
+    base = _free_base()
+    s = run_launch(LaunchConfig(agents=2, task="circle", time_limit_s=30, base_port=base, clock_offset_s=(0.0, 0.010)),
+                   tmp_path / "small", progress=open(os.devnull, "w"))
+    r1 = json.loads((tmp_path / "small" / "agent1.json").read_text())
+    r2 = json.loads((tmp_path / "small" / "agent2.json").read_text())
+    assert abs(r1["clock_offsets_ms"]["2"] - 10.0) <= 5.0 and abs(r2["clock_offsets_ms"]["1"] + 10.0) <= 5.0
+    assert s["all_covered"] and s["violation_steps"] == 0
+    s = run_launch(LaunchConfig(agents=2, task="circle", time_limit_s=30, base_port=base, clock_offset_s=(0.0, 0.050)),
+                   tmp_path / "large", progress=open(os.devnull, "w"))
+    assert s["end_reason"].startswith("every agent refuses takeoff") and "swarm-clock offset" in s["end_reason"]
+    assert set(s["refusals"]) == {"1", "2"} and all("exceeds 20 ms" in w for w in s["refusals"].values())
+    assert set(s["agent_phases_at_end"].values()) == {"ready"}
+    assert np.isfinite(s["wall_s"])
