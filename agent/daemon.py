@@ -74,10 +74,11 @@ class Agent:
                       for name, cap in (("mission", 16), ("cmd", 64))}
         # the clock exchange runs on the transport's thread: a ping is answered and a pong stamped on
         # arrival, not at the next control tick (that would add up to a tick to every round trip)
-        self._pong_key = keys.key(sw, "pong", vid)
+        # pings and pongs are keyed by their *addressee*, so each daemon hears only its own
+        # (a full mesh of ten would otherwise wake every daemon's transport thread 180 times a second)
         self._pongs: deque = deque(maxlen=1024)
-        self._subs["ping"] = backend.subscribe_callback(keys.all_of(sw, "ping"), self._on_ping)
-        self._subs["pong"] = backend.subscribe_callback(keys.all_of(sw, "pong"), self._on_pong)
+        self._subs["ping"] = backend.subscribe_callback(keys.key(sw, "ping", vid), self._on_ping)
+        self._subs["pong"] = backend.subscribe_callback(keys.key(sw, "pong", vid), self._on_pong)
         self._live = backend.liveliness(keys.all_of(sw, "alive"))
         self.report = AgentReport()
         self.plan: MissionPlan | None = None
@@ -110,17 +111,18 @@ class Agent:
     def _on_ping(self, key: str, payload: bytes) -> None:  # transport thread
         t2 = self.clock()
         try:
-            p = decode(payload, expected=Ping, key_id=keys.parse(key)[2])
-        except (WireError, ValueError):
+            p = decode(payload, expected=Ping)
+        except WireError:
             return
         if p.target_id == self.cfg.id:
-            self.backend.publish(self._pong_key, encode(ClockOffsetEstimator.answer(self.cfg.id, p, t2, self.clock())))
+            pong = ClockOffsetEstimator.answer(self.cfg.id, p, t2, self.clock())
+            self.backend.publish(keys.key(self.cfg.swarm, "pong", p.vehicle_id), encode(pong))
 
     def _on_pong(self, key: str, payload: bytes) -> None:  # transport thread
         t4 = self.clock()
         try:
-            self._pongs.append((decode(payload, expected=Pong, key_id=keys.parse(key)[2]), t4))
-        except (WireError, ValueError):
+            self._pongs.append((decode(payload, expected=Pong), t4))  # the estimator checks it is ours
+        except WireError:
             pass
 
     def _drain(self, now_s: float, t_sw: float) -> None:
@@ -191,8 +193,7 @@ class Agent:
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
-                self.backend.publish(keys.key(self.cfg.swarm, "ping", self.cfg.id),
-                                     encode(self.offsets.ping(j, t_sw)))
+                self.backend.publish(keys.key(self.cfg.swarm, "ping", j), encode(self.offsets.ping(j, t_sw)))
         if self._mission_rec is not None and now_s >= self._next["mission"]:
             self._next["mission"] = now_s + MISSION_REPUBLISH_S
             self.backend.publish(keys.key(self.cfg.swarm, "mission", self.cfg.id), encode(self._mission_rec))

@@ -35,7 +35,7 @@ class LaunchConfig:
     task: str = "circle"
     goals_file: str = ""
     seed: int = 0
-    rate_hz: float = 25.0  # 10 daemons on 2 cores: docs/flight.md#cpu
+    rate_hz: float = 20.0  # 10 daemons on 2 cores: docs/agent.md#numbers
     nodes: int = 10
     planner: str = "auto"  # gatp when a bundle is available, else hungarian (said so)
     bundle: str = ""
@@ -251,7 +251,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
             if now >= next_print:
                 next_print = now + 0.5
                 _print_progress(progress, now - t0, plan, stage, goals3, pos, live_min[0], statuses, n)
-            time.sleep(0.02)
+            time.sleep(0.05)
     except KeyboardInterrupt:
         interrupted = True
         cov["end_reason"] = "interrupted"
@@ -421,7 +421,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--task", default="circle", choices=["circle", "zone", "sequence", "file"])
     p.add_argument("--goals-file", default="", help="for --task file: JSON [[n, e], ...] or CSV n,e lines")
     p.add_argument("--seed", type=int, default=0, help="spawn layout and realism noise")
-    p.add_argument("--rate-hz", type=float, default=25.0, help="control rate (25 Hz fits 10 agents on 2 cores)")
+    p.add_argument("--rate-hz", type=float, default=20.0, help="control rate (20 Hz fits 10 agents on 2 cores)")
     p.add_argument("--nodes", type=int, default=10)
     p.add_argument("--planner", default="auto", choices=["auto", "gatp", "hungarian"])
     p.add_argument("--bundle", default="")

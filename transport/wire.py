@@ -10,7 +10,7 @@ vehicle id in the payload equals the id in the key) and raises :class:`WireError
 | beacon | id, seq, t (swarm s), p (3 f, swarm NED m), v (3 f, m/s), mode | 20 Hz pose beacon |
 | emb | id, round, layer, seq, t, h (F float32 as bytes) | GATP embeddings |
 | status | id, seq, t, state, info (small map) | health, telemetry |
-| ping / pong | id, seq, t, to (target id); pong adds ts (ping's t), tr (receiver time) | clock offset |
+| ping / pong | id, seq, t, to; pong adds ts (ping's t), tr (receiver time) | clock offset, keyed `ping/<to>` |
 | mission | mid, seq, t, task, goals (G x 2 f), alt, limit, params | retrievable by late joiners |
 | cmd | id (target, -1 all), seq, t, cmd (hold/land/estop), from | commands |
 """

@@ -1,0 +1,129 @@
+"""``swarmd mission`` and ``swarmd command``: talk to a running swarm over Zenoh.
+
+``swarmd mission --task circle --agents 10 --peer tcp/127.0.0.1:7447`` publishes the
+mission once a second until every expected daemon's status shows it (the daemons re-publish
+it, so one that joins later gets it too). ``swarmd command land [--target ID]`` sends
+``hold``, ``land`` or ``estop`` (to every vehicle by default) and waits for the
+acknowledgements in the daemons' status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def _session(args):
+    from transport.backend import SessionConfig, open_backend
+
+    if not (args.peer or args.listen or args.scout):
+        raise ValueError("give --peer ENDPOINT (a daemon's or a router's), --listen, or --scout")
+    return open_backend(SessionConfig(listen=tuple(args.listen), connect=tuple(args.peer),
+                                      multicast_scouting=args.scout, lease_ms=1000))
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--swarm", default="default")
+    p.add_argument("--peer", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
+    p.add_argument("--listen", action="append", default=[])
+    p.add_argument("--scout", action="store_true", help="find the swarm by multicast scouting")
+    p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for acknowledgements")
+
+
+def _statuses(sub) -> dict[int, dict]:
+    from transport import keys
+    from transport.wire import Status, WireError, decode
+
+    out = {}
+    for key, payload in sub.drain():
+        try:
+            st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
+        except (WireError, ValueError):
+            continue
+        out[st.vehicle_id] = st.info
+    return out
+
+
+def mission_main(argv: list[str]) -> int:
+    from agent.mission import MissionError, plan_from_task
+    from transport import keys
+    from transport.wire import encode
+
+    p = argparse.ArgumentParser(prog="swarmd mission", description=__doc__.split("\n\n")[0])
+    p.add_argument("--task", required=True, choices=["circle", "zone", "file"])
+    p.add_argument("--agents", type=int, required=True, help="swarm size (goals for circle and zone)")
+    p.add_argument("--goals-file", default="")
+    p.add_argument("--time-limit", type=float, default=60.0)
+    p.add_argument("--altitude", type=float, default=2.0)
+    p.add_argument("--id", default="", help="mission id (default: m-<unix time>)")
+    _common(p)
+    args = p.parse_args(argv)
+    kw = {"path": args.goals_file} if args.task == "file" else {}
+    try:
+        plan = plan_from_task(args.task, args.agents, altitude_m=args.altitude, time_limit_s=args.time_limit,
+                              mission_id=args.id or f"m-{int(time.time())}", **kw)
+        bus = _session(args)
+    except (MissionError, ValueError, OSError) as e:
+        print(f"swarmd mission: {e}", file=sys.stderr)
+        return 2
+    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
+    rec = plan.to_wire(1, time.time())
+    seen: dict[int, dict] = {}
+    end = time.monotonic() + args.wait
+    try:
+        while time.monotonic() < end:
+            bus.publish(keys.key(args.swarm, "mission", 0), encode(rec))
+            t_next = time.monotonic() + 1.0
+            while time.monotonic() < t_next:
+                seen.update(_statuses(sub))
+                time.sleep(0.05)
+            have = sorted(i for i, s in seen.items() if s.get("mission") == plan.mission_id)
+            print(f"swarmd mission: {plan.mission_id}: {len(have)}/{args.agents} daemons have it {have}", flush=True)
+            if len(have) >= args.agents:
+                return 0
+    finally:
+        sub.close()
+        bus.close()
+    print(f"swarmd mission: only {len(have)} of {args.agents} daemons acknowledged within {args.wait:g} s",
+          file=sys.stderr)
+    return 1
+
+
+def command_main(argv: list[str]) -> int:
+    from transport import keys
+    from transport.wire import COMMANDS, Command, encode
+
+    p = argparse.ArgumentParser(prog="swarmd command", description="send hold, land or estop to a running swarm")
+    p.add_argument("command", choices=COMMANDS)
+    p.add_argument("--target", type=int, default=-1, help="vehicle id (default: every vehicle)")
+    _common(p)
+    args = p.parse_args(argv)
+    try:
+        bus = _session(args)
+    except (ValueError, OSError) as e:
+        print(f"swarmd command: {e}", file=sys.stderr)
+        return 2
+    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
+    seq = int(time.time() * 1000)  # daemons ignore repeats of a sequence number they have seen
+    acked: set[int] = set()
+    last_new = None
+    end = time.monotonic() + args.wait
+    try:
+        while time.monotonic() < end:
+            bus.publish(keys.key(args.swarm, "cmd", 0),
+                        encode(Command(args.target, seq, time.time(), args.command, "cli")), realtime=True)
+            t_next = time.monotonic() + 0.5
+            while time.monotonic() < t_next:
+                for i, s in _statuses(sub).items():
+                    if s.get("last_command", "").startswith(f"{args.command} from cli") and i not in acked:
+                        acked.add(i)
+                        last_new = time.monotonic()
+                time.sleep(0.05)
+            if args.target in acked or (args.target == -1 and last_new and time.monotonic() - last_new > 1.5):
+                break  # the target answered, or no new vehicle for 1.5 s
+    finally:
+        sub.close()
+        bus.close()
+    print(f"swarmd command: {args.command} acknowledged by {sorted(acked) or 'nobody'}")
+    return 0 if acked else 1

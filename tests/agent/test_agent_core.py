@@ -1,0 +1,148 @@
+"""The daemon's decisions (agent.daemon.Agent) on a virtual clock: the in-process simulator and flight
+sessions (sim.flight_harness), the in-memory transport backend, the assignment planner."""
+
+import itertools
+
+import numpy as np
+import pytest
+
+from agent.config import load_agent_config
+from agent.daemon import Agent
+from agent.mission import MissionPlan, Stage
+from agent.planner import HungarianPlanner
+from flight.controller import ControllerConfig
+from flight.nmpc import NmpcConfig
+from flight.vehicle import Phase
+from sim.config import load_sim_config
+from sim.flight_harness import LoopbackFlight
+from transport import keys
+from transport.backend import MemoryBackend
+from transport.wire import Command, encode
+
+_hubs = itertools.count()
+
+
+class AgentLoop:
+    def __init__(self, spawn_ne, *, battery_land_pct=20.0, drain=1.0, realism=False) -> None:
+        self.hub = f"agent-core-{next(_hubs)}"
+        n = len(spawn_ne)
+        sim = load_sim_config(vehicles=n, spawn_ne_m=tuple(map(tuple, spawn_ne)),
+                              **{"realism.enabled": realism, "realism.battery_drain_scale": drain,
+                                 "realism.gust_sigma_mps": 0.0, "feed.enabled": False})
+        self.fl = LoopbackFlight(sim, ControllerConfig(rate_hz=25.0, nmpc=NmpcConfig(nodes=10)), tick_hz=25.0)
+        self.bus = MemoryBackend(self.hub)
+        self.agents = []
+        for i in range(n):
+            cfg = load_agent_config(None, id=i + 1, swarm="t", **{"transport.backend": "memory",
+                                                                  "safety.battery_land_pct": battery_land_pct})
+            be = MemoryBackend(self.hub)
+            planner = HungarianPlanner(i + 1, cfg.planner.period_s, cfg.planner.spatial_horizon_m)
+            self.agents.append(Agent(cfg, be, self.fl.sessions[i], planner, swarm_clock=lambda: self.fl.now_s))
+        self.alive = [True] * n
+        self._cmd_seq = 0
+
+    def mission(self, goals_ne, time_limit_s=60.0, altitude_m=2.0) -> MissionPlan:
+        plan = MissionPlan("m-test", (Stage("file", np.asarray(goals_ne, dtype=float), time_limit_s),), altitude_m)
+        self.bus.publish(keys.key("t", "mission", 0), encode(plan.to_wire(1, self.fl.now_s)))
+        return plan
+
+    def command(self, target: int, cmd: str) -> None:
+        self._cmd_seq += 1
+        self.bus.publish(keys.key("t", "cmd", 0), encode(Command(target, self._cmd_seq, self.fl.now_s, cmd, "test")))
+
+    def step(self) -> None:
+        self.fl.step()
+        for i, a in enumerate(self.agents):
+            if self.alive[i]:
+                for data in a.tick(self.fl.now_s):
+                    self.fl.world.receive(i, data, self.fl.now_s)
+
+    def run(self, seconds: float, until=None) -> bool:
+        end = self.fl.now_s + seconds
+        while self.fl.now_s < end:
+            self.step()
+            if until is not None and until():
+                return True
+        return until is None
+
+    def phase(self, i: int) -> Phase:
+        return self.fl.sessions[i].phase
+
+    def events(self, i: int, kind: str) -> list[str]:
+        return [e["text"] for e in self.agents[i].report.events if e["kind"] == kind]
+
+
+def test_takes_off_on_a_mission_flies_it_and_holds_when_complete():
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)])
+    lp.run(3.0)
+    assert lp.phase(0) is Phase.READY  # no mission, no take-off
+    lp.mission([(8.0, 5.0), (8.0, 9.0)])
+    assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
+    assert [a.report.outcome for a in lp.agents] == ["complete", "complete"]
+    assert all(lp.phase(i) is Phase.FLYING for i in range(2))  # mission_end = hold
+    pos = lp.fl.world.truth.pos_ned_m
+    assert np.linalg.norm(pos[:, :2] - [[8, 5], [8, 9]], axis=1).max() < 0.2
+    assert lp.agents[0].planner.stats.rounds > 5
+
+
+def test_hold_land_and_estop_commands():
+    lp = AgentLoop([(5.0, 5.0), (5.0, 10.0)])
+    lp.mission([(15.0, 5.0), (15.0, 10.0)])
+    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
+    lp.run(1.5)
+    lp.command(1, "hold")
+    lp.run(3.0)
+    v = lp.fl.world.truth.vel_ned_mps[0]
+    assert np.linalg.norm(v) < 0.3 and lp.agents[0].held_by_command and lp.phase(0) is Phase.FLYING
+    assert lp.agents[0].last_command == "hold from test"
+    lp.command(1, "land")
+    lp.command(2, "estop")
+    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.LANDED)
+    assert lp.phase(1) is Phase.ESTOP and not lp.fl.world.commanders[1].armed
+    lp.command(1, "land")  # idempotent: a repeat on the ground changes nothing
+    lp.run(0.5)
+    assert lp.phase(0) is Phase.LANDED
+
+
+def test_mission_timeout_holds_and_names_the_goal_left_uncovered():
+    lp = AgentLoop([(5.0, 5.0)])
+    lp.mission([(5.0, 8.0), (15.0, 15.0)], time_limit_s=12.0)  # two goals, one robot
+    assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
+    a = lp.agents[0]
+    assert a.report.outcome == "timeout"
+    assert len(a.report.stages[0]["uncovered_goals"]) == 1
+    assert lp.phase(0) is Phase.FLYING  # holding, not flying on
+
+
+def test_low_battery_leaves_the_mission_and_lands():
+    lp = AgentLoop([(5.0, 5.0)], battery_land_pct=97.0, drain=200.0, realism=True)
+    lp.mission([(15.0, 15.0)])
+    assert lp.run(60.0, until=lambda: lp.phase(0) is Phase.LANDED)
+    assert any("battery" in t for t in lp.events(0, "battery"))
+    assert lp.agents[0].report.outcome is None  # it left the mission
+
+
+def test_a_robot_lost_mid_mission_leaves_its_goal_uncovered_and_the_rest_fly_on():
+    lp = AgentLoop([(5.0, 5.0), (5.0, 12.0)])
+    lp.mission([(9.0, 5.0), (9.0, 12.0)], time_limit_s=20.0)
+    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
+    lp.alive[1] = False  # the daemon dies: no more ticks, beacons or token
+    lp.agents[1].close()
+    assert lp.run(5.0, until=lambda: 2 not in lp.agents[0].neighbours.latest())
+    assert any("vehicle 2 left" in t for t in lp.events(0, "neighbour"))
+    assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
+    a = lp.agents[0]
+    assert a.report.outcome == "timeout" and a.report.stages[0]["uncovered_goals"] == [1]
+    assert lp.phase(0) is Phase.FLYING
+
+
+@pytest.mark.parametrize("offset_s, takes_off", [(0.0, True), (0.05, False)])
+def test_takeoff_waits_for_a_clock_sample_and_refuses_a_large_offset(offset_s, takes_off):
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)])
+    lp.agents[1].clock = lambda: lp.fl.now_s + offset_s
+    lp.mission([(8.0, 5.0), (8.0, 9.0)])
+    lp.run(8.0)
+    flying = lp.phase(0) in (Phase.TAKEOFF, Phase.FLYING)
+    assert flying is takes_off
+    if not takes_off:
+        assert lp.phase(0) is Phase.READY and "exceeds 20 ms" in (lp.agents[0].report.refusal or "")
