@@ -199,8 +199,8 @@ class Agent:
             self.backend.publish(keys.key(self.cfg.swarm, "mission", self.cfg.id), encode(self._mission_rec))
         if s.phase is Phase.READY and self.plan is not None and not self.mission_done and not self.held_by_command:
             out += self._maybe_take_off(now_s, t_sw)
-        if s.phase is Phase.FLYING and self.plan is not None and not self.mission_done and not self.held_by_command:
-            self._fly_mission(now_s, t_sw)
+        if self.plan is not None and not self.mission_done and s.state_fresh(now_s):
+            self._plan_and_fly(now_s, t_sw)
         if s.flying and not self.held_by_command and st.battery_remaining_pct == st.battery_remaining_pct \
                 and st.battery_remaining_pct < self.cfg.safety.battery_land_pct:
             self._event(now_s, "battery", f"battery {st.battery_remaining_pct:.0f} % below "
@@ -251,13 +251,18 @@ class Agent:
             self._event(now_s, "mission", f"taking off to {alt:g} m ({why})")
         return []
 
-    def _fly_mission(self, now_s: float, t_sw: float) -> None:
-        if self.progress is None:
-            self.progress = MissionProgress(self.plan, t_sw)
+    def _plan_and_fly(self, now_s: float, t_sw: float) -> None:
+        """Plan in every phase once a mission is known (DESIGN.md §9: an observe-only or climbing
+        daemon still takes part in the rounds its neighbours wait for); fly the subgoal only when
+        flying the mission, and count mission progress from the moment this vehicle is flying."""
         peers = self.peers_ne(t_sw)
         own = self.own_ne()
-        goals = self.progress.goals_ne_m
+        goals = (self.progress or MissionProgress(self.plan, t_sw)).goals_ne_m
         sub = self.planner.tick(now_s, t_sw, own, peers, goals)
+        if self.session.phase is not Phase.FLYING or self.held_by_command:
+            return
+        if self.progress is None:
+            self.progress = MissionProgress(self.plan, t_sw)
         if sub is not None:
             ground = self.session.ground_z_ned_m or 0.0
             lo, hi = np.array(self.cfg.area_ne_m[:2]), np.array(self.cfg.area_ne_m[2:])

@@ -89,6 +89,7 @@ class SimConfig:
     spawn_spacing_m: float = 2.0  # grid layout when spawn_ned_m is empty
     spawn_ne_m: tuple[tuple[float, float], ...] = ()
     spawn_yaw_deg: float = 0.0
+    first_sysid: int = 1  # vehicle i has MAVLink sysid first_sysid + i (a host simulating part of a swarm)
     min_spawn_spacing_m: float = 1.0
     separation_threshold_m: float = 0.5  # d_safe: closer pairs count as violations
     drag: bool = True
@@ -101,6 +102,8 @@ class SimConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.vehicles <= 250:
             raise ValueError(f"vehicles must be in [1, 250] (MAVLink sysids), got {self.vehicles}")
+        if not 1 <= self.first_sysid <= 251 - self.vehicles:
+            raise ValueError(f"first_sysid must leave every sysid in [1, 250], got {self.first_sysid}")
         if self.physics_hz < 500:
             raise ValueError(f"physics_hz must be >= 500, got {self.physics_hz}")
         ratio = self.physics_hz / self.control_hz if self.control_hz > 0 else 0.0

@@ -47,6 +47,9 @@ class LaunchConfig:
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
     layer_deadline_s: float = 0.1
     clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
+    host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
+    peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
+    host_clock_offset_s: float = 0.0  # added to every local daemon's swarm clock (multi-host clock tests)
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= 50:
@@ -57,6 +60,15 @@ class LaunchConfig:
             raise ValueError("--base-port must leave 200 ports below 65535")
         if not 5 <= self.time_limit_s <= 3600:
             raise ValueError("--time-limit must be in [5, 3600] s")
+        a, b = self.host_vehicles
+        if (a, b) != (0, 0) and not 1 <= a <= b <= self.agents:
+            raise ValueError(f"--host-vehicles must be FIRST-LAST within 1..{self.agents}")
+
+    @property
+    def local(self) -> list[int]:
+        """0-based indices of the vehicles this host simulates and flies."""
+        a, b = self.host_vehicles
+        return list(range(self.agents)) if (a, b) == (0, 0) else list(range(a - 1, b))
 
 
 def spawn_ne_to_ned(spawn: np.ndarray) -> np.ndarray:
@@ -72,6 +84,18 @@ def spawn_points(n: int, seed: int, area=(1.0, 1.0, 19.0, 19.0), min_m: float = 
         if all(np.linalg.norm(p - q) >= min_m for q in pts):
             pts.append(p)
     return np.array(pts)
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the launcher dies, however it dies (Linux), so a
+    killed launcher leaves no daemon flying on: SIGTERM lands it, then it exits."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    os.setsid()  # its own process session, as if start_new_session=True
 
 
 class _Agents:
@@ -117,19 +141,21 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     plan = _plan(cfg)
     planner, bundle, planner_text = _resolve_planner(cfg)
     n = cfg.agents
-    spawn = spawn_points(n, cfg.seed)
+    local = cfg.local
+    spawn = spawn_points(n, cfg.seed)  # the whole swarm's layout, the same on every host
     b = cfg.base_port
     zp = b + 150
     sim_toml = out_dir / "sim.toml"
-    sim_toml.write_text("[sim]\n" + f"vehicles = {n}\nbind_base_port = {b}\nsend_base_port = {b + 50}\n"
-                        f"spawn_ne_m = {json.dumps(spawn.round(4).tolist())}\n"
+    sim_toml.write_text("[sim]\n" + f"vehicles = {len(local)}\nbind_base_port = {b}\nsend_base_port = {b + 50}\n"
+                        f"first_sysid = {local[0] + 1}\nspawn_ne_m = {json.dumps(spawn[local].round(4).tolist())}\n"
                         f"[sim.feed]\nenabled = false\n[sim.realism]\nenabled = {str(cfg.realism).lower()}\n"
                         f"seed = {cfg.seed}\n")
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
           f"{cfg.rate_hz:g} Hz / {cfg.nodes} nodes, run folder {out_dir}", file=progress, flush=True)
-    bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), lease_ms=1000))
+    bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), connect=tuple(cfg.peers), lease_ms=1000))
+    host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
     agents = _Agents()
@@ -138,20 +164,22 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     sim_log = open(out_dir / "sim.log", "w")
     sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(sim_toml), "--out",
                             str(out_dir / "sim"), "--quiet", "--truth-connect", f"tcp/127.0.0.1:{zp}",
-                            "--truth-swarm", cfg.swarm], stdout=sim_log, stderr=subprocess.STDOUT, env=env,
-                           start_new_session=True)
+                            "--truth-swarm", cfg.swarm, "--truth-id", str(local[0])],
+                           stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     pos = spawn_ne_to_ned(spawn)
     live_min = [math.inf]
+    cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
+    c_start = time.process_time()
     statuses: dict[int, dict] = {}
     truth_t, truth_p = [], []
     cov = {"active_at": None, "covered_at": None, "end_reason": None}
     interrupted = False
     try:
-        for i in range(n):
+        for k, i in enumerate(local):
             vid = i + 1
             args = [sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
-                    "--connect", f"udpin://127.0.0.1:{b + 50 + i}",
+                    "--connect", f"udpin://127.0.0.1:{b + 50 + k}",
                     "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
                     "--listen", f"tcp/127.0.0.1:{zp + vid}", "--peer", f"tcp/127.0.0.1:{zp}",
                     "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
@@ -163,13 +191,14 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 args += ["--config", str(cfg_path)]
             log = open(out_dir / f"agent{vid}.log", "w")
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                                 start_new_session=True))
+                                                 preexec_fn=_die_with_parent))
         mission_rec = plan.to_wire(1, time.time())
         goals3 = [np.column_stack([s.goals_ne_m, np.full(len(s.goals_ne_m), -plan.altitude_m)]) for s in plan.stages]
         stage = 0
         next_pub, next_print, next_sample = 0.0, 0.0, 0.0
         deadline = time.monotonic() + 60.0 + plan.time_limit_s + 30.0
         landing_since = None
+        next_land = 0.0
         reached_alt = np.zeros(n, dtype=bool)
         refusing_since = None
         while True:
@@ -193,8 +222,12 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     _, states = decode_truth_feed(payload)
                 except FeedError:
                     continue
-                if len(states) == n:
-                    pos = np.array([st.pos_ned_m for st in states])
+                # every host's simulator publishes its share; the swarm is the union (by vehicle index)
+                pos = pos.copy()
+                for st in states:
+                    if 0 <= st.vehicle_id < n:
+                        pos[st.vehicle_id] = st.pos_ned_m
+                if n > 1:
                     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(n) * 1e9
                     live_min[0] = min(live_min[0], float(d.min()))
             if sim.poll() is not None:
@@ -208,6 +241,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
             reached_alt |= np.abs(pos[:, 2] + plan.altitude_m) < 0.3
             if cov["active_at"] is None and reached_alt.all():
                 cov["active_at"] = now - t0
+                cpu_marks["active"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
             if cov["active_at"] is not None and cov["covered_at"] is None and landing_since is None:
                 d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
                 if (d < COVERAGE_M).all():
@@ -233,20 +267,22 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                     reason = f"every agent refuses takeoff ({why})"
                 elif now > deadline:
                     reason = "launcher deadline (agents never all reached altitude)"
-                elif len(exited) == n:
+                elif len(exited) == len(local):
                     reason = "all agents exited"
                 if reason:
+                    cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
                     cov["end_reason"] = reason
                     cov["pos_at_end"] = pos.copy()
                     landing_since = now
-                    bus.publish(keys.key(cfg.swarm, "cmd", 0), encode(Command(-1, 1, time.time(), "land", "launch")))
-                    print(f"\n[launch] {reason}: landing every vehicle", file=progress, flush=True)
+                    _land(bus, keys, cfg.swarm, local, host, encode, Command)
+                    print(f"\n[launch] {reason}: landing every vehicle of this host", file=progress, flush=True)
             else:
-                if now - landing_since > 1.0 and int(now - landing_since) % 2 == 0:
-                    bus.publish(keys.key(cfg.swarm, "cmd", 0), encode(Command(-1, 1, time.time(), "land", "launch")))
-                down = [s for s in statuses.values() if s.get("phase") in ("landed", "ready", "preflight_failed",
-                                                                            "estop", "observe_only")]
-                if len(down) == n or len(exited) == n or now - landing_since > 40.0:
+                if now >= next_land:  # repeated: a command is idempotent, and one may be lost
+                    next_land = now + 2.0
+                    _land(bus, keys, cfg.swarm, local, host, encode, Command)
+                down = [j for j, s in statuses.items() if j - 1 in local and s.get("phase") in (
+                    "landed", "ready", "preflight_failed", "estop", "observe_only")]
+                if len(down) == len(local) or len(exited) == len(local) or now - landing_since > 40.0:
                     break
             if now >= next_print:
                 next_print = now + 0.5
@@ -279,13 +315,23 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         f = out_dir / "sim" / "summary.json"
         sim_summary = json.loads(f.read_text()) if f.exists() else {}
     reports = {}
-    for i in range(n):
+    for i in local:
         f = out_dir / f"agent{i + 1}.json"
         reports[i + 1] = json.loads(f.read_text()) if f.exists() else None
     summary = _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agents, clean, t0)
-    wall = max(time.monotonic() - t0, 1e-9)
-    summary["simulator_cpu_pct_of_core"] = round(100 * sim_cpu_s / wall, 1) if sim_cpu_s is not None else None
-    summary["launcher_cpu_pct_of_core"] = round(100 * time.process_time() / wall, 1)
+    # across hosts only the 20 Hz ground truth on Zenoh is shared; each simulator checks its own
+    # vehicles at every physics step (min_separation_m above)
+    summary["min_separation_all_hosts_20hz_m"] = round(live_min[0], 3) if math.isfinite(live_min[0]) else None
+    summary["host_vehicles"] = [i + 1 for i in local]
+    # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
+    if "active" in cpu_marks and "end" in cpu_marks:
+        (w0, l0, s0), (w1, l1, s1) = cpu_marks["active"], cpu_marks["end"]
+    else:
+        (w0, l0, s0), (w1, l1, s1) = (t0, c_start, 0.0), (time.monotonic(), time.process_time(), sim_cpu_s)
+    wall = max(w1 - w0, 1e-9)
+    summary["simulator_cpu_pct_of_core"] = round(100 * (s1 - s0) / wall, 1) if s0 is not None and s1 is not None \
+        else None
+    summary["launcher_cpu_pct_of_core"] = round(100 * (l1 - l0) / wall, 1)
     summary = json.loads(json.dumps(summary, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     tp = np.array(truth_p)
@@ -301,19 +347,27 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     return summary
 
 
+def _land(bus, keys, swarm: str, local: list[int], host: str, encode, Command) -> None:
+    seq = int(time.time() * 1000)
+    for i in local:
+        bus.publish(keys.key(swarm, "cmd", 0), encode(Command(i + 1, seq, time.time(), "land", host)), realtime=True)
+
+
 def _plan(cfg: LaunchConfig) -> MissionPlan:
     kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
     if cfg.task == "file":
         kw["path"] = cfg.goals_file
     if cfg.task == "sequence":
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
-    return plan_from_task(cfg.task, cfg.agents, **kw)
+    # the same id on every host: a daemon takes the first copy and ignores the others
+    return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}", **kw)
 
 
 def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
     lines = []
-    if cfg.clock_offset_s and i < len(cfg.clock_offset_s) and cfg.clock_offset_s[i]:
-        lines.append(f"clock_offset_s = {cfg.clock_offset_s[i]}")
+    offset = cfg.host_clock_offset_s + (cfg.clock_offset_s[i] if i < len(cfg.clock_offset_s) else 0.0)
+    if offset:
+        lines.append(f"clock_offset_s = {offset}")
     if cfg.emb_delay_s or cfg.layer_deadline_s != 0.1:
         lines.append("[planner]")
         lines.append(f"layer_deadline_s = {cfg.layer_deadline_s}")
@@ -415,6 +469,16 @@ def _print_summary(out, s: dict, out_dir: Path) -> None:
     print(f"[launch] run folder: {out_dir} (summary.json, trajectories.png, run.mcap)", file=out, flush=True)
 
 
+def _range(text: str) -> tuple[int, int]:
+    if not text:
+        return (0, 0)
+    try:
+        a, _, b = text.partition("-")
+        return (int(a), int(b or a))
+    except ValueError:
+        raise ValueError(f"--host-vehicles {text!r}: expected FIRST-LAST, e.g. 3-4") from None
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="swarmd launch", description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=10)
@@ -430,13 +494,18 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-realism", action="store_true")
     p.add_argument("--base-port", type=int, default=15000)
     p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
+    p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
+                   help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
+    p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
+    p.add_argument("--clock-offset", type=float, default=0.0, help="added to this host's daemons' swarm clocks, s")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
     a = p.parse_args(argv)
     try:
         cfg = LaunchConfig(agents=a.agents, task=a.task, goals_file=a.goals_file, seed=a.seed, rate_hz=a.rate_hz,
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
-                           emb_delay_s=a.emb_delay)
+                           emb_delay_s=a.emb_delay, host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
+                           host_clock_offset_s=a.clock_offset)
         _plan(cfg)
         _resolve_planner(cfg)
     except (ValueError, MissionError) as e:
@@ -453,5 +522,5 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGINT, on_int)
     signal.signal(signal.SIGTERM, on_int)
     s = run_launch(cfg, out, stop_flag=lambda: stop["n"] > 0)
-    ok = s["violation_steps"] == 0 and s["agents_reported"] == cfg.agents
+    ok = s["violation_steps"] == 0 and s["agents_reported"] == len(cfg.local)
     return 0 if ok and not stop["n"] else (130 if stop["n"] else 1)

@@ -88,7 +88,7 @@ class VehicleEndpoint:
     def __init__(self, world: SimWorld, index: int, commander: Commander, rng: np.random.Generator) -> None:
         self.world = world
         self.index = index
-        self.sysid = index + 1
+        self.sysid = world.cfg.first_sysid + index
         self.compid = M.MAV_COMP_ID_AUTOPILOT1
         self.commander = commander
         self.encoder = Encoder(self.sysid, self.compid)

@@ -23,7 +23,7 @@ _hubs = itertools.count()
 
 
 class AgentLoop:
-    def __init__(self, spawn_ne, *, battery_land_pct=20.0, drain=1.0, realism=False) -> None:
+    def __init__(self, spawn_ne, *, battery_land_pct=20.0, drain=1.0, realism=False, bundle=None) -> None:
         self.hub = f"agent-core-{next(_hubs)}"
         n = len(spawn_ne)
         sim = load_sim_config(vehicles=n, spawn_ne_m=tuple(map(tuple, spawn_ne)),
@@ -36,7 +36,13 @@ class AgentLoop:
             cfg = load_agent_config(None, id=i + 1, swarm="t", **{"transport.backend": "memory",
                                                                   "safety.battery_land_pct": battery_land_pct})
             be = MemoryBackend(self.hub)
-            planner = HungarianPlanner(i + 1, cfg.planner.period_s, cfg.planner.spatial_horizon_m)
+            if bundle is None:
+                planner = HungarianPlanner(i + 1, cfg.planner.period_s, cfg.planner.spatial_horizon_m)
+            else:
+                from agent.daemon import make_planner
+
+                planner = make_planner(load_agent_config(None, id=i + 1, swarm="t", **{
+                    "transport.backend": "memory", "planner.kind": "gatp", "planner.bundle": str(bundle)}), be)
             self.agents.append(Agent(cfg, be, self.fl.sessions[i], planner, swarm_clock=lambda: self.fl.now_s))
         self.alive = [True] * n
         self._cmd_seq = 0
@@ -146,3 +152,21 @@ def test_takeoff_waits_for_a_clock_sample_and_refuses_a_large_offset(offset_s, t
     assert flying is takes_off
     if not takes_off:
         assert lp.phase(0) is Phase.READY and "exceeds 20 ms" in (lp.agents[0].report.refusal or "")
+
+
+def test_gatp_rounds_run_between_daemons_and_steer_them(tmp_path):
+    """Plumbing with an untrained bundle (no trained one is shipped): every round completes with all M
+    neighbours' embeddings, and each subgoal is the decoded output, within S_p, flown by the session."""
+    from tests.bundles import random_bundle
+
+    _, bundle = random_bundle(tmp_path / "b", seed=3)
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0), (9.0, 7.0)], bundle=bundle)
+    lp.mission([(14.0, 5.0), (14.0, 9.0), (16.0, 7.0)])
+    assert lp.run(30.0, until=lambda: all(lp.phase(i) is Phase.FLYING for i in range(3)))
+    lp.run(4.0)
+    for i, a in enumerate(lp.agents):
+        st = a.planner.stats.as_dict()
+        assert st["rounds"] >= 6 and st["layers_full_fraction"] == 1.0, st
+        target = lp.fl.sessions[i].target_ned_m
+        own = lp.fl.world.truth.pos_ned_m[i]
+        assert np.linalg.norm(target[:2] - own[:2]) <= 4.0 + 1.0  # S_p from where the round observed it

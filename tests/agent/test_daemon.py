@@ -231,3 +231,92 @@ def test_clock_offsets_are_measured_and_a_large_one_blocks_takeoff(tmp_path):
     assert set(s["refusals"]) == {"1", "2"} and all("exceeds 20 ms" in w for w in s["refusals"].values())
     assert set(s["agent_phases_at_end"].values()) == {"ready"}
     assert np.isfinite(s["wall_s"])
+
+
+def test_mission_and_command_clis_reach_a_running_daemon(rig, tmp_path):
+    rig.daemon(0)
+    goals = tmp_path / "goals.json"
+    goals.write_text("[[7.0, 5.0]]")
+    peer = ["--swarm", "t", "--peer", f"tcp/127.0.0.1:{rig.zp}"]
+    m = subprocess.run([sys.executable, "-m", "agent.cli", "mission", "--task", "file", "--goals-file", str(goals),
+                        "--agents", "1", "--id", "cli-1", "--wait", "30", *peer],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert m.returncode == 0 and "1/1 daemons have it" in m.stdout, m.stdout + m.stderr
+    rig.wait_phase({"flying"}, 60)
+    c = subprocess.run([sys.executable, "-m", "agent.cli", "command", "land", "--target", "1", *peer],
+                       capture_output=True, text=True, timeout=60, env=ENV)
+    assert c.returncode == 0 and "acknowledged by [1]" in c.stdout, c.stdout + c.stderr
+    rig.wait_phase({"landed"}, 40)
+    bad = subprocess.run([sys.executable, "-m", "agent.cli", "mission", "--task", "circle", "--agents", "3",
+                          "--swarm", "t"], capture_output=True, text=True, timeout=60, env=ENV)
+    assert bad.returncode == 2 and "give --peer" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.slow
+def test_ctrl_c_lands_every_vehicle_then_stops_daemons_and_simulator_without_orphans(tmp_path):
+    base = _free_base() + 100
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "launch", "--agents", "3", "--task", "zone",
+                          "--time-limit", "60", "--base-port", str(base), "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV, start_new_session=True)
+    bus = open_backend(SessionConfig(connect=(f"tcp/127.0.0.1:{base + 150}",), lease_ms=1000))
+    sub = bus.subscribe(keys.all_of("launch", "status"), capacity=1024)
+    flying: set[int] = set()
+    end = time.monotonic() + 90
+    while time.monotonic() < end and len(flying) < 3:
+        for _key, payload in sub.drain():
+            st = decode(payload, expected=Status)
+            if st.info.get("phase") == "flying":
+                flying.add(st.vehicle_id)
+        time.sleep(0.1)
+    sub.close()
+    bus.close()
+    assert flying == {1, 2, 3}
+    children = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert len(children) == 4  # three daemons and the simulator
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert "interrupted: every vehicle lands under control" in out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["end_reason"] == "interrupted" and s["violation_steps"] == 0
+    assert set(s["agent_phases_at_end"].values()) == {"landed"}, s["agent_phases_at_end"]
+    final = json.loads((tmp_path / "sim" / "summary.json").read_text())["final_state"]
+    assert all(v["landed"] and not v["armed"] for v in final)
+    time.sleep(0.5)
+    alive = [c for c in children if subprocess.run(["kill", "-0", c], capture_output=True).returncode == 0]
+    assert alive == []  # every daemon and the simulator are gone
+
+
+def _two_hosts(tmp_path, offset_s: float, base: int) -> tuple[dict, dict]:
+    common = [sys.executable, "-m", "agent.cli", "launch", "--agents", "4", "--task", "circle", "--time-limit", "40"]
+    a = subprocess.Popen([*common, "--host-vehicles", "1-2", "--base-port", str(base), "--out", str(tmp_path / "a")],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+    b = subprocess.Popen([*common, "--host-vehicles", "3-4", "--base-port", str(base + 200), "--peer",
+                          f"tcp/127.0.0.1:{base + 150}", "--clock-offset", str(offset_s), "--out", str(tmp_path / "b")],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+    try:
+        a.wait(240)
+        b.wait(60)
+    finally:
+        for p in (a, b):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(120)
+    return (json.loads((tmp_path / "a" / "summary.json").read_text()),
+            json.loads((tmp_path / "b" / "summary.json").read_text()))
+
+
+@pytest.mark.slow
+def test_two_launch_hosts_fly_one_mission_and_bound_their_clocks(tmp_path):
+    base = _free_base() + 2000
+    sa, sb = _two_hosts(tmp_path / "ten", 0.010, base)
+    for s in (sa, sb):
+        assert s["violation_steps"] == 0 and s["min_separation_all_hosts_20hz_m"] >= 0.5, s
+        assert s["all_covered"], s["end_reason"]  # coverage from the union of both hosts' ground truth
+    assert sa["host_vehicles"] == [1, 2] and sb["host_vehicles"] == [3, 4]
+    r1 = json.loads((tmp_path / "ten" / "a" / "agent1.json").read_text())
+    r3 = json.loads((tmp_path / "ten" / "b" / "agent3.json").read_text())
+    assert abs(r1["clock_offsets_ms"]["3"] - 10.0) <= 5.0 and abs(r1["clock_offsets_ms"]["4"] - 10.0) <= 5.0
+    assert abs(r3["clock_offsets_ms"]["1"] + 10.0) <= 5.0
+    sa, sb = _two_hosts(tmp_path / "fifty", 0.050, base)
+    assert set(sb["refusals"]) == {"3", "4"} and all("exceeds 20 ms" in w for w in sb["refusals"].values())
+    assert set(sb["agent_phases_at_end"].values()) == {"ready"} and sa["violation_steps"] == 0
