@@ -16,7 +16,7 @@ from agent.mission import plan_from_task
 from flight.neighbours import NeighbourMode
 from transport import keys
 from transport.backend import SessionConfig, open_backend
-from transport.wire import Beacon, Status, decode, encode
+from transport.wire import Beacon, Status, WireError, decode, encode
 
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
@@ -88,7 +88,10 @@ class _Rig:
 
     def poll_status(self) -> dict:
         for _key, payload in self.status.drain():
-            st = decode(payload, expected=Status)
+            try:
+                st = decode(payload, expected=Status)
+            except WireError:  # the fuzz test's own garbage
+                continue
             self.last = {"state": st.state, **st.info}
         return self.last
 
@@ -320,3 +323,55 @@ def test_two_launch_hosts_fly_one_mission_and_bound_their_clocks(tmp_path):
     sa, sb = _two_hosts(tmp_path / "fifty", 0.050, base)
     assert set(sb["refusals"]) == {"3", "4"} and all("exceeds 20 ms" in w for w in sb["refusals"].values())
     assert set(sb["agent_phases_at_end"].values()) == {"ready"} and sa["violation_steps"] == 0
+
+
+def _garbage(rng: np.random.Generator) -> bytes:
+    import msgpack
+
+    kind = rng.integers(0, 7)
+    if kind == 0:
+        return rng.bytes(int(rng.integers(0, 200)))
+    if kind == 1:
+        return msgpack.packb([1, "beacon", {"id": 2, "seq": 1, "t": float("nan"), "p": [0, 0, 0], "v": [0, 0, 0],
+                                            "mode": 1}])
+    if kind == 2:
+        return msgpack.packb([1, "beacon", {"id": 2, "seq": 1, "t": time.time(), "p": [1e308, "x", None],
+                                            "v": [0, 0], "mode": "fast"}])
+    if kind == 3:
+        return msgpack.packb([9, "cmd", {"id": -1, "seq": 1, "t": time.time(), "cmd": "land", "from": "x"}])
+    if kind == 4:
+        return msgpack.packb([1, "cmd", {"id": -1, "seq": 1, "t": time.time(), "cmd": "selfdestruct", "from": "x"}])
+    if kind == 5:
+        return msgpack.packb([1, "mission", {"mid": "evil", "seq": 1, "t": time.time(), "task": "file",
+                                             "goals": [[float("inf"), 0]] * 3, "alt": 2.0, "limit": 10.0}])
+    return msgpack.packb([1, "emb", {"id": 2, "round": 1, "layer": 0, "seq": 1, "t": time.time(), "h": b"\0" * 3}])
+
+
+def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path):
+    p = rig.daemon(0)
+    rig.wait_phase({"flying"}, 60, publish_mission=True)
+    time.sleep(3.0)  # at the goal, holding
+    before = rig.poll_status()
+    rng = np.random.default_rng(7)
+    t_end = time.monotonic() + 5.0
+    sent = 0
+    while time.monotonic() < t_end:
+        stream = ["beacon", "emb", "cmd", "mission", "ping", "pong", "status"][sent % 7]
+        ident = ["1", "2", "*x", "99999"][int(rng.integers(0, 4))]
+        try:
+            rig.bus.publish(f"swarmd/t/{stream}/{ident}", _garbage(rng))
+        except Exception:  # a key Zenoh itself refuses ('*' in a concrete key) is not the daemon's business
+            pass
+        sent += 1
+        time.sleep(0.002)
+    time.sleep(1.0)
+    after = rig.poll_status()
+    assert p.poll() is None and after["phase"] == "flying" and after["healthy"], after
+    assert after["mission"] == before["mission"] and after["last_command"] == ""  # nothing acted upon
+    assert abs(after["n_m"] - before["n_m"]) < 0.3 and abs(after["e_m"] - before["e_m"]) < 0.3
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(60) == 0
+    report = json.loads((tmp_path / "agent0.json").read_text())
+    assert report["phase"] == "landed" and sum(report["neighbours_rejected"].values()) > 0
+    assert "Traceback" not in (tmp_path / "agent0.log").read_text()
+    assert sent > 1000
