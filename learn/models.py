@@ -26,10 +26,18 @@ class ModelSpec:
     layers: int = 2  # L
     neighbours: int = 2  # M
     out_dim: int = 2
+    # The observation's relative offsets are (q - p) / (2 D_w): a robot 0.2 m from its goal sees
+    # 0.005, which an MLP at standard initialization cannot resolve from the other inputs, and
+    # the learned policy then settles metres from its goals. The model scales those offsets by
+    # this factor before its encoder (a fixed input normalization, part of every exported graph;
+    # the observation itself stays DESIGN.md's). docs/planner.md#input-scale has the experiment.
+    relative_scale: float = 20.0
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
             raise ValueError(f"architecture must be one of {ARCHITECTURES}, got {self.architecture!r}")
+        if not 0 < self.relative_scale <= 1000:
+            raise ValueError("relative_scale must be in (0, 1000]")
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -82,6 +90,12 @@ class Planner(nn.Module):
         super().__init__()
         self.spec = spec
         f = spec.features
+        if spec.obs_dim != 26 and spec.relative_scale != 1.0:
+            raise ValueError("relative_scale assumes the 26-float observation (P_g = 5, P_r = 3)")
+        scale = torch.ones(spec.obs_dim)
+        scale[2:12] = spec.relative_scale  # P_g = 5 goal offsets (DESIGN.md §5 layout)
+        scale[17:23] = spec.relative_scale  # P_r = 3 robot offsets
+        self.register_buffer("input_scale", scale, persistent=False)
         self.encoder = mlp(spec.obs_dim, f, f)
         if spec.architecture == "gcn-f1":
             self.aggregate = nn.ModuleList(GcnAggregate(f) for _ in range(spec.layers))
@@ -92,7 +106,7 @@ class Planner(nn.Module):
         self.decoder = mlp(f, f, spec.out_dim)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.encoder(obs)
+        return self.encoder(obs * self.input_scale)
 
     def layer(self, l: int, h0: torch.Tensor, h: torch.Tensor, h_nb: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         h_hat = self.aggregate[l](h, h_nb, mask)

@@ -48,6 +48,10 @@ class TrainConfig:
     n_robots_obs: int = 3
     seed: int = 1
     threads: int = 2
+    # One Adam step per rollout step instead of one per batch. Positions are detached between
+    # steps, so each step is already an independent supervised batch; the CPU-sized runs need the
+    # updates (the paper scale makes 4000, a reduced run per batch only 400). docs/planner.md.
+    step_every_rollout_step: bool = False
     model: ModelSpec = field(default_factory=ModelSpec)
 
     def __post_init__(self) -> None:
@@ -158,6 +162,9 @@ class Trainer:
             w = (1.0 + cfg.alpha1 * torch.exp(-cfg.alpha2 * err)).detach()
             loss = (w * err ** 2 * valid_t).sum() / n_valid
             loss.backward()
+            if cfg.step_every_rollout_step:
+                self.opt.step()
+                self.opt.zero_grad()
             total += float(loss.detach())
             with torch.no_grad():
                 p = pred.numpy()
@@ -186,7 +193,8 @@ class Trainer:
                 self.opt.zero_grad()
                 batch = [self.scenarios[j] for j in order[k * cfg.batch:(k + 1) * cfg.batch]]
                 losses.append(self._batch_loss(batch, beta, rng))
-                self.opt.step()
+                if not cfg.step_every_rollout_step:
+                    self.opt.step()
                 done = (e - start_epoch) * n_batches + k + 1
                 left = (cfg.epochs - start_epoch) * n_batches - done
                 eta = (time.monotonic() - t_start) / done * left

@@ -20,12 +20,22 @@ def bundle(request, tmp_path_factory):
     return random_bundle(tmp_path_factory.mktemp(request.param), seed=7, architecture=request.param)
 
 
+def _random_observation(rng) -> np.ndarray:
+    """Random inputs over the observation's domain: p / D_w in [0, 1], offsets / (2 D_w) in
+    [-0.5, 0.5], mask bits 0/1 (N(0, 1) everywhere would be 40 m offsets, scaled 20x inside)."""
+    o = rng.uniform(-0.5, 0.5, 26)
+    o[0:2] = rng.uniform(0, 1, 2)
+    o[12:17] = rng.integers(0, 2, 5)
+    o[23:26] = rng.integers(0, 2, 3)
+    return o
+
+
 def test_stages_match_torch(bundle):
     planner, d = bundle
     rt = GatpRuntime.load(d)
     rng = np.random.default_rng(0)
     for trial in range(20):
-        obs = rng.normal(size=26)
+        obs = _random_observation(rng)
         h0 = rt.encode(obs)
         nb = rng.normal(size=(2, 64))
         mask = np.array([1.0, float(trial % 3 != 0)]) if trial % 5 else np.zeros(2)
