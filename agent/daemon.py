@@ -310,18 +310,13 @@ class Agent:
 
 
 # --- wiring --------------------------------------------------------------------------------------------
-def shipped_bundle() -> Path | None:
-    p = Path(__file__).parent / "models" / "gatp-f1"
-    return p if (p / "manifest.json").is_file() else None
-
-
 def make_planner(cfg: AgentConfig, backend):
     from agent.planner import GatpPlanner, HungarianPlanner
 
     pc = cfg.planner
     if pc.kind == "hungarian":
         return HungarianPlanner(cfg.id, pc.period_s, pc.spatial_horizon_m)
-    from agent.gatp import GatpRuntime
+    from agent.gatp import GatpRuntime, shipped_bundle
     from agent.rounds import RoundConfig
 
     bundle = Path(pc.bundle) if pc.bundle else shipped_bundle()

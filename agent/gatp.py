@@ -172,3 +172,9 @@ class GatpRuntime:
         if r.ndim != 2 or r.shape[1] != 2 or g.ndim != 2 or g.shape[1] != 2 or len(r) == 0 or len(g) == 0:
             raise PlannerInputError(f"robots and goals must be (n, 2) and (m, 2), got {r.shape} and {g.shape}")
         return self._swarm.run(None, {"robots_ne_m": r, "goals_ne_m": g})[0]
+
+
+def shipped_bundle(architecture: str = "gatp-f1") -> Path | None:
+    """The trained bundle shipped as package data (``agent/models/<architecture>/``), if any."""
+    p = Path(__file__).parent / "models" / architecture
+    return p if (p / "manifest.json").is_file() else None

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import argparse
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from agent.gatp import shipped_bundle
 from sim.planning import (
     PlanningParams,
     evaluation_seed,
@@ -34,14 +34,6 @@ PAPER = {
     "gatp-f2": {"n10": {10.0: 81.45, 40.0: 91.25}, "drop_10_50_at_40": 24.5},
 }
 ARCHS = ["gatp-f1", "gcn-f1", "gatp-f2"]
-
-
-def shipped_bundle(arch: str) -> Path | None:
-    try:
-        p = Path(str(resources.files("agent") / "models" / arch))
-    except (ModuleNotFoundError, TypeError):
-        return None
-    return p if (p / "manifest.json").is_file() else None
 
 
 def _gatp_policy(runtime, s_p: float):

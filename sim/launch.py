@@ -120,7 +120,7 @@ class _Agents:
 
 
 def _resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
-    from agent.daemon import shipped_bundle
+    from agent.gatp import shipped_bundle
 
     bundle = cfg.bundle or (str(shipped_bundle()) if shipped_bundle() else "")
     if cfg.planner == "gatp" and not bundle:

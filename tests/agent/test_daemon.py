@@ -47,9 +47,9 @@ def test_missing_file_and_missing_bundle_are_one_line_errors_without_a_traceback
     p = subprocess.run([sys.executable, "-m", "agent.daemon", "--config", str(tmp_path / "nope.toml")],
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "no such config file" in p.stderr and "Traceback" not in p.stderr
-    p = subprocess.run([sys.executable, "-m", "agent.daemon", "--listen", "tcp/127.0.0.1:0", "--planner", "gatp"],
-                       capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2 and "no trained GATP bundle" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "agent.daemon", "--listen", "tcp/127.0.0.1:0", "--planner", "gatp",
+                        "--bundle", str(tmp_path / "no-bundle")], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "no-bundle" in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
 
 
