@@ -67,6 +67,33 @@ class PlanStats:
                 "comm_delay_ms_p99": q(self.comm_delay_ms, 99)}
 
 
+def round_inputs(spec: ObservationSpec, m: int, own_ne_m, peers_ne_m: dict[int, np.ndarray], goals_ne_m):
+    """(observation, neighbour ids with -1 for empty slots) for a round started now."""
+    ids = sorted(peers_ne_m)
+    pos = np.array([own_ne_m] + [peers_ne_m[j] for j in ids], dtype=float).reshape(-1, 2)
+    idx, mask = neighbour_graph(pos, m)
+    nb = [ids[int(k) - 1] if ok else -1 for k, ok in zip(idx[0], mask[0])]
+    return build_observation(spec, own_ne_m, goals_ne_m, pos[1:]), nb
+
+
+def feed_embeddings(sub, engine: RoundEngine, own_id: int, features: int, rejected: RejectCounter,
+                    now_s: float) -> None:
+    """Drain the embedding subscription into the round engine: validated, own echoes and wrong shapes dropped."""
+    for key, payload in sub.drain():
+        try:
+            _, _, ident = keys.parse(key)
+            msg = decode(payload, expected=Embedding, key_id=ident)
+        except (WireError, ValueError) as e:
+            rejected.add(getattr(e, "kind", "bad_key"), now_s, key)
+            continue
+        if msg.vehicle_id == own_id:
+            continue
+        if msg.h.shape != (features,):
+            rejected.add("shape", now_s, key)
+            continue
+        engine.on_embedding(msg)
+
+
 class HungarianPlanner:
     kind = "hungarian"
 
@@ -127,26 +154,10 @@ class GatpPlanner:
         if rid not in self._started:
             self._started.add(rid)
             self._started = {r for r in self._started if r > rid - 8}
-            ids = sorted(peers_ne_m)
-            pos = np.array([own_ne_m] + [peers_ne_m[j] for j in ids], dtype=float).reshape(-1, 2)
-            idx, mask = neighbour_graph(pos, self.runtime.info.neighbours)
-            nb = [ids[int(k) - 1] if m else -1 for k, m in zip(idx[0], mask[0])]
-            obs = build_observation(self.spec, own_ne_m, goals_ne_m, pos[1:])
+            obs, nb = round_inputs(self.spec, self.runtime.info.neighbours, own_ne_m, peers_ne_m, goals_ne_m)
             self._own_at_start[rid] = np.asarray(own_ne_m, dtype=float).copy()
             self._publish(self.engine.start_round(rid, obs, nb, now_s, t_swarm_s))
-        for key, payload in self._sub.drain():
-            try:
-                _, _, ident = keys.parse(key)
-                msg = decode(payload, expected=Embedding, key_id=ident)
-            except (WireError, ValueError) as e:
-                self.rejected.add(getattr(e, "kind", "bad_key"), now_s, key)
-                continue
-            if msg.vehicle_id == self.id:
-                continue
-            if msg.h.shape != (self.runtime.info.features,):
-                self.rejected.add("shape", now_s, key)
-                continue
-            self.engine.on_embedding(msg)
+        feed_embeddings(self._sub, self.engine, self.id, self.runtime.info.features, self.rejected, now_s)
         out, done = self.engine.poll(now_s, t_swarm_s)
         self._publish(out)
         sub = None

@@ -19,12 +19,13 @@ import time
 import numpy as np
 
 from agent.beacons import BeaconNeighbourSource, BeaconPublisher
-from agent.observation import ObservationSpec, build_observation, neighbour_graph
+from agent.observation import ObservationSpec
+from agent.planner import feed_embeddings, round_inputs
 from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
 from flight.neighbours import NeighbourMode
 from transport import keys
 from transport.counters import RejectCounter
-from transport.wire import Embedding, WireError, decode, encode
+from transport.wire import Embedding, encode
 
 
 class RoundNode:
@@ -70,18 +71,8 @@ class RoundNode:
                     self.neighbours.forget(vid)
 
     def _receive(self) -> None:
-        for key, payload in self._emb_sub.drain():
-            try:
-                _, _, ident = keys.parse(key)
-                msg = decode(payload, expected=Embedding, key_id=ident)
-            except (WireError, ValueError) as e:
-                self.rejected.add(getattr(e, "kind", "bad_key"), time.monotonic(), key)
-                continue
-            if msg.vehicle_id != self.id:
-                if msg.h.shape != (self.runtime.info.features,):
-                    self.rejected.add("shape", time.monotonic(), key)
-                    continue
-                self.engine.on_embedding(msg)
+        feed_embeddings(self._emb_sub, self.engine, self.id, self.runtime.info.features, self.rejected,
+                        time.monotonic())
 
     async def run(self, own_ne_m, goals_ne_m, *, rounds: int, expect_peers: int = 0, wait_peers_s: float = 5.0,
                   start_at_s: float | None = None, stop: asyncio.Event | None = None) -> list[RoundResult]:
@@ -110,11 +101,8 @@ class RoundNode:
             # once started, rounds follow the swarm clock whoever is still around
             if first_round is not None and first_round <= rid < first_round + rounds and rid not in started:
                 started.add(rid)
-                ids = sorted(peers)
-                pos = np.array([own] + [peers[j].pos_ned_m[:2] for j in ids])
-                idx, mask = neighbour_graph(pos, self.runtime.info.neighbours)
-                nb = [ids[int(k) - 1] if m else -1 for k, m in zip(idx[0], mask[0])]
-                obs = build_observation(self.spec, own, goals, pos[1:])
+                obs, nb = round_inputs(self.spec, self.runtime.info.neighbours, own,
+                                       {j: np.asarray(p.pos_ned_m[:2]) for j, p in peers.items()}, goals)
                 self._publish(self.engine.start_round(rid, obs, nb, now, t_sw))
             self._receive()
             out, done = self.engine.poll(time.monotonic(), self.clock())
