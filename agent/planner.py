@@ -77,8 +77,10 @@ def round_inputs(spec: ObservationSpec, m: int, own_ne_m, peers_ne_m: dict[int, 
 
 
 def feed_embeddings(sub, engine: RoundEngine, own_id: int, features: int, rejected: RejectCounter,
-                    now_s: float) -> None:
-    """Drain the embedding subscription into the round engine: validated, own echoes and wrong shapes dropped."""
+                    now_s: float) -> list[Embedding]:
+    """Drain the embedding subscription into the round engine: validated, own echoes and wrong shapes dropped.
+    Returns the messages handed to the engine (the transport benchmark reads their stamps)."""
+    accepted = []
     for key, payload in sub.drain():
         try:
             _, _, ident = keys.parse(key)
@@ -92,6 +94,8 @@ def feed_embeddings(sub, engine: RoundEngine, own_id: int, features: int, reject
             rejected.add("shape", now_s, key)
             continue
         engine.on_embedding(msg)
+        accepted.append(msg)
+    return accepted
 
 
 class HungarianPlanner:

@@ -95,6 +95,13 @@ class RoundEngine:
     def active_rounds(self) -> list[int]:
         return sorted(self._rounds)
 
+    def next_deadline_s(self) -> float | None:
+        """The earliest instant (local monotonic) at which a layer times out; None with no round active.
+        An event-driven adapter sleeps until then unless a message arrives first."""
+        if not self._rounds:
+            return None
+        return min(r.layer_started_s for r in self._rounds.values()) + self.cfg.layer_deadline_s
+
     def start_round(self, round_id: int, obs: np.ndarray, neighbours: list[int], now_s: float,
                     stamp_s: float) -> list[Embedding]:
         if round_id in self._rounds:

@@ -82,3 +82,19 @@ def test_loss_fraction_of_full_layers(runtime):
 
 def test_old_rounds_discarded_and_round_id():
     assert round_id(10.74, 0.5) == 21 and round_id(-0.1, 0.5) == -1
+
+
+def test_next_deadline_tracks_the_layer_being_collected(runtime):
+    """What an event-driven adapter sleeps until: the current layer's start plus the deadline."""
+    cfg = RoundConfig(layer_deadline_s=0.1)
+    e = RoundEngine(0, runtime, cfg)
+    assert e.next_deadline_s() is None
+    obs = build_observation(ObservationSpec(), np.zeros(2), np.ones((3, 2)), np.ones((2, 2)))
+    e.start_round(3, obs, [1, 2], 5.0, 5.0)
+    assert e.next_deadline_s() == pytest.approx(5.1)
+    e.poll(5.05, 5.05)  # nothing arrived yet: still layer 0
+    assert e.next_deadline_s() == pytest.approx(5.1)
+    e.poll(5.11, 5.11)  # layer 0 timed out; layer 1 started now
+    assert e.next_deadline_s() == pytest.approx(5.21)
+    e.poll(5.22, 5.22)  # the last layer timed out: the round is done
+    assert e.next_deadline_s() is None and e.active_rounds == []

@@ -1,14 +1,11 @@
 """Rounds run by separate processes over real Zenoh on 127.0.0.1 equal the centralized graph."""
 
-import json
 import os
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
 
+from agent import round_node
 from agent.gatp import GatpRuntime
 from tests.bundles import random_bundle
 
@@ -19,34 +16,16 @@ def bundle(tmp_path_factory):
 
 
 def run_nodes(tmp_path, bundle, robots, goals, port, extra=None, rounds=2, timeout=120, crashed=()):
-    scen = tmp_path / "scenario.json"
-    scen.write_text(json.dumps({"robots": robots.tolist(), "goals": goals.tolist()}))
-    procs = []
-    start_at = time.time() + 4.0 + 0.8 * len(robots)  # after every process is up and has seen every beacon
-    for i in range(len(robots)):
-        ep = ["--listen", f"tcp/127.0.0.1:{port}"] if i == 0 else ["--connect", f"tcp/127.0.0.1:{port}"]
-        cmd = [sys.executable, "-m", "agent.round_node", "--id", str(i), "--bundle", str(bundle), "--scenario",
-               str(scen), "--rounds", str(rounds), "--out", str(tmp_path / f"node{i}.json"), *ep,
-               "--start-at", str(start_at), *(extra(i, start_at) if extra else [])]
-        procs.append(subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
-    try:
-        for p in procs:
-            p.wait(timeout)
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.kill()
-    for i, p in enumerate(procs):
-        assert p.returncode == (3 if i in crashed else 0), f"node {i}: {p.stderr.read()[-2000:]}"
-    return [json.loads((tmp_path / f"node{i}.json").read_text()) for i in range(len(robots)) if i not in crashed]
+    return round_node.run_nodes(tmp_path, bundle, robots, goals, port, rounds=rounds, extra=extra, crashed=crashed,
+                                timeout_s=timeout)[0]
 
 
-@pytest.mark.parametrize("n", [4, 10])
-def test_processes_over_zenoh_equal_centralized(tmp_path, bundle, n):
+@pytest.mark.parametrize(("n", "bridge"), [(4, "poll"), (10, "poll"), (4, "callback")])
+def test_processes_over_zenoh_equal_centralized(tmp_path, bundle, n, bridge):
     rng = np.random.default_rng(100 + n)
     robots, goals = rng.uniform(0, 20, (n, 2)), rng.uniform(0, 20, (n, 2))
-    port = 31000 + (os.getpid() % 300) * 10 + n
-    out = run_nodes(tmp_path, bundle, robots, goals, port)
+    port = 31000 + (os.getpid() % 300) * 10 + n + (bridge == "callback")
+    out = run_nodes(tmp_path, bundle, robots, goals, port, extra=lambda i, _: ["--bridge", bridge])
     central = GatpRuntime.load(bundle).swarm(robots, goals)
     for node in out:
         assert len(node["results"]) == 2
@@ -54,6 +33,7 @@ def test_processes_over_zenoh_equal_centralized(tmp_path, bundle, n):
             assert np.max(np.abs(np.array(r["s_tilde"]) - central[node["id"]])) <= 1e-5
             assert all(s["received"] == s["expected"] == 2 and not s["timed_out"] for s in r["layers"])
         assert node["rejected"] == {}
+        assert node["bridge"] == bridge and len(node["msg_latency_ms"]) >= 2 * 2 * 2  # rounds x layers x M
 
 
 def test_layer_delay_is_measured_and_within_deadline(tmp_path, bundle):
