@@ -5,6 +5,14 @@ daemons against the simulator in real time, realism on: ground-truth separation 
 physics step, coverage time (DESIGN.md §6: from all vehicles at altitude to every goal
 covered at once, c = 0.2 m), goals left uncovered, missed NMPC ticks and CPU (the agents in
 flight, the simulator and the launcher, as a share of the machine's cores).
+
+Beside each run, the same planner on the same spawn layout and goals in the planning
+benchmark's point-mass world (DESIGN.md §6 dynamics: 2 m/s, subgoals at 2 Hz): the planner's
+own coverage time, without the flight stack; and the planner with the flight stack's
+minimum-jerk reference tracked ideally (re-planned from the reference's state at every
+planner tick, no NMPC, no barrier), so a slow run can be traced to the planner, the
+reference or the controller. ``--point-mass-only`` computes those columns alone (a minute,
+no real time).
 """
 
 from __future__ import annotations
@@ -38,6 +46,54 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None) -> dict:
             "end_reason": s["end_reason"], "planner": s["planner"]}
 
 
+def _point_mass(task: str, seed: int, args) -> dict:
+    from agent.gatp import GatpRuntime
+    from sim.bench_coverage import _gatp_policy
+    from sim.launch import LaunchConfig, _plan, _resolve_planner, spawn_points
+    from sim.planning import PlanningParams, expert_subgoals, time_to_cover_all
+
+    cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, planner=args.planner, time_limit_s=args.time_limit)
+    kind, bundle, text = _resolve_planner(cfg)
+    if kind == "gatp":
+        rt = _RUNTIMES.get(bundle) or _RUNTIMES.setdefault(bundle, GatpRuntime.load(bundle))
+        policy, s_p = _gatp_policy(rt, rt.info.spatial_horizon_m), rt.info.spatial_horizon_m
+    else:  # every daemon's assignment from a full view of the swarm
+        s_p = PlanningParams().spatial_horizon_m
+        policy = lambda pos, goals: expert_subgoals(pos, goals, s_p)  # noqa: E731
+    goals = _plan(cfg).stages[0].goals_ne_m
+    starts = spawn_points(args.agents, seed)
+    params = PlanningParams(spatial_horizon_m=s_p)
+    return {"task": task, "seed": seed, "planner": text,
+            "planner_point_mass_s": time_to_cover_all(policy, starts, goals, params, t_max_s=args.time_limit),
+            "planner_min_jerk_s": _min_jerk_cover_time(policy, starts, goals, params, args.time_limit)}
+
+
+def _min_jerk_cover_time(policy, starts, goals, params, t_max_s: float, dt_s: float = 0.05) -> float | None:
+    """Coverage time when every robot follows the flight stack's minimum-jerk reference exactly, re-planned
+    from the reference's own state to each new subgoal at the planner's rate (the ideal controller)."""
+    from flight.controller import ControllerConfig
+    from flight.reference import MinJerk
+
+    cc = ControllerConfig()
+    refs = [MinJerk.hold(0.0, np.r_[p, 0.0]) for p in starts]
+    per_plan = int(round(1.0 / (params.plan_hz * dt_s)))
+    for k in range(int(round(t_max_s / dt_s)) + 1):
+        t = k * dt_s
+        states = [r.sample(t) for r in refs]
+        pos = np.array([st[0][0][:2] for st in states])
+        if np.all(np.min(np.linalg.norm(goals[:, None] - pos[None], axis=2), axis=1) < params.coverage_m):
+            return round(t, 3)
+        if k % per_plan == 0:
+            sub = policy(pos, goals)
+            refs = [MinJerk.plan(t, np.r_[pos[i], 0.0], np.r_[st[1][0][:2], 0.0], np.r_[st[2][0][:2], 0.0],
+                                 np.r_[sub[i], 0.0], v_max_mps=cc.v_max_mps, a_ref_mps2=cc.a_ref_mps2,
+                                 t_min_s=cc.t_min_s) for i, st in enumerate(states)]
+    return None
+
+
+_RUNTIMES: dict = {}
+
+
 def main(argv: list[str]) -> int:
     from sim.bench import write_results
 
@@ -51,6 +107,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--base-port", type=int, default=25000)
     p.add_argument("--keep", help="keep every run folder under this directory")
+    p.add_argument("--point-mass-only", action="store_true",
+                   help="only the planner's coverage time on each layout in the point-mass world (no flight stack)")
     p.add_argument("--out", default="bench_results")
     args = p.parse_args(argv)
 
@@ -61,17 +119,24 @@ def main(argv: list[str]) -> int:
     keep = Path(args.keep) if args.keep else None
     rows = []
     tasks = [t for t in args.tasks.split(",") if t]
+    if args.point_mass_only:
+        return _point_mass_table(tasks, args)
     for task in tasks:
         for seed in range(args.runs):
             r = _run(task, seed, args, args.base_port, keep)
+            pm = _point_mass(task, seed, args)
+            r["planner_point_mass_s"], r["planner_min_jerk_s"] = pm["planner_point_mass_s"], pm["planner_min_jerk_s"]
             rows.append(r)
             print(f"[bench swarm] {task} seed {seed}: coverage {r['coverage_time_s']} s, min sep "
                   f"{r['min_separation_m']:.2f} m, violations {r['violation_steps']}, missed max "
-                  f"{r['missed_ticks_pct_max']} %, CPU {r['cpu_pct_of_machine']} % ({r['end_reason']})", flush=True)
+                  f"{r['missed_ticks_pct_max']} %, CPU {r['cpu_pct_of_machine']} % ({r['end_reason']}); the planner "
+                  f"alone, point mass: {r['planner_point_mass_s']} s, ideal min-jerk: {r['planner_min_jerk_s']} s",
+                  flush=True)
     lines = [f"{args.agents} agents, {args.rate_hz:g} Hz / {args.nodes} nodes, planner: {rows[0]['planner']}", "",
              "| task | runs | all covered | coverage time mean ± std (s) | paper (s) | min separation (m) | "
-             "violation steps | missed ticks max (%) | CPU of the machine median / max (%) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "violation steps | missed ticks max (%) | CPU of the machine median / max (%) | "
+             "planner alone, point mass: covered, mean (s) | planner + min-jerk, ideal tracking: covered, mean (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     summary = {}
     for task in tasks:
         rs = [r for r in rows if r["task"] == task]
@@ -83,12 +148,14 @@ def main(argv: list[str]) -> int:
                          "min_separation_m": round(min(r["min_separation_m"] for r in rs), 3),
                          "violation_steps": sum(r["violation_steps"] for r in rs),
                          "missed_ticks_pct_max": max(r["missed_ticks_pct_max"] for r in rs),
-                         "cpu_pct_median": round(float(np.median(cpu)), 1), "cpu_pct_max": max(cpu)}
+                         "cpu_pct_median": round(float(np.median(cpu)), 1), "cpu_pct_max": max(cpu),
+                         **_pm_summary(rs)}
         m = summary[task]
         ct_text = f"{m['coverage_time_mean_s']} ± {m['coverage_time_std_s']}" if ct else "-"
         lines.append(f"| {task} | {m['runs']} | {m['all_covered']} | {ct_text} | {PAPER_S.get(task, '')} | "
                      f"{m['min_separation_m']} | {m['violation_steps']} | {m['missed_ticks_pct_max']} | "
-                     f"{m['cpu_pct_median']} / {m['cpu_pct_max']} |")
+                     f"{m['cpu_pct_median']} / {m['cpu_pct_max']} | {m['point_mass_covered']} of {m['runs']}, "
+                     f"{m['point_mass_mean_s']} | {m['min_jerk_covered']} of {m['runs']}, {m['min_jerk_mean_s']} |")
     for r in rows:
         if not r["all_covered"]:
             lines.append(f"\n{r['task']} seed {r['seed']}: not all covered ({r['end_reason']}); uncovered "
@@ -98,4 +165,35 @@ def main(argv: list[str]) -> int:
                                             "settings": vars(args)}, table)
     print(table)
     print(f"[bench swarm] results in {out}/swarm.json")
+    return 0
+
+
+def _pm_summary(rows: list[dict]) -> dict:
+    out = {}
+    for name in ("point_mass", "min_jerk"):
+        ts = [r[f"planner_{name}_s"] for r in rows if r[f"planner_{name}_s"] is not None]
+        out |= {f"{name}_covered": len(ts), f"{name}_mean_s": round(float(np.mean(ts)), 2) if ts else None,
+                f"{name}_median_s": round(float(np.median(ts)), 2) if ts else None}
+    return out
+
+
+def _point_mass_table(tasks: list[str], args) -> int:
+    rows = [_point_mass(task, seed, args) for task in tasks for seed in range(args.runs)]
+    lines = [f"The planner alone on `swarmd launch`'s layouts, point-mass world (DESIGN.md §6), {args.agents} "
+             f"robots, planner: {rows[0]['planner']}", "",
+             "| task | world | runs | all covered within the limit | coverage time mean / median (s) | per seed (s) |",
+             "|---|---|---|---|---|---|"]
+    for task in tasks:
+        rs = [r for r in rows if r["task"] == task]
+        m = _pm_summary(rs)
+        for name, label in (("point_mass", "point mass"), ("min_jerk", "min-jerk reference, ideal tracking")):
+            per = ", ".join("-" if r[f"planner_{name}_s"] is None else f"{r[f'planner_{name}_s']:g}" for r in rs)
+            lines.append(f"| {task} | {label} | {len(rs)} | {m[f'{name}_covered']} | {m[f'{name}_mean_s']} / "
+                         f"{m[f'{name}_median_s']} | {per} |")
+    table = "\n".join(lines)
+    print(table)
+    from sim.bench import write_results
+
+    out = write_results(args.out, "swarm_point_mass", {"runs": rows, "settings": vars(args)}, table)
+    print(f"[bench swarm] results in {out}/swarm_point_mass.json")
     return 0

@@ -97,10 +97,27 @@ def rollout_coverage(policy, starts: np.ndarray, goals: np.ndarray, t_final_s: l
     return [out[t] for t in t_final_s]
 
 
+def time_to_cover_all(policy, starts: np.ndarray, goals: np.ndarray, params: PlanningParams = PlanningParams(),
+                      t_max_s: float = 60.0) -> float | None:
+    """The first instant every goal has a robot within c at once (DESIGN.md §6's coverage time) under the
+    planning benchmark's point-mass dynamics, or None within ``t_max_s``: the planner alone, no flight stack."""
+    steps_per_plan = int(round(1.0 / (params.plan_hz * params.dt_s)))
+    pos = starts.copy()
+    sub = pos
+    for k in range(int(round(t_max_s / params.dt_s)) + 1):
+        if np.all(np.min(cdist(goals, pos), axis=1) < params.coverage_m):
+            return round(k * params.dt_s, 3)
+        if k % steps_per_plan == 0:
+            sub = policy(pos, goals)
+        pos = move_toward(pos, sub, params.v_max_mps * params.dt_s)
+    return None
+
+
 def evaluation_seed(n_robots: int, index: int) -> int:
     """Evaluation scenarios use seeds disjoint from training (training seeds are < 2**31)."""
     return 2 ** 31 + 1000 * n_robots + index
 
 
 __all__ = ["PlanningParams", "random_scenario", "expert_subgoals", "greedy_subgoals", "rollout_coverage",
-           "hungarian_targets", "move_toward", "covered_fraction", "clamp_norm", "evaluation_seed"]
+           "hungarian_targets", "move_toward", "covered_fraction", "clamp_norm", "evaluation_seed",
+           "time_to_cover_all"]

@@ -65,3 +65,26 @@ def test_expert_beats_greedy_on_evaluation_seeds():
         gr.append(rollout_coverage(lambda p, q: greedy_subgoals(p, q, 4.0), s, g, [40.0])[0])
     assert np.mean(exp) > 0.95 and np.mean(gr) < np.mean(exp)
     assert evaluation_seed(10, 0) >= 2 ** 31
+
+
+def test_time_to_cover_all_is_the_first_instant_every_goal_is_covered():
+    from sim.planning import time_to_cover_all
+
+    start, goal = np.zeros((1, 2)), np.array([[3.1, 0.0]])
+    toward = lambda pos, goals: expert_subgoals(pos, goals, 4.0)  # noqa: E731
+    # 0.2 m per 0.1 s step: 0.3 m left after 14 steps, 0.1 m (< c) after 15
+    assert time_to_cover_all(toward, start, goal) == pytest.approx(1.5)
+    assert time_to_cover_all(lambda pos, goals: pos, start, goal, t_max_s=5.0) is None  # a planner that never moves
+    two = np.array([[3.0, 0.0], [3.0, 1.0]])  # one robot cannot cover two goals 1 m apart at once
+    assert time_to_cover_all(toward, start, two, t_max_s=5.0) is None
+
+
+def test_min_jerk_cover_time_is_slower_than_the_point_mass_and_bounded_by_the_rest_to_rest_plan():
+    from sim.bench_swarm import _min_jerk_cover_time
+    from sim.planning import PlanningParams, time_to_cover_all
+
+    start, goal = np.zeros((1, 2)), np.array([[3.0, 0.0]])
+    toward = lambda pos, goals: expert_subgoals(pos, goals, 4.0)  # noqa: E731
+    t = _min_jerk_cover_time(toward, start, goal, PlanningParams(), 10.0)
+    # rest to rest over 3 m at v_max 2: T = 1.875 * 3 / 2 = 2.81 s; covered (0.2 m short) a little before
+    assert time_to_cover_all(toward, start, goal) < t <= 2.82
