@@ -130,7 +130,8 @@ def main(argv: list[str]) -> int:
             print(f"[bench swarm] {task} seed {seed}: coverage {r['coverage_time_s']} s, min sep "
                   f"{r['min_separation_m']:.2f} m, violations {r['violation_steps']}, missed max "
                   f"{r['missed_ticks_pct_max']} %, CPU {r['cpu_pct_of_machine']} % ({r['end_reason']}); the planner "
-                  f"alone, point mass: {r['planner_point_mass_s']} s, ideal min-jerk: {r['planner_min_jerk_s']} s",
+                  f"alone, point mass: {_secs(r['planner_point_mass_s'])}, "
+                  f"ideal min-jerk: {_secs(r['planner_min_jerk_s'])}",
                   flush=True)
     lines = [f"{args.agents} agents, {args.rate_hz:g} Hz / {args.nodes} nodes, planner: {rows[0]['planner']}", "",
              "| task | runs | all covered | coverage time mean ± std (s) | paper (s) | min separation (m) | "
@@ -166,6 +167,10 @@ def main(argv: list[str]) -> int:
     print(table)
     print(f"[bench swarm] results in {out}/swarm.json")
     return 0
+
+
+def _secs(t: float | None) -> str:
+    return "not all covered within the limit" if t is None else f"{t} s"
 
 
 def _pm_summary(rows: list[dict]) -> dict:
