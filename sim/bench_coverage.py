@@ -127,7 +127,7 @@ def main(argv: list[str]) -> int:
     planners: dict[str, tuple] = {}
     bundles = dict(b.split("=", 1) for b in args.bundle) if args.bundle else {
         a: str(shipped_bundle(a)) for a in ARCHS if shipped_bundle(a)}
-    missing = [a for a in ARCHS if a not in bundles]
+    missing = [] if args.bundle else [a for a in ARCHS if a not in bundles]  # only for the shipped set
     from agent.gatp import GatpRuntime
 
     for name, d in bundles.items():

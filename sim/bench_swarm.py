@@ -43,7 +43,14 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None) -> dict:
             "uncovered": s["uncovered_at_end"], "min_separation_m": s["min_separation_m"],
             "violation_steps": s["violation_steps"], "missed_ticks_pct_max": s["missed_ticks_pct_max"],
             "cpu_pct_of_machine": round(total, 1), "agents_cpu_pct_of_machine": s["total_cpu_pct_of_machine"],
-            "end_reason": s["end_reason"], "planner": s["planner"]}
+            "end_reason": s["end_reason"], "planner": s["planner"],
+            **{k: s.get(k) for k in TABLE_I}}
+
+
+# the paper's Table I (DESIGN.md §6) as the daemons measured it in each run
+TABLE_I = ("planner_inference_ms_median", "planner_comm_delay_ms_median", "planner_comm_delay_ms_p99_max",
+           "planner_round_ms_median", "planner_round_ms_p99_max", "planner_layers_full_fraction_min",
+           "nmpc_solve_ms_median", "nmpc_solve_ms_p99_max", "missed_ticks_pct_max")
 
 
 def _point_mass(task: str, seed: int, args) -> dict:
@@ -157,6 +164,20 @@ def main(argv: list[str]) -> int:
                      f"{m['min_separation_m']} | {m['violation_steps']} | {m['missed_ticks_pct_max']} | "
                      f"{m['cpu_pct_median']} / {m['cpu_pct_max']} | {m['point_mass_covered']} of {m['runs']}, "
                      f"{m['point_mass_mean_s']} | {m['min_jerk_covered']} of {m['runs']}, {m['min_jerk_mean_s']} |")
+    lines += ["", "The paper's Table I inside the daemons (median over runs of each run's figure; p99s are the "
+              "worst agent's; the planner's layers wait for the control tick that polls them)", "",
+              "| task | GATP inference per round (ms) | comm delay per layer median / p99 (ms) | round time median "
+              "/ p99 (ms) | layers with every neighbour (worst agent) | NMPC step median / p99 (ms) |",
+              "|---|---|---|---|---|---|"]
+    for task in tasks:
+        rs = [r for r in rows if r["task"] == task]
+        m = {k: _median_of(rs, k) for k in TABLE_I}
+        full = m["planner_layers_full_fraction_min"]
+        lines.append(f"| {task} | {m['planner_inference_ms_median']} | {m['planner_comm_delay_ms_median']} / "
+                     f"{m['planner_comm_delay_ms_p99_max']} | {m['planner_round_ms_median']} / "
+                     f"{m['planner_round_ms_p99_max']} | {'-' if full is None else f'{100 * full:.1f} %'} | "
+                     f"{m['nmpc_solve_ms_median']} / {m['nmpc_solve_ms_p99_max']} |")
+    lines.append("| paper, on board | 1.03 | 26.04 | 51-134 | | |")
     for r in rows:
         if not r["all_covered"]:
             lines.append(f"\n{r['task']} seed {r['seed']}: not all covered ({r['end_reason']}); uncovered "
@@ -167,6 +188,11 @@ def main(argv: list[str]) -> int:
     print(table)
     print(f"[bench swarm] results in {out}/swarm.json")
     return 0
+
+
+def _median_of(rows: list[dict], key: str) -> float | None:
+    xs = [r[key] for r in rows if r.get(key) is not None]
+    return round(float(np.median(xs)), 3) if xs else None
 
 
 def _secs(t: float | None) -> str:

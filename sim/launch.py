@@ -426,6 +426,15 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
         "nmpc_solve_ms_p99_max": max((t["solve_ms_p99"] for t in ticks if t["solve_ms_p99"] is not None), default=None),
         "planner_rounds_median": med([p["rounds"] for p in plans]),
         "planner_round_ms_median": med([p["round_ms_median"] for p in plans if p.get("round_ms_median") is not None]),
+        # the paper's Table I as the daemons saw it: medians of the agents' medians, the worst agent's p99
+        "planner_round_ms_p99_max": _max_of(plans, "round_ms_p99"),
+        "planner_inference_ms_median": med([p["inference_ms_median"] for p in plans
+                                            if p.get("inference_ms_median") is not None]),
+        "planner_comm_delay_ms_median": med([p["comm_delay_ms_median"] for p in plans
+                                             if p.get("comm_delay_ms_median") is not None]),
+        "planner_comm_delay_ms_p99_max": _max_of(plans, "comm_delay_ms_p99"),
+        "planner_layers_full_fraction_min": min((p["layers_full_fraction"] for p in plans
+                                                 if p.get("layers_full_fraction") is not None), default=None),
         # in flight (take-off to touchdown), start-up excluded; whole life beside it
         "agent_cpu_pct_of_core_flying": [c.get("flying_core_pct") for c in cpu],
         "agent_cpu_pct_of_core_life": [round(100 * c["process_s"] / max(c["wall_s"], 1e-9), 1) for c in cpu],
@@ -436,6 +445,10 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
         "refusals": {str(k): r["refusal"] for k, r in reports.items() if r and r.get("refusal")},
         "wall_s": round(time.monotonic() - t0, 1),
     }
+
+
+def _max_of(rows: list[dict], key: str) -> float | None:
+    return max((r[key] for r in rows if r.get(key) is not None), default=None)
 
 
 def _proc_cpu_s(pid: int) -> float | None:

@@ -210,6 +210,10 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == []
     assert s["clean_shutdown"] and set(s["agent_phases_at_end"].values()) == {"landed"}
     assert s["missed_ticks_pct_max"] < 5.0
+    # the GATP rounds' Table I, as the daemons measured it
+    assert s["planner"].startswith("GATP") and s["planner_rounds_median"] > 0
+    assert 0 < s["planner_inference_ms_median"] < 100 and 0 < s["planner_comm_delay_ms_median"] < 150
+    assert 0 < s["planner_layers_full_fraction_min"] <= 1.0
     for f in ("summary.json", "trajectories.png", "run.mcap", "sim/summary.json", "agent1.log"):
         assert (tmp_path / f).stat().st_size > 0, f
     with open(tmp_path / "run.mcap", "rb") as fh:
