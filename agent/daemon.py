@@ -42,6 +42,7 @@ from transport.wire import Command, Mission, Ping, Pong, Status, WireError, deco
 log = logging.getLogger("swarmd.agent")
 BEACON_FRESH_S = 1.0
 MISSION_REPUBLISH_S = 1.0
+TELEMETRY_LOG_S = 10.0  # the planner's Table I in the log this often
 
 
 @dataclass
@@ -86,7 +87,7 @@ class Agent:
         self.progress: MissionProgress | None = None
         self.mission_done = False
         self.held_by_command = False
-        self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0}
+        self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0, "telemetry": TELEMETRY_LOG_S}
         self._seq = {"status": 0, "mission": 0}
         self._last_refusal: str | None = None
         self._cmd_seen: dict[str, int] = {}
@@ -211,6 +212,10 @@ class Agent:
         if now_s >= self._next["status"]:
             self._next["status"] = now_s + 1.0 / self.cfg.transport.status_hz
             self._publish_status(t_sw)
+        if now_s >= self._next["telemetry"]:
+            self._next["telemetry"] = now_s + TELEMETRY_LOG_S
+            if self.planner.stats.rounds:
+                log.info("agent %d: planner: %s", self.cfg.id, self.planner.stats.log_line())
         return out
 
     def _healthy(self, now_s: float) -> bool:
@@ -295,7 +300,7 @@ class Agent:
                 "clock_bound_ms": round(1e3 * self._clock_bound, 2), "neighbours": len(self.neighbours.latest()),
                 "mission": (self.report.mission_id or "")[:64], "outcome": self.report.outcome or "",
                 "stage": self.progress.stage if self.progress else -1, "healthy": self.healthy,
-                "planner": self.planner.kind, "rounds": self.planner.stats.rounds,
+                "planner": self.planner.kind, "rounds": self.planner.stats.rounds, **self.planner.stats.status_info(),
                 "last_command": self.last_command, "refusal": (self.report.refusal or "")[:64]}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),

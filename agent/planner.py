@@ -18,6 +18,7 @@ from scipy.optimize import linear_sum_assignment
 
 from agent.observation import ObservationSpec, build_observation, neighbour_graph, subgoal_from_output
 from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
+from agent.telemetry import Histogram
 from transport import keys
 from transport.counters import RejectCounter
 from transport.wire import Embedding, WireError, decode, encode
@@ -39,32 +40,47 @@ def hungarian_targets(pos: np.ndarray, goals: np.ndarray) -> np.ndarray:
 
 @dataclass
 class PlanStats:
+    """The paper's Table I per daemon: counters, and histograms of round time, inference and per-layer
+    comm delay (ms; constant memory, agent/telemetry.py)."""
     rounds: int = 0
     layers_full: int = 0
     layers_total: int = 0
-    round_ms: list = field(default_factory=list)
-    inference_ms: list = field(default_factory=list)
-    comm_delay_ms: list = field(default_factory=list)
+    round_ms: Histogram = field(default_factory=Histogram)
+    inference_ms: Histogram = field(default_factory=Histogram)
+    comm_delay_ms: Histogram = field(default_factory=Histogram)
 
     def add(self, r: RoundResult) -> None:
         self.rounds += 1
-        self.round_ms.append(1e3 * (r.finished_s - r.started_s))
-        self.inference_ms.append(1e3 * (r.encode_s + r.decode_s + sum(s.inference_s for s in r.layers)))
+        self.round_ms.add(1e3 * (r.finished_s - r.started_s))
+        self.inference_ms.add(1e3 * (r.encode_s + r.decode_s + sum(s.inference_s for s in r.layers)))
         for s in r.layers:
             self.layers_total += 1
             self.layers_full += s.received == s.expected
-            self.comm_delay_ms.append(1e3 * s.comm_delay_s)
-        for lst in (self.round_ms, self.inference_ms, self.comm_delay_ms):
-            if len(lst) > 20000:
-                del lst[:10000]
+            self.comm_delay_ms.add(1e3 * s.comm_delay_s)
 
     def as_dict(self) -> dict:
-        q = lambda v, p: round(float(np.percentile(v, p)), 3) if v else None
+        q = lambda h, p: None if (v := h.quantile(p)) is None else round(v, 3)  # noqa: E731
         return {"rounds": self.rounds, "layers_full_fraction": round(self.layers_full / self.layers_total, 4)
                 if self.layers_total else None,
-                "round_ms_median": q(self.round_ms, 50), "round_ms_p99": q(self.round_ms, 99),
-                "inference_ms_median": q(self.inference_ms, 50), "comm_delay_ms_median": q(self.comm_delay_ms, 50),
-                "comm_delay_ms_p99": q(self.comm_delay_ms, 99)}
+                "round_ms_median": q(self.round_ms, 0.5), "round_ms_p99": q(self.round_ms, 0.99),
+                "inference_ms_median": q(self.inference_ms, 0.5),
+                "comm_delay_ms_median": q(self.comm_delay_ms, 0.5), "comm_delay_ms_p99": q(self.comm_delay_ms, 0.99)}
+
+    def status_info(self) -> dict:
+        """The same, flattened for the status key (scalars only; -1 where nothing was measured yet)."""
+        d = self.as_dict()
+        pick = {"layers_full": "layers_full_fraction", "round_ms_p50": "round_ms_median",
+                "round_ms_p99": "round_ms_p99", "comm_ms_p50": "comm_delay_ms_median",
+                "comm_ms_p99": "comm_delay_ms_p99", "infer_ms_p50": "inference_ms_median"}
+        return {k: -1.0 if d[v] is None else float(d[v]) for k, v in pick.items()}
+
+    def log_line(self) -> str:
+        d = self.as_dict()
+        f = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+        full = "-" if d["layers_full_fraction"] is None else f"{100 * d['layers_full_fraction']:.1f} %"
+        return (f"{self.rounds} rounds, layers with every neighbour {full}, comm delay per layer p50/p99 "
+                f"{f(d['comm_delay_ms_median'])}/{f(d['comm_delay_ms_p99'])} ms, round p50/p99 "
+                f"{f(d['round_ms_median'])}/{f(d['round_ms_p99'])} ms, inference p50 {f(d['inference_ms_median'])} ms")
 
 
 def round_inputs(spec: ObservationSpec, m: int, own_ne_m, peers_ne_m: dict[int, np.ndarray], goals_ne_m):
@@ -119,7 +135,7 @@ class HungarianPlanner:
         t0 = time.perf_counter()
         target = hungarian_targets(pos, np.asarray(goals_ne_m, dtype=float))[0]
         self.stats.rounds += 1
-        self.stats.inference_ms.append(1e3 * (time.perf_counter() - t0))
+        self.stats.inference_ms.add(1e3 * (time.perf_counter() - t0))
         return own_ne_m + clamp_norm(target - own_ne_m, self.s_p)
 
     def close(self) -> None:

@@ -17,7 +17,7 @@ from sim.config import load_sim_config
 from sim.flight_harness import LoopbackFlight
 from transport import keys
 from transport.backend import MemoryBackend
-from transport.wire import Command, encode
+from transport.wire import Command, Status, decode, encode
 
 _hubs = itertools.count()
 
@@ -170,3 +170,12 @@ def test_gatp_rounds_run_between_daemons_and_steer_them(tmp_path):
         target = lp.fl.sessions[i].target_ned_m
         own = lp.fl.world.truth.pos_ned_m[i]
         assert np.linalg.norm(target[:2] - own[:2]) <= 4.0 + 1.0  # S_p from where the round observed it
+    # the Table I telemetry travels on the status key (virtual time here: delays are ticks, not ms)
+    sub = MemoryBackend(lp.hub).subscribe(keys.all_of("t", "status"))
+    lp.run(1.5)
+    statuses = [decode(pl, expected=Status) for _, pl in sub.drain()]
+    assert {st.vehicle_id for st in statuses} == {1, 2, 3}
+    for st in statuses:
+        assert st.info["rounds"] >= 6 and st.info["layers_full"] == 1.0
+        assert st.info["round_ms_p50"] > 0 and st.info["comm_ms_p99"] >= st.info["comm_ms_p50"] >= 0
+        assert st.info["infer_ms_p50"] > 0
