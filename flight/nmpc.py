@@ -54,6 +54,13 @@ class NmpcConfig:
     terminal_factor: float = 5.0
     ecbf_first_stage: int = 2  # ECBF rows from this stage on (stage 0 is infeasible with thrust inputs)
     prox_thrust: float = 0.0  # RTI step damping on the motor thrusts (N^-2)
+    # The applied input (the first ``motor_headroom_stages`` stages) keeps its motor thrusts in
+    # [h, 1 - h] T_max, so PX4's rate loop has the rest for its torques; later stages keep the full
+    # range, so the horizon's braking stays as feasible as before. Without it the dense swaps
+    # saturated motors 2-5 % of the flight; headroom on every stage made hpipm hit its iteration
+    # limit and walked vehicles down the ladder (virtual-time sweep in docs/flight.md#saturation).
+    motor_headroom: float = 0.2
+    motor_headroom_stages: int = 1
     slack_l1: float = 5e3
     slack_l2: float = 50.0
     hpipm_mode: str = "speed_abs"
@@ -69,6 +76,10 @@ class NmpcConfig:
             raise ValueError("nmpc.max_neighbours must be in [1, 12]")
         if not 5.0 <= self.tilt_max_deg <= 60.0:
             raise ValueError("nmpc.tilt_max_deg must be in [5, 60]")
+        if not 0.0 <= self.motor_headroom <= 0.3:
+            raise ValueError("nmpc.motor_headroom must be in [0, 0.3]")
+        if not 1 <= self.motor_headroom_stages <= self.nodes:
+            raise ValueError("nmpc.motor_headroom_stages must be in [1, nodes]")
         if not 1 <= self.ecbf_first_stage < self.nodes:
             raise ValueError("nmpc.ecbf_first_stage must be in [1, nodes)")
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
@@ -187,6 +198,12 @@ class EcbfNmpc:
                  cache_dir=None) -> None:
         self.af = airframe
         self.cfg = cfg
+        # the ECBF's braking assumes level flight at the tilt bound is possible within the thrust planned
+        need_n = airframe.mass_kg * airframe.gravity_mps2 / math.cos(math.radians(cfg.tilt_max_deg))
+        have_n = 4.0 * (1.0 - cfg.motor_headroom) * airframe.motor_thrust_max_n
+        if have_n < need_n:
+            raise ValueError(f"nmpc.motor_headroom {cfg.motor_headroom:g} leaves {have_n:.1f} N of thrust, less "
+                             f"than the {need_n:.1f} N level flight at the {cfg.tilt_max_deg:g} deg tilt bound needs")
         n = cfg.nodes
         self.lay = _Layout(n)
         self._H = self._hessian()
@@ -253,7 +270,9 @@ class EcbfNmpc:
             v = cfg.terminal_speed_mps if k == n else (cfg.speed_box_mps if k >= 2 else BIG)
             lo[xs[VEL]], hi[xs[VEL]] = -v, v
         for k in range(n):
-            lo[lay.u(k)], hi[lay.u(k)] = 0.0, self.af.motor_thrust_max_n
+            h = cfg.motor_headroom if k < cfg.motor_headroom_stages else 0.0
+            lo[lay.u(k)] = h * self.af.motor_thrust_max_n
+            hi[lay.u(k)] = (1.0 - h) * self.af.motor_thrust_max_n
             lo[lay.s(k)], hi[lay.s(k)] = 0.0, (BIG if k >= 1 else 0.0)
         self._lo, self._hi = lo, hi
         self._pos_idx = np.concatenate(pos_idx).reshape(n, 3)

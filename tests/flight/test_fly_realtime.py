@@ -22,6 +22,8 @@ def _check_swarm(result, n, *, within_s=20.0):
         assert v["phase"] == "landed"
         assert v["reached_s"] is not None and v["reached_s"] <= within_s, v["reached_s"]
         assert v["ticks"]["missed_pct"] < 10.0
+    # PX4's allocator keeps torque authority: the applied input leaves motor headroom (docs/flight.md#saturation)
+    assert max(result["sim"]["motor_saturation_fraction"]) <= 0.01, result["sim"]["motor_saturation_fraction"]
 
 
 def test_one_vehicle_hovers_steps_and_lands_over_udp(ports, tmp_path):
@@ -57,6 +59,7 @@ def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
     sep = r["sim"]["separation"]
     assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # safety is never traded
     assert r["returncodes"] == [0] * 10 and all(v["phase"] == "landed" for v in r["vehicles"])
+    assert max(r["sim"]["motor_saturation_fraction"]) <= 0.01, r["sim"]["motor_saturation_fraction"]
     # a vehicle whose overruns persist (a loaded CI host) must walk the ladder to a controlled
     # landing rather than fly on; at this rate nearly all reach their goals
     reached = [v for v in r["vehicles"] if v["reached_s"] is not None and v["reached_s"] <= 20.0]

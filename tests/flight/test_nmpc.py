@@ -59,7 +59,9 @@ def test_a_neighbour_on_the_path_stops_the_plan_at_the_barrier(nmpc):
     gap = np.linalg.norm(r.x_traj[:, :3] - slot[0], axis=1)
     assert gap.min() >= D.d_eff_m - 0.02
     free = solve(nmpc, x, xr, ur, [])
-    assert np.linalg.norm(free.x_traj[:, :3] - slot[0], axis=1).min() < 0.3  # without it the plan goes through
+    # without it the plan flies through the barrier: well inside d_eff of where the neighbour is
+    assert free.x_traj[:, 0].max() > slot[0][0] + 0.5 and np.abs(free.x_traj[:, 1]).max() < 0.05
+    assert np.linalg.norm(free.x_traj[:, :3] - slot[0], axis=1).min() < D.d_eff_m - 0.2
 
 
 def test_interpreted_fallback_gives_the_same_step(nmpc, monkeypatch):
@@ -73,7 +75,32 @@ def test_interpreted_fallback_gives_the_same_step(nmpc, monkeypatch):
 
 
 @pytest.mark.parametrize("bad", [dict(nodes=2), dict(horizon_s=10.0), dict(hpipm_mode="fast"),
-                                 dict(ecbf_first_stage=0)])
+                                 dict(ecbf_first_stage=0), dict(motor_headroom=0.5), dict(motor_headroom=-0.1),
+                                 dict(motor_headroom_stages=0), dict(motor_headroom_stages=99)])
 def test_config_is_validated(bad):
     with pytest.raises(ValueError):
         NmpcConfig(**bad)
+
+
+def test_the_applied_input_leaves_motor_headroom_for_px4_and_later_stages_use_the_full_range(nmpc):
+    """An aggressive reference (8 m away, up 4 m) drives the thrusts to their bounds: the first stage
+    stays within [h, 1 - h] T_max, the rest of the horizon may use [0, T_max] (braking unchanged)."""
+    h, t_max = nmpc.cfg.motor_headroom, nmpc.af.motor_thrust_max_n
+    assert h == 0.2 and nmpc.cfg.motor_headroom_stages == 1
+    x, xr, ur = problem(nmpc, target_n=8.0)
+    xr[:, 2] = -6.0
+    r = solve(nmpc, x, xr, ur, [], steps=1)
+    assert r.ok
+    assert np.all(r.u_traj[0] >= h * t_max - 1e-6) and np.all(r.u_traj[0] <= (1 - h) * t_max + 1e-6)
+    assert np.max(r.u_traj[1:]) > (1 - h) * t_max + 0.05  # the later stages did want more
+    assert np.all(r.u_traj >= -1e-6) and np.all(r.u_traj <= t_max + 1e-6)
+
+
+def test_headroom_that_leaves_too_little_thrust_for_the_tilt_bound_is_refused():
+    from dataclasses import replace
+
+    from flight.airframe import SIH_QUADX
+
+    weak = replace(SIH_QUADX, motor_thrust_max_n=3.6)  # 4 x 0.8 x 3.6 = 11.5 N < 13.9 N at 45 deg
+    with pytest.raises(ValueError, match="level flight at the 45 deg tilt bound"):
+        EcbfNmpc(weak, NmpcConfig(), compile=False)
