@@ -62,11 +62,13 @@ def test_heartbeat_content_with_pymavlink_mavutil(sim_factory):
 
 def test_stream_rates_match_design(one):
     sim, c = one
-    msgs = c.recv_timed(6.0)
+    # 7 s: three HOME_POSITIONs (0.5 Hz) fit whatever the phase, with a second to spare for a late
+    # emission (6 s failed once on a loaded host: the third came 0.19 s after the window)
+    span = 7.0
+    msgs = c.recv_timed(span)
     counts = {}
     for _, m in msgs:
         counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
-    span = 6.0
     expected = {"ATTITUDE_QUATERNION": 50, "LOCAL_POSITION_NED": 30, "ODOMETRY": 30, "ATTITUDE": 100,
                 "EXTENDED_SYS_STATE": 5, "SYS_STATUS": 5}
     for name, hz in expected.items():
