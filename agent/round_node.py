@@ -45,6 +45,9 @@ class _Inbox:
     def push(self, key: str, payload: bytes) -> None:
         self._q.append((key, payload))
 
+    def __len__(self) -> int:
+        return len(self._q)
+
     def drain(self) -> list[tuple[str, bytes]]:
         out = []
         while self._q:
@@ -131,7 +134,7 @@ class RoundNode:
         wake_at = [next_beacon_s, now + max(0.0, next_round_sw_s - self.clock())]
         if (d := self.engine.next_deadline_s()) is not None:
             wake_at.append(d)
-        if self._emb_sub._q:
+        if len(self._emb_sub):  # already queued: no need to sleep
             return
         self._wake = self._loop.create_future()
         timer = self._loop.call_later(max(0.0, min(wake_at) - now), self._kick)

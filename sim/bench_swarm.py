@@ -80,6 +80,7 @@ def _min_jerk_cover_time(policy, starts, goals, params, t_max_s: float, dt_s: fl
     from the reference's own state to each new subgoal at the planner's rate (the ideal controller)."""
     from flight.controller import ControllerConfig
     from flight.reference import MinJerk
+    from sim.planning import covered_fraction
 
     cc = ControllerConfig()
     refs = [MinJerk.hold(0.0, np.r_[p, 0.0]) for p in starts]
@@ -88,7 +89,7 @@ def _min_jerk_cover_time(policy, starts, goals, params, t_max_s: float, dt_s: fl
         t = k * dt_s
         states = [r.sample(t) for r in refs]
         pos = np.array([st[0][0][:2] for st in states])
-        if np.all(np.min(np.linalg.norm(goals[:, None] - pos[None], axis=2), axis=1) < params.coverage_m):
+        if covered_fraction(pos, goals, params.coverage_m) == 1.0:  # the point-mass world's rule
             return round(t, 3)
         if k % per_plan == 0:
             sub = policy(pos, goals)

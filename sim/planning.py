@@ -105,7 +105,7 @@ def time_to_cover_all(policy, starts: np.ndarray, goals: np.ndarray, params: Pla
     pos = starts.copy()
     sub = pos
     for k in range(int(round(t_max_s / params.dt_s)) + 1):
-        if np.all(np.min(cdist(goals, pos), axis=1) < params.coverage_m):
+        if covered_fraction(pos, goals, params.coverage_m) == 1.0:
             return round(k * params.dt_s, 3)
         if k % steps_per_plan == 0:
             sub = policy(pos, goals)
