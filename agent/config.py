@@ -90,6 +90,7 @@ class PlannerSection:
     period_s: float = 0.5
     layer_deadline_s: float = 0.1
     spatial_horizon_m: float = 4.0  # S_p = v_max T_p
+    wake: Literal["arrival", "tick"] = "arrival"  # compute a layer when its embeddings arrive, or at the next tick
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.period_s <= 10 or not 0 < self.layer_deadline_s <= 10:

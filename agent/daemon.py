@@ -43,6 +43,7 @@ log = logging.getLogger("swarmd.agent")
 BEACON_FRESH_S = 1.0
 MISSION_REPUBLISH_S = 1.0
 TELEMETRY_LOG_S = 10.0  # the planner's Table I in the log this often
+IDLE_MIN_S = 0.0005  # the shortest timer between control ticks (no spinning on a due event)
 
 
 @dataclass
@@ -200,8 +201,7 @@ class Agent:
             self.backend.publish(keys.key(self.cfg.swarm, "mission", self.cfg.id), encode(self._mission_rec))
         if s.phase is Phase.READY and self.plan is not None and not self.mission_done and not self.held_by_command:
             out += self._maybe_take_off(now_s, t_sw)
-        if self.plan is not None and not self.mission_done and s.state_fresh(now_s):
-            self._plan_and_fly(now_s, t_sw)
+        self._maybe_plan(now_s, t_sw)
         if s.flying and not self.held_by_command and st.battery_remaining_pct == st.battery_remaining_pct \
                 and st.battery_remaining_pct < self.cfg.safety.battery_land_pct:
             self._event(now_s, "battery", f"battery {st.battery_remaining_pct:.0f} % below "
@@ -255,6 +255,34 @@ class Agent:
             self.report.takeoff_s = now_s
             self._event(now_s, "mission", f"taking off to {alt:g} m ({why})")
         return []
+
+    def _can_plan(self, now_s: float) -> bool:
+        return self.plan is not None and not self.mission_done and self.session.state_fresh(now_s)
+
+    def _maybe_plan(self, now_s: float, t_sw: float) -> None:
+        if self._can_plan(now_s):
+            self._plan_and_fly(now_s, t_sw)
+
+    async def idle(self, until_s: float) -> None:
+        """Between control ticks: sleep until ``until_s`` (local monotonic), but serve the planner
+        whenever it has work first (an embedding arrived, a round boundary, a layer deadline), so a
+        GATP layer waits for its neighbours, not for the next tick (docs/transport.md). A daemon
+        that is not planning (no mission, mission over, no state) just sleeps: what arrives waits."""
+        now = time.monotonic()
+        inbox = self.planner.inbox
+        if not self._can_plan(now):
+            await asyncio.sleep(max(0.0, until_s - now))
+            return
+        # never a timer in the past: a due event is served now and the next wait is a real one
+        wake_s = min(until_s, max(self.planner.next_event_s(now, self.clock()), now + IDLE_MIN_S))
+        if inbox is None:
+            await asyncio.sleep(wake_s - now)
+            arrived = False
+        else:
+            arrived = await inbox.wait(wake_s - now)
+        now = time.monotonic()
+        if (arrived or now >= wake_s) and now < until_s:
+            self._maybe_plan(now, self.clock())
 
     def _plan_and_fly(self, now_s: float, t_sw: float) -> None:
         """Plan in every phase once a mission is known (DESIGN.md §9: an observe-only or climbing
@@ -332,7 +360,7 @@ def make_planner(cfg: AgentConfig, backend):
     rt.warm_up()
     return GatpPlanner(backend, cfg.swarm, cfg.id, rt, RoundConfig(period_s=pc.period_s,
                                                                    layer_deadline_s=pc.layer_deadline_s),
-                       pc.spatial_horizon_m)
+                       pc.spatial_horizon_m, wake=pc.wake)
 
 
 def open_transport(cfg: AgentConfig):
@@ -428,6 +456,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
             stop.set()
 
     runner.on_tick = on_tick
+    runner.idle = agent.idle
     try:
         await runner.run(stop)
     finally:

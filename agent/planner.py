@@ -20,6 +20,7 @@ from agent.observation import ObservationSpec, build_observation, neighbour_grap
 from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
 from agent.telemetry import Histogram
 from transport import keys
+from transport.backend import InboxSubscription
 from transport.counters import RejectCounter
 from transport.wire import Embedding, WireError, decode, encode
 
@@ -114,6 +115,11 @@ def feed_embeddings(sub, engine: RoundEngine, own_id: int, features: int, reject
     return accepted
 
 
+def next_round_s(now_s: float, t_swarm_s: float, period_s: float) -> float:
+    """The next round boundary of the swarm clock, on the local monotonic clock."""
+    return now_s + (round_id(t_swarm_s, period_s) + 1) * period_s - t_swarm_s
+
+
 class HungarianPlanner:
     kind = "hungarian"
 
@@ -123,6 +129,11 @@ class HungarianPlanner:
         self.s_p = spatial_horizon_m
         self.stats = PlanStats()
         self._last_round: int | None = None
+        self.inbox = None  # nothing arrives: only the round boundary wakes this planner
+
+    def next_event_s(self, now_s: float, t_swarm_s: float) -> float:
+        """When (local monotonic) this planner next has work: the next round boundary."""
+        return next_round_s(now_s, t_swarm_s, self.period_s)
 
     def tick(self, now_s: float, t_swarm_s: float, own_ne_m: np.ndarray, peers_ne_m: dict[int, np.ndarray],
              goals_ne_m: np.ndarray) -> np.ndarray | None:
@@ -148,14 +159,23 @@ class GatpPlanner:
     kind = "gatp"
 
     def __init__(self, backend, swarm: str, vehicle_id: int, runtime, cfg: RoundConfig,
-                 spatial_horizon_m: float) -> None:
+                 spatial_horizon_m: float, *, wake: str = "arrival") -> None:
+        if wake not in ("arrival", "tick"):
+            raise ValueError(f"wake must be 'arrival' or 'tick', got {wake!r}")
         self.backend = backend
         self.id = vehicle_id
         self.runtime = runtime
         self.cfg = cfg
         self.s_p = spatial_horizon_m
         self.engine = RoundEngine(vehicle_id, runtime, cfg)
-        self._sub = backend.subscribe(keys.all_of(swarm, "emb"), capacity=4096)
+        # "arrival": Zenoh's thread queues embeddings and wakes the daemon's loop between control
+        # ticks, so a layer is computed when its last neighbour arrives (docs/transport.md);
+        # "tick": they wait in a ring until the next control tick drains it
+        if wake == "arrival":
+            self.inbox = self._sub = InboxSubscription(backend, keys.all_of(swarm, "emb"))
+        else:
+            self.inbox = None
+            self._sub = backend.subscribe(keys.all_of(swarm, "emb"), capacity=4096)
         self._key = keys.key(swarm, "emb", vehicle_id)
         self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
         self.spec = ObservationSpec(world_m=runtime.info.world_m, n_goals=runtime.info.n_goals,
@@ -167,6 +187,13 @@ class GatpPlanner:
     def _publish(self, msgs: list[Embedding]) -> None:
         for m in msgs:
             self.backend.publish(self._key, encode(m))
+
+    def next_event_s(self, now_s: float, t_swarm_s: float) -> float:
+        """When (local monotonic) this planner next has work: a round boundary or a layer deadline."""
+        due = [next_round_s(now_s, t_swarm_s, self.cfg.period_s), self.engine.next_deadline_s()]
+        if self.inbox is not None:
+            due.append(self.inbox.next_release_s())  # an impaired link holds what has arrived
+        return min(t for t in due if t is not None)
 
     def tick(self, now_s: float, t_swarm_s: float, own_ne_m: np.ndarray, peers_ne_m: dict[int, np.ndarray],
              goals_ne_m: np.ndarray) -> np.ndarray | None:

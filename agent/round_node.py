@@ -22,7 +22,6 @@ import json
 import os
 import sys
 import time
-from collections import deque
 
 import numpy as np
 
@@ -32,27 +31,9 @@ from agent.planner import PlanStats, feed_embeddings, round_inputs
 from agent.rounds import RoundConfig, RoundEngine, RoundResult, round_id
 from flight.neighbours import NeighbourMode
 from transport import keys
+from transport.backend import InboxSubscription
 from transport.counters import RejectCounter
 from transport.wire import Embedding, encode
-
-
-class _Inbox:
-    """Embeddings queued by Zenoh's thread for the loop (the callback bridge); drained like a subscription."""
-
-    def __init__(self) -> None:
-        self._q: deque = deque(maxlen=4096)
-
-    def push(self, key: str, payload: bytes) -> None:
-        self._q.append((key, payload))
-
-    def __len__(self) -> int:
-        return len(self._q)
-
-    def drain(self) -> list[tuple[str, bytes]]:
-        out = []
-        while self._q:
-            out.append(self._q.popleft())
-        return out
 
 
 class RoundNode:
@@ -73,13 +54,10 @@ class RoundNode:
         self.engine = RoundEngine(vehicle_id, runtime, cfg)
         self.beacons = BeaconPublisher(backend, swarm, vehicle_id)
         self.neighbours = BeaconNeighbourSource(backend, swarm, vehicle_id)
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._wake: asyncio.Future | None = None
         if bridge == "poll":
             self._emb_sub = backend.subscribe(keys.all_of(swarm, "emb"), capacity=4096)
         else:
-            self._emb_sub = _Inbox()
-            self._emb_cb = backend.subscribe_callback(keys.all_of(swarm, "emb"), self._on_zenoh_thread)
+            self._emb_sub = InboxSubscription(backend, keys.all_of(swarm, "emb"))
         self._emb_key = keys.key(swarm, "emb", vehicle_id)
         self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
         self.results: list[RoundResult] = []
@@ -110,19 +88,6 @@ class RoundNode:
                 if kind == b"delete":
                     self.neighbours.forget(vid)
 
-    def _on_zenoh_thread(self, key: str, payload: bytes) -> None:
-        self._emb_sub.push(key, payload)
-        loop = self._loop
-        if loop is not None:
-            try:
-                loop.call_soon_threadsafe(self._kick)
-            except RuntimeError:  # the loop has closed: nothing left to wake
-                pass
-
-    def _kick(self) -> None:
-        if self._wake is not None and not self._wake.done():
-            self._wake.set_result(None)
-
     async def _sleep(self, next_beacon_s: float, next_round_sw_s: float) -> None:
         """Wait for the next thing to do: a fixed poll, or (callback bridge) a message, a beacon,
         a layer deadline or a round boundary, whichever comes first."""
@@ -132,14 +97,10 @@ class RoundNode:
             return
         now = time.monotonic()
         wake_at = [next_beacon_s, now + max(0.0, next_round_sw_s - self.clock())]
-        if (d := self.engine.next_deadline_s()) is not None:
-            wake_at.append(d)
-        if len(self._emb_sub):  # already queued: no need to sleep
-            return
-        self._wake = self._loop.create_future()
-        timer = self._loop.call_later(max(0.0, min(wake_at) - now), self._kick)
-        await self._wake
-        timer.cancel()
+        for t in (self.engine.next_deadline_s(), self._emb_sub.next_release_s()):
+            if t is not None:
+                wake_at.append(t)
+        await self._emb_sub.wait(min(wake_at) - now)
 
     def _receive(self) -> None:
         t_sw = self.clock()
@@ -154,7 +115,6 @@ class RoundNode:
         own = np.asarray(own_ne_m, dtype=float)
         goals = np.asarray(goals_ne_m, dtype=float)
         stop = stop or asyncio.Event()
-        self._loop = asyncio.get_running_loop()
         next_beacon = 0.0
         self._linger_until = 0.0
         t_wait_end = time.monotonic() + wait_peers_s
@@ -195,7 +155,6 @@ class RoundNode:
             if self.die_at_s is not None and t_sw >= self.die_at_s:
                 os._exit(3)  # a crash: no goodbye, no undeclared token (tests of peer loss)
             await self._sleep(next_beacon, (rid + 1) * self.cfg.period_s)
-        self._loop = None
         if started:
             w0, c0, k0 = self._window0
             wall = max(time.monotonic() - w0, 1e-9)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +48,10 @@ class NoNeighbours:
         return {}
 
 
+async def _sleep_until(t_s: float) -> None:
+    await asyncio.sleep(max(0.0, t_s - time.monotonic()))
+
+
 class VehicleRunner:
     def __init__(self, url: str | LinkUrl, session: FlightSession, *, neighbours: NeighbourSource | None = None,
                  rate_hz: float = 100.0, swarm_clock: Callable[[], float] = time.time) -> None:
@@ -59,6 +63,8 @@ class VehicleRunner:
         self.transport = MavTransport(self.url)
         self.stats = TickStats()
         self.on_tick: Callable[[float], None] | None = None  # after each tick (commands, display)
+        # between ticks: await idle(t) returns by monotonic time t (a daemon serves its planner meanwhile)
+        self.idle: Callable[[float], Awaitable[None]] = _sleep_until
 
     def _on_bytes(self, data: bytes, now_s: float) -> None:
         self.session.receive(data, now_s, stream=self.transport.stream)
@@ -74,7 +80,7 @@ class VehicleRunner:
             while not stop.is_set():
                 now = time.monotonic()
                 if now < next_slot:
-                    await asyncio.sleep(next_slot - now)
+                    await self.idle(next_slot)
                     continue
                 late_slots = int((now - next_slot) / self.period_s)
                 if late_slots:

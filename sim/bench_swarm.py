@@ -28,18 +28,34 @@ import numpy as np
 PAPER_S = {"circle": 11.6, "zone": 15.6}  # implied by the paper's delay-robustness figures (D = 0)
 
 
-def _run(task: str, seed: int, args, base: int, keep: Path | None) -> dict:
+GATP_EXCHANGES = 2  # h0 and h1 cross the network each round (K = 2 layers)
+DEFAULT_DEADLINE_S = 0.1
+
+
+def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[float, float]:
+    """(one-way delay per message, layer deadline) for a total comm delay D = L d (DESIGN.md §6):
+    each of the L exchanges of a round is delayed d = D / L, and a layer waits d plus the default
+    deadline as margin: the paper's "wait, then use outdated information" (DESIGN.md §5)."""
+    d = total_delay_s / layers
+    return d, d + DEFAULT_DEADLINE_S
+
+
+def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s: float = 0.0) -> dict:
     from sim.launch import LaunchConfig, run_launch
 
+    d, deadline = delay_settings(total_delay_s)
     cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, rate_hz=args.rate_hz, nodes=args.nodes,
-                       time_limit_s=args.time_limit, base_port=base, planner=args.planner)
+                       time_limit_s=args.time_limit, base_port=base, planner=args.planner, bundle=args.bundle,
+                       planner_wake=args.planner_wake, emb_delay_s=d, layer_deadline_s=deadline)
     with tempfile.TemporaryDirectory() as tmp:
-        out = keep / f"{task}-{seed}" if keep else Path(tmp)
+        name = f"{task}-{seed}" + (f"-D{total_delay_s:g}" if total_delay_s else "")
+        out = keep / name if keep else Path(tmp)
         s = run_launch(cfg, out, progress=open(os.devnull, "w"))
     cores = os.cpu_count() or 1
     total = (s["total_cpu_pct_of_machine"] or 0.0) + ((s["simulator_cpu_pct_of_core"] or 0.0)
                                                        + s["launcher_cpu_pct_of_core"]) / cores
-    return {"task": task, "seed": seed, "coverage_time_s": s["coverage_time_s"], "all_covered": s["all_covered"],
+    return {"task": task, "seed": seed, "total_delay_s": total_delay_s, "coverage_time_s": s["coverage_time_s"],
+            "all_covered": s["all_covered"],
             "uncovered": s["uncovered_at_end"], "min_separation_m": s["min_separation_m"],
             "violation_steps": s["violation_steps"], "missed_ticks_pct_max": s["missed_ticks_pct_max"],
             "cpu_pct_of_machine": round(total, 1), "agents_cpu_pct_of_machine": s["total_cpu_pct_of_machine"],
@@ -59,7 +75,8 @@ def _point_mass(task: str, seed: int, args) -> dict:
     from sim.launch import LaunchConfig, _plan, _resolve_planner, spawn_points
     from sim.planning import PlanningParams, expert_subgoals, time_to_cover_all
 
-    cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, planner=args.planner, time_limit_s=args.time_limit)
+    cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, planner=args.planner, bundle=args.bundle,
+                       time_limit_s=args.time_limit)
     kind, bundle, text = _resolve_planner(cfg)
     if kind == "gatp":
         rt = _RUNTIMES.get(bundle) or _RUNTIMES.setdefault(bundle, GatpRuntime.load(bundle))
@@ -112,6 +129,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--rate-hz", type=float, default=20.0)
     p.add_argument("--nodes", type=int, default=10)
     p.add_argument("--planner", default="auto", choices=["auto", "gatp", "hungarian"])
+    p.add_argument("--bundle", default="", help="a GATP model bundle folder (default: the shipped GATP-f1)")
+    p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
+                   help="the daemons' planner.wake (docs/transport.md)")
+    p.add_argument("--delays", default="", metavar="D,D,...",
+                   help="the delay study (DESIGN.md §6): total comm delay per round D in seconds, e.g. "
+                        "0,0.1,0.2,0.4,0.6; each exchange delayed D/2, layer deadline D/2 + 0.1 s")
+    p.add_argument("--name", default="", help="results file name (default swarm, or swarm_delay with --delays)")
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--base-port", type=int, default=25000)
     p.add_argument("--keep", help="keep every run folder under this directory")
@@ -129,6 +153,14 @@ def main(argv: list[str]) -> int:
     tasks = [t for t in args.tasks.split(",") if t]
     if args.point_mass_only:
         return _point_mass_table(tasks, args)
+    if args.delays:
+        try:
+            delays = [float(x) for x in args.delays.split(",") if x.strip()]
+        except ValueError:
+            p.error(f"--delays must be comma-separated seconds, got {args.delays!r}")
+        if not delays or any(not 0 <= d <= 5 for d in delays):
+            p.error("--delays must list values in [0, 5] s")
+        return _delay_study(tasks, delays, args, keep)
     for task in tasks:
         for seed in range(args.runs):
             r = _run(task, seed, args, args.base_port, keep)
@@ -166,7 +198,9 @@ def main(argv: list[str]) -> int:
                      f"{m['cpu_pct_median']} / {m['cpu_pct_max']} | {m['point_mass_covered']} of {m['runs']}, "
                      f"{m['point_mass_mean_s']} | {m['min_jerk_covered']} of {m['runs']}, {m['min_jerk_mean_s']} |")
     lines += ["", "The paper's Table I inside the daemons (median over runs of each run's figure; p99s are the "
-              "worst agent's; the planner's layers wait for the control tick that polls them)", "",
+              "worst agent's; " + ("a layer is computed when its last neighbour's embedding arrives)"
+                                  if args.planner_wake == "arrival" else
+                                  "the planner's layers wait for the control tick that polls them)"), "",
               "| task | GATP inference per round (ms) | comm delay per layer median / p99 (ms) | round time median "
               "/ p99 (ms) | layers with every neighbour (worst agent) | NMPC step median / p99 (ms) |",
               "|---|---|---|---|---|---|"]
@@ -184,11 +218,109 @@ def main(argv: list[str]) -> int:
             lines.append(f"\n{r['task']} seed {r['seed']}: not all covered ({r['end_reason']}); uncovered "
                          + ", ".join(f"goal {u['goal']} (nearest robot {u['nearest_m']} m)" for u in r["uncovered"]))
     table = "\n".join(lines)
-    out = write_results(args.out, "swarm", {"runs": rows, "summary": summary, "paper_coverage_s": PAPER_S,
+    out = write_results(args.out, args.name or "swarm", {"runs": rows, "summary": summary, "paper_coverage_s": PAPER_S,
                                             "settings": vars(args)}, table)
     print(table)
-    print(f"[bench swarm] results in {out}/swarm.json")
+    print(f"[bench swarm] results in {out}/{args.name or 'swarm'}.json")
     return 0
+
+
+PAPER_DELAY_PCT = {("circle", 0.2): 3.8, ("zone", 0.2): 5.5, ("circle", 0.6): 31.8, ("zone", 0.6): 39.2}
+
+
+def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None) -> int:
+    """Coverage time against the total comm delay D (paper Fig. 5): every (task, D) on the same seeds."""
+    from sim.bench import write_results
+
+    rows = []
+    n = len(tasks) * len(delays) * args.runs
+    for task in tasks:
+        for delay in delays:
+            for seed in range(args.runs):
+                r = _run(task, seed, args, args.base_port, keep, total_delay_s=delay)
+                rows.append(r)
+                print(f"[bench swarm] {len(rows)}/{n} {task} D = {delay:g} s seed {seed}: coverage "
+                      f"{r['coverage_time_s']} s, min sep {r['min_separation_m']:.2f} m, violations "
+                      f"{r['violation_steps']}, missed max {r['missed_ticks_pct_max']} %, round "
+                      f"{r['planner_round_ms_median']} ms, CPU {r['cpu_pct_of_machine']} % ({r['end_reason']})",
+                      flush=True)
+    summary = {}
+    lines = [f"{args.agents} agents, {args.rate_hz:g} Hz / {args.nodes} nodes, planner: {rows[0]['planner']}, "
+             f"{args.runs} seeded runs per cell (the same seeds in every cell); D = total comm delay per round, "
+             f"each of the {GATP_EXCHANGES} exchanges delayed D/{GATP_EXCHANGES}, layer deadline D/"
+             f"{GATP_EXCHANGES} + {DEFAULT_DEADLINE_S:g} s", "",
+             "| task | D (s) | all covered | coverage time mean ± std (s) | vs D = 0, ours | vs D = 0, paper | "
+             "min separation (m) | violation steps | missed ticks max (%) | round time median (ms) | "
+             "layers with every neighbour (worst agent) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for task in tasks:
+        base = None
+        for delay in delays:
+            rs = [r for r in rows if r["task"] == task and r["total_delay_s"] == delay]
+            ct = [r["coverage_time_s"] for r in rs if r["coverage_time_s"] is not None]
+            mean = round(float(np.mean(ct)), 2) if ct else None
+            if delay == 0:
+                base = mean
+            rel = round(100.0 * (mean / base - 1.0), 1) if mean is not None and base else None
+            m = {"runs": len(rs), "all_covered": sum(r["all_covered"] for r in rs), "coverage_time_mean_s": mean,
+                 "coverage_time_std_s": round(float(np.std(ct)), 2) if ct else None, "vs_no_delay_pct": rel,
+                 "paper_vs_no_delay_pct": PAPER_DELAY_PCT.get((task, delay)),
+                 "min_separation_m": round(min(r["min_separation_m"] for r in rs), 3),
+                 "violation_steps": sum(r["violation_steps"] for r in rs),
+                 "missed_ticks_pct_max": max(r["missed_ticks_pct_max"] for r in rs),
+                 "round_ms_median": _median_of(rs, "planner_round_ms_median"),
+                 "layers_full_min": min((r["planner_layers_full_fraction_min"] for r in rs
+                                         if r["planner_layers_full_fraction_min"] is not None), default=None)}
+            summary[f"{task}@{delay:g}"] = m
+            pct = lambda x: "-" if x is None else f"{x:+.1f} %"  # noqa: E731
+            full = m["layers_full_min"]
+            ct_text = "-" if mean is None else f"{mean} ± {m['coverage_time_std_s']}"
+            lines.append(f"| {task} | {delay:g} | {m['all_covered']} of {m['runs']} | {ct_text} | "
+                         f"{pct(rel)} | {pct(m['paper_vs_no_delay_pct'])} | {m['min_separation_m']} | "
+                         f"{m['violation_steps']} | {m['missed_ticks_pct_max']} | {m['round_ms_median']} | "
+                         f"{'-' if full is None else f'{100 * full:.1f} %'} |")
+    for r in rows:
+        if not r["all_covered"]:
+            lines.append(f"\n{r['task']} D = {r['total_delay_s']:g} s seed {r['seed']}: not all covered "
+                         f"({r['end_reason']}); uncovered " + ", ".join(
+                             f"goal {u['goal']} (nearest robot {u['nearest_m']} m)" for u in r["uncovered"]))
+    table = "\n".join(lines)
+    name = args.name or "swarm_delay"
+    out = write_results(args.out, name, {"runs": rows, "summary": summary, "paper_coverage_s": PAPER_S,
+                                         "paper_vs_no_delay_pct": {f"{t}@{d:g}": v for (t, d), v in
+                                                                   PAPER_DELAY_PCT.items()},
+                                         "settings": vars(args)}, table)
+    _delay_plot(out / f"{name}.png", tasks, delays, summary)
+    print(table)
+    print(f"[bench swarm] results in {out}/{name}.json, plot {name}.png")
+    return 0
+
+
+def _delay_plot(path: Path, tasks: list[str], delays: list[float], summary: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for task, colour in zip(tasks, ("tab:blue", "tab:orange", "tab:green")):
+        cells = [(d, summary[f"{task}@{d:g}"]) for d in delays if summary[f"{task}@{d:g}"]["coverage_time_mean_s"]]
+        if not cells:
+            continue
+        ax.errorbar([d for d, _ in cells], [m["coverage_time_mean_s"] for _, m in cells],
+                    yerr=[m["coverage_time_std_s"] for _, m in cells], color=colour, marker="o", capsize=3,
+                    label=f"{task}, ours")
+        if task in PAPER_S:  # the paper's relative figures on its own D = 0 time
+            pd = [0.0] + [d for (t, d) in PAPER_DELAY_PCT if t == task]
+            ax.plot(pd, [PAPER_S[task] * (1 + PAPER_DELAY_PCT.get((task, d), 0.0) / 100) for d in pd],
+                    color=colour, ls="--", marker="x", label=f"{task}, paper")
+    ax.set_xlabel("total comm delay per round D (s)")
+    ax.set_ylabel("coverage time (s)")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def _median_of(rows: list[dict], key: str) -> float | None:

@@ -46,6 +46,7 @@ class LaunchConfig:
     base_port: int = 15000  # MAVLink, feed and Zenoh ports are allocated from here
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
     layer_deadline_s: float = 0.1
+    planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
     clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
     host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
     peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
@@ -56,6 +57,10 @@ class LaunchConfig:
             raise ValueError("--agents must be in [1, 50]")
         if self.planner not in ("auto", "gatp", "hungarian"):
             raise ValueError("--planner must be auto, gatp or hungarian")
+        if self.planner_wake not in ("arrival", "tick"):
+            raise ValueError("--planner-wake must be arrival or tick")
+        if not 0 <= self.emb_delay_s <= 5 or not 0 < self.layer_deadline_s <= 10:
+            raise ValueError("--emb-delay must be in [0, 5] s and the layer deadline in (0, 10] s")
         if not 1024 <= self.base_port <= 65535 - 200:
             raise ValueError("--base-port must leave 200 ports below 65535")
         if not 5 <= self.time_limit_s <= 3600:
@@ -368,9 +373,10 @@ def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | No
     offset = cfg.host_clock_offset_s + (cfg.clock_offset_s[i] if i < len(cfg.clock_offset_s) else 0.0)
     if offset:
         lines.append(f"clock_offset_s = {offset}")
-    if cfg.emb_delay_s or cfg.layer_deadline_s != 0.1:
+    if cfg.emb_delay_s or cfg.layer_deadline_s != 0.1 or cfg.planner_wake != "arrival":
         lines.append("[planner]")
         lines.append(f"layer_deadline_s = {cfg.layer_deadline_s}")
+        lines.append(f'wake = "{cfg.planner_wake}"')
     if cfg.emb_delay_s:
         lines += ["[transport]", "multicast_scouting = false", "[transport.impair]", f"delay_s = {cfg.emb_delay_s}",
                   'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
@@ -507,6 +513,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-realism", action="store_true")
     p.add_argument("--base-port", type=int, default=15000)
     p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
+    p.add_argument("--layer-deadline", type=float, default=0.1,
+                   help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
+    p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
+                   help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
@@ -517,7 +527,8 @@ def main(argv: list[str]) -> int:
         cfg = LaunchConfig(agents=a.agents, task=a.task, goals_file=a.goals_file, seed=a.seed, rate_hz=a.rate_hz,
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
-                           emb_delay_s=a.emb_delay, host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
+                           emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,
+                           planner_wake=a.planner_wake, host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset)
         _plan(cfg)
         _resolve_planner(cfg)

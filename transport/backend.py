@@ -14,6 +14,7 @@ cheaper bridge with ten daemons on two cores).
 
 from __future__ import annotations
 
+import asyncio
 import json
 import threading
 from collections import deque
@@ -74,6 +75,89 @@ def key_matches(expr: str, key: str) -> bool:
             return False
         return (e[i] == "*" or e[i] == k[j]) and match(i + 1, j + 1)
     return match(0, 0)
+
+
+class LoopInbox:
+    """Messages a transport thread hands to an asyncio loop, with a wake-up: the callback bridge
+    (docs/transport.md). ``push`` is the callback for ``Backend.subscribe_callback``; the loop drains
+    it like a subscription and ``await wait(timeout_s)`` returns as soon as something is queued.
+
+    The loop is kicked only while it waits (``_waiting`` is set before the queue is checked, the
+    queue filled before the flag is read), so a burst costs one wake-up, not one per message."""
+
+    def __init__(self, capacity: int = 4096) -> None:
+        self._q: deque = deque(maxlen=capacity)
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._wake: asyncio.Future | None = None
+        self._waiting = False
+        self.wakeups = 0
+
+    def push(self, key: str, payload: bytes) -> None:  # any thread
+        self._q.append((key, payload))
+        loop = self._loop
+        if self._waiting and loop is not None:
+            try:
+                loop.call_soon_threadsafe(self._kick)
+            except RuntimeError:  # the loop has closed: nothing left to wake
+                pass
+
+    def _kick(self) -> None:
+        if self._wake is not None and not self._wake.done():
+            self._wake.set_result(None)
+
+    def __len__(self) -> int:
+        return len(self._q)
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        while self._q:
+            out.append(self._q.popleft())
+        return out
+
+    async def wait(self, timeout_s: float) -> bool:
+        """Sleep until a message is queued or ``timeout_s`` passes; True when messages are waiting."""
+        self._loop = loop = asyncio.get_running_loop()
+        self.wakeups += 1
+        self._waiting = True
+        try:
+            if self._q:
+                return True
+            self._wake = loop.create_future()
+            timer = loop.call_later(max(0.0, timeout_s), self._kick)
+            try:
+                await self._wake
+            finally:
+                timer.cancel()
+            return bool(self._q)
+        finally:
+            self._waiting = False
+
+
+class InboxSubscription:
+    """A callback subscription into a ``LoopInbox``: what an event-driven loop drains and awaits.
+
+    Over ``transport.impair.Impaired`` the messages pass its delay, jitter and loss like a
+    ring subscription's (``Impaired.hold``): ``wait`` still ends on the raw arrival, the
+    message comes out of ``drain`` at its release time, and ``next_release_s`` (on the
+    impairment's clock) says when to look again."""
+
+    def __init__(self, backend, key_expr: str, capacity: int = 4096) -> None:
+        self.inbox = LoopInbox(capacity)
+        self._handle = backend.subscribe_callback(key_expr, self.inbox.push)
+        hold = getattr(backend, "hold", None)
+        self._held = hold(self.inbox) if hold is not None else None
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        return self._held.drain() if self._held is not None else self.inbox.drain()
+
+    def next_release_s(self) -> float | None:
+        return self._held.next_release_s() if self._held is not None else None
+
+    async def wait(self, timeout_s: float) -> bool:
+        return await self.inbox.wait(timeout_s)
+
+    def close(self) -> None:
+        self._handle.close()
 
 
 class _Ring:

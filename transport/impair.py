@@ -62,8 +62,20 @@ class _ImpairedSub:
             out.append((key, payload))
         return out
 
+    def next_release_s(self) -> float | None:
+        """When (this impairment's clock) the earliest held message is due; None when none is held."""
+        return self._heap[0][0] if self._heap else None
+
     def close(self) -> None:
         self._inner.close()
+
+
+class _Unclosable:
+    def __init__(self, source) -> None:
+        self.drain = source.drain
+
+    def close(self) -> None:
+        pass
 
 
 class Impaired:
@@ -97,8 +109,14 @@ class Impaired:
         return _ImpairedSub(self.inner.subscribe(key_expr, capacity), self)
 
     def subscribe_callback(self, key_expr: str, fn):
-        """Not impaired: callbacks serve the clock exchange, whose point is to measure the link as it is."""
+        """Not impaired: callbacks serve the clock exchange, whose point is to measure the link as it is.
+        A loop that takes its messages by callback impairs them with ``hold`` (transport.backend.InboxSubscription)."""
         return self.inner.subscribe_callback(key_expr, fn)
+
+    def hold(self, source) -> _ImpairedSub:
+        """The impairment over any drainable source (a ``LoopInbox`` filled by a callback).
+        Closing the result does not close ``source``'s subscription."""
+        return _ImpairedSub(_Unclosable(source), self)
 
     def declare_token(self, key: str):
         return self.inner.declare_token(key)

@@ -179,3 +179,57 @@ def test_gatp_rounds_run_between_daemons_and_steer_them(tmp_path):
         assert st.info["rounds"] >= 6 and st.info["layers_full"] == 1.0
         assert st.info["round_ms_p50"] > 0 and st.info["comm_ms_p99"] >= st.info["comm_ms_p50"] >= 0
         assert st.info["infer_ms_p50"] > 0
+
+
+def test_idle_serves_the_planner_when_an_embedding_arrives_or_a_round_is_due(tmp_path, monkeypatch):
+    """Between control ticks (agent.idle, what the runner awaits): an embedding queued by the
+    transport's thread, or the next round boundary, has the planner served before the slot ends;
+    with neither, idle just sleeps to the slot and plans nothing."""
+    import asyncio
+    import threading
+    import time
+
+    from tests.bundles import random_bundle
+
+    _, bundle = random_bundle(tmp_path / "b", seed=3)
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)], bundle=bundle)
+    lp.mission([(14.0, 5.0), (14.0, 9.0)])
+    lp.run(1.0)
+    agent = lp.agents[0]
+    assert agent.plan is not None and agent.planner.inbox is not None
+    served = []
+    monkeypatch.setattr(agent, "_maybe_plan", lambda now_s, t_sw: served.append(now_s))
+    planning = {"on": True}  # the session runs on virtual time here: say whether the daemon plans
+    monkeypatch.setattr(agent, "_can_plan", lambda now_s: planning["on"])
+    far = 1e9  # no round boundary inside the test's windows
+    monkeypatch.setattr(agent.planner, "next_event_s", lambda now_s, t_sw: now_s + far)
+
+    async def idle_for(s):
+        t0 = time.monotonic()
+        await agent.idle(t0 + s)
+        return time.monotonic() - t0
+
+    agent.planner.inbox.drain()  # what the virtual-time run left queued
+    took = asyncio.run(idle_for(0.05))
+    assert served == [] and took >= 0.045  # nothing to do: slept to the slot
+    peer = MemoryBackend(lp.hub)  # published from another thread, as Zenoh's would deliver it
+    threading.Timer(0.05, peer.publish, (keys.key("t", "emb", 2), b"x")).start()
+    took = asyncio.run(idle_for(5.0))
+    assert len(served) == 1 and took < 4.0  # woken by the arrival, well before the slot
+    agent.planner.inbox.drain()
+    monkeypatch.setattr(agent.planner, "next_event_s", lambda now_s, t_sw: now_s + 0.05)
+    took = asyncio.run(idle_for(5.0))
+    assert len(served) == 2 and took < 4.0  # the round boundary is served too
+
+    planning["on"] = False  # mission over (or no state): arrivals wait, the loop does not spin on them
+    threading.Timer(0.02, peer.publish, (keys.key("t", "emb", 2), b"x")).start()
+    took = asyncio.run(idle_for(0.3))
+    assert len(served) == 2 and took >= 0.29 and len(agent.planner.inbox.inbox) == 1
+    agent.planner.inbox.drain()
+    planning["on"] = True
+
+    hp = HungarianPlanner(9, 0.5, 4.0)  # nothing arrives for the assignment planner: boundaries only
+    monkeypatch.setattr(agent, "planner", hp)
+    t0 = time.monotonic()
+    asyncio.run(agent.idle(t0 + 5.0))
+    assert len(served) == 3 and time.monotonic() - t0 <= 0.5 + 0.5

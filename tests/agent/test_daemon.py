@@ -28,6 +28,7 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
     ('[link]\nconnect = "tcp://x:1"', "agent.link: connect:"),
     ("id = ", "not valid TOML"),
     ('[planner]\nkind = "magic"', "agent.planner.kind: must be one of"),
+    ('[planner]\nwake = "soon"', "agent.planner.wake: must be one of"),
     ('[transport]\nlisten = "tcp/127.0.0.1:7447"', "agent.transport.listen: expected an array"),
     ('swarm = "a b"', "swarm name"),
     ("[transport]\nbeacon_hz = 10", "needs listen or connect endpoints"),
@@ -219,6 +220,19 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     with open(tmp_path / "run.mcap", "rb") as fh:
         topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
     assert {"/vehicle1/pose", "/vehicle4/pose", "/agent1/events"} <= topics
+
+
+@pytest.mark.slow
+def test_launch_embedding_delay_reaches_the_rounds_of_the_daemons(tmp_path):
+    """The delay study's impairment acts on the daemons' rounds (the callback bridge must not bypass
+    it): 0.15 s on each embedding shows as >= 150 ms per layer, and the swarm still flies safely."""
+    from sim.launch import LaunchConfig, run_launch
+
+    s = run_launch(LaunchConfig(agents=3, task="circle", time_limit_s=30, base_port=_free_base() + 100,
+                                emb_delay_s=0.15, layer_deadline_s=0.25), tmp_path, progress=open(os.devnull, "w"))
+    assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s
+    assert s["planner_rounds_median"] > 0
+    assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
 
 
 @pytest.mark.slow

@@ -160,3 +160,74 @@ def test_impairment_delay_loss_and_order():
     clock.t += 1.0
     got += s3.drain()
     assert [int(p) for _, p in got] == list(range(100))
+
+
+def test_loop_inbox_wakes_the_loop_on_arrival_from_a_transport_thread(pair):
+    """The callback bridge: a message published on another session wakes an awaiting loop at once
+    (not at the timeout); nothing queued -> the wait ends at its timeout and says so."""
+    import asyncio
+
+    from transport.backend import LoopInbox
+
+    kind, a, b = pair
+    inbox = LoopInbox()
+    sub = b.subscribe_callback("t/emb/*", inbox.push)
+    settle(kind)
+
+    async def scenario():
+        t0 = time.monotonic()
+        assert await inbox.wait(0.05) is False
+        assert 0.04 <= time.monotonic() - t0 < 1.0
+        got = []
+        loop = asyncio.get_running_loop()
+        for _ in range(20):  # until the declaration has propagated
+            loop.call_later(0.05, lambda: loop.run_in_executor(None, a.publish, "t/emb/1", b"h"))
+            t0 = time.monotonic()
+            if await inbox.wait(10.0):
+                got.append(time.monotonic() - t0)
+                break
+        assert got and got[0] < 5.0, got  # woken by the message, long before the 10 s timeout
+        assert inbox.drain()[0] == ("t/emb/1", b"h") and len(inbox) == 0
+
+    asyncio.run(scenario())
+    sub.close()
+
+
+def test_loop_inbox_drops_the_oldest_beyond_capacity():
+    from transport.backend import LoopInbox
+
+    inbox = LoopInbox(capacity=3)
+    for i in range(5):
+        inbox.push("k", bytes([i]))  # no loop waiting: queued without a wake-up
+    assert [p for _, p in inbox.drain()] == [b"\x02", b"\x03", b"\x04"]
+
+
+def test_an_inbox_subscription_over_an_impaired_backend_is_delayed_like_a_ring():
+    """The callback bridge must not bypass the delay study's impairment: the loop is woken on the
+    raw arrival, the message is released at arrival + delay, next_release_s says when."""
+    import asyncio
+
+    from transport.backend import InboxSubscription
+
+    hub = f"hub-{next(_PORTS)}"
+    pub = open_backend(SessionConfig(backend="memory", hub=hub))
+    rx = Impaired(open_backend(SessionConfig(backend="memory", hub=hub)), 2,
+                  {"emb": LinkImpairment(delay_s=0.2)}, time.monotonic)
+    sub = InboxSubscription(rx, "swarmd/t/**")
+
+    async def scenario():
+        loop = asyncio.get_running_loop()
+        loop.call_later(0.02, pub.publish, "swarmd/t/emb/1", b"h")
+        loop.call_later(0.02, pub.publish, "swarmd/t/beacon/1", b"b")  # no rule for beacons: straight through
+        assert await sub.wait(5.0)
+        t_arrival = time.monotonic()
+        assert sub.drain() == [("swarmd/t/beacon/1", b"b")]
+        due = sub.next_release_s()
+        assert due is not None and 0.15 <= due - t_arrival <= 0.25
+        await asyncio.sleep(due - time.monotonic() + 0.01)
+        assert sub.drain() == [("swarmd/t/emb/1", b"h")] and sub.next_release_s() is None
+
+    asyncio.run(scenario())
+    sub.close()
+    rx.close()
+    pub.close()
