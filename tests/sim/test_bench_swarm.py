@@ -16,3 +16,52 @@ def test_point_mass_only_writes_both_worlds_per_seed(tmp_path, capsys):
         assert 0 < r["planner_point_mass_s"] < r["planner_min_jerk_s"] < 20
     table = (out / "swarm_point_mass.md").read_text()
     assert "| circle | point mass | 2 | 2 |" in table and "min-jerk reference, ideal tracking" in table
+
+
+def test_delay_study_settings_split_the_total_delay_over_the_two_exchanges():
+    from sim.bench_swarm import delay_settings
+
+    assert delay_settings(0.0) == (0.0, 0.1)
+    d, deadline = delay_settings(0.6)
+    assert abs(d - 0.3) < 1e-12 and abs(deadline - 0.4) < 1e-12  # wait for the delayed layer, then move on
+
+
+def test_delay_study_bad_delays_are_a_usage_error(capsys):
+    import pytest
+
+    for bad in ("0,x", "-1", "9"):
+        with pytest.raises(SystemExit) as e:
+            main(["--delays", bad])
+        assert e.value.code == 2
+        assert "--delays" in capsys.readouterr().err
+
+
+def test_delay_study_tables_each_delay_against_no_delay(tmp_path, monkeypatch):
+    """The aggregation and the outputs, on stand-in launch results (a real launch is the e2e tests' job)."""
+    import sim.bench_swarm as bs
+
+    calls = []
+
+    def fake_run(task, seed, args, base, keep, total_delay_s=0.0):
+        calls.append((task, seed, total_delay_s))
+        t = 10.0 + 10.0 * total_delay_s + seed  # mean over seeds 0, 1: 10.5 at D = 0
+        covered = not (total_delay_s == 0.6 and seed == 1)
+        return {"task": task, "seed": seed, "total_delay_s": total_delay_s, "coverage_time_s": t if covered else None,
+                "all_covered": covered, "uncovered": [] if covered else [{"goal": 3, "nearest_m": 0.4}],
+                "min_separation_m": 0.9, "violation_steps": 0, "missed_ticks_pct_max": 0.1, "cpu_pct_of_machine": 60.0,
+                "end_reason": "covered" if covered else "time limit", "planner": "GATP-f1",
+                "planner_round_ms_median": 20.0 + 1000 * total_delay_s, "planner_layers_full_fraction_min": 0.95}
+
+    monkeypatch.setattr(bs, "_run", fake_run)
+    out = tmp_path / "out"
+    assert main(["--delays", "0,0.2,0.6", "--runs", "2", "--tasks", "circle", "--out", str(out)]) == 0
+    assert calls == [("circle", s, d) for d in (0.0, 0.2, 0.6) for s in (0, 1)]
+    res = json.loads((out / "swarm_delay.json").read_text())
+    cell = res["summary"]["circle@0.2"]
+    assert cell["coverage_time_mean_s"] == 12.5 and cell["vs_no_delay_pct"] == round(100 * (12.5 / 10.5 - 1), 1)
+    assert cell["paper_vs_no_delay_pct"] == 3.8
+    worst = res["summary"]["circle@0.6"]
+    assert worst["all_covered"] == 1 and worst["coverage_time_mean_s"] == 16.0  # the uncovered run: named, not averaged
+    table = (out / "swarm_delay.md").read_text()
+    assert "| circle | 0.6 | 1 of 2 |" in table and "D = 0.6 s seed 1: not all covered" in table
+    assert (out / "swarm_delay.png").stat().st_size > 1000
