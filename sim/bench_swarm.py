@@ -59,7 +59,7 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s
             "uncovered": s["uncovered_at_end"], "min_separation_m": s["min_separation_m"],
             "violation_steps": s["violation_steps"], "missed_ticks_pct_max": s["missed_ticks_pct_max"],
             "cpu_pct_of_machine": round(total, 1), "agents_cpu_pct_of_machine": s["total_cpu_pct_of_machine"],
-            "end_reason": s["end_reason"], "planner": s["planner"],
+            "end_reason": s["end_reason"], "planner": s["planner"], "planner_bundle_sha256": _bundle_sha(cfg),
             **{k: s.get(k) for k in TABLE_I}}
 
 
@@ -135,6 +135,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--delays", default="", metavar="D,D,...",
                    help="the delay study (DESIGN.md §6): total comm delay per round D in seconds, e.g. "
                         "0,0.1,0.2,0.4,0.6; each exchange delayed D/2, layer deadline D/2 + 0.1 s")
+    p.add_argument("--no-delay-from", default="", metavar="SWARM_JSON",
+                   help="with --delays: take the D = 0 runs from this earlier bench swarm result (same settings)")
     p.add_argument("--name", default="", help="results file name (default swarm, or swarm_delay with --delays)")
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--base-port", type=int, default=25000)
@@ -232,11 +234,14 @@ def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None)
     """Coverage time against the total comm delay D (paper Fig. 5): every (task, D) on the same seeds."""
     from sim.bench import write_results
 
-    rows = []
+    rows = _no_delay_rows(args.no_delay_from, tasks, args) if args.no_delay_from else []
+    reused = {(r["task"], r["seed"]) for r in rows}
     n = len(tasks) * len(delays) * args.runs
     for task in tasks:
         for delay in delays:
             for seed in range(args.runs):
+                if delay == 0 and (task, seed) in reused:
+                    continue
                 r = _run(task, seed, args, args.base_port, keep, total_delay_s=delay)
                 rows.append(r)
                 print(f"[bench swarm] {len(rows)}/{n} {task} D = {delay:g} s seed {seed}: coverage "
@@ -248,7 +253,8 @@ def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None)
     lines = [f"{args.agents} agents, {args.rate_hz:g} Hz / {args.nodes} nodes, planner: {rows[0]['planner']}, "
              f"{args.runs} seeded runs per cell (the same seeds in every cell); D = total comm delay per round, "
              f"each of the {GATP_EXCHANGES} exchanges delayed D/{GATP_EXCHANGES}, layer deadline D/"
-             f"{GATP_EXCHANGES} + {DEFAULT_DEADLINE_S:g} s", "",
+             f"{GATP_EXCHANGES} + {DEFAULT_DEADLINE_S:g} s"
+             + (f"; the D = 0 runs are those of {args.no_delay_from}" if args.no_delay_from else ""), "",
              "| task | D (s) | all covered | coverage time mean ± std (s) | vs D = 0, ours | vs D = 0, paper | "
              "min separation (m) | violation steps | missed ticks max (%) | round time median (ms) | "
              "layers with every neighbour (worst agent) |",
@@ -294,6 +300,53 @@ def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None)
     print(table)
     print(f"[bench swarm] results in {out}/{name}.json, plot {name}.png")
     return 0
+
+
+# what must match for an earlier `bench swarm` result to stand in for the D = 0 cell
+_SAME_SETTINGS = ("agents", "rate_hz", "nodes", "planner", "bundle", "planner_wake", "time_limit")
+
+
+def _bundle_sha(cfg) -> str | None:
+    """The GATP bundle's manifest checksum (it holds the graphs' checksums): which model flew."""
+    import hashlib
+
+    from sim.launch import _resolve_planner
+
+    kind, bundle, _ = _resolve_planner(cfg)
+    if kind != "gatp":
+        return None
+    return hashlib.sha256((Path(bundle) / "manifest.json").read_bytes()).hexdigest()[:16]
+
+
+def _no_delay_rows(path: str, tasks: list[str], args) -> list[dict]:
+    """The D = 0 runs of an earlier plain `bench swarm` with the same settings (no need to fly them twice)."""
+    import json
+
+    try:
+        res = json.loads(Path(path).read_text())
+        settings, runs = res["settings"], res["runs"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"swarmd bench swarm: --no-delay-from {path}: not a bench swarm result ({e})") from None
+    diff = [k for k in _SAME_SETTINGS if settings.get(k, "" if k == "bundle" else None) != getattr(args, k)]
+    if settings.get("delays"):
+        diff.append("delays (it is a delay study)")
+    if diff:
+        raise SystemExit(f"swarmd bench swarm: --no-delay-from {path} was run with other settings: {', '.join(diff)}")
+    rows = [dict(r, total_delay_s=0.0) for r in runs if r["task"] in tasks and r["seed"] < args.runs]
+    from sim.launch import LaunchConfig, _resolve_planner
+
+    cfg = LaunchConfig(planner=args.planner, bundle=args.bundle)
+    text, sha = _resolve_planner(cfg)[2], _bundle_sha(cfg)
+    for r in rows:
+        if r["planner"] != text or r.get("planner_bundle_sha256", sha) != sha:
+            raise SystemExit(f"swarmd bench swarm: --no-delay-from {path} flew another model ({r['planner']})")
+    if any("planner_bundle_sha256" not in r for r in rows):
+        print(f"[bench swarm] note: {path} predates bundle checksums; its model is matched by path only", flush=True)
+    missing = [(t, s) for t in tasks for s in range(args.runs) if not any(r["task"] == t and r["seed"] == s
+                                                                            for r in rows)]
+    if missing:
+        raise SystemExit(f"swarmd bench swarm: --no-delay-from {path} lacks runs {missing}")
+    return rows
 
 
 def _delay_plot(path: Path, tasks: list[str], delays: list[float], summary: dict) -> None:

@@ -65,3 +65,39 @@ def test_delay_study_tables_each_delay_against_no_delay(tmp_path, monkeypatch):
     table = (out / "swarm_delay.md").read_text()
     assert "| circle | 0.6 | 1 of 2 |" in table and "D = 0.6 s seed 1: not all covered" in table
     assert (out / "swarm_delay.png").stat().st_size > 1000
+
+
+def test_delay_study_reuses_matching_no_delay_runs_and_refuses_others(tmp_path, monkeypatch):
+    import pytest
+
+    import sim.bench_swarm as bs
+
+    calls = []
+
+    def fake_run(task, seed, args, base, keep, total_delay_s=0.0):
+        calls.append((task, seed, total_delay_s))
+        return {"task": task, "seed": seed, "total_delay_s": total_delay_s, "coverage_time_s": 10.0 + seed,
+                "all_covered": True, "uncovered": [], "min_separation_m": 0.9, "violation_steps": 0,
+                "missed_ticks_pct_max": 0.0, "cpu_pct_of_machine": 50.0, "end_reason": "covered",
+                "planner": "hungarian", "planner_bundle_sha256": None, "planner_round_ms_median": 1.0,
+                "planner_layers_full_fraction_min": None}
+
+    monkeypatch.setattr(bs, "_run", fake_run)
+    monkeypatch.setattr(bs, "_point_mass", lambda task, seed, args: {"planner_point_mass_s": 5.0,
+                                                                     "planner_min_jerk_s": 6.0})
+    base = ["--runs", "2", "--tasks", "circle", "--planner", "hungarian"]
+    assert main(base + ["--out", str(tmp_path / "plain")]) == 0
+    calls.clear()
+    assert main(base + ["--delays", "0,0.2", "--no-delay-from", str(tmp_path / "plain" / "swarm.json"),
+                        "--out", str(tmp_path / "study")]) == 0
+    assert calls == [("circle", 0, 0.2), ("circle", 1, 0.2)]  # D = 0 came from the plain run
+    res = json.loads((tmp_path / "study" / "swarm_delay.json").read_text())
+    assert res["summary"]["circle@0"]["coverage_time_mean_s"] == 10.5
+    with pytest.raises(SystemExit, match="other settings: rate_hz"):
+        main(base + ["--rate-hz", "25", "--delays", "0,0.2", "--no-delay-from",
+                     str(tmp_path / "plain" / "swarm.json"), "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="lacks runs"):
+        main(["--runs", "3", "--tasks", "circle", "--planner", "hungarian", "--delays", "0,0.2",
+              "--no-delay-from", str(tmp_path / "plain" / "swarm.json"), "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="not a bench swarm result"):
+        main(base + ["--delays", "0", "--no-delay-from", str(tmp_path / "nothing.json")])
