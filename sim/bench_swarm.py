@@ -257,7 +257,7 @@ def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None)
              + (f"; the D = 0 runs are those of {args.no_delay_from}" if args.no_delay_from else ""), "",
              "| task | D (s) | all covered | coverage time mean ± std (s) | vs D = 0, ours | vs D = 0, paper | "
              "min separation (m) | violation steps | missed ticks max (%) | round time median (ms) | "
-             "layers with every neighbour (worst agent) |",
+             "layers with every neighbour (worst agent of any run) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for task in tasks:
         base = None
