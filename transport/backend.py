@@ -90,7 +90,6 @@ class LoopInbox:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._wake: asyncio.Future | None = None
         self._waiting = False
-        self.wakeups = 0
 
     def push(self, key: str, payload: bytes) -> None:  # any thread
         self._q.append((key, payload))
@@ -117,7 +116,6 @@ class LoopInbox:
     async def wait(self, timeout_s: float) -> bool:
         """Sleep until a message is queued or ``timeout_s`` passes; True when messages are waiting."""
         self._loop = loop = asyncio.get_running_loop()
-        self.wakeups += 1
         self._waiting = True
         try:
             if self._q:
