@@ -231,6 +231,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--graphs", type=int)
     p.add_argument("--architecture", choices=["gatp-f1", "gcn-f1", "gatp-f2"])
     p.add_argument("--seed", type=int)
+    p.add_argument("--export-only", action="store_true",
+                   help="export OUT's last checkpoint to OUT/bundle-epoch<E> without training (to evaluate an "
+                        "unfinished run; the run itself resumes later with the same command minus this flag)")
     args = p.parse_args(argv)
     try:
         cfg = load_train_config(args.config, epochs=args.epochs, graphs=args.graphs, architecture=args.architecture,
@@ -243,11 +246,21 @@ def main(argv: list[str]) -> int:
     except ValueError as e:
         print(f"swarmd train: {e}", file=sys.stderr)
         return 2
-    result = trainer.run()
     from learn.export import export_bundle
 
+    if args.export_only:
+        if trainer.epoch == 0:
+            print(f"swarmd train: no checkpoint in {args.out} to export", file=sys.stderr)
+            return 2
+        # a partial run's bundle says so: its manifest carries the epochs done, not the configured ones
+        result = {"epochs": trainer.epoch, "epochs_configured": cfg.epochs, "partial": trainer.epoch < cfg.epochs,
+                  "final_loss": trainer.history[-1]["loss"]}
+        out = Path(args.out) / f"bundle-epoch{trainer.epoch}"
+    else:
+        result = trainer.run()
+        out = Path(args.out) / "bundle"
     training = {"config": json.loads(json.dumps(asdict(cfg))), **result, "history": trainer.history}
-    bundle = export_bundle(trainer.model.eval(), Path(args.out) / "bundle", world_m=cfg.world_m, n_goals=cfg.n_goals,
+    bundle = export_bundle(trainer.model.eval(), out, world_m=cfg.world_m, n_goals=cfg.n_goals,
                            n_robots=cfg.n_robots_obs, spatial_horizon_m=cfg.spatial_horizon_m, training=training)
     print(f"[train] bundle written to {bundle}")
     return 0

@@ -79,6 +79,33 @@ def test_cli_trains_and_exports_a_loadable_bundle(tmp_path):
     assert rt.swarm(np.zeros((3, 2)) + [[1, 1], [5, 5], [9, 9]], np.ones((3, 2))).shape == (3, 2)
 
 
+def test_export_only_exports_an_unfinished_run_and_leaves_it_resumable(tmp_path):
+    from agent.gatp import GatpRuntime
+
+    f = tmp_path / "t.toml"
+    f.write_text("[train]\n" + "\n".join(f"{k} = {v}" for k, v in TINY.items()) + "\n")
+    cmd = [sys.executable, "-m", "agent.cli", "train", "--config", str(f), "--out", str(tmp_path / "run")]
+    r = subprocess.run(cmd + ["--export-only"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no checkpoint" in r.stderr and "Traceback" not in r.stderr
+    t = Trainer(TrainConfig(**TINY), tmp_path / "run")
+    t.run(stop_after_epoch=1)
+    r = subprocess.run(cmd + ["--export-only"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rt = GatpRuntime.load(tmp_path / "run" / "bundle-epoch1")
+    training = rt.info.manifest["training"]
+    assert training["epochs"] == 1 and training["epochs_configured"] == 2 and training["partial"] is True
+    # the bundle holds the checkpoint's weights, not a fresh model's
+    obs = np.random.default_rng(0).uniform(0, 0.5, rt.info.obs_dim).astype(np.float32)
+    with torch.no_grad():
+        ref = t.model.encode(torch.tensor(obs)[None]).numpy().ravel()
+    assert np.abs(np.asarray(rt.encode(obs)).ravel() - ref).max() <= 1e-5
+    # the run resumes from the exported checkpoint and finishes as if never interrupted
+    t2 = Trainer(TrainConfig(**TINY), tmp_path / "run")
+    assert t2.epoch == 1
+    t2.run()
+    assert t2.epoch == 2 and not (tmp_path / "run" / "bundle").exists()
+
+
 def test_same_config_reproduces_the_same_weights(tmp_path):
     a = Trainer(TrainConfig(**TINY), tmp_path / "a")
     a.run()
