@@ -91,6 +91,7 @@ def test_export_only_exports_an_unfinished_run_and_leaves_it_resumable(tmp_path)
     t.run(stop_after_epoch=1)
     r = subprocess.run(cmd + ["--export-only"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "run" / "bundle").exists()  # the finished run's bundle name stays free
     rt = GatpRuntime.load(tmp_path / "run" / "bundle-epoch1")
     training = rt.info.manifest["training"]
     assert training["epochs"] == 1 and training["epochs_configured"] == 2 and training["partial"] is True
@@ -99,11 +100,11 @@ def test_export_only_exports_an_unfinished_run_and_leaves_it_resumable(tmp_path)
     with torch.no_grad():
         ref = t.model.encode(torch.tensor(obs)[None]).numpy().ravel()
     assert np.abs(np.asarray(rt.encode(obs)).ravel() - ref).max() <= 1e-5
-    # the run resumes from the exported checkpoint and finishes as if never interrupted
+    # exporting left the checkpoint as it was: the run resumes from epoch 1 and finishes
     t2 = Trainer(TrainConfig(**TINY), tmp_path / "run")
     assert t2.epoch == 1
     t2.run()
-    assert t2.epoch == 2 and not (tmp_path / "run" / "bundle").exists()
+    assert t2.epoch == 2
 
 
 def test_same_config_reproduces_the_same_weights(tmp_path):
