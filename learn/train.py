@@ -189,6 +189,7 @@ class Trainer:
             order = rng.permutation(cfg.graphs)
             beta = cfg.beta(e)
             losses = []
+            t_epoch = time.monotonic()
             for k in range(n_batches):
                 self.opt.zero_grad()
                 batch = [self.scenarios[j] for j in order[k * cfg.batch:(k + 1) * cfg.batch]]
@@ -201,14 +202,18 @@ class Trainer:
                 print(f"\r[train] {cfg.architecture} epoch {e + 1}/{cfg.epochs} batch {k + 1}/{n_batches} "
                       f"beta {beta:.3f} loss {np.mean(losses):.4f}  ETA {eta / 60:5.1f} min", end="",
                       file=progress, flush=True)
-            self.history.append({"epoch": e + 1, "loss": float(np.mean(losses)), "beta": beta, "lr": cfg.lr_at(e)})
+            self.history.append({"epoch": e + 1, "loss": float(np.mean(losses)), "beta": beta, "lr": cfg.lr_at(e),
+                                 "time_s": round(time.monotonic() - t_epoch, 1)})
             self.epoch += 1
             self._save()
             if stop_after_epoch is not None and self.epoch >= stop_after_epoch:
                 break
         print(file=progress)
+        # A resumed run's time is the sum over every session's epochs, not this process's alone;
+        # checkpoints written before epochs carried their time leave those epochs out (and say so).
+        timed = [h["time_s"] for h in self.history if "time_s" in h]
         return {"epochs": cfg.epochs, "final_loss": self.history[-1]["loss"],
-                "train_time_s": round(time.monotonic() - t_start, 1)}
+                "train_time_s": round(sum(timed), 1), "timed_epochs": len(timed)}
 
 
 def load_train_config(path: str | None, **overrides) -> TrainConfig:
@@ -234,10 +239,17 @@ def main(argv: list[str]) -> int:
     p.add_argument("--export-only", action="store_true",
                    help="export OUT's last checkpoint to OUT/bundle-epoch<E> without training (to evaluate an "
                         "unfinished run; the run itself resumes later with the same command minus this flag)")
+    p.add_argument("--verify", metavar="BUNDLE",
+                   help="rerun the first --verify-epochs epochs of BUNDLE's training (its recorded config unless "
+                        "--config is given) in a fresh OUT and compare the per-epoch losses with the bundle's; exit 1 "
+                        "if they diverge")
+    p.add_argument("--verify-epochs", type=int, default=2)
     args = p.parse_args(argv)
+    overrides = dict(epochs=args.epochs, graphs=args.graphs, architecture=args.architecture, seed=args.seed)
+    if args.verify:
+        return _verify(args, overrides)
     try:
-        cfg = load_train_config(args.config, epochs=args.epochs, graphs=args.graphs, architecture=args.architecture,
-                                seed=args.seed)
+        cfg = load_train_config(args.config, **overrides)
     except ConfigError as e:
         print(f"swarmd train: config error: {e}", file=sys.stderr)
         return 2
@@ -264,6 +276,47 @@ def main(argv: list[str]) -> int:
                            n_robots=cfg.n_robots_obs, spatial_horizon_m=cfg.spatial_horizon_m, training=training)
     print(f"[train] bundle written to {bundle}")
     return 0
+
+
+def _verify(args, overrides: dict) -> int:
+    from agent.configtree import ConfigError, build
+    from agent.gatp import BundleError
+    from learn.verify import compare_history, config_differences, format_checks, recorded_training
+
+    try:
+        training = recorded_training(args.verify)
+        if args.config:
+            cfg = load_train_config(args.config, **overrides)
+        else:
+            cfg = build(TrainConfig, {**training["config"], **{k: v for k, v in overrides.items() if v is not None}},
+                        "train")
+    except BundleError as e:
+        print(f"swarmd train: {e}", file=sys.stderr)
+        return 2
+    except ConfigError as e:
+        print(f"swarmd train: config error: {e}", file=sys.stderr)
+        return 2
+    diffs = config_differences(training["config"], cfg)
+    if diffs:
+        print(f"swarmd train: {args.verify} was trained with another config:\n  " + "\n  ".join(diffs),
+              file=sys.stderr)
+        return 2
+    epochs = min(args.verify_epochs, len(training["history"]))
+    if epochs < 1:
+        print("swarmd train: --verify-epochs must be >= 1", file=sys.stderr)
+        return 2
+    if (Path(args.out) / "checkpoint.pt").exists():
+        print(f"swarmd train: {args.out} already holds a run; --verify needs a fresh --out folder", file=sys.stderr)
+        return 2
+    trainer = Trainer(cfg, args.out)
+    trainer.run(stop_after_epoch=epochs)
+    checks = compare_history(training["history"], trainer.history)
+    print(format_checks(checks))
+    if all(c.ok for c in checks):
+        print(f"[train] the first {epochs} epochs reproduce {args.verify}'s recorded losses")
+        return 0
+    print(f"swarmd train: this run diverges from {args.verify}'s training (see the table)", file=sys.stderr)
+    return 1
 
 
 __all__ = ["TrainConfig", "Trainer", "main"]

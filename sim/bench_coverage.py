@@ -75,11 +75,17 @@ def _plots(results: dict, out: Path) -> list[str]:
         return filename
 
     def vs_tf(ax) -> None:
+        colour = {}
         for name, r in results.items():
             if "10" in r["coverage_pct"]:
-                ax.plot(T_FINAL_S, r["coverage_pct"]["10"], marker="o", label=name)
+                (line,) = ax.plot(T_FINAL_S, r["coverage_pct"]["10"], marker="o", label=name)
+                colour[name] = line.get_color()
         for arch, p in PAPER.items():
-            ax.scatter(list(p["n10"]), list(p["n10"].values()), marker="x", label=f"{arch} (paper)")
+            # the paper's marker in the colour of our row of that architecture (the row named for it first)
+            rows = sorted((n for n, r in results.items() if r.get("architecture") == arch and n in colour),
+                          key=lambda n: n != arch)
+            ax.scatter(list(p["n10"]), list(p["n10"].values()), marker="x", label=f"{arch} (paper)",
+                       color=colour[rows[0]] if rows else "black")
 
     def vs_n(ax) -> None:
         for name, r in results.items():

@@ -32,7 +32,10 @@ def test_checkpoint_resume_is_exact(tmp_path):
     assert first.epoch == 1
     resumed = Trainer(TrainConfig(**TINY), tmp_path / "r")
     assert resumed.epoch == 1
-    resumed.run()
+    result = resumed.run()
+    # the run's time covers the first process's epoch too, not only the resumed one's
+    assert result["timed_epochs"] == 2
+    assert result["train_time_s"] >= first.history[0]["time_s"] + resumed.history[1]["time_s"] - 0.1
     for p, q in zip(straight.model.parameters(), resumed.model.parameters()):
         assert torch.allclose(p, q)
     with pytest.raises(ValueError, match="another training config"):
@@ -131,3 +134,42 @@ def test_padding_robots_and_goals_are_masked_not_huge():
     assert real[:, 12:17].sum(-1).tolist() == [3.0, 3.0, 3.0]  # 3 real goals seen, 2 masked
     assert real[:, 23:26].sum(-1).tolist() == [2.0, 2.0, 2.0]  # 2 other real robots
     assert set(idx[0, :3][mask[0, :3] > 0.5].tolist()) <= {0, 1, 2}
+
+
+def test_verify_reruns_the_first_epochs_and_catches_divergence(tmp_path):
+    import json
+
+    f = tmp_path / "t.toml"
+    f.write_text("[train]\n" + "\n".join(f"{k} = {v}" for k, v in TINY.items()) + "\n")
+    train = [sys.executable, "-m", "agent.cli", "train"]
+    r = subprocess.run(train + ["--config", str(f), "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    bundle = tmp_path / "run" / "bundle"
+
+    def verify(out, *extra):
+        return subprocess.run(train + ["--verify", str(bundle), "--out", str(tmp_path / out), *extra],
+                              capture_output=True, text=True, timeout=120)
+
+    # the bundle's recorded config is used when none is given; one epoch is compared
+    r = verify("v1", "--verify-epochs", "1")
+    assert r.returncode == 0, r.stderr
+    assert "| 1 |" in r.stdout and "same" in r.stdout and "DIVERGED" not in r.stdout
+    # a fresh folder is required: a second verify into the same one is refused, not resumed
+    r = verify("v1")
+    assert r.returncode == 2 and "fresh --out" in r.stderr
+    # another config is named key by key before anything trains
+    r = verify("v2", "--seed", "9")
+    assert r.returncode == 2 and "seed: bundle 1, this config 9" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "v2" / "checkpoint.pt").exists()
+    # a recorded loss the rerun does not reproduce is a divergence, exit 1
+    mf = bundle / "manifest.json"
+    m = json.loads(mf.read_text())
+    m["training"]["history"][1]["loss"] *= 1.01
+    mf.write_text(json.dumps(m))
+    r = verify("v3")
+    assert r.returncode == 1 and "DIVERGED" in r.stdout and "diverges" in r.stderr
+    # not a bundle: a clear error
+    r = subprocess.run(train + ["--verify", str(tmp_path), "--out", str(tmp_path / "v4")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "manifest.json" in r.stderr and "Traceback" not in r.stderr
