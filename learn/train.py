@@ -216,10 +216,16 @@ class Trainer:
                 "train_time_s": round(sum(timed), 1), "timed_epochs": len(timed)}
 
 
-def load_train_config(path: str | None, **overrides) -> TrainConfig:
+def config_record(cfg: TrainConfig) -> dict:
+    """The config as a bundle's manifest records it (JSON types: tuples become lists)."""
+    return json.loads(json.dumps(asdict(cfg)))
+
+
+def load_train_config(path: str | None, base: dict | None = None, **overrides) -> TrainConfig:
+    """The [train] table of ``path`` (or ``base``, e.g. a bundle's recorded config), with overrides."""
     from agent.configtree import build, load_toml
 
-    data = dict(load_toml(path).get("train", {})) if path else {}
+    data = dict(load_toml(path).get("train", {})) if path else dict(base or {})
     data.update({k: v for k, v in overrides.items() if v is not None})
     return build(TrainConfig, data, "train")
 
@@ -271,7 +277,7 @@ def main(argv: list[str]) -> int:
     else:
         result = trainer.run()
         out = Path(args.out) / "bundle"
-    training = {"config": json.loads(json.dumps(asdict(cfg))), **result, "history": trainer.history}
+    training = {"config": config_record(cfg), **result, "history": trainer.history}
     bundle = export_bundle(trainer.model.eval(), out, world_m=cfg.world_m, n_goals=cfg.n_goals,
                            n_robots=cfg.n_robots_obs, spatial_horizon_m=cfg.spatial_horizon_m, training=training)
     print(f"[train] bundle written to {bundle}")
@@ -279,24 +285,20 @@ def main(argv: list[str]) -> int:
 
 
 def _verify(args, overrides: dict) -> int:
-    from agent.configtree import ConfigError, build
+    from agent.configtree import ConfigError
     from agent.gatp import BundleError
     from learn.verify import compare_history, config_differences, format_checks, recorded_training
 
     try:
         training = recorded_training(args.verify)
-        if args.config:
-            cfg = load_train_config(args.config, **overrides)
-        else:
-            cfg = build(TrainConfig, {**training["config"], **{k: v for k, v in overrides.items() if v is not None}},
-                        "train")
+        cfg = load_train_config(args.config, base=training["config"], **overrides)
     except BundleError as e:
         print(f"swarmd train: {e}", file=sys.stderr)
         return 2
     except ConfigError as e:
         print(f"swarmd train: config error: {e}", file=sys.stderr)
         return 2
-    diffs = config_differences(training["config"], cfg)
+    diffs = config_differences(training["config"], config_record(cfg))
     if diffs:
         print(f"swarmd train: {args.verify} was trained with another config:\n  " + "\n  ".join(diffs),
               file=sys.stderr)

@@ -11,8 +11,7 @@ library versions) and will not land within a coverage point of the bundle except
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 from agent.gatp import BundleError, read_manifest
@@ -45,9 +44,8 @@ def recorded_training(bundle_dir: str | Path) -> dict:
     return training
 
 
-def config_differences(recorded: dict, cfg) -> list[str]:
-    """Keys where this config differs from the one the bundle was trained with (JSON-normalized)."""
-    ours = json.loads(json.dumps(asdict(cfg)))
+def config_differences(recorded: dict, ours: dict) -> list[str]:
+    """Keys where this config's record differs from the one the bundle was trained with."""
     keys = sorted(set(ours) | set(recorded))
     return [f"{k}: bundle {recorded.get(k)!r}, this config {ours.get(k)!r}" for k in keys
             if recorded.get(k) != ours.get(k)]
