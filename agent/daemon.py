@@ -394,7 +394,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         return 2
     lo, hi = _area_fence(cfg)
     ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
-                                             nmpc=NmpcConfig(nodes=cfg.control.nodes),
+                                             nmpc=NmpcConfig(nodes=cfg.control.nodes,
+                                                             qp_interface=cfg.control.qp_interface),
                                              fence_lo_ned_m=lo, fence_hi_ned_m=hi))
     link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
                               signing_key_hex=cfg.link.signing_key_hex))

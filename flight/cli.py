@@ -36,6 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", choices=("attitude", "rates"), default=None, help="setpoint type (default: rates)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate")
     p.add_argument("--nodes", type=int, default=None, help="NMPC shooting nodes over the 1.5 s horizon (default 15)")
+    p.add_argument("--qp-interface", choices=("direct", "casadi"), default="direct",
+                   help="direct: QP data + hpipm in one C call (default); casadi: CasADi's conic('hpipm')")
     p.add_argument("--feed-port", type=int, default=0, help="UDP port of the simulator's ground-truth feed")
     p.add_argument("--land-after", type=float, default=None, help="land this many seconds after reaching the goal")
     p.add_argument("--timeout", type=float, default=600.0, help="land after this many seconds in the air")
@@ -93,8 +95,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
     from flight.vehicle import FlightSession, Phase
 
     kw = {"yaw_rad": math.radians(args.yaw_deg), "rate_hz": args.rate_hz}
-    if args.nodes:
-        kw["nmpc"] = NmpcConfig(nodes=args.nodes)
+    kw["nmpc"] = NmpcConfig(nodes=args.nodes or NmpcConfig.nodes, qp_interface=args.qp_interface)
     if args.output:
         kw["output"] = args.output
     if fence:

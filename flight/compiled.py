@@ -36,33 +36,47 @@ def compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
 
 
-def compiled(fn: ca.Function, *, directory: Path | None = None) -> tuple[ca.Function, str]:
-    """Returns (function, how): how is 'compiled', 'cached' or 'interpreted'."""
+def shared_library(name: str, source: bytes, flags: tuple[str, ...] = (), *,
+                   directory: Path | None = None) -> tuple[Path | None, str]:
+    """Compile one C source to a cached shared library: (path, how), how 'compiled' or 'cached';
+    (None, 'interpreted') without a compiler or when the build fails (logged)."""
     cc = compiler()
     if cc is None or os.environ.get("SWARMD_NO_COMPILE"):
-        log.warning("no C compiler found (or SWARMD_NO_COMPILE set): %s runs interpreted, slower", fn.name())
-        return fn, "interpreted"
+        log.warning("no C compiler found (or SWARMD_NO_COMPILE set): %s runs interpreted, slower", name)
+        return None, "interpreted"
     root = (directory or cache_dir()) / "casadi"
     root.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=root) as tmp:
-        name = fn.name()
-        gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    key = hashlib.sha256(source + " ".join((cc, *CFLAGS, *flags)).encode() + ca.__version__.encode()).hexdigest()[:20]
+    lib = root / f"{name}-{key}.so"
+    if lib.exists():
+        return lib, "cached"
+    with open(root / f"{name}-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one builder; the others wait, then load
+        if lib.exists():
+            return lib, "cached"
+        with tempfile.TemporaryDirectory(dir=root) as tmp:
+            src, part = Path(tmp, f"{name}.c"), Path(tmp, f"{name}.so")
+            src.write_bytes(source)
+            r = subprocess.run([cc, *CFLAGS, "-o", str(part), str(src), *flags], capture_output=True, text=True)
+            if r.returncode != 0:
+                log.warning("compiling %s failed, running interpreted: %s", name, r.stderr.strip()[:500])
+                return None, "interpreted"
+            os.replace(part, lib)  # atomic: readers see no file or the whole file
+    return lib, "compiled"
+
+
+def generated_source(fn: ca.Function) -> bytes:
+    """CasADi's C code for ``fn`` (no header, no main)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = ca.CodeGenerator(f"{fn.name()}.c", {"with_header": False})
         gen.add(fn)
         gen.generate(tmp + os.sep)
-        source = Path(tmp, f"{name}.c").read_bytes()
-        key = hashlib.sha256(source + " ".join((cc, *CFLAGS)).encode() + ca.__version__.encode()).hexdigest()[:20]
-        lib = root / f"{name}-{key}.so"
-        how = "cached"
-        if not lib.exists():
-            with open(root / f"{name}-{key}.lock", "w") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)  # one builder; the others wait, then load
-                if not lib.exists():
-                    part = Path(tmp, f"{name}.so")
-                    r = subprocess.run([cc, *CFLAGS, "-o", str(part), str(Path(tmp, f"{name}.c"))],
-                                       capture_output=True, text=True)
-                    if r.returncode != 0:
-                        log.warning("compiling %s failed, running interpreted: %s", name, r.stderr.strip()[:500])
-                        return fn, "interpreted"
-                    os.replace(part, lib)  # atomic: readers see no file or the whole file
-                    how = "compiled"
-    return ca.external(name, str(lib)), how
+        return Path(tmp, f"{fn.name()}.c").read_bytes()
+
+
+def compiled(fn: ca.Function, *, directory: Path | None = None) -> tuple[ca.Function, str]:
+    """Returns (function, how): how is 'compiled', 'cached' or 'interpreted'."""
+    lib, how = shared_library(fn.name(), generated_source(fn), directory=directory)
+    if lib is None:
+        return fn, how
+    return ca.external(fn.name(), str(lib)), how

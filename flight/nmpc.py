@@ -28,6 +28,7 @@ import numpy as np
 from flight import model
 from flight.airframe import SIH_QUADX, Airframe
 from flight.compiled import compiled
+from flight.hpipm_direct import STATUS, DirectQp
 from flight.model import NU, NX, POS, QUAT, RATE, VEL
 
 log = logging.getLogger("swarmd.nmpc")
@@ -66,6 +67,10 @@ class NmpcConfig:
     hpipm_mode: str = "speed_abs"
     hpipm_iter_max: int = 30
     hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17
+    # "direct": the QP-data function and hpipm in one compiled C call with hpipm's structures kept between
+    # steps (flight/hpipm_direct.py); "casadi": CasADi's conic('hpipm'), which rebuilds them every call.
+    # Same QP, same hpipm arguments; direct falls back to casadi without a compiler.
+    qp_interface: str = "direct"
 
     def __post_init__(self) -> None:
         if not 0.2 <= self.horizon_s <= 5.0:
@@ -84,6 +89,8 @@ class NmpcConfig:
             raise ValueError("nmpc.ecbf_first_stage must be in [1, nodes)")
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
             raise ValueError("nmpc.hpipm_mode must be speed_abs, speed, balance or robust")
+        if self.qp_interface not in ("direct", "casadi"):
+            raise ValueError("nmpc.qp_interface must be direct or casadi")
 
     @property
     def dt_s(self) -> float:
@@ -138,10 +145,11 @@ class _Problem:
     slots: int
     fn: ca.Function
     how: str
-    qp: ca.Function
+    qp: ca.Function | None  # CasADi's conic, when the direct driver is not used
     rows_eq: np.ndarray  # bool masks over the constraint rows
     rows_ecbf: np.ndarray
     rows_tilt: np.ndarray
+    direct: DirectQp | None = None
 
 
 def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.Function, list[str], ca.Sparsity]:
@@ -193,6 +201,12 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.
     return fn, kinds, jac.sparsity()
 
 
+def prebuild(cfg: NmpcConfig = NmpcConfig(), cache_dir=None) -> str:
+    """Build (or find cached) every compiled artifact of ``cfg``; returns how. Launchers call it before
+    starting N daemons, which would otherwise all wait on the builder's lock during their start-up."""
+    return EcbfNmpc(cfg=cfg, cache_dir=cache_dir).how
+
+
 class EcbfNmpc:
     def __init__(self, airframe: Airframe = SIH_QUADX, cfg: NmpcConfig = NmpcConfig(), *, compile: bool = True,
                  cache_dir=None) -> None:
@@ -207,10 +221,10 @@ class EcbfNmpc:
         n = cfg.nodes
         self.lay = _Layout(n)
         self._H = self._hessian()
+        self._tilt_ub = (1.0 - math.cos(math.radians(cfg.tilt_max_deg))) / 2.0
         self._problems = [self._problem(k, compile, cache_dir) for k in cfg.slot_variants()]
         self.how = self._problems[-1].how
         self._hdiag = np.asarray(ca.diag(self._H)).ravel() - self._prox
-        self._tilt_ub = (1.0 - math.cos(math.radians(cfg.tilt_max_deg))) / 2.0
         self._static_bounds()
         self.w_bar: np.ndarray | None = None
         self.hover_u_n = airframe.hover_motor_thrust_n
@@ -226,16 +240,25 @@ class EcbfNmpc:
     def _problem(self, slots: int, compile: bool, cache_dir) -> _Problem:
         cfg, n = self.cfg, self.lay.n
         fn, kinds, jac_sp = _build(self.af, cfg, self.lay, slots)
+        kinds = np.array(kinds)
+        ng = [0] + [2 * slots + 1] * (n - 1) + [1]
+        ecbf = np.char.startswith(kinds, "ecbf") | np.char.startswith(kinds, "psi")
+        if compile and cfg.qp_interface == "direct":
+            gen = kinds[kinds != "eq"]
+            lo_off = np.where(gen == "tilt", -BIG, 0.0)  # ECBF rows: row >= 0; tilt row: row <= tilt_ub
+            hi_off = np.where(gen == "tilt", self._tilt_ub, BIG)
+            direct = DirectQp.build(fn, jac_sp, kinds == "eq", ng, NX, NU + 1,
+                                    np.asarray(ca.diag(self._H)).ravel(), lo_off, hi_off, BIG, cfg.hpipm_mode,
+                                    cfg.hpipm_iter_max, cfg.hpipm_mu0, directory=cache_dir)
+            if direct is not None:
+                return _Problem(slots, fn, f"direct-{direct.how}", None, kinds == "eq", ecbf, kinds == "tilt", direct)
         how = "interpreted"
         if compile:
             fn, how = compiled(fn, directory=cache_dir)
-        kinds = np.array(kinds)
-        ng = [0] + [2 * slots + 1] * (n - 1) + [1]
         opts = {"N": n, "nx": [NX] * (n + 1), "nu": [NU + 1] * n + [0], "ng": ng, "inf": BIG,
                 "error_on_fail": False, "print_problem": False,
                 "hpipm": {"mode": cfg.hpipm_mode, "iter_max": cfg.hpipm_iter_max, "mu0": cfg.hpipm_mu0}}
         qp = ca.conic(f"swarmd_nmpc_s{slots}", "hpipm", {"h": self._H.sparsity(), "a": jac_sp}, opts)
-        ecbf = np.char.startswith(kinds, "ecbf") | np.char.startswith(kinds, "psi")
         return _Problem(slots, fn, how, qp, kinds == "eq", ecbf, kinds == "tilt")
 
     def _hessian(self) -> ca.DM:
@@ -332,18 +355,7 @@ class EcbfNmpc:
         par = np.concatenate([np.asarray(gains, dtype=float), x_meas[VEL]])
         active = int(np.count_nonzero(neighbours[:, 8] > 0.5))
         prob = next(p for p in self._problems if p.slots >= active)
-        g_val, jac = prob.fn(w, neighbours[:prob.slots].ravel(), d_ned_mps2, par)
-        g_val = g_val.full().ravel()
-        # bounds of the rows
-        lba = np.full(g_val.shape, -BIG)
-        uba = np.full(g_val.shape, BIG)
-        eq = prob.rows_eq
-        lba[eq] = -g_val[eq]
-        uba[eq] = -g_val[eq]
-        ec = prob.rows_ecbf
-        lba[ec] = -g_val[ec]
-        tl = prob.rows_tilt
-        uba[tl] = self._tilt_ub - g_val[tl]
+        nb = neighbours[:prob.slots].ravel()
         # variable bounds (static parts precomputed; the fence and x0 change per step)
         p0 = x_meas[POS]
         lo, hi = self._lo.copy(), self._hi.copy()
@@ -362,12 +374,12 @@ class EcbfNmpc:
         ref[:n * lay.stage] = np.hstack([x_ref[:n], u_ref, np.zeros((n, 1))]).ravel()
         ref[lay.x(n)] = x_ref[n]
         grad = self._hdiag * (w - ref) + self._g_slack
-        sol = prob.qp(h=self._H, g=grad, a=jac, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
-        stats = prob.qp.stats()
-        dw = sol["x"].full().ravel()
-        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(dw)))
-        status = str(stats.get("return_status", "unknown"))
-        iters = int(stats.get("iter_count", -1)) if isinstance(stats.get("iter_count", -1), int) else -1
+        if prob.direct is not None:
+            code, dw = prob.direct.solve(w, nb, d_ned_mps2, par, lbx, ubx, grad)
+            ok = code == 0 and bool(np.all(np.isfinite(dw)))
+            status, iters = STATUS.get(code, f"status {code}"), int(prob.direct.info[0])
+        else:
+            ok, status, iters, dw = self._solve_conic(prob, w, nb, d_ned_mps2, par, lbx, ubx, grad)
         if ok:
             w = w + dw
             w[x0s] = x_meas
@@ -377,6 +389,26 @@ class EcbfNmpc:
         u_traj = body[:, NX:NX + NU].copy()
         slack = float(np.max(body[:, NX + NU])) if ok else math.nan
         return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active)
+
+    def _solve_conic(self, prob: _Problem, w, nb, d, par, lbx, ubx, grad) -> tuple[bool, str, int, np.ndarray]:
+        g_val, jac = prob.fn(w, nb, d, par)
+        g_val = g_val.full().ravel()
+        lba = np.full(g_val.shape, -BIG)
+        uba = np.full(g_val.shape, BIG)
+        eq = prob.rows_eq
+        lba[eq] = -g_val[eq]
+        uba[eq] = -g_val[eq]
+        ec = prob.rows_ecbf
+        lba[ec] = -g_val[ec]
+        tl = prob.rows_tilt
+        uba[tl] = self._tilt_ub - g_val[tl]
+        sol = prob.qp(h=self._H, g=grad, a=jac, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        stats = prob.qp.stats()
+        dw = sol["x"].full().ravel()
+        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(dw)))
+        status = str(stats.get("return_status", "unknown"))
+        iters = int(stats.get("iter_count", -1)) if isinstance(stats.get("iter_count", -1), int) else -1
+        return ok, status, iters, dw
 
     # --- helpers for callers ----------------------------------------------------------------
     def neighbour_rows(self, slots: list[tuple[np.ndarray, np.ndarray, float, float, float]]) -> np.ndarray:

@@ -21,13 +21,13 @@ import numpy as np
 ACADOS = {"c_core_ms": 0.36, "from_python_ms": 0.97}  # measured once here, Python 3.12 env (issue text)
 
 
-def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None) -> dict:
+def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None, qp: str = "direct") -> dict:
     from flight.nmpc import EcbfNmpc, NmpcConfig
     from flight.reference import MinJerk
     from flight.safety import design
 
     d = design()
-    m = EcbfNmpc(cfg=NmpcConfig(nodes=nodes))
+    m = EcbfNmpc(cfg=NmpcConfig(nodes=nodes, qp_interface=qp))
     n = m.cfg.nodes
     x = np.zeros(13)
     x[6] = 1.0
@@ -65,7 +65,8 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
             next_t += period
             time.sleep(max(0.0, next_t - time.perf_counter()))
     ms = np.array(times) * 1e3
-    return {"nodes": nodes, "neighbours": neighbours, "mode": f"paced {paced_hz:g} Hz" if paced_hz else "back to back",
+    return {"nodes": nodes, "qp_interface": qp, "neighbours": neighbours,
+            "mode": f"paced {paced_hz:g} Hz" if paced_hz else "back to back",
             "steps": steps, "median_ms": round(float(np.median(ms)), 3),
             "p99_ms": round(float(np.percentile(ms, 99)), 3),
             "qp_iterations_median": float(np.median(iters)), "failed": int(fails), "solver": m.how}
@@ -93,7 +94,7 @@ def _swarm(rate_hz: float, nodes: int, base_port: int) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import write_results
+    from sim.bench import machine, write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench nmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=1500)
@@ -102,11 +103,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("--out", default="bench_results")
     args = p.parse_args(argv)
     rows = []
-    for nodes in (15, 10):
+    # the shipped discretization and QP path, the same QP through CasADi's conic, the alternative discretization
+    for nodes, qp in ((15, "direct"), (15, "casadi"), (10, "direct")):
         for nb in (0, 6):
             for paced in (None, 100.0):
-                row = _closed_loop(nodes, nb, args.steps, paced)
-                print(f"[bench nmpc] N={nodes} neighbours={nb} {row['mode']}: median {row['median_ms']} ms, "
+                row = _closed_loop(nodes, nb, args.steps, paced, qp)
+                print(f"[bench nmpc] N={nodes} {qp} neighbours={nb} {row['mode']}: median {row['median_ms']} ms, "
                       f"p99 {row['p99_ms']} ms", flush=True)
                 rows.append(row)
     swarm = []
@@ -114,11 +116,13 @@ def main(argv: list[str]) -> int:
         for rate, nodes in ((100.0, 15), (50.0, 10), (25.0, 10)):
             print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, real time ...", flush=True)
             swarm.append(_swarm(rate, nodes, args.base_port))
-    lines = ["| nodes | neighbours | mode | median (ms) | p99 (ms) | QP iterations "
+    lines = ["Machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()), "",
+             "| nodes | QP path | neighbours | mode | median (ms) | p99 (ms) | QP iterations "
              "| acados C core / from Python (ms) |",
-             "|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['nodes']} | {r['neighbours']} | {r['mode']} | {r['median_ms']} | {r['p99_ms']} | "
+        lines.append(f"| {r['nodes']} | {r['qp_interface']} | {r['neighbours']} | {r['mode']} | {r['median_ms']} | "
+                     f"{r['p99_ms']} | "
                      f"{r['qp_iterations_median']:g} | {ACADOS['c_core_ms']} / {ACADOS['from_python_ms']} (N=15) |")
     if swarm:
         lines += ["", "| 10 vehicles | CPU per vehicle in flight (% of a core) | total "

@@ -53,6 +53,9 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     n = len(flight.spawn_ne_m)
+    from flight.nmpc import NmpcConfig, prebuild
+
+    prebuild(NmpcConfig(nodes=flight.nodes or NmpcConfig.nodes))  # once here, not in ten starting processes
     cfg = load_sim_config(vehicles=n, spawn_ne_m=flight.spawn_ne_m, **ports,
                           **{"realism.enabled": flight.realism, "feed.added_age_s": flight.feed_age_s,
                              "realism.wind_mean_ned_mps": flight.wind_ned_mps})

@@ -159,6 +159,13 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
           f"{cfg.rate_hz:g} Hz / {cfg.nodes} nodes, run folder {out_dir}", file=progress, flush=True)
+    from flight.nmpc import NmpcConfig, prebuild
+
+    t_build = time.monotonic()
+    how = prebuild(NmpcConfig(nodes=cfg.nodes))  # once here, not in N daemons waiting on the builder's lock
+    if how != "direct-cached":
+        print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
+              file=progress, flush=True)
     bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), connect=tuple(cfg.peers), lease_ms=1000))
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)

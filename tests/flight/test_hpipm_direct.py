@@ -1,0 +1,151 @@
+"""The direct QP driver (flight/hpipm_qp.c) against CasADi's conic('hpipm') on the same QPs."""
+
+import logging
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import flight.hpipm_direct as hd
+from flight.nmpc import EcbfNmpc, NmpcConfig
+from flight.reference import MinJerk
+from flight.safety import design
+
+D = design()
+FENCE = (np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0]))
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return EcbfNmpc(cfg=NmpcConfig(qp_interface="casadi")), EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
+
+
+def test_the_default_is_the_direct_driver(pair):
+    conic, direct = pair
+    assert direct.how.startswith("direct-") and conic.how in ("compiled", "cached")
+
+
+def _fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0), x0=None):
+    """Closed loop on the conic solution; the direct solver gets the same linearization point each
+    step, so every QP is the same for both. Returns the per-step (conic, direct) results."""
+    n = conic.cfg.nodes
+    x = np.zeros(13) if x0 is None else x0.copy()
+    x[6], x[2] = 1.0, -2.0
+    ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), np.asarray(goal), v_max_mps=2.0, a_ref_mps2=3.0)
+    conic.w_bar = direct.w_bar = None
+    out = []
+    for k in range(steps):
+        p_ref, v_ref, _ = ref.sample(k * 0.01 + conic.stage_times_s())
+        xr = np.zeros((n + 1, 13))
+        xr[:, :3], xr[:, 3:6], xr[:, 6] = p_ref, v_ref, 1.0
+        nb = conic.neighbour_rows(slots_at(k, x))
+        pair = [m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+                for m in (conic, direct)]
+        out.append(pair)
+        direct.w_bar = None if conic.w_bar is None else conic.w_bar.copy()
+        x = pair[0].state_at(0.01, conic.cfg.dt_s)
+    return out
+
+
+def test_same_qp_same_solution_past_neighbours(pair):
+    conic, direct = pair
+    rng = np.random.default_rng(4)
+    nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
+
+    def slots(k, x):  # 0, 2 and 6 active neighbours: every built problem variant
+        count = (0, 2, 6)[k % 3]
+        near = np.argsort(np.linalg.norm(nb_pos - x[:3], axis=1))[:count]
+        return [(nb_pos[j], np.zeros(3), 0.02, 0.5, D.d_eff_m) for j in near]
+
+    steps = _fly_both(conic, direct, slots, 90)
+    for a, b in steps:
+        assert a.ok and b.ok and b.status == "SUCCESS"
+        assert a.qp_iterations == b.qp_iterations
+        np.testing.assert_allclose(b.x_traj, a.x_traj, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.u_traj, a.u_traj, rtol=0, atol=1e-9)
+        assert a.ecbf_rows_active == b.ecbf_rows_active
+    assert max(a.ecbf_rows_active for a, _ in steps) == 6
+
+
+def test_same_solution_when_the_exact_penalty_slack_is_needed(pair):
+    conic, direct = pair
+    # a neighbour already inside d_eff and closing: no safe plan exists, the slack must carry it
+    inside = [(np.array([0.3, 0.0, -2.0]), np.array([-1.0, 0.0, 0.0]), 0.0, 1.0, D.d_eff_m)]
+    steps = _fly_both(conic, direct, lambda k, x: inside, 10)
+    a, b = steps[-1]
+    assert a.ok and b.ok and a.slack_max > 1e-3
+    assert b.slack_max == pytest.approx(a.slack_max, abs=1e-9)
+    np.testing.assert_allclose(b.u_traj, a.u_traj, rtol=0, atol=1e-9)
+
+
+def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
+    cfg = dict(hpipm_iter_max=1)
+    for kind in ("casadi", "direct"):
+        m = EcbfNmpc(cfg=NmpcConfig(qp_interface=kind, **cfg))
+        x = np.zeros(13)
+        x[6], x[2] = 1.0, -2.0
+        xr = np.tile(x, (m.cfg.nodes + 1, 1))
+        xr[:, 0] = 3.0
+        r = m.step(x, xr, np.full((m.cfg.nodes, 4), m.hover_u_n), m.neighbour_rows([]), np.zeros(3), *FENCE,
+                   (D.k0, D.k1, D.p1), 0.01)
+        assert not r.ok, kind
+        assert m.w_bar is not None and np.all(np.isfinite(m.w_bar))  # a failed solve leaves the warm start alone
+    assert r.status == "MAX_ITER"
+
+
+def test_nan_in_the_data_is_a_failed_solve_not_a_crash(pair):
+    _, direct = pair
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, -2.0
+    n = direct.cfg.nodes
+    xr = np.tile(x, (n + 1, 1))
+    direct.w_bar = None
+    direct.step(x, xr, np.full((n, 4), direct.hover_u_n), direct.neighbour_rows([]), np.zeros(3), *FENCE,
+                (D.k0, D.k1, D.p1), 0.01)
+    bad = np.full(3, np.nan)  # a NaN disturbance estimate reaches the dynamics rows
+    r = direct.step(x, xr, np.full((n, 4), direct.hover_u_n), direct.neighbour_rows([]), bad, *FENCE,
+                    (D.k0, D.k1, D.p1), 0.01)
+    assert not r.ok and r.status != "SUCCESS"
+    assert np.all(np.isfinite(direct.w_bar))  # the NaN step was not taken
+
+
+def test_without_hpipm_it_falls_back_to_casadis_conic(monkeypatch, tmp_path, caplog):
+    monkeypatch.setattr(hd, "casadi_dir", lambda: tmp_path)
+    with caplog.at_level(logging.WARNING, logger="swarmd.nmpc"):
+        m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct", nodes=6))
+    assert not m.how.startswith("direct") and "conic" in caplog.text
+
+
+def _maps_problem():
+    m = EcbfNmpc(cfg=NmpcConfig(nodes=4, max_neighbours=1), compile=False)
+    from flight.nmpc import _build
+    fn, kinds, sp = _build(m.af, m.cfg, m.lay, 1)
+    ng = [0] + [3] * 3 + [1]
+    return fn, np.array(kinds) == "eq", ng, sp
+
+
+def test_index_maps_place_every_nonzero():
+    fn, is_eq, ng, sp = _maps_problem()
+    maps = hd.index_maps(sp, is_eq, ng, 13, 5)
+    # every nonzero has a block slot except the dynamics' -I, one per state of stages 1..N
+    assert np.count_nonzero(maps.jac_dst < 0) == 4 * 13
+    placed = maps.jac_dst[maps.jac_dst >= 0]
+    assert len(np.unique(placed)) == len(placed) and placed.max() < maps.blk_size
+    assert np.all((maps.g_b >= 0) == is_eq) and np.all((maps.g_gen >= 0) == ~is_eq)
+    assert sorted(maps.g_gen[maps.g_gen >= 0]) == list(range(sum(ng)))
+
+
+def test_index_maps_refuse_a_problem_not_of_ocp_form():
+    fn, is_eq, ng, sp = _maps_problem()
+    with pytest.raises(ValueError, match="order"):
+        hd.index_maps(sp, is_eq[::-1], ng, 13, 5)
+    coupled = ca.Sparsity(sp)
+    coupled.enlarge(sp.size1(), sp.size2(), list(range(sp.size1())), list(range(sp.size2())))
+    extra = ca.Sparsity.triplet(sp.size1(), sp.size2(), [13], [sp.size2() - 1])  # a stage-0 row on x_N
+    with pytest.raises(ValueError, match="depends on variable"):
+        hd.index_maps(coupled + extra, is_eq, ng, 13, 5)
+
+
+def test_qp_interface_is_validated():
+    with pytest.raises(ValueError, match="qp_interface"):
+        NmpcConfig(qp_interface="fast")
