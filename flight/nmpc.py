@@ -111,6 +111,7 @@ class NmpcResult:
     solve_s: float
     qp_iterations: int = -1
     ecbf_rows_active: int = 0
+    qp_s: float = math.nan  # of solve_s: the QP data and the QP solve (the direct path: its one C call)
 
     def state_at(self, t_s: float, dt_s: float) -> np.ndarray:
         """Linear interpolation of the predicted state at ``t_s`` after stage 0."""
@@ -321,17 +322,11 @@ class EcbfNmpc:
         if a == 0.0:
             return
         w = self.w_bar
-        st = lay.stage
-        body = w[:lay.n * st].reshape(lay.n, st)
-        xs = np.vstack([body[:, :NX], w[lay.x(lay.n)]])
-        us = body[:, NX:]
-        xs_new = xs.copy()
-        xs_new[:-1] = (1 - a) * xs[:-1] + a * xs[1:]
-        us_new = us.copy()
-        us_new[:-1] = (1 - a) * us[:-1] + a * us[1:]
-        out = np.empty_like(w)
-        out[:lay.n * st] = np.hstack([xs_new[:-1], us_new]).ravel()
-        out[lay.x(lay.n)] = xs_new[-1]
+        # x_k <- (1-a) x_k + a x_{k+1} for k < N and u_k <- (1-a) u_k + a u_{k+1} for k < N-1 (slack with it):
+        # in the stage-major layout both are "this entry and the one a stage later"; u_{N-1} and x_N stay
+        m = (lay.n - 1) * lay.stage + NX
+        out = w.copy()
+        out[:m] = (1 - a) * w[:m] + a * w[lay.stage:m + lay.stage]
         self.w_bar = out
 
     # --- one RTI step -----------------------------------------------------------------------
@@ -374,12 +369,14 @@ class EcbfNmpc:
         ref[:n * lay.stage] = np.hstack([x_ref[:n], u_ref, np.zeros((n, 1))]).ravel()
         ref[lay.x(n)] = x_ref[n]
         grad = self._hdiag * (w - ref) + self._g_slack
+        t_qp = time.perf_counter()
         if prob.direct is not None:
             code, dw = prob.direct.solve(w, nb, d_ned_mps2, par, lbx, ubx, grad)
             ok = code == 0 and bool(np.all(np.isfinite(dw)))
             status, iters = STATUS.get(code, f"status {code}"), int(prob.direct.info[0])
         else:
             ok, status, iters, dw = self._solve_conic(prob, w, nb, d_ned_mps2, par, lbx, ubx, grad)
+        qp_s = time.perf_counter() - t_qp
         if ok:
             w = w + dw
             w[x0s] = x_meas
@@ -388,7 +385,7 @@ class EcbfNmpc:
         x_traj = np.vstack([body[:, :NX], w[lay.x(n)]])
         u_traj = body[:, NX:NX + NU].copy()
         slack = float(np.max(body[:, NX + NU])) if ok else math.nan
-        return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active)
+        return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active, qp_s)
 
     def _solve_conic(self, prob: _Problem, w, nb, d, par, lbx, ubx, grad) -> tuple[bool, str, int, np.ndarray]:
         g_val, jac = prob.fn(w, nb, d, par)

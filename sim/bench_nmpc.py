@@ -35,7 +35,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
     lo, hi = np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0])
     rng = np.random.default_rng(1)
     nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
-    times, iters, fails = [], [], 0
+    times, qp_times, iters, fails = [], [], [], 0
     t = 0.0
     goal = np.array([8.0, 0.0, -2.0])
     ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), goal, v_max_mps=2.0, a_ref_mps2=3.0)
@@ -52,6 +52,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
                      (d.k0, d.k1, d.p1), period)
         if k >= 50:
             times.append(res.solve_s)
+            qp_times.append(res.qp_s)
             iters.append(res.qp_iterations)
             fails += not res.ok
         x = res.state_at(period, m.cfg.dt_s)  # fly the plan
@@ -69,6 +70,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
             "mode": f"paced {paced_hz:g} Hz" if paced_hz else "back to back",
             "steps": steps, "median_ms": round(float(np.median(ms)), 3),
             "p99_ms": round(float(np.percentile(ms, 99)), 3),
+            "qp_median_ms": round(float(np.median(qp_times)) * 1e3, 3),
             "qp_iterations_median": float(np.median(iters)), "failed": int(fails), "solver": m.how}
 
 
@@ -117,12 +119,12 @@ def main(argv: list[str]) -> int:
             print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, real time ...", flush=True)
             swarm.append(_swarm(rate, nodes, args.base_port))
     lines = ["Machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()), "",
-             "| nodes | QP path | neighbours | mode | median (ms) | p99 (ms) | QP iterations "
-             "| acados C core / from Python (ms) |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| nodes | QP path | neighbours | mode | median (ms) | p99 (ms) | of which QP data + QP, median (ms) "
+             "| QP iterations | acados C core / from Python (ms) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['nodes']} | {r['qp_interface']} | {r['neighbours']} | {r['mode']} | {r['median_ms']} | "
-                     f"{r['p99_ms']} | "
+                     f"{r['p99_ms']} | {r['qp_median_ms']} | "
                      f"{r['qp_iterations_median']:g} | {ACADOS['c_core_ms']} / {ACADOS['from_python_ms']} (N=15) |")
     if swarm:
         lines += ["", "| 10 vehicles | CPU per vehicle in flight (% of a core) | total "
