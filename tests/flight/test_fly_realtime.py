@@ -50,9 +50,9 @@ def test_antipodal_swap_with_ecbf_keeps_half_a_metre(n, ports, tmp_path):
 
 
 def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
-    # ten NMPC processes at 100 Hz or 50 Hz do not fit two cores (docs/flight.md#cpu: 50 Hz left
-    # 1-8 % missed ticks and vehicles ladder-landing); 25 Hz with 10 nodes does, with the ECBF
-    # design paying the longer setpoint hold (gentler gains)
+    # ten NMPC processes at 100 Hz do not fit two cores (docs/flight.md#numbers); 50 Hz with 10 nodes
+    # fitted in one run with the direct QP path, 25 Hz leaves half the machine free, so a loaded CI
+    # host still flies it; the ECBF design pays for the longer setpoint hold (gentler gains)
     fl = dataclasses.replace(antipodal(10), rate_hz=25.0, nodes=10)
     base = 45000 + (os.getpid() % 100) * 60  # ten vehicles need wider port blocks than the fixture's
     r = fly_swarm(fl, {"bind_base_port": base, "send_base_port": base + 20, "feed.base_port": base + 40}, tmp_path)
