@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import ctypes
 import logging
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -107,7 +108,10 @@ class DirectQp:
     def __init__(self, lib: ctypes.CDLL, handle: int, n_w: int, how: str, keep: tuple) -> None:
         self._lib, self._h, self.n_w, self.how = lib, handle, n_w, how
         self._keep = keep  # index arrays the C side copied anyway; held for clarity of ownership
-        self.info = np.zeros(5)
+        self._nothing = np.zeros(1)
+        # the C call releases the GIL and the handle's buffers are per problem, shared by EcbfNmpc.clone():
+        # one solve at a time
+        self._lock = threading.Lock()
 
     @classmethod
     def build(cls, fn: ca.Function, jac_sp: ca.Sparsity, is_eq: np.ndarray, ng: list[int], nx: int, nu: int,
@@ -147,18 +151,19 @@ class DirectQp:
         return cls(lib, h, n * (nx + nu) + nx, how, (ints, dbl))
 
     def solve(self, w: np.ndarray, nb: np.ndarray, d: np.ndarray, gains: np.ndarray, lbx: np.ndarray,
-              ubx: np.ndarray, grad: np.ndarray) -> tuple[int, np.ndarray]:
-        """(hpipm status, dw); ``self.info`` holds [iterations, res_stat, res_eq, res_ineq, res_comp]."""
+              ubx: np.ndarray, grad: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+        """(hpipm status, dw, info = [iterations, res_stat, res_eq, res_ineq, res_comp])."""
         arrays = [np.ascontiguousarray(a, dtype=float) for a in (w, nb, d, gains, lbx, ubx, grad)]
         if arrays[1].size == 0:
-            arrays[1] = self.info  # no neighbour slots: the function reads nothing from it
+            arrays[1] = self._nothing  # no neighbour slots: the function reads nothing from it
         if arrays[0].size != self.n_w or arrays[4].size != self.n_w or arrays[5].size != self.n_w \
                 or arrays[6].size != self.n_w:
             raise ValueError(f"w, lbx, ubx and grad must have {self.n_w} entries")
-        dw = np.empty(self.n_w)
-        status = self._lib.swarmd_qp_solve(self._h, *[a.ctypes.data for a in arrays], dw.ctypes.data,
-                                           self.info.ctypes.data)
-        return int(status), dw
+        dw, info = np.empty(self.n_w), np.empty(5)
+        with self._lock:
+            status = self._lib.swarmd_qp_solve(self._h, *[a.ctypes.data for a in arrays], dw.ctypes.data,
+                                               info.ctypes.data)
+        return int(status), dw, info
 
     def __del__(self) -> None:
         h, self._h = getattr(self, "_h", None), None

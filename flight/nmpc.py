@@ -371,9 +371,9 @@ class EcbfNmpc:
         grad = self._hdiag * (w - ref) + self._g_slack
         t_qp = time.perf_counter()
         if prob.direct is not None:
-            code, dw = prob.direct.solve(w, nb, d_ned_mps2, par, lbx, ubx, grad)
+            code, dw, info = prob.direct.solve(w, nb, d_ned_mps2, par, lbx, ubx, grad)
             ok = code == 0 and bool(np.all(np.isfinite(dw)))
-            status, iters = STATUS.get(code, f"status {code}"), int(prob.direct.info[0])
+            status, iters = STATUS.get(code, f"status {code}"), int(info[0])
         else:
             ok, status, iters, dw = self._solve_conic(prob, w, nb, d_ned_mps2, par, lbx, ubx, grad)
         qp_s = time.perf_counter() - t_qp

@@ -149,3 +149,33 @@ def test_index_maps_refuse_a_problem_not_of_ocp_form():
 def test_qp_interface_is_validated():
     with pytest.raises(ValueError, match="qp_interface"):
         NmpcConfig(qp_interface="fast")
+
+
+def test_clones_share_the_driver_safely_across_threads(pair):
+    import threading
+
+    _, direct = pair
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, -2.0
+    n = direct.cfg.nodes
+
+    def run(m, target, out):
+        xr = np.tile(x, (n + 1, 1))
+        xr[:, 0] = target
+        nb = m.neighbour_rows([(np.array([1.5, 0.3, -2.0]), np.zeros(3), 0.0, 0.5, D.d_eff_m)])
+        m.w_bar = None
+        for _ in range(25):
+            r = m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+            out.append(r.u_traj.copy())
+
+    alone = {t: [] for t in (1.0, 3.0)}
+    for t, out in alone.items():
+        run(direct.clone(), t, out)
+    together = {t: [] for t in (1.0, 3.0)}
+    threads = [threading.Thread(target=run, args=(direct.clone(), t, out)) for t, out in together.items()]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for t in alone:
+        np.testing.assert_array_equal(np.array(together[t]), np.array(alone[t]))
