@@ -3,9 +3,10 @@
 Step time: one SQP-RTI step (QP data + hpipm + bookkeeping) in a closed loop where the
 vehicle flies its own plan toward a goal past neighbours, back to back and paced at
 100 Hz, with 0 and 6 active neighbours, for the shipped discretization (15 nodes over
-1.5 s) and the alternative (10 nodes). ``--swarm``: 10 ``swarmd fly`` processes in an
-antipodal swap against the simulator in real time, CPU per vehicle and missed ticks, at
-(100 Hz, 15 nodes), (50 Hz, 10 nodes) and (25 Hz, 10 nodes).
+1.5 s) and QP path (direct), the same through CasADi's conic, and the alternative
+discretization (10 nodes). ``--swarm``: 10 ``swarmd fly`` processes in an antipodal swap
+against the simulator in real time, CPU per vehicle and missed ticks, at (100 Hz, 15
+nodes), (50 Hz, 10 nodes) on both QP paths and (25 Hz, 10 nodes).
 """
 
 from __future__ import annotations
@@ -74,16 +75,16 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
             "qp_iterations_median": float(np.median(iters)), "failed": int(fails), "solver": m.how}
 
 
-def _swarm(rate_hz: float, nodes: int, base_port: int) -> dict:
+def _swarm(rate_hz: float, nodes: int, base_port: int, qp: str = "direct") -> dict:
     from sim.flight_swarm import antipodal, fly_swarm
 
-    fl = dataclasses.replace(antipodal(10), rate_hz=rate_hz, nodes=nodes, hold_s=5.0)
+    fl = dataclasses.replace(antipodal(10), rate_hz=rate_hz, nodes=nodes, hold_s=5.0, qp_interface=qp)
     ports = {"bind_base_port": base_port, "send_base_port": base_port + 20, "feed.base_port": base_port + 40}
     with tempfile.TemporaryDirectory() as tmp:
         r = fly_swarm(fl, ports, Path(tmp))
     vs = [v for v in r["vehicles"] if v]
     cpu = [v["cpu"].get("flying_core_pct", v["cpu"]["core_pct"]) for v in vs]
-    return {"rate_hz": rate_hz, "nodes": nodes, "vehicles": 10, "completed": len(vs),
+    return {"rate_hz": rate_hz, "nodes": nodes, "qp_interface": qp, "vehicles": 10, "completed": len(vs),
             "cpu_pct_per_vehicle_median": round(float(np.median(cpu)), 2) if cpu else None,
             "cpu_pct_total": round(float(np.sum(cpu)), 1) if cpu else None,
             "missed_pct_median": round(float(np.median([v["ticks"]["missed_pct"] for v in vs])), 3) if vs else None,
@@ -115,9 +116,11 @@ def main(argv: list[str]) -> int:
                 rows.append(row)
     swarm = []
     if args.swarm:
-        for rate, nodes in ((100.0, 15), (50.0, 10), (25.0, 10)):
-            print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, real time ...", flush=True)
-            swarm.append(_swarm(rate, nodes, args.base_port))
+        # the casadi row right after its direct twin: the same host load for the comparison
+        for rate, nodes, qp in ((100.0, 15, "direct"), (50.0, 10, "direct"), (50.0, 10, "casadi"),
+                                (25.0, 10, "direct")):
+            print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, {qp}, real time ...", flush=True)
+            swarm.append(_swarm(rate, nodes, args.base_port, qp))
     lines = ["Machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()), "",
              "| nodes | QP path | neighbours | mode | median (ms) | p99 (ms) | of which QP data + QP, median (ms) "
              "| QP iterations | acados C core / from Python (ms) |",
@@ -131,7 +134,8 @@ def main(argv: list[str]) -> int:
                   "| missed ticks median / max (%) | fallback ticks | min separation (m) | all reached |",
                   "|---|---|---|---|---|---|---|"]
         for s in swarm:
-            lines.append(f"| {s['rate_hz']:g} Hz, N={s['nodes']} | {s['cpu_pct_per_vehicle_median']} | "
+            lines.append(f"| {s['rate_hz']:g} Hz, N={s['nodes']}, {s['qp_interface']} | "
+                         f"{s['cpu_pct_per_vehicle_median']} | "
                          f"{s['cpu_pct_total']} | {s['missed_pct_median']} / {s['missed_pct_max']} | "
                          f"{s['fallback_ticks_total']} | {s['min_separation_m']} | {s['reached_all']} |")
     table = "\n".join(lines)

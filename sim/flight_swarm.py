@@ -37,6 +37,7 @@ class SwarmFlight:
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rate_hz: float = 100.0
     nodes: int | None = None
+    qp_interface: str = "direct"
 
 
 def antipodal(n: int, radius_m: float = 4.0, center_ne_m=(5.0, 5.0)) -> SwarmFlight:
@@ -55,7 +56,8 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
     n = len(flight.spawn_ne_m)
     from flight.nmpc import NmpcConfig, prebuild
 
-    prebuild(NmpcConfig(nodes=flight.nodes or NmpcConfig.nodes))  # once here, not in ten starting processes
+    # once here, not in ten starting processes waiting on the builder's lock
+    prebuild(NmpcConfig(nodes=flight.nodes or NmpcConfig.nodes, qp_interface=flight.qp_interface))
     cfg = load_sim_config(vehicles=n, spawn_ne_m=flight.spawn_ne_m, **ports,
                           **{"realism.enabled": flight.realism, "feed.added_age_s": flight.feed_age_s,
                              "realism.wind_mean_ned_mps": flight.wind_ned_mps})
@@ -74,6 +76,7 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
                 args += ["--output", flight.output]
             if flight.nodes:
                 args += ["--nodes", str(flight.nodes)]
+            args += ["--qp-interface", flight.qp_interface]
             log = open(out_dir / f"vehicle{i}.log", "w")
             procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                           start_new_session=True))
