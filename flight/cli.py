@@ -183,7 +183,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
     report["phase"] = session.phase.value
     report["preflight_problems"] = session.preflight_problems
     report["ticks"] = runner.stats.as_dict()
-    report["controller"] = dict(ctrl.stats)
+    report["controller"] = dict(ctrl.stats, failed_by_status=dict(ctrl.failed_by_status))
     report["solver"] = ctrl.nmpc.how
     report["final_pos_ned_m"] = link.state.pos_ned_m.round(3).tolist()
     report["d_hat_mps2"] = ctrl.observer.d_hat.round(3).tolist()

@@ -125,6 +125,7 @@ class FlightController:
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0}
+        self.failed_by_status: dict[str, int] = {}  # why solves failed (MAX_ITER, RESIDUAL, ...): for the report
 
     # --- commands ---------------------------------------------------------------------
     def reset(self) -> None:
@@ -251,6 +252,7 @@ class FlightController:
                 self.stats["slack_ticks"] += 1
         elif result is not None and not result.ok:
             self.stats["failed"] += 1
+            self.failed_by_status[result.status] = self.failed_by_status.get(result.status, 0) + 1
         if rung is Rung.NOMINAL and solved:
             sp = self._from_solution(result, cfg.lookahead_s, rung, True, solve_s)
         elif rung is Rung.SHIFTED and self.last is not None:

@@ -8,7 +8,8 @@ blocks, then loads it with ctypes. The index maps are computed here from the Jac
 sparsity and the row kinds; the C file knows nothing about the vehicle.
 
 It solves the same QP as the conic path (cost halved as CasADi does, every variable boxed,
-the same hpipm arguments), so it is a drop-in replacement; ``nmpc.qp_interface = "casadi"``
+the same hpipm arguments, plus the residuals computed at exit, which the conic path does not
+report), so it is a drop-in replacement; ``nmpc.qp_interface = "casadi"``
 keeps the conic path, and it is also the fallback when no compiler or no hpipm library is
 found.
 """
@@ -30,6 +31,7 @@ log = logging.getLogger("swarmd.nmpc")
 
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 STATUS = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_EQ", -1: "QP_DATA_FAILED"}
+# and "RESIDUAL" (flight.nmpc): solved, but a residual at exit above nmpc.qp_residual_max
 _DRIVER = Path(__file__).with_name("hpipm_qp.c")
 _c_int_p = ctypes.POINTER(ctypes.c_int)
 _c_double_p = ctypes.POINTER(ctypes.c_double)

@@ -133,6 +133,11 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
     d_ocp_qp_ipm_arg_set_default((enum hpipm_mode)mode, &h->arg);
     d_ocp_qp_ipm_arg_set_mu0(&mu0, &h->arg);
     d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &h->arg);
+    /* residuals at exit (speed_abs skips them): the caller refuses a plan whose rows are not met; the
+       primal iterates and the exit test do not change (tests compare against the conic path) */
+    int one = 1;
+    d_ocp_qp_ipm_arg_set_comp_dual_sol_eq(&one, &h->arg);
+    d_ocp_qp_ipm_arg_set_comp_res_exit(&one, &h->arg);
     h->mem_ws = malloc(d_ocp_qp_ipm_ws_memsize(&h->dim, &h->arg));
     if (!h->mem_ws) { swarmd_qp_free(h); return NULL; }
     d_ocp_qp_ipm_ws_create(&h->dim, &h->arg, &h->ws, h->mem_ws);

@@ -71,6 +71,9 @@ class NmpcConfig:
     # steps (flight/hpipm_direct.py); "casadi": CasADi's conic('hpipm'), which rebuilds them every call.
     # Same QP, same hpipm arguments; direct falls back to casadi without a compiler.
     qp_interface: str = "direct"
+    # direct path: a QP solution whose equality or inequality residual exceeds this is a failed solve
+    # (the ladder takes over); measured at exit 1e-11 and below (docs/flight.md#solver)
+    qp_residual_max: float = 1e-6
 
     def __post_init__(self) -> None:
         if not 0.2 <= self.horizon_s <= 5.0:
@@ -91,6 +94,8 @@ class NmpcConfig:
             raise ValueError("nmpc.hpipm_mode must be speed_abs, speed, balance or robust")
         if self.qp_interface not in ("direct", "casadi"):
             raise ValueError("nmpc.qp_interface must be direct or casadi")
+        if not 0.0 <= self.qp_residual_max <= 1e-2:
+            raise ValueError("nmpc.qp_residual_max must be in [0, 1e-2]")
 
     @property
     def dt_s(self) -> float:
@@ -112,6 +117,8 @@ class NmpcResult:
     qp_iterations: int = -1
     ecbf_rows_active: int = 0
     qp_s: float = math.nan  # of solve_s: the QP data and the QP solve (the direct path: its one C call)
+    qp_res_eq: float = math.nan  # the QP's largest equality / inequality residual at exit (direct path only)
+    qp_res_ineq: float = math.nan
 
     def state_at(self, t_s: float, dt_s: float) -> np.ndarray:
         """Linear interpolation of the predicted state at ``t_s`` after stage 0."""
@@ -374,8 +381,12 @@ class EcbfNmpc:
             code, dw, info = prob.direct.solve(w, nb, d_ned_mps2, par, lbx, ubx, grad)
             ok = code == 0 and bool(np.all(np.isfinite(dw)))
             status, iters = STATUS.get(code, f"status {code}"), int(info[0])
+            res_eq, res_ineq = float(info[2]), float(info[3])
+            if ok and not (res_eq <= cfg.qp_residual_max and res_ineq <= cfg.qp_residual_max):
+                ok, status = False, "RESIDUAL"  # a plan that does not meet its own rows is not flown
         else:
             ok, status, iters, dw = self._solve_conic(prob, w, nb, d_ned_mps2, par, lbx, ubx, grad)
+            res_eq = res_ineq = math.nan
         qp_s = time.perf_counter() - t_qp
         if ok:
             w = w + dw
@@ -385,7 +396,8 @@ class EcbfNmpc:
         x_traj = np.vstack([body[:, :NX], w[lay.x(n)]])
         u_traj = body[:, NX:NX + NU].copy()
         slack = float(np.max(body[:, NX + NU])) if ok else math.nan
-        return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active, qp_s)
+        return NmpcResult(ok, status, x_traj, u_traj, slack, time.perf_counter() - t0, iters, active, qp_s,
+                          res_eq, res_ineq)
 
     def _solve_conic(self, prob: _Problem, w, nb, d, par, lbx, ubx, grad) -> tuple[bool, str, int, np.ndarray]:
         g_val, jac = prob.fn(w, nb, d, par)

@@ -36,7 +36,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
     lo, hi = np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0])
     rng = np.random.default_rng(1)
     nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
-    times, qp_times, iters, fails = [], [], [], 0
+    times, qp_times, iters, fails, res_max = [], [], [], 0, []
     t = 0.0
     goal = np.array([8.0, 0.0, -2.0])
     ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), goal, v_max_mps=2.0, a_ref_mps2=3.0)
@@ -54,6 +54,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
         if k >= 50:
             times.append(res.solve_s)
             qp_times.append(res.qp_s)
+            res_max.append(max(res.qp_res_eq, res.qp_res_ineq))
             iters.append(res.qp_iterations)
             fails += not res.ok
         x = res.state_at(period, m.cfg.dt_s)  # fly the plan
@@ -72,6 +73,8 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
             "steps": steps, "median_ms": round(float(np.median(ms)), 3),
             "p99_ms": round(float(np.percentile(ms, 99)), 3),
             "qp_median_ms": round(float(np.median(qp_times)) * 1e3, 3),
+            # None on the casadi path, which reports no residuals
+            "qp_residual_max": float(np.max(res_max)) if np.all(np.isfinite(res_max)) else None,
             "qp_iterations_median": float(np.median(iters)), "failed": int(fails), "solver": m.how}
 
 

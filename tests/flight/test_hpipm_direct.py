@@ -64,6 +64,7 @@ def test_same_qp_same_solution_past_neighbours(pair):
         np.testing.assert_allclose(b.x_traj, a.x_traj, rtol=0, atol=1e-9)
         np.testing.assert_allclose(b.u_traj, a.u_traj, rtol=0, atol=1e-9)
         assert a.ecbf_rows_active == b.ecbf_rows_active
+        assert b.qp_res_eq <= 1e-9 and b.qp_res_ineq <= 1e-9  # the rows the plan must meet, met
     assert max(a.ecbf_rows_active for a, _ in steps) == 6
 
 
@@ -91,6 +92,33 @@ def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
         assert not r.ok, kind
         assert m.w_bar is not None and np.all(np.isfinite(m.w_bar))  # a failed solve leaves the warm start alone
     assert r.status == "MAX_ITER"
+
+
+def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
+    m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, -2.0
+    n = m.cfg.nodes
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 0] = 3.0
+    args = (x, xr, np.full((n, 4), m.hover_u_n), m.neighbour_rows([]), np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+    good = m.step(*args)
+    assert good.ok and good.qp_res_ineq <= m.cfg.qp_residual_max
+    for p in m._problems:
+        real = p.direct.solve
+
+        def off_by(*a, real=real):  # what hpipm would report for a plan 1 mm/s^2 short of an ECBF row
+            code, dw, info = real(*a)
+            info[3] = 1e-3
+            return code, dw, info
+
+        monkeypatch.setattr(p.direct, "solve", off_by)
+    shifted = m.clone()
+    shifted.w_bar = m.w_bar.copy()
+    shifted._shift(0.01)
+    r = m.step(*args)
+    assert not r.ok and r.status == "RESIDUAL"
+    np.testing.assert_array_equal(m.w_bar, shifted.w_bar)  # moved along for the elapsed time; the QP step not taken
 
 
 def test_nan_in_the_data_is_a_failed_solve_not_a_crash(pair):
@@ -149,6 +177,8 @@ def test_index_maps_refuse_a_problem_not_of_ocp_form():
 def test_qp_interface_is_validated():
     with pytest.raises(ValueError, match="qp_interface"):
         NmpcConfig(qp_interface="fast")
+    with pytest.raises(ValueError, match="qp_residual_max"):
+        NmpcConfig(qp_residual_max=-1.0)
 
 
 def test_clones_share_the_driver_safely_across_threads(pair):
@@ -179,3 +209,16 @@ def test_clones_share_the_driver_safely_across_threads(pair):
         th.join()
     for t in alone:
         np.testing.assert_array_equal(np.array(together[t]), np.array(alone[t]))
+
+
+def test_the_controller_counts_failed_solves_by_reason():
+    from flight.controller import ControllerConfig, FlightController
+
+    ctrl = FlightController(ControllerConfig(nmpc=NmpcConfig(hpipm_iter_max=1)))
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, -2.0
+    assert ctrl.set_subgoal(np.array([3.0, 0.0, -2.0]), 0.0, x)
+    for k in range(5):
+        sp = ctrl.tick(k * 0.01, x, k * 0.01, {}, k * 0.01)
+        assert not sp.solved
+    assert ctrl.stats["failed"] == 5 and ctrl.failed_by_status == {"MAX_ITER": 5}
