@@ -131,7 +131,11 @@ class DirectQp:
         path, how = shared_library(f"{fn.name()}_direct", source, flags, directory=directory)
         if path is None:
             return None
-        lib = ctypes.CDLL(str(path))
+        try:
+            lib = ctypes.CDLL(str(path))
+        except OSError as e:  # e.g. hpipm's library gone since the build
+            log.warning("loading %s failed (%s): the QP goes through CasADi's conic (slower)", path, e)
+            return None
         lib.swarmd_qp_create.restype = ctypes.c_void_p
         lib.swarmd_qp_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, _c_int_p, ctypes.c_int,
                                          ctypes.c_int, ctypes.c_int, _c_int_p, _c_int_p, _c_int_p, _c_int_p,

@@ -140,8 +140,18 @@ def test_nan_in_the_data_is_a_failed_solve_not_a_crash(pair):
 def test_without_hpipm_it_falls_back_to_casadis_conic(monkeypatch, tmp_path, caplog):
     monkeypatch.setattr(hd, "casadi_dir", lambda: tmp_path)
     with caplog.at_level(logging.WARNING, logger="swarmd.nmpc"):
-        m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct", nodes=6))
+        m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
     assert not m.how.startswith("direct") and "conic" in caplog.text
+
+
+def test_a_driver_that_will_not_load_falls_back_too(monkeypatch, caplog):
+    def refuse(path):
+        raise OSError(f"{path}: cannot open shared object file")
+
+    monkeypatch.setattr(hd.ctypes, "CDLL", refuse)
+    with caplog.at_level(logging.WARNING, logger="swarmd.nmpc"):
+        m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
+    assert not m.how.startswith("direct") and "loading" in caplog.text
 
 
 def _maps_problem():
