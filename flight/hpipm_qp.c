@@ -170,7 +170,7 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
    equalities) or -1 if the QP-data function failed. */
 int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const double *d, const double *gains,
                     const double *lbx, const double *ubx, const double *grad, double *dw, double *info) {
-    int N = h->N, nx = h->nx, nu = h->nu, sw = h->stage_w, k, i, e;
+    int N = h->N, nx = h->nx, sw = h->stage_w, k, i, e;
     h->f_arg[0] = w; h->f_arg[1] = nb; h->f_arg[2] = d; h->f_arg[3] = gains;
     h->f_res[0] = h->g; h->f_res[1] = h->jac;
     if (SWARMD_QP_FN(h->f_arg, h->f_res, h->f_iw, h->f_w, 0)) return -1;

@@ -11,8 +11,11 @@ whenever a safe solution exists. Constraint rows in hpipm's order: the 13 dynami
 of stage k, then stage k's general rows (ECBF rows against every slot of the safety set
 and the tilt row; none at stage 0, where thrust inputs cannot satisfy an ECBF row).
 The QP-data function (defects, row values, the constraint Jacobian) is code-generated and
-compiled once (flight.compiled); hpipm is called directly from Python because embedding
-it in a CasADi Function or generated C crashes (measured, see the issue).
+compiled once (flight.compiled). The QP goes to hpipm either through flight.hpipm_direct
+(default: the QP-data function and hpipm's own C API in one compiled call, hpipm's
+structures built once, residuals checked at exit) or through CasADi's ``conic('hpipm')``
+called from Python (``qp_interface = "casadi"``, and the fallback). hpipm embedded in a
+CasADi Function or in CasADi-generated C crashed (the issue's notes), so neither does that.
 """
 
 from __future__ import annotations
