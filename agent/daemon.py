@@ -393,10 +393,16 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         print(f"swarmd agent: config error: {e}", file=sys.stderr)
         return 2
     lo, hi = _area_fence(cfg)
+    notify = Notifier()
+    # the first start on a clean machine compiles the NMPC (a minute here, longer on a flight computer):
+    # without this, systemd's TimeoutStartSec would kill the build, and every restart would start it again
+    notify.send("EXTEND_TIMEOUT_USEC=900000000", "STATUS=building the NMPC (compiled once, then cached)")
     ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
                                              nmpc=NmpcConfig(nodes=cfg.control.nodes,
                                                              qp_interface=cfg.control.qp_interface),
                                              fence_lo_ned_m=lo, fence_hi_ned_m=hi))
+    # back to the unit's own start budget, counted from now (systemd never shortens the original one)
+    notify.send("EXTEND_TIMEOUT_USEC=120000000", f"STATUS=NMPC ready ({ctrl.nmpc.how}); connecting")
     link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
                               signing_key_hex=cfg.link.signing_key_hex))
     session = FlightSession(link, ctrl)
@@ -410,7 +416,6 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
 
     runner = VehicleRunner(cfg.link.connect, session, neighbours=_Nbrs(), rate_hz=cfg.control.rate_hz,
                            swarm_clock=clock)
-    notify = Notifier()
     stop = asyncio.Event()
     state = {"quit_at": None, "ready_sent": False, "next_wd": 0.0, "took_control": False}
     t_start = time.monotonic()

@@ -145,6 +145,9 @@ def test_notify_ready_and_watchdog_then_sigterm_lands_while_beaconing(rig, tmp_p
             pass
     assert "READY=1" in got and "WATCHDOG=1" in got, got
     assert got.index("READY=1") < got.index("WATCHDOG=1")  # the watchdog is pinged only once READY
+    # the NMPC build extends systemd's start timeout before anything else, and hands it back after
+    extend = [k for k, m in enumerate(got) if m.startswith("EXTEND_TIMEOUT_USEC=")]
+    assert len(extend) == 2 and extend[0] == 0 and extend[1] < got.index("READY=1"), got
     rig.wait_phase({"flying"}, 60, publish_mission=True)
     time.sleep(2.0)
     rig.beacons.drain()
