@@ -46,7 +46,8 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s
     d, deadline = delay_settings(total_delay_s)
     cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, rate_hz=args.rate_hz, nodes=args.nodes,
                        time_limit_s=args.time_limit, base_port=base, planner=args.planner, bundle=args.bundle,
-                       planner_wake=args.planner_wake, emb_delay_s=d, layer_deadline_s=deadline)
+                       planner_wake=args.planner_wake, emb_delay_s=d, layer_deadline_s=deadline,
+                       qp_interface=args.qp_interface)
     with tempfile.TemporaryDirectory() as tmp:
         name = f"{task}-{seed}" + (f"-D{total_delay_s:g}" if total_delay_s else "")
         out = keep / name if keep else Path(tmp)
@@ -132,6 +133,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--bundle", default="", help="a GATP model bundle folder (default: the shipped GATP-f1)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="the daemons' planner.wake (docs/transport.md)")
+    p.add_argument("--qp-interface", default="direct", choices=["direct", "casadi"],
+                   help="the daemons' NMPC QP path (docs/flight.md#solver)")
     p.add_argument("--delays", default="", metavar="D,D,...",
                    help="the delay study (DESIGN.md §6): total comm delay per round D in seconds, e.g. "
                         "0,0.1,0.2,0.4,0.6; each exchange delayed D/2, layer deadline D/2 + 0.1 s")
@@ -303,7 +306,8 @@ def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None)
 
 
 # what must match for an earlier `bench swarm` result to stand in for the D = 0 cell
-_SAME_SETTINGS = ("agents", "rate_hz", "nodes", "planner", "bundle", "planner_wake", "time_limit")
+_SAME_SETTINGS = ("agents", "rate_hz", "nodes", "planner", "bundle", "planner_wake", "time_limit", "qp_interface")
+_OLD_DEFAULTS = {"bundle": "", "qp_interface": "casadi"}  # results from before a setting existed flew these
 
 
 def _bundle_sha(cfg) -> str | None:
@@ -327,7 +331,7 @@ def _no_delay_rows(path: str, tasks: list[str], args) -> list[dict]:
         settings, runs = res["settings"], res["runs"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise SystemExit(f"swarmd bench swarm: --no-delay-from {path}: not a bench swarm result ({e})") from None
-    diff = [k for k in _SAME_SETTINGS if settings.get(k, "" if k == "bundle" else None) != getattr(args, k)]
+    diff = [k for k in _SAME_SETTINGS if settings.get(k, _OLD_DEFAULTS.get(k)) != getattr(args, k)]
     if settings.get("delays"):
         diff.append("delays (it is a delay study)")
     if diff:

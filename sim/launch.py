@@ -47,6 +47,7 @@ class LaunchConfig:
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
     layer_deadline_s: float = 0.1
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
+    qp_interface: str = "direct"  # control.qp_interface of every daemon (docs/flight.md#solver)
     clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
     host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
     peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
@@ -59,6 +60,8 @@ class LaunchConfig:
             raise ValueError("--planner must be auto, gatp or hungarian")
         if self.planner_wake not in ("arrival", "tick"):
             raise ValueError("--planner-wake must be arrival or tick")
+        if self.qp_interface not in ("direct", "casadi"):
+            raise ValueError("--qp-interface must be direct or casadi")
         if not 0 <= self.emb_delay_s <= 5 or not 0 < self.layer_deadline_s <= 10:
             raise ValueError("--emb-delay must be in [0, 5] s and the layer deadline in (0, 10] s")
         if not 1024 <= self.base_port <= 65535 - 200:
@@ -162,8 +165,9 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     from flight.nmpc import NmpcConfig, prebuild
 
     t_build = time.monotonic()
-    how = prebuild(NmpcConfig(nodes=cfg.nodes))  # once here, not in N daemons waiting on the builder's lock
-    if how != "direct-cached":
+    # once here, not in N daemons waiting on the builder's lock
+    how = prebuild(NmpcConfig(nodes=cfg.nodes, qp_interface=cfg.qp_interface))
+    if how not in ("direct-cached", "cached"):
         print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
               file=progress, flush=True)
     bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), connect=tuple(cfg.peers), lease_ms=1000))
@@ -387,6 +391,8 @@ def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | No
     if cfg.emb_delay_s:
         lines += ["[transport]", "multicast_scouting = false", "[transport.impair]", f"delay_s = {cfg.emb_delay_s}",
                   'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
+    if cfg.qp_interface != "direct":
+        lines += ["[control]", f'qp_interface = "{cfg.qp_interface}"']
     if not lines:
         return None
     p = out_dir / f"agent{vid}.toml"
@@ -524,6 +530,8 @@ def main(argv: list[str]) -> int:
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
+    p.add_argument("--qp-interface", default="direct", choices=["direct", "casadi"],
+                   help="the daemons' NMPC QP path: direct (default) or CasADi's conic (docs/flight.md#solver)")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
@@ -535,7 +543,8 @@ def main(argv: list[str]) -> int:
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
                            emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,
-                           planner_wake=a.planner_wake, host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
+                           planner_wake=a.planner_wake, qp_interface=a.qp_interface,
+                           host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset)
         _plan(cfg)
         _resolve_planner(cfg)

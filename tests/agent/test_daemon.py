@@ -231,11 +231,16 @@ def test_launch_embedding_delay_reaches_the_rounds_of_the_daemons(tmp_path):
     it): 0.15 s on each embedding shows as >= 150 ms per layer, and the swarm still flies safely."""
     from sim.launch import LaunchConfig, run_launch
 
+    # the daemons also fly the second NMPC QP path here (CasADi's conic), through their TOML
     s = run_launch(LaunchConfig(agents=3, task="circle", time_limit_s=30, base_port=_free_base() + 100,
-                                emb_delay_s=0.15, layer_deadline_s=0.25), tmp_path, progress=open(os.devnull, "w"))
+                                emb_delay_s=0.15, layer_deadline_s=0.25, qp_interface="casadi"), tmp_path,
+                   progress=open(os.devnull, "w"))
     assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s
     assert s["planner_rounds_median"] > 0
     assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
+    assert 'qp_interface = "casadi"' in (tmp_path / "agent1.toml").read_text()
+    with pytest.raises(ValueError, match="qp-interface"):
+        LaunchConfig(qp_interface="fast")
 
 
 @pytest.mark.slow
