@@ -33,8 +33,6 @@ MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
 STATUS = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_EQ", -1: "QP_DATA_FAILED"}
 # and "RESIDUAL" (flight.nmpc): solved, but a residual at exit above nmpc.qp_residual_max
 _DRIVER = Path(__file__).with_name("hpipm_qp.c")
-_c_int_p = ctypes.POINTER(ctypes.c_int)
-_c_double_p = ctypes.POINTER(ctypes.c_double)
 
 
 def casadi_dir() -> Path:
@@ -100,16 +98,11 @@ def index_maps(jac_sp: ca.Sparsity, is_eq: np.ndarray, ng: list[int], nx: int, n
     return Maps(ng, jac_dst, g_b, g_gen, blk_off, o)
 
 
-def _ptr(a: np.ndarray, kind=_c_double_p):
-    return a.ctypes.data_as(kind)
-
-
 class DirectQp:
     """One compiled QP-data function + hpipm driver for one problem variant; ``solve`` is one step."""
 
-    def __init__(self, lib: ctypes.CDLL, handle: int, n_w: int, how: str, keep: tuple) -> None:
+    def __init__(self, lib: ctypes.CDLL, handle: int, n_w: int, how: str) -> None:
         self._lib, self._h, self.n_w, self.how = lib, handle, n_w, how
-        self._keep = keep  # index arrays the C side copied anyway; held for clarity of ownership
         self._nothing = np.zeros(1)
         # the C call releases the GIL and the handle's buffers are per problem, shared by EcbfNmpc.clone():
         # one solve at a time
@@ -136,25 +129,25 @@ class DirectQp:
         except OSError as e:  # e.g. hpipm's library gone since the build
             log.warning("loading %s failed (%s): the QP goes through CasADi's conic (slower)", path, e)
             return None
-        lib.swarmd_qp_create.restype = ctypes.c_void_p
-        lib.swarmd_qp_create.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_int, _c_int_p, ctypes.c_int,
-                                         ctypes.c_int, ctypes.c_int, _c_int_p, _c_int_p, _c_int_p, _c_int_p,
-                                         ctypes.c_int, _c_double_p, _c_double_p, _c_double_p, ctypes.c_double,
-                                         ctypes.c_int, ctypes.c_int, ctypes.c_double]
-        lib.swarmd_qp_solve.restype = ctypes.c_int
-        lib.swarmd_qp_solve.argtypes = [ctypes.c_void_p] * 10  # raw addresses: data_as() costs ~2 us each
-        lib.swarmd_qp_free.argtypes = [ctypes.c_void_p]
-        ints = [np.ascontiguousarray(a, dtype=np.intc) for a in
-                (maps.ng, maps.jac_dst, maps.g_b, maps.g_gen, maps.blk_off.ravel())]
-        dbl = [np.ascontiguousarray(a, dtype=float) for a in (hdiag, lo_off, hi_off)]
+        # pointers go as raw addresses (data_as() costs ~2 us each); the driver copies what it keeps
+        ptr, i32, f64 = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        lib.swarmd_qp_create.restype = ptr
+        lib.swarmd_qp_create.argtypes = [i32, i32, i32, ptr, i32, i32, i32, ptr, ptr, ptr, ptr, i32, ptr, ptr, ptr,
+                                         f64, i32, i32, f64]
+        lib.swarmd_qp_solve.restype = i32
+        lib.swarmd_qp_solve.argtypes = [ptr] * 10
+        lib.swarmd_qp_free.argtypes = [ptr]
+        ng_c, dst, g_b, g_gen, off = (np.ascontiguousarray(a, dtype=np.intc) for a in
+                                      (maps.ng, maps.jac_dst, maps.g_b, maps.g_gen, maps.blk_off.ravel()))
+        hd_c, lo_c, hi_c = (np.ascontiguousarray(a, dtype=float) for a in (hdiag, lo_off, hi_off))
         n = len(ng) - 1
-        h = lib.swarmd_qp_create(n, nx, nu, _ptr(ints[0], _c_int_p), nx + nu, len(is_eq), len(maps.jac_dst),
-                                 _ptr(ints[1], _c_int_p), _ptr(ints[2], _c_int_p), _ptr(ints[3], _c_int_p),
-                                 _ptr(ints[4], _c_int_p), maps.blk_size, _ptr(dbl[0]), _ptr(dbl[1]),
-                                 _ptr(dbl[2]), big, MODES[mode], iter_max, mu0)
+        h = lib.swarmd_qp_create(n, nx, nu, ng_c.ctypes.data, nx + nu, len(is_eq), len(dst), dst.ctypes.data,
+                                 g_b.ctypes.data, g_gen.ctypes.data, off.ctypes.data, maps.blk_size,
+                                 hd_c.ctypes.data, lo_c.ctypes.data, hi_c.ctypes.data, big, MODES[mode], iter_max,
+                                 mu0)
         if not h:
             raise MemoryError("hpipm driver: allocation failed")
-        return cls(lib, h, n * (nx + nu) + nx, how, (ints, dbl))
+        return cls(lib, h, n * (nx + nu) + nx, how)
 
     def solve(self, w: np.ndarray, nb: np.ndarray, d: np.ndarray, gains: np.ndarray, lbx: np.ndarray,
               ubx: np.ndarray, grad: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
@@ -162,8 +155,7 @@ class DirectQp:
         arrays = [np.ascontiguousarray(a, dtype=float) for a in (w, nb, d, gains, lbx, ubx, grad)]
         if arrays[1].size == 0:
             arrays[1] = self._nothing  # no neighbour slots: the function reads nothing from it
-        if arrays[0].size != self.n_w or arrays[4].size != self.n_w or arrays[5].size != self.n_w \
-                or arrays[6].size != self.n_w:
+        if any(arrays[i].size != self.n_w for i in (0, 4, 5, 6)):
             raise ValueError(f"w, lbx, ubx and grad must have {self.n_w} entries")
         dw, info = np.empty(self.n_w), np.empty(5)
         with self._lock:

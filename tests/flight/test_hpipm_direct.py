@@ -15,6 +15,23 @@ D = design()
 FENCE = (np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0]))
 
 
+def _hover() -> np.ndarray:
+    """Level at 2 m altitude, at rest."""
+    x = np.zeros(13)
+    x[6], x[2] = 1.0, -2.0
+    return x
+
+
+def _step(m, target_n: float = 0.0, slots=(), d=None):
+    """One step from hover toward a reference standing target_n metres north."""
+    x, n = _hover(), m.cfg.nodes
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 0] = target_n
+    d = np.zeros(3) if d is None else d
+    return m.step(x, xr, np.full((n, 4), m.hover_u_n), m.neighbour_rows(list(slots)), d, *FENCE,
+                  (D.k0, D.k1, D.p1), 0.01)
+
+
 @pytest.fixture(scope="module")
 def pair():
     return EcbfNmpc(cfg=NmpcConfig(qp_interface="casadi")), EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
@@ -25,12 +42,11 @@ def test_the_default_is_the_direct_driver(pair):
     assert direct.how.startswith("direct-") and conic.how in ("compiled", "cached")
 
 
-def _fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0), x0=None):
+def _fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0)):
     """Closed loop on the conic solution; the direct solver gets the same linearization point each
     step, so every QP is the same for both. Returns the per-step (conic, direct) results."""
     n = conic.cfg.nodes
-    x = np.zeros(13) if x0 is None else x0.copy()
-    x[6], x[2] = 1.0, -2.0
+    x = _hover()
     ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), np.asarray(goal), v_max_mps=2.0, a_ref_mps2=3.0)
     conic.w_bar = direct.w_bar = None
     out = []
@@ -83,12 +99,7 @@ def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
     cfg = dict(hpipm_iter_max=1)
     for kind in ("casadi", "direct"):
         m = EcbfNmpc(cfg=NmpcConfig(qp_interface=kind, **cfg))
-        x = np.zeros(13)
-        x[6], x[2] = 1.0, -2.0
-        xr = np.tile(x, (m.cfg.nodes + 1, 1))
-        xr[:, 0] = 3.0
-        r = m.step(x, xr, np.full((m.cfg.nodes, 4), m.hover_u_n), m.neighbour_rows([]), np.zeros(3), *FENCE,
-                   (D.k0, D.k1, D.p1), 0.01)
+        r = _step(m, 3.0)
         assert not r.ok, kind
         assert m.w_bar is not None and np.all(np.isfinite(m.w_bar))  # a failed solve leaves the warm start alone
     assert r.status == "MAX_ITER"
@@ -96,13 +107,7 @@ def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
 
 def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
     m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
-    x = np.zeros(13)
-    x[6], x[2] = 1.0, -2.0
-    n = m.cfg.nodes
-    xr = np.tile(x, (n + 1, 1))
-    xr[:, 0] = 3.0
-    args = (x, xr, np.full((n, 4), m.hover_u_n), m.neighbour_rows([]), np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
-    good = m.step(*args)
+    good = _step(m, 3.0)
     assert good.ok and good.qp_res_ineq <= m.cfg.qp_residual_max
     for p in m._problems:
         real = p.direct.solve
@@ -116,23 +121,16 @@ def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
     shifted = m.clone()
     shifted.w_bar = m.w_bar.copy()
     shifted._shift(0.01)
-    r = m.step(*args)
+    r = _step(m, 3.0)
     assert not r.ok and r.status == "RESIDUAL"
     np.testing.assert_array_equal(m.w_bar, shifted.w_bar)  # moved along for the elapsed time; the QP step not taken
 
 
 def test_nan_in_the_data_is_a_failed_solve_not_a_crash(pair):
     _, direct = pair
-    x = np.zeros(13)
-    x[6], x[2] = 1.0, -2.0
-    n = direct.cfg.nodes
-    xr = np.tile(x, (n + 1, 1))
     direct.w_bar = None
-    direct.step(x, xr, np.full((n, 4), direct.hover_u_n), direct.neighbour_rows([]), np.zeros(3), *FENCE,
-                (D.k0, D.k1, D.p1), 0.01)
-    bad = np.full(3, np.nan)  # a NaN disturbance estimate reaches the dynamics rows
-    r = direct.step(x, xr, np.full((n, 4), direct.hover_u_n), direct.neighbour_rows([]), bad, *FENCE,
-                    (D.k0, D.k1, D.p1), 0.01)
+    _step(direct)
+    r = _step(direct, d=np.full(3, np.nan))  # a NaN disturbance estimate reaches the dynamics rows
     assert not r.ok and r.status != "SUCCESS"
     assert np.all(np.isfinite(direct.w_bar))  # the NaN step was not taken
 
@@ -195,18 +193,12 @@ def test_clones_share_the_driver_safely_across_threads(pair):
     import threading
 
     _, direct = pair
-    x = np.zeros(13)
-    x[6], x[2] = 1.0, -2.0
-    n = direct.cfg.nodes
+    slot = (np.array([1.5, 0.3, -2.0]), np.zeros(3), 0.0, 0.5, D.d_eff_m)
 
     def run(m, target, out):
-        xr = np.tile(x, (n + 1, 1))
-        xr[:, 0] = target
-        nb = m.neighbour_rows([(np.array([1.5, 0.3, -2.0]), np.zeros(3), 0.0, 0.5, D.d_eff_m)])
         m.w_bar = None
         for _ in range(25):
-            r = m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
-            out.append(r.u_traj.copy())
+            out.append(_step(m, target, [slot]).u_traj.copy())
 
     alone = {t: [] for t in (1.0, 3.0)}
     for t, out in alone.items():
@@ -225,8 +217,7 @@ def test_the_controller_counts_failed_solves_by_reason():
     from flight.controller import ControllerConfig, FlightController
 
     ctrl = FlightController(ControllerConfig(nmpc=NmpcConfig(hpipm_iter_max=1)))
-    x = np.zeros(13)
-    x[6], x[2] = 1.0, -2.0
+    x = _hover()
     assert ctrl.set_subgoal(np.array([3.0, 0.0, -2.0]), 0.0, x)
     for k in range(5):
         sp = ctrl.tick(k * 0.01, x, k * 0.01, {}, k * 0.01)
