@@ -104,7 +104,8 @@ class ControlSection:
     rate_hz: float = 100.0
     nodes: int = 15
     output: Literal["attitude", "rates"] = "attitude"
-    qp_interface: Literal["direct", "casadi"] = "direct"  # flight/hpipm_direct.py; casadi: CasADi's conic
+    # direct: hpipm in one C call; riccati: swarmd's own IPM in one C call; casadi: CasADi's conic
+    qp_interface: Literal["direct", "riccati", "casadi"] = "direct"
     fence_margin_m: float = 2.0  # the geofence is the mission area plus this
 
     def __post_init__(self) -> None:

@@ -14,6 +14,7 @@ import fcntl
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -23,7 +24,30 @@ import casadi as ca
 
 log = logging.getLogger("swarmd.compiled")
 
-CFLAGS = ("-O2", "-fPIC", "-shared", "-march=x86-64")
+# -march=x86-64 keeps a cached library loadable on any x86-64 (the key does not carry the CPU)
+CFLAGS = ("-O2", "-fPIC", "-shared") + (("-march=x86-64",) if platform.machine() in ("x86_64", "AMD64") else ())
+
+
+def native_flags() -> tuple[str, ...]:
+    """Compiler flags for this host's vector units (a library built with them must key on cpu_fingerprint)."""
+    m = platform.machine()
+    if m in ("x86_64", "AMD64"):
+        return ("-march=native",)
+    if m in ("aarch64", "arm64"):
+        return ("-mcpu=native",)
+    return ()
+
+
+def cpu_fingerprint() -> str:
+    """The machine and its CPU's model and feature flags, short: what -march=native compiles for."""
+    text = ""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        pass
+    keep = [ln for ln in text.splitlines() if ln.split(":")[0].strip() in ("model name", "flags", "Features",
+                                                                         "CPU part")]
+    return platform.machine() + "-" + hashlib.sha256("\n".join(sorted(set(keep))).encode()).hexdigest()[:12]
 
 
 def cache_dir() -> Path:

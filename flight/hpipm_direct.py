@@ -25,14 +25,16 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from flight.compiled import generated_source, shared_library
+from flight.compiled import cpu_fingerprint, generated_source, native_flags, shared_library
 
 log = logging.getLogger("swarmd.nmpc")
 
 MODES = {"speed_abs": 0, "speed": 1, "balance": 2, "robust": 3}
-STATUS = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_EQ", -1: "QP_DATA_FAILED"}
+STATUS = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_EQ", -1: "QP_DATA_FAILED",
+          -2: "X0_NOT_FIXED", -3: "NOT_POS_DEF"}  # -2, -3: flight/riccati_qp.c only
 # and "RESIDUAL" (flight.nmpc): solved, but a residual at exit above nmpc.qp_residual_max
 _DRIVER = Path(__file__).with_name("hpipm_qp.c")
+_RICCATI = Path(__file__).with_name("riccati_qp.c")
 
 
 def casadi_dir() -> Path:
@@ -111,17 +113,24 @@ class DirectQp:
     @classmethod
     def build(cls, fn: ca.Function, jac_sp: ca.Sparsity, is_eq: np.ndarray, ng: list[int], nx: int, nu: int,
               hdiag: np.ndarray, lo_off: np.ndarray, hi_off: np.ndarray, big: float, mode: str, iter_max: int,
-              mu0: float, *, directory: Path | None = None) -> DirectQp | None:
+              mu0: float, *, solver: str = "hpipm", directory: Path | None = None) -> DirectQp | None:
         """None (logged) without a compiler or hpipm library, so the caller keeps CasADi's conic."""
         maps = index_maps(jac_sp, is_eq, ng, nx, nu)
-        inc = casadi_dir()
-        if not (inc / "libhpipm.so").exists() or not (inc / "include" / "hpipm_d_ocp_qp_ipm.h").exists():
-            log.warning("no hpipm library or headers in %s: the QP goes through CasADi's conic (slower)", inc)
-            return None
-        source = (generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode()
-                  + _DRIVER.read_bytes())
-        flags = (f"-I{inc / 'include'}", f"-L{inc}", "-lhpipm", "-lblasfeo", "-lm", f"-Wl,-rpath,{inc}")
-        path, how = shared_library(f"{fn.name()}_direct", source, flags, directory=directory)
+        head = generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode()
+        if solver == "riccati":
+            dims = f"#define SWARMD_NX {nx}\n#define SWARMD_NU {nu}\n#define SWARMD_NG_MAX {max(ng)}\n"
+            # -march=native: the key carries the CPU, so a cache copied to another machine is rebuilt
+            source = head + f"/* cpu: {cpu_fingerprint()} */\n{dims}".encode() + _RICCATI.read_bytes()
+            flags = ("-O3", *native_flags(), "-lm")
+        else:
+            inc = casadi_dir()
+            if not (inc / "libhpipm.so").exists() or not (inc / "include" / "hpipm_d_ocp_qp_ipm.h").exists():
+                log.warning("no hpipm library or headers in %s: the QP goes through CasADi's conic (slower)", inc)
+                return None
+            source = head + _DRIVER.read_bytes()
+            flags = (f"-I{inc / 'include'}", f"-L{inc}", "-lhpipm", "-lblasfeo", "-lm", f"-Wl,-rpath,{inc}")
+        suffix = "_riccati" if solver == "riccati" else "_direct"
+        path, how = shared_library(f"{fn.name()}{suffix}", source, flags, directory=directory)
         if path is None:
             return None
         try:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flight import model
+from flight import QP_INTERFACES, model
 from flight.airframe import SIH_QUADX, Airframe
 from flight.compiled import compiled
 from flight.hpipm_direct import STATUS, DirectQp
@@ -95,8 +95,8 @@ class NmpcConfig:
             raise ValueError("nmpc.ecbf_first_stage must be in [1, nodes)")
         if self.hpipm_mode not in ("speed_abs", "speed", "balance", "robust"):
             raise ValueError("nmpc.hpipm_mode must be speed_abs, speed, balance or robust")
-        if self.qp_interface not in ("direct", "casadi"):
-            raise ValueError("nmpc.qp_interface must be direct or casadi")
+        if self.qp_interface not in QP_INTERFACES:
+            raise ValueError(f"nmpc.qp_interface must be one of {', '.join(QP_INTERFACES)}")
         if not 0.0 <= self.qp_residual_max <= 1e-2:
             raise ValueError("nmpc.qp_residual_max must be in [0, 1e-2]")
 
@@ -254,15 +254,17 @@ class EcbfNmpc:
         kinds = np.array(kinds)
         ng = [0] + [2 * slots + 1] * (n - 1) + [1]
         ecbf = np.char.startswith(kinds, "ecbf") | np.char.startswith(kinds, "psi")
-        if compile and cfg.qp_interface == "direct":
+        if compile and cfg.qp_interface in ("direct", "riccati"):
             gen = kinds[kinds != "eq"]
             lo_off = np.where(gen == "tilt", -BIG, 0.0)  # ECBF rows: row >= 0; tilt row: row <= tilt_ub
             hi_off = np.where(gen == "tilt", self._tilt_ub, BIG)
             direct = DirectQp.build(fn, jac_sp, kinds == "eq", ng, NX, NU + 1,
                                     np.asarray(ca.diag(self._H)).ravel(), lo_off, hi_off, BIG, cfg.hpipm_mode,
-                                    cfg.hpipm_iter_max, cfg.hpipm_mu0, directory=cache_dir)
+                                    cfg.hpipm_iter_max, cfg.hpipm_mu0, directory=cache_dir,
+                                    solver="riccati" if cfg.qp_interface == "riccati" else "hpipm")
             if direct is not None:
-                return _Problem(slots, fn, f"direct-{direct.how}", None, kinds == "eq", ecbf, kinds == "tilt", direct)
+                return _Problem(slots, fn, f"{cfg.qp_interface}-{direct.how}", None, kinds == "eq", ecbf,
+                                kinds == "tilt", direct)
         how = "interpreted"
         if compile:
             fn, how = compiled(fn, directory=cache_dir)

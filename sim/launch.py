@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
+from flight import QP_INTERFACES
 from flight.neighbours import FeedError, decode_truth_feed
 from sim.config import load_sim_config
 
@@ -60,8 +61,8 @@ class LaunchConfig:
             raise ValueError("--planner must be auto, gatp or hungarian")
         if self.planner_wake not in ("arrival", "tick"):
             raise ValueError("--planner-wake must be arrival or tick")
-        if self.qp_interface not in ("direct", "casadi"):
-            raise ValueError("--qp-interface must be direct or casadi")
+        if self.qp_interface not in QP_INTERFACES:
+            raise ValueError(f"--qp-interface must be one of {', '.join(QP_INTERFACES)}")
         if not 0 <= self.emb_delay_s <= 5 or not 0 < self.layer_deadline_s <= 10:
             raise ValueError("--emb-delay must be in [0, 5] s and the layer deadline in (0, 10] s")
         if not 1024 <= self.base_port <= 65535 - 200:
@@ -530,8 +531,9 @@ def main(argv: list[str]) -> int:
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
-    p.add_argument("--qp-interface", default="direct", choices=["direct", "casadi"],
-                   help="the daemons' NMPC QP path: direct (default) or CasADi's conic (docs/flight.md#solver)")
+    p.add_argument("--qp-interface", default="direct", choices=QP_INTERFACES,
+                   help="the daemons' NMPC QP path: direct (hpipm, default), riccati (swarmd's own IPM) or "
+                        "CasADi's conic (docs/flight.md#solver)")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")

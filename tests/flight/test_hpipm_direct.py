@@ -8,28 +8,8 @@ import pytest
 
 import flight.hpipm_direct as hd
 from flight.nmpc import EcbfNmpc, NmpcConfig
-from flight.reference import MinJerk
-from flight.safety import design
 
-D = design()
-FENCE = (np.array([-50.0, -50.0, -30.0]), np.array([50.0, 50.0, 1.0]))
-
-
-def _hover() -> np.ndarray:
-    """Level at 2 m altitude, at rest."""
-    x = np.zeros(13)
-    x[6], x[2] = 1.0, -2.0
-    return x
-
-
-def _step(m, target_n: float = 0.0, slots=(), d=None):
-    """One step from hover toward a reference standing target_n metres north."""
-    x, n = _hover(), m.cfg.nodes
-    xr = np.tile(x, (n + 1, 1))
-    xr[:, 0] = target_n
-    d = np.zeros(3) if d is None else d
-    return m.step(x, xr, np.full((n, 4), m.hover_u_n), m.neighbour_rows(list(slots)), d, *FENCE,
-                  (D.k0, D.k1, D.p1), 0.01)
+from .qp_helpers import D, fly_both, hover, step
 
 
 @pytest.fixture(scope="module")
@@ -42,27 +22,6 @@ def test_the_default_is_the_direct_driver(pair):
     assert direct.how.startswith("direct-") and conic.how in ("compiled", "cached")
 
 
-def _fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0)):
-    """Closed loop on the conic solution; the direct solver gets the same linearization point each
-    step, so every QP is the same for both. Returns the per-step (conic, direct) results."""
-    n = conic.cfg.nodes
-    x = _hover()
-    ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), np.asarray(goal), v_max_mps=2.0, a_ref_mps2=3.0)
-    conic.w_bar = direct.w_bar = None
-    out = []
-    for k in range(steps):
-        p_ref, v_ref, _ = ref.sample(k * 0.01 + conic.stage_times_s())
-        xr = np.zeros((n + 1, 13))
-        xr[:, :3], xr[:, 3:6], xr[:, 6] = p_ref, v_ref, 1.0
-        nb = conic.neighbour_rows(slots_at(k, x))
-        pair = [m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
-                for m in (conic, direct)]
-        out.append(pair)
-        direct.w_bar = None if conic.w_bar is None else conic.w_bar.copy()
-        x = pair[0].state_at(0.01, conic.cfg.dt_s)
-    return out
-
-
 def test_same_qp_same_solution_past_neighbours(pair):
     conic, direct = pair
     rng = np.random.default_rng(4)
@@ -73,7 +32,7 @@ def test_same_qp_same_solution_past_neighbours(pair):
         near = np.argsort(np.linalg.norm(nb_pos - x[:3], axis=1))[:count]
         return [(nb_pos[j], np.zeros(3), 0.02, 0.5, D.d_eff_m) for j in near]
 
-    steps = _fly_both(conic, direct, slots, 90)
+    steps = fly_both(conic, direct, slots, 90)
     for a, b in steps:
         assert a.ok and b.ok and b.status == "SUCCESS"
         assert a.qp_iterations == b.qp_iterations
@@ -88,7 +47,7 @@ def test_same_solution_when_the_exact_penalty_slack_is_needed(pair):
     conic, direct = pair
     # a neighbour already inside d_eff and closing: no safe plan exists, the slack must carry it
     inside = [(np.array([0.3, 0.0, -2.0]), np.array([-1.0, 0.0, 0.0]), 0.0, 1.0, D.d_eff_m)]
-    steps = _fly_both(conic, direct, lambda k, x: inside, 10)
+    steps = fly_both(conic, direct, lambda k, x: inside, 10)
     a, b = steps[-1]
     assert a.ok and b.ok and a.slack_max > 1e-3
     assert b.slack_max == pytest.approx(a.slack_max, abs=1e-9)
@@ -99,7 +58,7 @@ def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
     cfg = dict(hpipm_iter_max=1)
     for kind in ("casadi", "direct"):
         m = EcbfNmpc(cfg=NmpcConfig(qp_interface=kind, **cfg))
-        r = _step(m, 3.0)
+        r = step(m, 3.0)
         assert not r.ok, kind
         assert m.w_bar is not None and np.all(np.isfinite(m.w_bar))  # a failed solve leaves the warm start alone
     assert r.status == "MAX_ITER"
@@ -107,7 +66,7 @@ def test_an_iteration_limit_is_a_failed_solve_on_both_paths():
 
 def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
     m = EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
-    good = _step(m, 3.0)
+    good = step(m, 3.0)
     assert good.ok and good.qp_res_ineq <= m.cfg.qp_residual_max
     for p in m._problems:
         real = p.direct.solve
@@ -121,7 +80,7 @@ def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
     shifted = m.clone()
     shifted.w_bar = m.w_bar.copy()
     shifted._shift(0.01)
-    r = _step(m, 3.0)
+    r = step(m, 3.0)
     assert not r.ok and r.status == "RESIDUAL"
     np.testing.assert_array_equal(m.w_bar, shifted.w_bar)  # moved along for the elapsed time; the QP step not taken
 
@@ -129,8 +88,8 @@ def test_a_solution_that_misses_its_rows_is_not_flown(monkeypatch):
 def test_nan_in_the_data_is_a_failed_solve_not_a_crash(pair):
     _, direct = pair
     direct.w_bar = None
-    _step(direct)
-    r = _step(direct, d=np.full(3, np.nan))  # a NaN disturbance estimate reaches the dynamics rows
+    step(direct)
+    r = step(direct, d=np.full(3, np.nan))  # a NaN disturbance estimate reaches the dynamics rows
     assert not r.ok and r.status != "SUCCESS"
     assert np.all(np.isfinite(direct.w_bar))  # the NaN step was not taken
 
@@ -198,7 +157,7 @@ def test_clones_share_the_driver_safely_across_threads(pair):
     def run(m, target, out):
         m.w_bar = None
         for _ in range(25):
-            out.append(_step(m, target, [slot]).u_traj.copy())
+            out.append(step(m, target, [slot]).u_traj.copy())
 
     alone = {t: [] for t in (1.0, 3.0)}
     for t, out in alone.items():
@@ -217,7 +176,7 @@ def test_the_controller_counts_failed_solves_by_reason():
     from flight.controller import ControllerConfig, FlightController
 
     ctrl = FlightController(ControllerConfig(nmpc=NmpcConfig(hpipm_iter_max=1)))
-    x = _hover()
+    x = hover()
     assert ctrl.set_subgoal(np.array([3.0, 0.0, -2.0]), 0.0, x)
     for k in range(5):
         sp = ctrl.tick(k * 0.01, x, k * 0.01, {}, k * 0.01)

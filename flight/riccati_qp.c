@@ -1,0 +1,615 @@
+/* One SQP-RTI QP per call, solved by swarmd's own fixed-size Riccati interior-point method.
+ *
+ * Same interface, index maps and QP as flight/hpipm_qp.c (the QP-data function compiled in, the
+ * Jacobian's nonzeros scattered into per-stage blocks, the cost halved as CasADi does), but the
+ * OCP-QP is solved here instead of by hpipm. Why: the BLASFEO that CasADi's wheel ships is built
+ * for its GENERIC target, and at this problem's size hpipm spent 75-100 us per IPM iteration here
+ * (docs/flight.md#solver). With the dimensions fixed at compile time (SWARMD_NX, SWARMD_NU,
+ * SWARMD_NG_MAX, prepended by flight/hpipm_direct.py), rows padded to whole vectors and the host's
+ * vector units (-O3 -march=native), the compiler unrolls and vectorizes the small dense kernels.
+ *
+ * Method: infeasible-start primal-dual interior point with Mehrotra's predictor-corrector and one
+ * step length for primal and dual variables; the Newton system is solved by a Riccati recursion
+ * over the stages (one factorization per iteration, two solves). x_0 must be fixed (lbx_0 = ubx_0,
+ * as the NMPC's measured state is): it is substituted, not barriered. A bound beyond +-big/2 is
+ * absent. Every other bound and general-row bound is a "side": sign * value - bound - t = 0 with
+ * its own slack t > 0 and multiplier lam > 0 (lower: sign +1, bound lb; upper: sign -1, bound
+ * -ub); lb = ub is two sides like any other (both slacks shrink to zero). The exit test is on all
+ * four residuals (stationarity, dynamics, sides, mean complementarity), so the residuals returned
+ * are the ones the caller checks.
+ *
+ * Layout: AB[j][r] = d(x_{k+1})_r / d(z_k)_j, exactly the column-major [A B] block the index maps
+ * fill, and X = its transpose (row r: x_{k+1,r} over the variables); the general rows CD[i][j].
+ * Rows are padded with zeros to NXP / NZP so every inner loop is whole vectors.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define CAT2(a, b) a##b
+#define CAT(a, b) CAT2(a, b)
+int SWARMD_QP_FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
+int CAT(SWARMD_QP_FN, _work)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+
+#define NX SWARMD_NX
+#define NU SWARMD_NU
+#define NZ (NX + NU)
+#define NG SWARMD_NG_MAX
+#define NGA (NG > 0 ? NG : 1)
+#define NC (NZ + NG)  /* a stage's constrained values: every variable, then the general rows */
+#define NS (2 * NC)   /* sides: at most two per value */
+#define NXP ((NX + 3) & ~3)
+#define NZP ((NZ + 3) & ~3)
+
+#define TOL_STAT 1e-6
+#define TOL_EQ 1e-8
+#define TOL_INEQ 1e-8
+#define TOL_COMP 1e-8
+#define TAU 0.995 /* fraction of the step to the boundary */
+#define THR 1e-1  /* initial slacks at least this (hpipm's cold start does the same) */
+#define ALPHA_MIN 1e-12
+
+typedef struct {
+    /* data */
+    double AB[NZ][NXP], X[NX][NZP], CD[NGA][NZP];
+    double b[NXP], h[NZP], g[NZP];
+    int nz, ng;
+    unsigned char fix[NZ]; /* an input with lb = ub: held at its value, not barriered */
+    int ab_n[NZ], ab_r[NZ][NX]; /* structural nonzeros of AB[j] */
+    int cd_n[NZ], cd_i[NZ][NGA]; /* structural nonzeros of CD's column j: the rows i */
+    /* sides */
+    int ns, s_row[NS];
+    double s_sign[NS], s_bnd[NS];
+    /* iterate */
+    double z[NZP], pi[NXP], t[NS], lam[NS];
+    /* per iteration: residuals, 1/t, lam/t, the barrier Hessian per value */
+    double rs[NZP], rd[NXP], r[NS], it[NS], sg[NS], srow[NC];
+    /* Newton direction, the predictor's products dlam*dt */
+    double dz[NZP], dpi[NXP], dt[NS], dlam[NS], caff[NS];
+    /* Riccati */
+    double P[NX][NXP], p[NXP], L[NU][NU], K[NU][NXP], kf[NU], gh[NZP];
+} stage_t;
+
+typedef struct {
+    int N, nx, nu, stage_w, n_g, nnz, iter_max;
+    int *ng, *jac_dst, *g_b, *g_gen, *blk_off;
+    double *blk, *b, *lg, *ug, *lo_off, *hi_off, *g, *jac;
+    double big, mu0;
+    const casadi_real **f_arg;
+    casadi_real **f_res;
+    casadi_int *f_iw;
+    casadi_real *f_w;
+    stage_t *st;
+} swarmd_qp;
+
+static int *copy_int(const int *src, int n) {
+    int *dst = malloc(sizeof(int) * (n > 0 ? n : 1));
+    if (dst && n > 0) memcpy(dst, src, sizeof(int) * n);
+    return dst;
+}
+
+static double *copy_double(const double *src, int n) {
+    double *dst = calloc(n > 0 ? n : 1, sizeof(double));
+    if (dst && src && n > 0) memcpy(dst, src, sizeof(double) * n);
+    return dst;
+}
+
+void swarmd_qp_free(swarmd_qp *h) {
+    if (!h) return;
+    free(h->ng); free(h->jac_dst); free(h->g_b); free(h->g_gen); free(h->blk_off);
+    free(h->blk); free(h->b); free(h->lg); free(h->ug); free(h->lo_off); free(h->hi_off);
+    free(h->g); free(h->jac);
+    free(h->f_arg); free(h->f_res); free(h->f_iw); free(h->f_w); free(h->st);
+    free(h);
+}
+
+/* The signature of hpipm_qp.c's (mode is unused: this solver has one set of tolerances). NULL when
+   out of memory or when the dimensions are not the ones compiled in. */
+swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, int n_g, int nnz,
+                            const int *jac_dst, const int *g_b, const int *g_gen, const int *blk_off, int blk_size,
+                            const double *hdiag, const double *lo_off, const double *hi_off, double big,
+                            int mode, int iter_max, double mu0) {
+    (void)mode;
+    int k, i, j, r, e, n_gen = 0;
+    if (nx != NX || nu != NU || stage_w != NZ || N < 1) return NULL;
+    for (k = 0; k <= N; k++) {
+        if (ng[k] < 0 || ng[k] > NG) return NULL;
+        n_gen += ng[k];
+    }
+    swarmd_qp *h = calloc(1, sizeof(swarmd_qp));
+    if (!h) return NULL;
+    h->N = N; h->nx = nx; h->nu = nu; h->stage_w = stage_w; h->n_g = n_g; h->nnz = nnz; h->big = big;
+    h->iter_max = iter_max; h->mu0 = mu0;
+    h->ng = copy_int(ng, N + 1);
+    h->jac_dst = copy_int(jac_dst, nnz);
+    h->g_b = copy_int(g_b, n_g);
+    h->g_gen = copy_int(g_gen, n_g);
+    h->blk_off = copy_int(blk_off, 4 * (N + 1));
+    h->blk = copy_double(NULL, blk_size); /* structural zeros stay zero: only nonzeros are written */
+    h->b = copy_double(NULL, N * nx);
+    h->lg = copy_double(NULL, n_gen);
+    h->ug = copy_double(NULL, n_gen);
+    h->lo_off = copy_double(lo_off, n_gen);
+    h->hi_off = copy_double(hi_off, n_gen);
+    h->g = copy_double(NULL, n_g);
+    h->jac = copy_double(NULL, nnz);
+    h->st = calloc(N + 1, sizeof(stage_t));
+    unsigned char *nzmark = calloc(blk_size > 0 ? blk_size : 1, 1);
+    casadi_int sz_arg, sz_res, sz_iw, sz_w;
+    CAT(SWARMD_QP_FN, _work)(&sz_arg, &sz_res, &sz_iw, &sz_w);
+    h->f_arg = calloc(sz_arg > 4 ? sz_arg : 4, sizeof(casadi_real *));
+    h->f_res = calloc(sz_res > 2 ? sz_res : 2, sizeof(casadi_real *));
+    h->f_iw = calloc(sz_iw > 0 ? sz_iw : 1, sizeof(casadi_int));
+    h->f_w = calloc(sz_w > 0 ? sz_w : 1, sizeof(casadi_real));
+    if (!h->ng || !h->jac_dst || !h->g_b || !h->g_gen || !h->blk_off || !h->blk || !h->b || !h->lg || !h->ug ||
+        !h->lo_off || !h->hi_off || !h->g || !h->jac || !h->st || !nzmark || !h->f_arg || !h->f_res ||
+        !h->f_iw || !h->f_w) {
+        free(nzmark);
+        swarmd_qp_free(h);
+        return NULL;
+    }
+    /* the sparsity of the blocks, once: the kernels skip structural zeros */
+    for (e = 0; e < nnz; e++)
+        if (jac_dst[e] >= 0 && jac_dst[e] < blk_size) nzmark[jac_dst[e]] = 1;
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        const int *off = blk_off + 4 * k;
+        s->nz = k < N ? NZ : NX;
+        s->ng = ng[k];
+        for (j = 0; j < s->nz; j++) s->h[j] = 0.5 * hdiag[k * stage_w + j];
+        if (k < N)
+            for (j = 0; j < NZ; j++) {
+                s->ab_n[j] = 0;
+                for (r = 0; r < NX; r++)
+                    if (nzmark[j < NX ? off[0] + r + j * NX : off[1] + r + (j - NX) * NX]) s->ab_r[j][s->ab_n[j]++] = r;
+            }
+        for (j = 0; j < s->nz; j++) {
+            s->cd_n[j] = 0;
+            for (i = 0; i < s->ng; i++)
+                if (nzmark[j < NX ? off[2] + i + j * s->ng : off[3] + i + (j - NX) * s->ng]) s->cd_i[j][s->cd_n[j]++] = i;
+        }
+    }
+    free(nzmark);
+    return h;
+}
+
+/* ---- kernels ------------------------------------------------------------------------------------ */
+
+/* whole padded rows, restrict: these are what the compiler turns into vector code. The kernels below
+   that sum several rows keep the sum in a local row (registers) and store it once. */
+/* y += sum_i coef[i] rows[i] */
+static inline void sum_rows_z(double *restrict y, const double *restrict coef, const double (*restrict rows)[NZP], int n) {
+    double acc[NZP];
+    memcpy(acc, y, sizeof(acc));
+    for (int i = 0; i < n; i++) {
+        double c = coef[i];
+#pragma GCC unroll 32
+        for (int j = 0; j < NZP; j++) acc[j] += c * rows[i][j];
+    }
+    memcpy(y, acc, sizeof(acc));
+}
+static inline void sum_rows_x(double *restrict y, const double *restrict coef, const double (*restrict rows)[NXP], int n) {
+    double acc[NXP];
+    memcpy(acc, y, sizeof(acc));
+    for (int i = 0; i < n; i++) {
+        double c = coef[i];
+#pragma GCC unroll 16
+        for (int j = 0; j < NXP; j++) acc[j] += c * rows[i][j];
+    }
+    memcpy(y, acc, sizeof(acc));
+}
+static inline double dot_z(const double *restrict a, const double *restrict b) {
+    double acc = 0.0;
+    for (int i = 0; i < NZP; i++) acc += a[i] * b[i];
+    return acc;
+}
+static inline double dot_x(const double *restrict a, const double *restrict b) {
+    double acc = 0.0;
+    for (int i = 0; i < NXP; i++) acc += a[i] * b[i];
+    return acc;
+}
+
+/* the stage's constrained values at z: the variables, then the general rows CD z */
+static void row_values(const stage_t *s, const double *z, double *v) {
+    int i, j;
+    for (j = 0; j < NZ; j++) v[j] = z[j];
+    for (i = 0; i < s->ng; i++) {
+        v[NZ + i] = dot_z(s->CD[i], z);
+    }
+}
+
+/* out += J' y over the stage's values (y per value) */
+static void add_jt(const stage_t *s, const double *y, double *out) {
+    int j;
+    for (j = 0; j < NZ; j++) out[j] += y[j];
+    sum_rows_z(out, y + NZ, s->CD, s->ng);
+}
+
+/* Residuals at the iterate into res = [stat, eq, ineq] (max abs); returns the sum of lam*t. Also sets
+   1/t, lam/t and the barrier Hessian per value for this iteration. */
+static double residuals(swarmd_qp *h, double *res) {
+    int N = h->N, k, j, r, q;
+    double comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
+    double v[NC], y[NC];
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        /* stationarity: H z + g + [A B]' pi_k - [pi_{k-1}; 0] - J' (sign lam) */
+        for (j = 0; j < NZP; j++) s->rs[j] = s->h[j] * s->z[j] + s->g[j];
+        if (k < N)
+            sum_rows_z(s->rs, s->pi, s->X, NX);
+        if (k > 0)
+            for (r = 0; r < NX; r++) s->rs[r] -= h->st[k - 1].pi[r];
+        row_values(s, s->z, v);
+        for (j = 0; j < NC; j++) { y[j] = 0.0; s->srow[j] = 0.0; }
+        for (q = 0; q < s->ns; q++) {
+            int row = s->s_row[q];
+            double rq = s->s_sign[q] * v[row] - s->s_bnd[q] - s->t[q];
+            s->r[q] = rq;
+            y[row] -= s->s_sign[q] * s->lam[q];
+            comp += s->lam[q] * s->t[q];
+            s->it[q] = 1.0 / s->t[q];
+            s->sg[q] = s->lam[q] * s->it[q];
+            s->srow[row] += s->sg[q];
+            if (fabs(rq) > ri_max) ri_max = fabs(rq);
+        }
+        add_jt(s, y, s->rs);
+        for (j = (k == 0 ? NX : 0); j < s->nz; j++) { /* x_0 and fixed inputs: no stationarity for them */
+            if (s->fix[j]) s->rs[j] = 0.0;
+            else if (fabs(s->rs[j]) > rs_max) rs_max = fabs(s->rs[j]);
+        }
+        if (k < N) {
+            /* dynamics: A x + B u + b - x_{k+1} */
+            const double *zn = h->st[k + 1].z;
+            for (r = 0; r < NXP; r++) s->rd[r] = s->b[r] - zn[r];
+            sum_rows_x(s->rd, s->z, s->AB, NZ);
+            for (r = NX; r < NXP; r++) s->rd[r] = 0.0; /* the padding overlapped x_{k+1}'s neighbour, u */
+            for (r = 0; r < NX; r++)
+                if (fabs(s->rd[r]) > rd_max) rd_max = fabs(s->rd[r]);
+        }
+    }
+    res[0] = rs_max; res[1] = rd_max; res[2] = ri_max;
+    return comp;
+}
+
+/* Riccati factorization of the Newton system, from the last stage: P_N, then per stage
+   M = H + diag(barrier) + CD' diag(barrier) CD + [A B]' P_{k+1} [A B], L L' = M_uu, K = L^-1 M_ux,
+   P_k = M_xx - K' K. Returns -1 if an M_uu is not positive definite. */
+static int factorize(swarmd_qp *h) {
+    int N = h->N, k, i, j, a, r, c;
+    double M[NZ][NZP], T[NX][NZP];
+    for (k = N; k >= 0; k--) {
+        stage_t *s = h->st + k;
+        /* M[j] = (h_j + barrier_j) e_j + sum over the rows i with CD[i][j] != 0 of CD[i][j] barrier_i CD[i] */
+        double W[NGA][NZP];
+        for (i = 0; i < s->ng; i++) {
+            double sgi = s->srow[NZ + i];
+            for (c = 0; c < NZP; c++) W[i][c] = sgi * s->CD[i][c];
+        }
+        int j0 = k == 0 ? NX : 0; /* stage 0 needs M's input rows only */
+        for (j = j0; j < NZ; j++) {
+            double acc[NZP] = {0.0};
+            if (j < s->nz) acc[j] = s->h[j] + s->srow[j];
+            for (a = 0; a < s->cd_n[j]; a++) {
+                int ii = s->cd_i[j][a];
+                double cij = s->CD[ii][j];
+#pragma GCC unroll 32
+                for (c = 0; c < NZP; c++) acc[c] += cij * W[ii][c];
+            }
+            memcpy(M[j], acc, sizeof(acc));
+        }
+        if (k == N) {
+            for (r = 0; r < NX; r++)
+                for (c = 0; c < NXP; c++) s->P[r][c] = c < NX ? M[r][c] : 0.0;
+            continue;
+        }
+        const stage_t *n1 = h->st + k + 1;
+        /* T = P X (row c: sum_r P[c][r] X[r][.]), then M[j] += sum over AB[j]'s nonzeros r of AB[j][r] T[r] */
+        for (c = 0; c < NX; c++) {
+            double acc[NZP] = {0.0};
+            for (r = 0; r < NX; r++) {
+                double pcr = n1->P[c][r];
+#pragma GCC unroll 32
+                for (j = 0; j < NZP; j++) acc[j] += pcr * s->X[r][j];
+            }
+            memcpy(T[c], acc, sizeof(acc));
+        }
+        for (j = j0; j < NZ; j++) {
+            double acc[NZP];
+            memcpy(acc, M[j], sizeof(acc));
+            for (a = 0; a < s->ab_n[j]; a++) {
+                int rr = s->ab_r[j][a];
+                double ajr = s->AB[j][rr];
+#pragma GCC unroll 32
+                for (c = 0; c < NZP; c++) acc[c] += ajr * T[rr][c];
+            }
+            memcpy(M[j], acc, sizeof(acc));
+        }
+        /* a fixed input: its row and column become the identity's, so its step is 0 */
+        for (a = 0; a < NU; a++)
+            if (s->fix[NX + a]) {
+                for (j = 0; j < NZ; j++) M[NX + a][j] = M[j][NX + a] = 0.0;
+                M[NX + a][NX + a] = 1.0;
+            }
+        /* L L' = M_uu */
+        for (a = 0; a < NU; a++) {
+            for (j = 0; j <= a; j++) {
+                double acc = M[NX + a][NX + j];
+                for (c = 0; c < j; c++) acc -= s->L[a][c] * s->L[j][c];
+                if (j == a) {
+                    if (!(acc > 0.0)) return -1;
+                    s->L[a][a] = sqrt(acc);
+                } else {
+                    s->L[a][j] = acc / s->L[j][j];
+                }
+            }
+            for (j = a + 1; j < NU; j++) s->L[a][j] = 0.0;
+        }
+        if (k == 0) break; /* x_0 fixed: no gain, no P_0 */
+        for (a = 0; a < NU; a++) {
+            double inv = 1.0 / s->L[a][a];
+            for (r = 0; r < NXP; r++) {
+                double acc = r < NX ? M[NX + a][r] : 0.0;
+                for (c = 0; c < a; c++) acc -= s->L[a][c] * s->K[c][r];
+                s->K[a][r] = acc * inv;
+            }
+        }
+        for (r = 0; r < NX; r++) {
+            double acc[NXP];
+            for (c = 0; c < NXP; c++) acc[c] = c < NX ? M[r][c] : 0.0;
+            for (a = 0; a < NU; a++) {
+                double kar = s->K[a][r];
+#pragma GCC unroll 16
+                for (c = 0; c < NXP; c++) acc[c] -= kar * s->K[a][c];
+            }
+            memcpy(s->P[r], acc, sizeof(acc));
+        }
+    }
+    return 0;
+}
+
+/* One Newton direction. Predictor (corrector = 0): lam*t driven to 0; corrector: to sigma_mu minus the
+   predictor's dlam*dt (Mehrotra). Fills dz, dpi, dt, dlam. */
+static void direction(swarmd_qp *h, int corrector, double sigma_mu) {
+    int N = h->N, k, j, r, a, q;
+    double y[NC], v[NC];
+    /* the modified gradient gh = rs - J' (sign rho), rho = target/t - lam - (lam/t) r */
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        for (j = 0; j < NC; j++) y[j] = 0.0;
+        for (q = 0; q < s->ns; q++) {
+            double tgt = corrector ? sigma_mu - s->caff[q] : 0.0;
+            double rho = tgt * s->it[q] - s->lam[q] - s->sg[q] * s->r[q];
+            y[s->s_row[q]] -= s->s_sign[q] * rho;
+        }
+        for (j = 0; j < NZP; j++) s->gh[j] = s->rs[j];
+        add_jt(s, y, s->gh);
+    }
+    /* backward: p_N = gh_N; m = gh_k + [A B]' (P_{k+1} rd_k + p_{k+1}); kf = L^-1 m_u; p_k = m_x - K' kf */
+    stage_t *sN = h->st + N;
+    for (r = 0; r < NXP; r++) sN->p[r] = r < NX ? sN->gh[r] : 0.0;
+    for (k = N - 1; k >= 0; k--) {
+        stage_t *s = h->st + k;
+        const stage_t *n1 = h->st + k + 1;
+        double vv[NXP], m[NZP];
+        for (r = 0; r < NXP; r++) vv[r] = n1->p[r];
+        sum_rows_x(vv, s->rd, n1->P, NX); /* P symmetric */
+        for (j = 0; j < NZP; j++) m[j] = s->gh[j];
+        sum_rows_z(m, vv, s->X, NX);
+        for (a = 0; a < NU; a++) {
+            double acc = s->fix[NX + a] ? 0.0 : m[NX + a];
+            for (j = 0; j < a; j++) acc -= s->L[a][j] * s->kf[j];
+            s->kf[a] = acc / s->L[a][a];
+        }
+        if (k > 0) {
+            double nkf[NU];
+            for (r = 0; r < NXP; r++) s->p[r] = r < NX ? m[r] : 0.0;
+            for (a = 0; a < NU; a++) nkf[a] = -s->kf[a];
+            sum_rows_x(s->p, nkf, s->K, NU);
+        }
+    }
+    /* forward: dx_0 = 0; du = -L^-T (K dx + kf); dx_{k+1} = A dx + B du + rd; dpi_k = P dx_{k+1} + p */
+    memset(h->st[0].dz, 0, sizeof(h->st[0].dz));
+    for (k = 0; k < N; k++) {
+        stage_t *s = h->st + k;
+        stage_t *n1 = h->st + k + 1;
+        double yk[NU];
+        for (a = 0; a < NU; a++) {
+            double acc = s->kf[a];
+            if (k > 0)
+                acc += dot_x(s->K[a], s->dz);
+            yk[a] = acc;
+        }
+        for (a = NU - 1; a >= 0; a--) {
+            double acc = yk[a];
+            for (j = a + 1; j < NU; j++) acc += s->L[j][a] * s->dz[NX + j];
+            s->dz[NX + a] = -acc / s->L[a][a]; /* L' du = -y, from the last row up */
+        }
+        for (r = 0; r < NXP; r++) n1->dz[r] = s->rd[r];
+        sum_rows_x(n1->dz, s->dz, s->AB, NZ);
+        for (r = NX; r < NZP; r++) n1->dz[r] = 0.0; /* padding, and the terminal stage's absent inputs */
+        for (r = 0; r < NXP; r++) s->dpi[r] = n1->p[r];
+        sum_rows_x(s->dpi, n1->dz, n1->P, NX);
+    }
+    /* slacks and multipliers */
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        row_values(s, s->dz, v);
+        for (q = 0; q < s->ns; q++) {
+            double tgt = corrector ? sigma_mu - s->caff[q] : 0.0;
+            double dtq = s->s_sign[q] * v[s->s_row[q]] + s->r[q];
+            s->dt[q] = dtq;
+            s->dlam[q] = tgt * s->it[q] - s->lam[q] - s->sg[q] * dtq;
+        }
+    }
+}
+
+/* the largest step in (0, cap] keeping every slack and multiplier nonnegative */
+static double max_step(const swarmd_qp *h, double cap) {
+    double alpha = cap;
+    int k, q;
+    for (k = 0; k <= h->N; k++) {
+        const stage_t *s = h->st + k;
+        for (q = 0; q < s->ns; q++) {
+            if (s->t[q] + alpha * s->dt[q] < 0.0) alpha = -s->t[q] / s->dt[q];
+            if (s->lam[q] + alpha * s->dlam[q] < 0.0) alpha = -s->lam[q] / s->dlam[q];
+        }
+    }
+    return alpha;
+}
+
+/* sum of (lam + a dlam)(t + a dt) at step a; keeps dlam*dt for the corrector */
+static double affine_comp(swarmd_qp *h, double alpha) {
+    double sum = 0.0;
+    int k, q;
+    for (k = 0; k <= h->N; k++) {
+        stage_t *s = h->st + k;
+        for (q = 0; q < s->ns; q++) {
+            sum += (s->lam[q] + alpha * s->dlam[q]) * (s->t[q] + alpha * s->dt[q]);
+            s->caff[q] = s->dlam[q] * s->dt[q];
+        }
+    }
+    return sum;
+}
+
+static void take_step(swarmd_qp *h, double alpha) {
+    int k, j, q;
+    for (k = 0; k <= h->N; k++) {
+        stage_t *s = h->st + k;
+        for (j = 0; j < NZP; j++) s->z[j] += alpha * s->dz[j];
+        for (j = 0; j < NXP; j++) s->pi[j] += alpha * s->dpi[j];
+        for (q = 0; q < s->ns; q++) {
+            s->t[q] += alpha * s->dt[q];
+            s->lam[q] += alpha * s->dlam[q];
+        }
+    }
+}
+
+/* the data of one step into the stages, and the sides; -2 if x_0 is not fixed */
+static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double *grad) {
+    int N = h->N, sw = h->stage_w, k, i, j, r, gen = 0;
+    double half_big = 0.5 * h->big;
+    for (j = 0; j < NX; j++)
+        if (!(lbx[j] == ubx[j])) return -2;
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        const int *off = h->blk_off + 4 * k;
+        int o = k * sw, ng = s->ng, ns = 0;
+        if (k < N) {
+            for (j = 0; j < NX; j++) memcpy(s->AB[j], h->blk + off[0] + j * NX, sizeof(double) * NX);
+            for (j = 0; j < NU; j++) memcpy(s->AB[NX + j], h->blk + off[1] + j * NX, sizeof(double) * NX);
+            for (r = 0; r < NX; r++)
+                for (j = 0; j < NZ; j++) s->X[r][j] = s->AB[j][r];
+            memcpy(s->b, h->b + k * NX, sizeof(double) * NX);
+        }
+        for (i = 0; i < ng; i++)
+            for (j = 0; j < s->nz; j++)
+                s->CD[i][j] = j < NX ? h->blk[off[2] + i + j * ng] : h->blk[off[3] + i + (j - NX) * ng];
+        for (j = 0; j < s->nz; j++) s->g[j] = 0.5 * grad[o + j];
+        memset(s->fix, 0, sizeof(s->fix));
+        for (j = (k == 0 ? NX : 0); j < s->nz + ng; j++) { /* x_0 is substituted: no sides */
+            int gen_row = j >= s->nz;
+            if (!gen_row && j >= NX && lbx[o + j] == ubx[o + j]) { s->fix[j] = 1; continue; }
+            int row = gen_row ? NZ + (j - s->nz) : j;
+            double lo = gen_row ? h->lg[gen + j - s->nz] : lbx[o + j];
+            double hi = gen_row ? h->ug[gen + j - s->nz] : ubx[o + j];
+            if (lo > -half_big) { s->s_row[ns] = row; s->s_sign[ns] = 1.0; s->s_bnd[ns] = lo; ns++; }
+            if (hi < half_big) { s->s_row[ns] = row; s->s_sign[ns] = -1.0; s->s_bnd[ns] = -hi; ns++; }
+        }
+        s->ns = ns;
+        gen += ng;
+    }
+    return 0;
+}
+
+/* hpipm's cold start: z = 0 moved inside its bounds, x_0 at its value, slacks at least THR,
+   lam = mu0 / t */
+static void initialize(swarmd_qp *h, const double *lbx) {
+    int N = h->N, k, j, q;
+    double v[NC], lo[NZ], hi[NZ];
+    for (k = 0; k <= N; k++) {
+        stage_t *s = h->st + k;
+        memset(s->z, 0, sizeof(s->z));
+        memset(s->pi, 0, sizeof(s->pi));
+        if (k == 0) memcpy(s->z, lbx, sizeof(double) * NX);
+        for (j = 0; j < NZ; j++) { lo[j] = -INFINITY; hi[j] = INFINITY; }
+        for (q = 0; q < s->ns; q++) {
+            int row = s->s_row[q];
+            if (row >= NZ) continue;
+            if (s->s_sign[q] > 0) lo[row] = s->s_bnd[q]; else hi[row] = -s->s_bnd[q];
+        }
+        for (j = NX; j < s->nz; j++)
+            if (s->fix[j]) s->z[j] = lbx[k * h->stage_w + j];
+        for (j = (k == 0 ? NX : 0); j < s->nz; j++) {
+            if (s->fix[j]) continue;
+            if (hi[j] - lo[j] < 2.0 * THR) s->z[j] = 0.5 * (lo[j] + hi[j]);
+            else if (s->z[j] < lo[j] + THR) s->z[j] = lo[j] + THR;
+            else if (s->z[j] > hi[j] - THR) s->z[j] = hi[j] - THR;
+        }
+        row_values(s, s->z, v);
+        for (q = 0; q < s->ns; q++) {
+            double tq = s->s_sign[q] * v[s->s_row[q]] - s->s_bnd[q];
+            s->t[q] = tq > THR ? tq : THR;
+            s->lam[q] = h->mu0 / s->t[q];
+        }
+    }
+}
+
+/* One step, as hpipm_qp.c's: writes dw (w layout) and info = [iterations, res_stat, res_eq, res_ineq,
+   mu]; returns 0 success, 1 max iterations, 2 min step, 3 NaN, -1 QP-data function failed,
+   -2 x_0 not fixed, -3 a reduced Hessian not positive definite. */
+int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const double *d, const double *gains,
+                    const double *lbx, const double *ubx, const double *grad, double *dw, double *info) {
+    int N = h->N, nx = h->nx, sw = h->stage_w, k, i, e, n_sides = 0;
+    h->f_arg[0] = w; h->f_arg[1] = nb; h->f_arg[2] = d; h->f_arg[3] = gains;
+    h->f_res[0] = h->g; h->f_res[1] = h->jac;
+    if (SWARMD_QP_FN(h->f_arg, h->f_res, h->f_iw, h->f_w, 0)) return -1;
+    for (e = 0; e < h->nnz; e++) {
+        int dst = h->jac_dst[e];
+        if (dst >= 0) h->blk[dst] = h->jac[e];
+    }
+    for (i = 0; i < h->n_g; i++) {
+        double gi = h->g[i];
+        if (h->g_b[i] >= 0) {
+            h->b[h->g_b[i]] = gi; /* x_{k+1} = A x_k + B u_k + b: the row is f(x_k, u_k) - x_{k+1} */
+        } else {
+            int j = h->g_gen[i];
+            double lo = h->lo_off[j] <= -h->big ? -h->big : h->lo_off[j] - gi;
+            double hi = h->hi_off[j] >= h->big ? h->big : h->hi_off[j] - gi;
+            h->lg[j] = lo < -h->big ? -h->big : (lo > h->big ? h->big : lo);
+            h->ug[j] = hi < -h->big ? -h->big : (hi > h->big ? h->big : hi);
+        }
+    }
+    int status = load(h, lbx, ubx, grad);
+    if (status) return status;
+    for (k = 0; k <= N; k++) n_sides += h->st[k].ns;
+    initialize(h, lbx);
+    double res[3] = {0.0, 0.0, 0.0}, mu = 0.0;
+    int it;
+    status = 1;
+    for (it = 0;; it++) {
+        double comp = residuals(h, res);
+        mu = n_sides > 0 ? comp / n_sides : 0.0;
+        if (!isfinite(mu) || !isfinite(res[0]) || !isfinite(res[1]) || !isfinite(res[2])) { status = 3; break; }
+#ifdef SWARMD_TRACE
+        fprintf(stderr, "it %d mu %.2e stat %.2e eq %.2e ineq %.2e\n", it, mu, res[0], res[1], res[2]);
+#endif
+        if (mu <= TOL_COMP && res[0] <= TOL_STAT && res[1] <= TOL_EQ && res[2] <= TOL_INEQ) { status = 0; break; }
+        if (it >= h->iter_max) break;
+        if (factorize(h)) { status = -3; break; }
+        direction(h, 0, 0.0);
+        double alpha = max_step(h, 1.0);
+        double mu_aff = n_sides > 0 ? affine_comp(h, alpha) / n_sides : 0.0;
+        double ratio = mu > 0.0 ? mu_aff / mu : 0.0;
+        direction(h, 1, ratio * ratio * ratio * mu);
+        /* fraction to the boundary, closer to 1 as mu falls (as Ipopt's tau = max(tau_min, 1 - mu)): with a
+           fixed 0.995 every residual only shrinks 200-fold per iteration */
+        double tau = 1.0 - mu < TAU ? TAU : 1.0 - mu;
+        alpha = tau * max_step(h, 1.0 / tau); /* a full step when the boundary is beyond 1/tau */
+        if (alpha < ALPHA_MIN) { status = 2; break; }
+        take_step(h, alpha);
+    }
+    info[0] = it;
+    info[1] = res[0]; info[2] = res[1]; info[3] = res[2]; info[4] = mu;
+    for (k = 0; k <= N; k++) memcpy(dw + k * sw, h->st[k].z, sizeof(double) * (k < N ? sw : nx));
+    return status;
+}
