@@ -8,7 +8,7 @@ Unknown keys and bad values are refused with the key path and the reason
     [link]        connect = "serial:///dev/ttyAMA0:921600", origin_ned_m = [0, 4, 0]
     [transport]   listen = ["tcp/0.0.0.0:7447"], connect = [...], multicast_scouting = false
     [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1
-    [control]     rate_hz = 100, nodes = 15, qp_interface = "direct"
+    [control]     rate_hz = 100, nodes = 15, qp_interface = "riccati"
     [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0
 """
 
@@ -104,8 +104,8 @@ class ControlSection:
     rate_hz: float = 100.0
     nodes: int = 15
     output: Literal["attitude", "rates"] = "attitude"
-    # direct: hpipm in one C call; riccati: swarmd's own IPM in one C call; casadi: CasADi's conic
-    qp_interface: Literal["direct", "riccati", "casadi"] = "direct"
+    # riccati: swarmd's own IPM in one C call; direct: hpipm in one C call; casadi: CasADi's conic
+    qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
     fence_margin_m: float = 2.0  # the geofence is the mission area plus this
 
     def __post_init__(self) -> None:

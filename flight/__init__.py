@@ -3,6 +3,7 @@
 May import numpy, casadi and pymavlink only (DESIGN.md §2); never agent/, sim/ or learn/.
 """
 
-# the NMPC's QP paths (flight.nmpc.NmpcConfig.qp_interface; docs/flight.md#solver): hpipm through the
-# direct C driver, swarmd's own fixed-size Riccati IPM, or CasADi's conic('hpipm')
-QP_INTERFACES = ("direct", "riccati", "casadi")
+# the NMPC's QP paths (flight.nmpc.NmpcConfig.qp_interface; docs/flight.md#solver): swarmd's own
+# fixed-size Riccati IPM (the default), hpipm through the direct C driver, or CasADi's conic('hpipm')
+QP_INTERFACES = ("riccati", "direct", "casadi")
+DEFAULT_QP_INTERFACE = "riccati"

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight import QP_INTERFACES
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 
 log = logging.getLogger("swarmd.fly")
 
@@ -38,9 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--output", choices=("attitude", "rates"), default=None, help="setpoint type (default: rates)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate")
     p.add_argument("--nodes", type=int, default=None, help="NMPC shooting nodes over the 1.5 s horizon (default 15)")
-    p.add_argument("--qp-interface", choices=QP_INTERFACES, default="direct",
-                   help="direct: QP data + hpipm in one C call (default); riccati: QP data + swarmd's own "
-                        "Riccati IPM in one C call; casadi: CasADi's conic('hpipm')")
+    p.add_argument("--qp-interface", choices=QP_INTERFACES, default=DEFAULT_QP_INTERFACE,
+                   help="riccati: QP data + swarmd's own Riccati IPM in one C call (default); direct: QP data + "
+                        "hpipm in one C call; casadi: CasADi's conic('hpipm')")
     p.add_argument("--feed-port", type=int, default=0, help="UDP port of the simulator's ground-truth feed")
     p.add_argument("--land-after", type=float, default=None, help="land this many seconds after reaching the goal")
     p.add_argument("--timeout", type=float, default=600.0, help="land after this many seconds in the air")

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from flight import QP_INTERFACES, model
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES, model
 from flight.airframe import SIH_QUADX, Airframe
 from flight.compiled import compiled
 from flight.hpipm_direct import STATUS, DirectQp
@@ -70,10 +70,11 @@ class NmpcConfig:
     hpipm_mode: str = "speed_abs"
     hpipm_iter_max: int = 30
     hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17
-    # "direct": the QP-data function and hpipm in one compiled C call with hpipm's structures kept between
-    # steps (flight/hpipm_direct.py); "casadi": CasADi's conic('hpipm'), which rebuilds them every call.
-    # Same QP, same hpipm arguments; direct falls back to casadi without a compiler.
-    qp_interface: str = "direct"
+    # "riccati": the QP-data function and swarmd's own Riccati IPM in one compiled C call
+    # (flight/riccati_qp.c); "direct": the same with hpipm, its structures kept between steps
+    # (flight/hpipm_qp.c); "casadi": CasADi's conic('hpipm'), which rebuilds them every call. Same QP;
+    # riccati falls back to direct if it will not build, and both to casadi without a compiler.
+    qp_interface: str = DEFAULT_QP_INTERFACE
     # direct path: a QP solution whose equality or inequality residual exceeds this is a failed solve
     # (the ladder takes over); measured at exit 1e-11 and below (docs/flight.md#solver)
     qp_residual_max: float = 1e-6
@@ -258,13 +259,16 @@ class EcbfNmpc:
             gen = kinds[kinds != "eq"]
             lo_off = np.where(gen == "tilt", -BIG, 0.0)  # ECBF rows: row >= 0; tilt row: row <= tilt_ub
             hi_off = np.where(gen == "tilt", self._tilt_ub, BIG)
-            direct = DirectQp.build(fn, jac_sp, kinds == "eq", ng, NX, NU + 1,
-                                    np.asarray(ca.diag(self._H)).ravel(), lo_off, hi_off, BIG, cfg.hpipm_mode,
-                                    cfg.hpipm_iter_max, cfg.hpipm_mu0, directory=cache_dir,
-                                    solver="riccati" if cfg.qp_interface == "riccati" else "hpipm")
-            if direct is not None:
-                return _Problem(slots, fn, f"{cfg.qp_interface}-{direct.how}", None, kinds == "eq", ecbf,
-                                kinds == "tilt", direct)
+            for solver in (("riccati", "hpipm") if cfg.qp_interface == "riccati" else ("hpipm",)):
+                direct = DirectQp.build(fn, jac_sp, kinds == "eq", ng, NX, NU + 1,
+                                        np.asarray(ca.diag(self._H)).ravel(), lo_off, hi_off, BIG, cfg.hpipm_mode,
+                                        cfg.hpipm_iter_max, cfg.hpipm_mu0, directory=cache_dir, solver=solver)
+                if direct is not None:
+                    path = "riccati" if solver == "riccati" else "direct"
+                    return _Problem(slots, fn, f"{path}-{direct.how}", None, kinds == "eq", ecbf,
+                                    kinds == "tilt", direct)
+                if solver == "riccati":
+                    log.warning("the riccati QP driver did not build: trying hpipm's (direct)")
         how = "interpreted"
         if compile:
             fn, how = compiled(fn, directory=cache_dir)

@@ -14,9 +14,15 @@
  * as the NMPC's measured state is): it is substituted, not barriered. A bound beyond +-big/2 is
  * absent. Every other bound and general-row bound is a "side": sign * value - bound - t = 0 with
  * its own slack t > 0 and multiplier lam > 0 (lower: sign +1, bound lb; upper: sign -1, bound
- * -ub); lb = ub is two sides like any other (both slacks shrink to zero). The exit test is on all
- * four residuals (stationarity, dynamics, sides, mean complementarity), so the residuals returned
- * are the ones the caller checks.
+ * -ub). An input with lb = ub is held at its value (its row and column of the Newton system become
+ * the identity's); a state with lb = ub keeps both sides (their slacks shrink to zero).
+ *
+ * Exit: mean complementarity <= 1e-8, hpipm's speed_abs test, and also the dynamics and the sides
+ * met to 1e-8 (computed from the iterate, not estimated); the stationarity residual is reported, not
+ * tested (as hpipm's speed_abs, which does not compute it). Between iterations the residuals are
+ * not recomputed: each is linear in the iterate, so a step of length a scales it by (1 - a); the
+ * exit test confirms on recomputed ones. Failures: the iteration limit, a step below 1e-12, NaN, or
+ * a Riccati block that rounding made indefinite before mu reached 1e-6.
  *
  * Layout: AB[j][r] = d(x_{k+1})_r / d(z_k)_j, exactly the column-major [A B] block the index maps
  * fill, and X = its transpose (row r: x_{k+1,r} over the variables); the general rows CD[i][j].
@@ -41,10 +47,10 @@ int CAT(SWARMD_QP_FN, _work)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int 
 #define NXP ((NX + 3) & ~3)
 #define NZP ((NZ + 3) & ~3)
 
-#define TOL_STAT 1e-6
 #define TOL_EQ 1e-8
 #define TOL_INEQ 1e-8
-#define TOL_COMP 1e-8
+#define TOL_COMP 1e-8      /* hpipm's speed_abs exit (mean complementarity) */
+#define TOL_COMP_NEAR 1e-6 /* ... and where a breakdown of the factorization still counts as solved */
 #define TAU 0.995 /* fraction of the step to the boundary */
 #define THR 1e-1  /* initial slacks at least this (hpipm's cold start does the same) */
 #define ALPHA_MIN 1e-12
@@ -67,7 +73,8 @@ typedef struct {
     /* Newton direction, the predictor's products dlam*dt */
     double dz[NZP], dpi[NXP], dt[NS], dlam[NS], caff[NS];
     /* Riccati */
-    double P[NX][NXP], p[NXP], L[NU][NU], K[NU][NXP], kf[NU], gh[NZP];
+    double P[NX][NXP], p[NXP], L[NU][NU], Linv[NU], K[NU][NXP], kf[NU], gh[NZP];
+    double G[NU][NXP], gff[NU]; /* the step's feedback du = G dx + gff: G = -L^-T K, gff = -L^-T kf */
 } stage_t;
 
 typedef struct {
@@ -177,26 +184,33 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
 
 /* whole padded rows, restrict: these are what the compiler turns into vector code. The kernels below
    that sum several rows keep the sum in a local row (registers) and store it once. */
-/* y += sum_i coef[i] rows[i] */
+/* y += sum_i coef[i] rows[i], in two interleaved sums: one chain of dependent FMAs would wait on the
+   FMA latency at every row */
 static inline void sum_rows_z(double *restrict y, const double *restrict coef, const double (*restrict rows)[NZP], int n) {
-    double acc[NZP];
-    memcpy(acc, y, sizeof(acc));
-    for (int i = 0; i < n; i++) {
-        double c = coef[i];
+    double a0[NZP], a1[NZP] = {0.0};
+    int i, j;
+    memcpy(a0, y, sizeof(a0));
+    for (i = 0; i + 1 < n; i += 2) {
+        double c0 = coef[i], c1 = coef[i + 1];
 #pragma GCC unroll 32
-        for (int j = 0; j < NZP; j++) acc[j] += c * rows[i][j];
+        for (j = 0; j < NZP; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }
     }
-    memcpy(y, acc, sizeof(acc));
+    if (i < n)
+        for (j = 0; j < NZP; j++) a0[j] += coef[i] * rows[i][j];
+    for (j = 0; j < NZP; j++) y[j] = a0[j] + a1[j];
 }
 static inline void sum_rows_x(double *restrict y, const double *restrict coef, const double (*restrict rows)[NXP], int n) {
-    double acc[NXP];
-    memcpy(acc, y, sizeof(acc));
-    for (int i = 0; i < n; i++) {
-        double c = coef[i];
+    double a0[NXP], a1[NXP] = {0.0};
+    int i, j;
+    memcpy(a0, y, sizeof(a0));
+    for (i = 0; i + 1 < n; i += 2) {
+        double c0 = coef[i], c1 = coef[i + 1];
 #pragma GCC unroll 16
-        for (int j = 0; j < NXP; j++) acc[j] += c * rows[i][j];
+        for (j = 0; j < NXP; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }
     }
-    memcpy(y, acc, sizeof(acc));
+    if (i < n)
+        for (j = 0; j < NXP; j++) a0[j] += coef[i] * rows[i][j];
+    for (j = 0; j < NXP; j++) y[j] = a0[j] + a1[j];
 }
 static inline double dot_z(const double *restrict a, const double *restrict b) {
     double acc = 0.0;
@@ -253,8 +267,8 @@ static double residuals(swarmd_qp *h, double *res) {
             if (fabs(rq) > ri_max) ri_max = fabs(rq);
         }
         add_jt(s, y, s->rs);
-        for (j = (k == 0 ? NX : 0); j < s->nz; j++) { /* x_0 and fixed inputs: no stationarity for them */
-            if (s->fix[j]) s->rs[j] = 0.0;
+        for (j = 0; j < s->nz; j++) { /* x_0 and fixed inputs: no stationarity for them */
+            if (s->fix[j] || (k == 0 && j < NX)) s->rs[j] = 0.0;
             else if (fabs(s->rs[j]) > rs_max) rs_max = fabs(s->rs[j]);
         }
         if (k < N) {
@@ -305,13 +319,8 @@ static int factorize(swarmd_qp *h) {
         const stage_t *n1 = h->st + k + 1;
         /* T = P X (row c: sum_r P[c][r] X[r][.]), then M[j] += sum over AB[j]'s nonzeros r of AB[j][r] T[r] */
         for (c = 0; c < NX; c++) {
-            double acc[NZP] = {0.0};
-            for (r = 0; r < NX; r++) {
-                double pcr = n1->P[c][r];
-#pragma GCC unroll 32
-                for (j = 0; j < NZP; j++) acc[j] += pcr * s->X[r][j];
-            }
-            memcpy(T[c], acc, sizeof(acc));
+            memset(T[c], 0, sizeof(T[c]));
+            sum_rows_z(T[c], n1->P[c], s->X, NX);
         }
         for (j = j0; j < NZ; j++) {
             double acc[NZP];
@@ -338,21 +347,27 @@ static int factorize(swarmd_qp *h) {
                 if (j == a) {
                     if (!(acc > 0.0)) return -1;
                     s->L[a][a] = sqrt(acc);
+                    s->Linv[a] = 1.0 / s->L[a][a];
                 } else {
-                    s->L[a][j] = acc / s->L[j][j];
+                    s->L[a][j] = acc * s->Linv[j];
                 }
             }
             for (j = a + 1; j < NU; j++) s->L[a][j] = 0.0;
         }
         if (k == 0) break; /* x_0 fixed: no gain, no P_0 */
-        for (a = 0; a < NU; a++) {
-            double inv = 1.0 / s->L[a][a];
+        for (a = 0; a < NU; a++)
             for (r = 0; r < NXP; r++) {
                 double acc = r < NX ? M[NX + a][r] : 0.0;
                 for (c = 0; c < a; c++) acc -= s->L[a][c] * s->K[c][r];
-                s->K[a][r] = acc * inv;
+                s->K[a][r] = acc * s->Linv[a];
             }
-        }
+        /* L' G = -K, from the last row up: the forward pass then needs no triangular solve */
+        for (a = NU - 1; a >= 0; a--)
+            for (r = 0; r < NXP; r++) {
+                double acc = -s->K[a][r];
+                for (c = a + 1; c < NU; c++) acc -= s->L[c][a] * s->G[c][r];
+                s->G[a][r] = acc * s->Linv[a];
+            }
         for (r = 0; r < NX; r++) {
             double acc[NXP];
             for (c = 0; c < NXP; c++) acc[c] = c < NX ? M[r][c] : 0.0;
@@ -367,13 +382,24 @@ static int factorize(swarmd_qp *h) {
     return 0;
 }
 
+/* What one direction's pass over the sides found: the longest step keeping every slack and multiplier
+   nonnegative (capped), and for the predictor sum(lam dt + t dlam) and sum(dlam dt), so that the
+   complementarity at any step a is sum(lam t) + a s1 + a^2 s2 without another pass. */
+typedef struct {
+    double alpha, s1, s2;
+} sweep_t;
+
 /* One Newton direction. Predictor (corrector = 0): lam*t driven to 0; corrector: to sigma_mu minus the
-   predictor's dlam*dt (Mehrotra). Fills dz, dpi, dt, dlam. */
-static void direction(swarmd_qp *h, int corrector, double sigma_mu) {
+   predictor's dlam*dt (Mehrotra). Two sweeps: backward (the modified gradient, then the Riccati
+   linear terms), forward (the steps, then each stage's slacks and multipliers as soon as its dz is
+   known). */
+static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double cap) {
     int N = h->N, k, j, r, a, q;
     double y[NC], v[NC];
-    /* the modified gradient gh = rs - J' (sign rho), rho = target/t - lam - (lam/t) r */
-    for (k = 0; k <= N; k++) {
+    sweep_t out = {cap, 0.0, 0.0};
+    /* backward: gh = rs - J' (sign rho), rho = target/t - lam - (lam/t) r; p_N = gh_N;
+       m = gh_k + [A B]' (P_{k+1} rd_k + p_{k+1}); kf = L^-1 m_u; gff = -L^-T kf; p_k = m_x - K' kf */
+    for (k = N; k >= 0; k--) {
         stage_t *s = h->st + k;
         for (j = 0; j < NC; j++) y[j] = 0.0;
         for (q = 0; q < s->ns; q++) {
@@ -383,12 +409,10 @@ static void direction(swarmd_qp *h, int corrector, double sigma_mu) {
         }
         for (j = 0; j < NZP; j++) s->gh[j] = s->rs[j];
         add_jt(s, y, s->gh);
-    }
-    /* backward: p_N = gh_N; m = gh_k + [A B]' (P_{k+1} rd_k + p_{k+1}); kf = L^-1 m_u; p_k = m_x - K' kf */
-    stage_t *sN = h->st + N;
-    for (r = 0; r < NXP; r++) sN->p[r] = r < NX ? sN->gh[r] : 0.0;
-    for (k = N - 1; k >= 0; k--) {
-        stage_t *s = h->st + k;
+        if (k == N) {
+            for (r = 0; r < NXP; r++) s->p[r] = r < NX ? s->gh[r] : 0.0;
+            continue;
+        }
         const stage_t *n1 = h->st + k + 1;
         double vv[NXP], m[NZP];
         for (r = 0; r < NXP; r++) vv[r] = n1->p[r];
@@ -398,7 +422,12 @@ static void direction(swarmd_qp *h, int corrector, double sigma_mu) {
         for (a = 0; a < NU; a++) {
             double acc = s->fix[NX + a] ? 0.0 : m[NX + a];
             for (j = 0; j < a; j++) acc -= s->L[a][j] * s->kf[j];
-            s->kf[a] = acc / s->L[a][a];
+            s->kf[a] = acc * s->Linv[a];
+        }
+        for (a = NU - 1; a >= 0; a--) {
+            double acc = -s->kf[a];
+            for (j = a + 1; j < NU; j++) acc -= s->L[j][a] * s->gff[j];
+            s->gff[a] = acc * s->Linv[a];
         }
         if (k > 0) {
             double nkf[NU];
@@ -407,81 +436,76 @@ static void direction(swarmd_qp *h, int corrector, double sigma_mu) {
             sum_rows_x(s->p, nkf, s->K, NU);
         }
     }
-    /* forward: dx_0 = 0; du = -L^-T (K dx + kf); dx_{k+1} = A dx + B du + rd; dpi_k = P dx_{k+1} + p */
+    /* forward: dx_0 = 0; du = G dx + gff (= -L^-T (K dx + kf)); dx_{k+1} = A dx + B du + rd;
+       dpi_k = P dx_{k+1} + p; then stage k's dt = sign J dz + r, dlam = target/t - lam - (lam/t) dt */
     memset(h->st[0].dz, 0, sizeof(h->st[0].dz));
-    for (k = 0; k < N; k++) {
-        stage_t *s = h->st + k;
-        stage_t *n1 = h->st + k + 1;
-        double yk[NU];
-        for (a = 0; a < NU; a++) {
-            double acc = s->kf[a];
-            if (k > 0)
-                acc += dot_x(s->K[a], s->dz);
-            yk[a] = acc;
-        }
-        for (a = NU - 1; a >= 0; a--) {
-            double acc = yk[a];
-            for (j = a + 1; j < NU; j++) acc += s->L[j][a] * s->dz[NX + j];
-            s->dz[NX + a] = -acc / s->L[a][a]; /* L' du = -y, from the last row up */
-        }
-        for (r = 0; r < NXP; r++) n1->dz[r] = s->rd[r];
-        sum_rows_x(n1->dz, s->dz, s->AB, NZ);
-        for (r = NX; r < NZP; r++) n1->dz[r] = 0.0; /* padding, and the terminal stage's absent inputs */
-        for (r = 0; r < NXP; r++) s->dpi[r] = n1->p[r];
-        sum_rows_x(s->dpi, n1->dz, n1->P, NX);
-    }
-    /* slacks and multipliers */
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
+        if (k < N) {
+            stage_t *n1 = h->st + k + 1;
+            for (a = 0; a < NU; a++) s->dz[NX + a] = s->gff[a] + (k > 0 ? dot_x(s->G[a], s->dz) : 0.0);
+            for (r = 0; r < NXP; r++) n1->dz[r] = s->rd[r];
+            sum_rows_x(n1->dz, s->dz, s->AB, NZ);
+            for (r = NX; r < NZP; r++) n1->dz[r] = 0.0; /* padding, and the terminal stage's absent inputs */
+            if (corrector) { /* the predictor's dpi is never used: only its slacks and multipliers are */
+                for (r = 0; r < NXP; r++) s->dpi[r] = n1->p[r];
+                sum_rows_x(s->dpi, n1->dz, n1->P, NX);
+            }
+        }
         row_values(s, s->dz, v);
         for (q = 0; q < s->ns; q++) {
             double tgt = corrector ? sigma_mu - s->caff[q] : 0.0;
             double dtq = s->s_sign[q] * v[s->s_row[q]] + s->r[q];
+            double dlq = tgt * s->it[q] - s->lam[q] - s->sg[q] * dtq;
             s->dt[q] = dtq;
-            s->dlam[q] = tgt * s->it[q] - s->lam[q] - s->sg[q] * dtq;
+            s->dlam[q] = dlq;
+            if (s->t[q] + out.alpha * dtq < 0.0) out.alpha = -s->t[q] / dtq;
+            if (s->lam[q] + out.alpha * dlq < 0.0) out.alpha = -s->lam[q] / dlq;
+            if (!corrector) {
+                double c = dlq * dtq;
+                s->caff[q] = c;
+                out.s1 += s->lam[q] * dtq + s->t[q] * dlq;
+                out.s2 += c;
+            }
         }
     }
+    return out;
 }
 
-/* the largest step in (0, cap] keeping every slack and multiplier nonnegative */
-static double max_step(const swarmd_qp *h, double cap) {
-    double alpha = cap;
-    int k, q;
-    for (k = 0; k <= h->N; k++) {
-        const stage_t *s = h->st + k;
-        for (q = 0; q < s->ns; q++) {
-            if (s->t[q] + alpha * s->dt[q] < 0.0) alpha = -s->t[q] / s->dt[q];
-            if (s->lam[q] + alpha * s->dlam[q] < 0.0) alpha = -s->lam[q] / s->dlam[q];
-        }
-    }
-    return alpha;
-}
-
-/* sum of (lam + a dlam)(t + a dt) at step a; keeps dlam*dt for the corrector */
-static double affine_comp(swarmd_qp *h, double alpha) {
-    double sum = 0.0;
-    int k, q;
-    for (k = 0; k <= h->N; k++) {
-        stage_t *s = h->st + k;
-        for (q = 0; q < s->ns; q++) {
-            sum += (s->lam[q] + alpha * s->dlam[q]) * (s->t[q] + alpha * s->dt[q]);
-            s->caff[q] = s->dlam[q] * s->dt[q];
-        }
-    }
-    return sum;
-}
-
-static void take_step(swarmd_qp *h, double alpha) {
+/* The step, and what the next iteration needs of the new iterate: every residual of a QP is linear in
+   the iterate and the direction zeroes its linearization, so each shrinks by exactly (1 - alpha)
+   (up to rounding; the exit test recomputes them, see swarmd_qp_solve); 1/t, lam/t and the barrier
+   per value are recomputed. Returns sum(lam t) and writes the residuals' max abs to res. */
+static double take_step(swarmd_qp *h, double alpha, double *res) {
     int k, j, q;
+    double keep = 1.0 - alpha, comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
     for (k = 0; k <= h->N; k++) {
         stage_t *s = h->st + k;
         for (j = 0; j < NZP; j++) s->z[j] += alpha * s->dz[j];
         for (j = 0; j < NXP; j++) s->pi[j] += alpha * s->dpi[j];
+        for (j = 0; j < NZP; j++) {
+            s->rs[j] *= keep;
+            if (fabs(s->rs[j]) > rs_max) rs_max = fabs(s->rs[j]);
+        }
+        for (j = 0; j < NXP; j++) {
+            s->rd[j] *= keep;
+            if (fabs(s->rd[j]) > rd_max) rd_max = fabs(s->rd[j]);
+        }
+        for (j = 0; j < NC; j++) s->srow[j] = 0.0;
         for (q = 0; q < s->ns; q++) {
-            s->t[q] += alpha * s->dt[q];
-            s->lam[q] += alpha * s->dlam[q];
+            double tq = s->t[q] + alpha * s->dt[q], lq = s->lam[q] + alpha * s->dlam[q];
+            s->t[q] = tq;
+            s->lam[q] = lq;
+            s->r[q] *= keep;
+            if (fabs(s->r[q]) > ri_max) ri_max = fabs(s->r[q]);
+            comp += lq * tq;
+            s->it[q] = 1.0 / tq;
+            s->sg[q] = lq * s->it[q];
+            s->srow[s->s_row[q]] += s->sg[q];
         }
     }
+    res[0] = rs_max; res[1] = rd_max; res[2] = ri_max;
+    return comp;
 }
 
 /* the data of one step into the stages, and the sides; -2 if x_0 is not fixed */
@@ -584,29 +608,52 @@ int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const doubl
     for (k = 0; k <= N; k++) n_sides += h->st[k].ns;
     initialize(h, lbx);
     double res[3] = {0.0, 0.0, 0.0}, mu = 0.0;
-    int it;
+    double comp = residuals(h, res);
+    int it, exact = 1; /* exact: res holds residuals computed from the iterate, not scaled by (1 - alpha) */
     status = 1;
     for (it = 0;; it++) {
-        double comp = residuals(h, res);
         mu = n_sides > 0 ? comp / n_sides : 0.0;
         if (!isfinite(mu) || !isfinite(res[0]) || !isfinite(res[1]) || !isfinite(res[2])) { status = 3; break; }
-#ifdef SWARMD_TRACE
-        fprintf(stderr, "it %d mu %.2e stat %.2e eq %.2e ineq %.2e\n", it, mu, res[0], res[1], res[2]);
+#ifdef SWARMD_TRACE /* development: iteration log on stderr (add #include <stdio.h>) */
+        fprintf(stderr, "it %d mu %.2e stat %.2e eq %.2e ineq %.2e%s\n", it, mu, res[0], res[1], res[2],
+                exact ? "" : " (scaled)");
 #endif
-        if (mu <= TOL_COMP && res[0] <= TOL_STAT && res[1] <= TOL_EQ && res[2] <= TOL_INEQ) { status = 0; break; }
-        if (it >= h->iter_max) break;
-        if (factorize(h)) { status = -3; break; }
-        direction(h, 0, 0.0);
-        double alpha = max_step(h, 1.0);
-        double mu_aff = n_sides > 0 ? affine_comp(h, alpha) / n_sides : 0.0;
+        int done = mu <= TOL_COMP && res[1] <= TOL_EQ && res[2] <= TOL_INEQ;
+        if (done && !exact) { /* confirm on the real residuals; rounding may have left more than the scaling says */
+            comp = residuals(h, res);
+            exact = 1;
+            it--;
+            continue;
+        }
+        if (done) { status = 0; break; }
+        if (it >= h->iter_max) {
+            if (!exact) comp = residuals(h, res); /* report the real residuals */
+            break;
+        }
+        if (factorize(h)) {
+            /* the barrier Hessian is ~lam^2/mu: near the end, rounding can leave a Riccati block
+               numerically indefinite. A primal-feasible iterate that close to the end is kept (its mu,
+               reported, says how close); anything earlier is a failed solve. */
+            if (!exact) comp = residuals(h, res);
+            mu = n_sides > 0 ? comp / n_sides : 0.0;
+            status = mu <= TOL_COMP_NEAR && res[1] <= TOL_EQ && res[2] <= TOL_INEQ ? 0 : -3;
+            break;
+        }
+        sweep_t pred = direction(h, 0, 0.0, 1.0);
+        double a_aff = pred.alpha;
+        double mu_aff = n_sides > 0 ? (comp + a_aff * pred.s1 + a_aff * a_aff * pred.s2) / n_sides : 0.0;
         double ratio = mu > 0.0 ? mu_aff / mu : 0.0;
-        direction(h, 1, ratio * ratio * ratio * mu);
         /* fraction to the boundary, closer to 1 as mu falls (as Ipopt's tau = max(tau_min, 1 - mu)): with a
            fixed 0.995 every residual only shrinks 200-fold per iteration */
         double tau = 1.0 - mu < TAU ? TAU : 1.0 - mu;
-        alpha = tau * max_step(h, 1.0 / tau); /* a full step when the boundary is beyond 1/tau */
+        sweep_t corr = direction(h, 1, ratio * ratio * ratio * mu, 1.0 / tau); /* a full step past 1/tau */
+        double alpha = tau * corr.alpha;
+#ifdef SWARMD_TRACE
+        fprintf(stderr, "    a_aff %.3f sigma %.2e alpha %.4f\n", a_aff, ratio * ratio * ratio, alpha);
+#endif
         if (alpha < ALPHA_MIN) { status = 2; break; }
-        take_step(h, alpha);
+        comp = take_step(h, alpha, res);
+        exact = 0;
     }
     info[0] = it;
     info[1] = res[0]; info[2] = res[1]; info[3] = res[2]; info[4] = mu;

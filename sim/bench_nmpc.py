@@ -1,12 +1,13 @@
 """``swarmd bench nmpc``: ECBF-NMPC step time, and CPU per vehicle of the whole flight stack.
 
-Step time: one SQP-RTI step (QP data + hpipm + bookkeeping) in a closed loop where the
+Step time: one SQP-RTI step (QP data + QP + bookkeeping) in a closed loop where the
 vehicle flies its own plan toward a goal past neighbours, back to back and paced at
 100 Hz, with 0 and 6 active neighbours, for the shipped discretization (15 nodes over
-1.5 s) and QP path (direct), the same through CasADi's conic, and the alternative
-discretization (10 nodes). ``--swarm``: 10 ``swarmd fly`` processes in an antipodal swap
-against the simulator in real time, CPU per vehicle and missed ticks, at (100 Hz, 15
-nodes), (50 Hz, 10 nodes) on both QP paths and (25 Hz, 10 nodes).
+1.5 s) on each QP path (riccati: swarmd's own IPM; direct: hpipm in one C call; casadi:
+CasADi's conic), and the alternative discretization (10 nodes). ``--swarm``: 10 ``swarmd
+fly`` processes in an antipodal swap against the simulator in real time, CPU per vehicle
+and missed ticks, at (100 Hz, 15 nodes) and (50 Hz, 10 nodes) on the QP paths and (25 Hz,
+10 nodes).
 """
 
 from __future__ import annotations
@@ -109,8 +110,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--out", default="bench_results")
     args = p.parse_args(argv)
     rows = []
-    # the shipped discretization and QP path, the same QP through CasADi's conic, the alternative discretization
-    for nodes, qp in ((15, "direct"), (15, "casadi"), (10, "direct")):
+    # the shipped discretization on each QP path (own Riccati IPM, hpipm direct, CasADi's conic), then the
+    # alternative discretization on the fastest path
+    for nodes, qp in ((15, "riccati"), (15, "direct"), (15, "casadi"), (10, "riccati")):
         for nb in (0, 6):
             for paced in (None, 100.0):
                 row = _closed_loop(nodes, nb, args.steps, paced, qp)
@@ -119,9 +121,9 @@ def main(argv: list[str]) -> int:
                 rows.append(row)
     swarm = []
     if args.swarm:
-        # the casadi row right after its direct twin: the same host load for the comparison
-        for rate, nodes, qp in ((100.0, 15, "direct"), (50.0, 10, "direct"), (50.0, 10, "casadi"),
-                                (25.0, 10, "direct")):
+        # rows that compare QP paths run back to back: the same host load for the comparison
+        for rate, nodes, qp in ((100.0, 15, "riccati"), (100.0, 15, "direct"), (50.0, 10, "riccati"),
+                                (50.0, 10, "direct"), (50.0, 10, "casadi"), (25.0, 10, "riccati")):
             print(f"[bench nmpc] 10 vehicles, {rate:g} Hz, N={nodes}, {qp}, real time ...", flush=True)
             swarm.append(_swarm(rate, nodes, args.base_port, qp))
     lines = ["Machine: " + ", ".join(f"{k} {v}" for k, v in machine().items()), "",

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight import QP_INTERFACES
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 
 PAPER_S = {"circle": 11.6, "zone": 15.6}  # implied by the paper's delay-robustness figures (D = 0)
 
@@ -135,7 +135,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--bundle", default="", help="a GATP model bundle folder (default: the shipped GATP-f1)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="the daemons' planner.wake (docs/transport.md)")
-    p.add_argument("--qp-interface", default="direct", choices=QP_INTERFACES,
+    p.add_argument("--qp-interface", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES,
                    help="the daemons' NMPC QP path (docs/flight.md#solver)")
     p.add_argument("--delays", default="", metavar="D,D,...",
                    help="the delay study (DESIGN.md §6): total comm delay per round D in seconds, e.g. "

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from flight import DEFAULT_QP_INTERFACE
 from sim.config import load_sim_config
 from sim.server import SimThread
 
@@ -37,7 +38,7 @@ class SwarmFlight:
     wind_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rate_hz: float = 100.0
     nodes: int | None = None
-    qp_interface: str = "direct"
+    qp_interface: str = DEFAULT_QP_INTERFACE
 
 
 def antipodal(n: int, radius_m: float = 4.0, center_ne_m=(5.0, 5.0)) -> SwarmFlight:

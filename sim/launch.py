@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
-from flight import QP_INTERFACES
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.neighbours import FeedError, decode_truth_feed
 from sim.config import load_sim_config
 
@@ -48,7 +48,7 @@ class LaunchConfig:
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
     layer_deadline_s: float = 0.1
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
-    qp_interface: str = "direct"  # control.qp_interface of every daemon (docs/flight.md#solver)
+    qp_interface: str = DEFAULT_QP_INTERFACE  # control.qp_interface of every daemon (docs/flight.md#solver)
     clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
     host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
     peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
@@ -168,7 +168,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     t_build = time.monotonic()
     # once here, not in N daemons waiting on the builder's lock
     how = prebuild(NmpcConfig(nodes=cfg.nodes, qp_interface=cfg.qp_interface))
-    if how not in ("direct-cached", "cached"):
+    if not how.endswith("cached"):
         print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
               file=progress, flush=True)
     bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), connect=tuple(cfg.peers), lease_ms=1000))
@@ -392,7 +392,7 @@ def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | No
     if cfg.emb_delay_s:
         lines += ["[transport]", "multicast_scouting = false", "[transport.impair]", f"delay_s = {cfg.emb_delay_s}",
                   'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
-    if cfg.qp_interface != "direct":
+    if cfg.qp_interface != DEFAULT_QP_INTERFACE:
         lines += ["[control]", f'qp_interface = "{cfg.qp_interface}"']
     if not lines:
         return None
@@ -531,9 +531,9 @@ def main(argv: list[str]) -> int:
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
-    p.add_argument("--qp-interface", default="direct", choices=QP_INTERFACES,
-                   help="the daemons' NMPC QP path: direct (hpipm, default), riccati (swarmd's own IPM) or "
-                        "CasADi's conic (docs/flight.md#solver)")
+    p.add_argument("--qp-interface", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES,
+                   help="the daemons' NMPC QP path: riccati (swarmd's own IPM, default), direct (hpipm) or "
+                        "casadi (CasADi's conic) (docs/flight.md#solver)")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")

@@ -17,7 +17,7 @@ def pair():
     return EcbfNmpc(cfg=NmpcConfig(qp_interface="casadi")), EcbfNmpc(cfg=NmpcConfig(qp_interface="direct"))
 
 
-def test_the_default_is_the_direct_driver(pair):
+def test_the_direct_path_builds_its_driver(pair):
     conic, direct = pair
     assert direct.how.startswith("direct-") and conic.how in ("compiled", "cached")
 

@@ -5,6 +5,8 @@ iterates are not the same; what must be the same is the optimum: the plan, to th
 exits give, and the rows the plan has to meet.
 """
 
+import logging
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -20,10 +22,26 @@ def pair():
     return EcbfNmpc(cfg=NmpcConfig(qp_interface="casadi")), EcbfNmpc(cfg=NmpcConfig(qp_interface="riccati"))
 
 
-def test_it_builds_as_its_own_compiled_path(pair):
+def test_it_is_the_default_and_builds_as_its_own_compiled_path(pair):
     _, ric = pair
+    assert NmpcConfig().qp_interface == "riccati"
     assert ric.how.startswith("riccati-")
     assert all(p.direct is not None and p.direct.how in ("compiled", "cached") for p in ric._problems)
+
+
+def test_if_it_will_not_build_hpipm_takes_over(monkeypatch, caplog):
+    real = hd.shared_library
+
+    def no_riccati(name, source, flags, directory=None):
+        if name.endswith("_riccati"):
+            return None, "interpreted"  # as a failed compile reports
+        return real(name, source, flags, directory=directory)
+
+    monkeypatch.setattr(hd, "shared_library", no_riccati)
+    with caplog.at_level(logging.WARNING, logger="swarmd.nmpc"):
+        m = EcbfNmpc(cfg=NmpcConfig(qp_interface="riccati"))
+    assert m.how.startswith("direct-") and "trying hpipm" in caplog.text
+    assert step(m, 1.0).ok
 
 
 def test_same_optimum_as_hpipm_past_neighbours(pair):
@@ -159,7 +177,8 @@ def test_the_build_is_keyed_on_the_cpu(monkeypatch, tmp_path):
     real = hd.shared_library
 
     def spy(name, source, flags, directory=None):
-        keys.append(source)
+        if name.endswith("_riccati"):
+            keys.append(source)
         return None, "interpreted"
 
     monkeypatch.setattr(hd, "shared_library", spy)
