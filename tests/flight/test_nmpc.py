@@ -71,7 +71,9 @@ def test_interpreted_fallback_gives_the_same_step(nmpc, monkeypatch):
     x, xr, ur = problem(nmpc, target_n=2.0)
     a = solve(nmpc, x, xr, ur, [], steps=3)
     b = solve(slow, x, xr, ur, [], steps=3)
-    np.testing.assert_allclose(a.x_traj, b.x_traj, atol=1e-6)
+    # the default path (riccati) and the fallback (hpipm through CasADi) exit at the same complementarity,
+    # but hpipm's speed_abs exit leaves stationarity errors: their plans agree to ~1e-5 here
+    np.testing.assert_allclose(a.x_traj, b.x_traj, atol=5e-5)
 
 
 @pytest.mark.parametrize("bad", [dict(nodes=2), dict(horizon_s=10.0), dict(hpipm_mode="fast"),

@@ -1,0 +1,20 @@
+"""The virtual-time swap sweep behind the docs' closed-loop tables."""
+
+import pytest
+
+from sim import swap_sweep
+
+
+def test_a_head_on_pair_reports_what_the_tables_need():
+    r = swap_sweep.fly("riccati", 2, seed=1, rate_hz=25.0, nodes=10, duration_s=8.0)
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5
+    assert r["goal_error_max_m"] <= 0.3 and r["not_flying"] == 0
+    assert r["failed_qps"] == sum(r["failed_by_status"].values())
+    assert 0.0 <= r["motor_saturation_max"] <= 0.01
+
+
+@pytest.mark.parametrize("argv", [["--seeds", "1,x"], ["--vehicles", "1"], ["--qp", "fast"]])
+def test_bad_arguments_exit_with_a_message(argv, capsys):
+    with pytest.raises(SystemExit) as e:
+        swap_sweep.main(argv)
+    assert e.value.code == 2 and "error" in capsys.readouterr().err
