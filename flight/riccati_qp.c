@@ -182,10 +182,9 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
 
 /* ---- kernels ------------------------------------------------------------------------------------ */
 
-/* whole padded rows, restrict: these are what the compiler turns into vector code. The kernels below
-   that sum several rows keep the sum in a local row (registers) and store it once. */
-/* y += sum_i coef[i] rows[i], in two interleaved sums: one chain of dependent FMAs would wait on the
-   FMA latency at every row */
+/* Whole padded rows with restrict pointers, which the compiler turns into vector code; a sum of rows
+   is kept in local rows (registers) and stored once. y += sum_i coef[i] rows[i], in two interleaved
+   sums (one chain of dependent FMAs waits on the FMA latency at every row; measured: no slower). */
 static inline void sum_rows_z(double *restrict y, const double *restrict coef, const double (*restrict rows)[NZP], int n) {
     double a0[NZP], a1[NZP] = {0.0};
     int i, j;
@@ -276,7 +275,7 @@ static double residuals(swarmd_qp *h, double *res) {
             const double *zn = h->st[k + 1].z;
             for (r = 0; r < NXP; r++) s->rd[r] = s->b[r] - zn[r];
             sum_rows_x(s->rd, s->z, s->AB, NZ);
-            for (r = NX; r < NXP; r++) s->rd[r] = 0.0; /* the padding overlapped x_{k+1}'s neighbour, u */
+            for (r = NX; r < NXP; r++) s->rd[r] = 0.0; /* the padding read z_{k+1}'s inputs: not a residual */
             for (r = 0; r < NX; r++)
                 if (fabs(s->rd[r]) > rd_max) rd_max = fabs(s->rd[r]);
         }
