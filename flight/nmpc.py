@@ -1,4 +1,4 @@
-"""ECBF-NMPC solved by SQP-RTI: one hpipm QP per control step.
+"""ECBF-NMPC solved by SQP-RTI: one QP per control step.
 
 Sans-I/O: :meth:`EcbfNmpc.step` takes the measured state, the reference, the neighbours,
 the disturbance estimate and the geofence, and returns the new solution; it never reads a
@@ -11,11 +11,12 @@ whenever a safe solution exists. Constraint rows in hpipm's order: the 13 dynami
 of stage k, then stage k's general rows (ECBF rows against every slot of the safety set
 and the tilt row; none at stage 0, where thrust inputs cannot satisfy an ECBF row).
 The QP-data function (defects, row values, the constraint Jacobian) is code-generated and
-compiled once (flight.compiled). The QP goes to hpipm either through flight.hpipm_direct
-(default: the QP-data function and hpipm's own C API in one compiled call, hpipm's
-structures built once, residuals checked at exit) or through CasADi's ``conic('hpipm')``
-called from Python (``qp_interface = "casadi"``, and the fallback). hpipm embedded in a
-CasADi Function or in CasADi-generated C crashed (the issue's notes), so neither does that.
+compiled once (flight.compiled). The QP is solved in one compiled C call with the QP-data
+function (flight.hpipm_direct), by swarmd's own fixed-size Riccati IPM (default,
+flight/riccati_qp.c) or by hpipm's own C API (``qp_interface = "direct"``), residuals checked
+at exit either way; or through CasADi's ``conic('hpipm')`` called from Python
+(``qp_interface = "casadi"``, and the fallback). hpipm embedded in a CasADi Function or in
+CasADi-generated C crashed (the issue's notes), so neither does that.
 """
 
 from __future__ import annotations
@@ -67,16 +68,16 @@ class NmpcConfig:
     motor_headroom_stages: int = 1
     slack_l1: float = 5e3
     slack_l2: float = 50.0
-    hpipm_mode: str = "speed_abs"
-    hpipm_iter_max: int = 30
-    hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17
+    hpipm_mode: str = "speed_abs"  # hpipm's paths only; riccati has one exit test (flight/riccati_qp.c)
+    hpipm_iter_max: int = 30  # the IPM iteration limit, riccati's too
+    hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17 (both IPMs)
     # "riccati": the QP-data function and swarmd's own Riccati IPM in one compiled C call
     # (flight/riccati_qp.c); "direct": the same with hpipm, its structures kept between steps
     # (flight/hpipm_qp.c); "casadi": CasADi's conic('hpipm'), which rebuilds them every call. Same QP;
     # riccati falls back to direct if it will not build, and both to casadi without a compiler.
     qp_interface: str = DEFAULT_QP_INTERFACE
-    # direct path: a QP solution whose equality or inequality residual exceeds this is a failed solve
-    # (the ladder takes over); measured at exit 1e-11 and below (docs/flight.md#solver)
+    # riccati and direct paths: a QP solution whose equality or inequality residual exceeds this is a failed
+    # solve (the ladder takes over); measured at exit 1e-11 and below (docs/flight.md#solver)
     qp_residual_max: float = 1e-6
 
     def __post_init__(self) -> None:
