@@ -35,6 +35,7 @@ STATUS = {0: "SUCCESS", 1: "MAX_ITER", 2: "MIN_STEP", 3: "NAN_SOL", 4: "INCONS_E
 # and "RESIDUAL" (flight.nmpc): solved, but a residual at exit above nmpc.qp_residual_max
 _DRIVER = Path(__file__).with_name("hpipm_qp.c")
 _RICCATI = Path(__file__).with_name("riccati_qp.c")
+_QP_DATA = Path(__file__).with_name("qp_data.c")  # what both drivers share, prepended to either
 
 
 def casadi_dir() -> Path:
@@ -116,7 +117,7 @@ class DirectQp:
               mu0: float, *, solver: str = "hpipm", directory: Path | None = None) -> DirectQp | None:
         """None (logged) without a compiler or hpipm library, so the caller keeps CasADi's conic."""
         maps = index_maps(jac_sp, is_eq, ng, nx, nu)
-        head = generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode()
+        head = generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode() + _QP_DATA.read_bytes()
         if solver == "riccati":
             dims = f"#define SWARMD_NX {nx}\n#define SWARMD_NU {nu}\n#define SWARMD_NG_MAX {max(ng)}\n"
             # -march=native: the key carries the CPU, so a cache copied to another machine is rebuilt

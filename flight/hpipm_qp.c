@@ -15,33 +15,17 @@
  * the cost is scaled by 1/2 as CasADi does, every variable is boxed, so iterates and exit
  * decisions are the same as the conic path's (tests/flight/test_hpipm_direct.py compares them).
  */
-#include <stdlib.h>
-#include <string.h>
-
 #include "hpipm_d_ocp_qp.h"
 #include "hpipm_d_ocp_qp_dim.h"
 #include "hpipm_d_ocp_qp_ipm.h"
 #include "hpipm_d_ocp_qp_sol.h"
 
-#define CAT2(a, b) a##b
-#define CAT(a, b) CAT2(a, b)
-int SWARMD_QP_FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
-int CAT(SWARMD_QP_FN, _work)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
-
+/* qp_data, copy_int, copy_double: flight/qp_data.c, prepended by flight/hpipm_direct.py */
 typedef struct {
-    int N, nx, nu, stage_w, n_g, nnz;
-    int *ng;             /* N+1 */
-    int *jac_dst;        /* nnz: offset into blk, or -1 (the -I of the dynamics rows) */
-    int *g_b, *g_gen;    /* n_g: offset into b / into the general rows, or -1 */
-    int *blk_off;        /* 4 (N+1): offsets of A, B, C, D of each stage in blk */
-    double *blk, *b, *lg, *ug, *lo_off, *hi_off, *g, *jac, *half_grad;
-    double big;
+    qp_data d;
+    int nu;
+    double *half_grad;
     int *idxbx, *idxbu;
-    /* the QP-data function's work space */
-    const casadi_real **f_arg;
-    casadi_real **f_res;
-    casadi_int *f_iw;
-    casadi_real *f_w;
     /* hpipm */
     void *mem_dim, *mem_qp, *mem_sol, *mem_arg, *mem_ws;
     struct d_ocp_qp_dim dim;
@@ -51,24 +35,10 @@ typedef struct {
     struct d_ocp_qp_ipm_ws ws;
 } swarmd_qp;
 
-static int *copy_int(const int *src, int n) {
-    int *dst = malloc(sizeof(int) * (n > 0 ? n : 1));
-    if (dst && n > 0) memcpy(dst, src, sizeof(int) * n);
-    return dst;
-}
-
-static double *copy_double(const double *src, int n) {
-    double *dst = calloc(n > 0 ? n : 1, sizeof(double));
-    if (dst && src && n > 0) memcpy(dst, src, sizeof(double) * n);
-    return dst;
-}
-
 void swarmd_qp_free(swarmd_qp *h) {
     if (!h) return;
-    free(h->ng); free(h->jac_dst); free(h->g_b); free(h->g_gen); free(h->blk_off);
-    free(h->blk); free(h->b); free(h->lg); free(h->ug); free(h->lo_off); free(h->hi_off);
-    free(h->g); free(h->jac); free(h->half_grad); free(h->idxbx); free(h->idxbu);
-    free(h->f_arg); free(h->f_res); free(h->f_iw); free(h->f_w);
+    qp_data_free(&h->d);
+    free(h->half_grad); free(h->idxbx); free(h->idxbu);
     free(h->mem_dim); free(h->mem_qp); free(h->mem_sol); free(h->mem_arg); free(h->mem_ws);
     free(h);
 }
@@ -81,34 +51,14 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
                             int mode, int iter_max, double mu0) {
     swarmd_qp *h = calloc(1, sizeof(swarmd_qp));
     if (!h) return NULL;
-    int k, i, n_gen = 0;
-    for (k = 0; k <= N; k++) n_gen += ng[k];
-    h->N = N; h->nx = nx; h->nu = nu; h->stage_w = stage_w; h->n_g = n_g; h->nnz = nnz; h->big = big;
-    h->ng = copy_int(ng, N + 1);
-    h->jac_dst = copy_int(jac_dst, nnz);
-    h->g_b = copy_int(g_b, n_g);
-    h->g_gen = copy_int(g_gen, n_g);
-    h->blk_off = copy_int(blk_off, 4 * (N + 1));
-    h->blk = copy_double(NULL, blk_size); /* structural zeros stay zero: only nonzeros are written */
-    h->b = copy_double(NULL, N * nx);
-    h->lg = copy_double(NULL, n_gen);
-    h->ug = copy_double(NULL, n_gen);
-    h->lo_off = copy_double(lo_off, n_gen);
-    h->hi_off = copy_double(hi_off, n_gen);
-    h->g = copy_double(NULL, n_g);
-    h->jac = copy_double(NULL, nnz);
+    int k, i;
+    int bad = qp_data_init(&h->d, N, nx, ng, stage_w, n_g, nnz, jac_dst, g_b, g_gen, blk_off, blk_size, lo_off,
+                           hi_off, big);
+    h->nu = nu;
     h->half_grad = copy_double(NULL, N * stage_w + nx);
     h->idxbx = malloc(sizeof(int) * nx);
     h->idxbu = malloc(sizeof(int) * nu);
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    CAT(SWARMD_QP_FN, _work)(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    h->f_arg = calloc(sz_arg > 4 ? sz_arg : 4, sizeof(casadi_real *));
-    h->f_res = calloc(sz_res > 2 ? sz_res : 2, sizeof(casadi_real *));
-    h->f_iw = calloc(sz_iw > 0 ? sz_iw : 1, sizeof(casadi_int));
-    h->f_w = calloc(sz_w > 0 ? sz_w : 1, sizeof(casadi_real));
-    if (!h->ng || !h->jac_dst || !h->g_b || !h->g_gen || !h->blk_off || !h->blk || !h->b || !h->lg || !h->ug ||
-        !h->lo_off || !h->hi_off || !h->g || !h->jac || !h->half_grad || !h->idxbx || !h->idxbu || !h->f_arg ||
-        !h->f_res || !h->f_iw || !h->f_w) {
+    if (bad || !h->half_grad || !h->idxbx || !h->idxbu) {
         swarmd_qp_free(h);
         return NULL;
     }
@@ -121,7 +71,7 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
     if (!nxs || !nus || !zero || !h->mem_dim) { free(nxs); free(nus); free(zero); swarmd_qp_free(h); return NULL; }
     for (k = 0; k <= N; k++) { nxs[k] = nx; nus[k] = k < N ? nu : 0; }
     d_ocp_qp_dim_create(N, &h->dim, h->mem_dim);
-    d_ocp_qp_dim_set_all(nxs, nus, nxs, nus, (int *)h->ng, zero, &h->dim);
+    d_ocp_qp_dim_set_all(nxs, nus, nxs, nus, (int *)h->d.ng, zero, &h->dim);
     free(nxs); free(nus); free(zero);
     h->mem_qp = malloc(d_ocp_qp_memsize(&h->dim));
     h->mem_sol = malloc(d_ocp_qp_sol_memsize(&h->dim));
@@ -170,50 +120,31 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
    equalities) or -1 if the QP-data function failed. */
 int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const double *d, const double *gains,
                     const double *lbx, const double *ubx, const double *grad, double *dw, double *info) {
-    int N = h->N, nx = h->nx, sw = h->stage_w, k, i, e;
-    h->f_arg[0] = w; h->f_arg[1] = nb; h->f_arg[2] = d; h->f_arg[3] = gains;
-    h->f_res[0] = h->g; h->f_res[1] = h->jac;
-    if (SWARMD_QP_FN(h->f_arg, h->f_res, h->f_iw, h->f_w, 0)) return -1;
-    for (e = 0; e < h->nnz; e++) {
-        int dst = h->jac_dst[e];
-        if (dst >= 0) h->blk[dst] = h->jac[e];
-    }
-    for (i = 0; i < h->n_g; i++) {
-        double gi = h->g[i];
-        if (h->g_b[i] >= 0) {
-            h->b[h->g_b[i]] = gi; /* x_{k+1} = A x_k + B u_k + g: the row is f(x_k, u_k) - x_{k+1} */
-        } else {
-            int j = h->g_gen[i];
-            /* an offset at +-big means the side is unbounded, as CasADi's +-inf -> +-big */
-            double lo = h->lo_off[j] <= -h->big ? -h->big : h->lo_off[j] - gi;
-            double hi = h->hi_off[j] >= h->big ? h->big : h->hi_off[j] - gi;
-            h->lg[j] = lo < -h->big ? -h->big : (lo > h->big ? h->big : lo);
-            h->ug[j] = hi < -h->big ? -h->big : (hi > h->big ? h->big : hi);
-        }
-    }
+    int N = h->d.N, nx = h->d.nx, sw = h->d.stage_w, k, i;
+    if (qp_data_eval(&h->d, w, nb, d, gains)) return -1;
     int n_w = N * sw + nx;
     for (i = 0; i < n_w; i++) h->half_grad[i] = 0.5 * grad[i];
     int gen = 0;
     for (k = 0; k <= N; k++) {
-        const int *off = h->blk_off + 4 * k;
+        const int *off = h->d.blk_off + 4 * k;
         int o = k * sw;
         d_ocp_qp_set_q(k, h->half_grad + o, &h->qp);
         d_ocp_qp_set_lbx(k, (double *)lbx + o, &h->qp);
         d_ocp_qp_set_ubx(k, (double *)ubx + o, &h->qp);
         if (k < N) {
-            d_ocp_qp_set_A(k, h->blk + off[0], &h->qp);
-            d_ocp_qp_set_B(k, h->blk + off[1], &h->qp);
-            d_ocp_qp_set_b(k, h->b + k * nx, &h->qp);
+            d_ocp_qp_set_A(k, h->d.blk + off[0], &h->qp);
+            d_ocp_qp_set_B(k, h->d.blk + off[1], &h->qp);
+            d_ocp_qp_set_b(k, h->d.b + k * nx, &h->qp);
             d_ocp_qp_set_r(k, h->half_grad + o + nx, &h->qp);
             d_ocp_qp_set_lbu(k, (double *)lbx + o + nx, &h->qp);
             d_ocp_qp_set_ubu(k, (double *)ubx + o + nx, &h->qp);
         }
-        if (h->ng[k] > 0) {
-            d_ocp_qp_set_C(k, h->blk + off[2], &h->qp);
-            if (k < N) d_ocp_qp_set_D(k, h->blk + off[3], &h->qp);
-            d_ocp_qp_set_lg(k, h->lg + gen, &h->qp);
-            d_ocp_qp_set_ug(k, h->ug + gen, &h->qp);
-            gen += h->ng[k];
+        if (h->d.ng[k] > 0) {
+            d_ocp_qp_set_C(k, h->d.blk + off[2], &h->qp);
+            if (k < N) d_ocp_qp_set_D(k, h->d.blk + off[3], &h->qp);
+            d_ocp_qp_set_lg(k, h->d.lg + gen, &h->qp);
+            d_ocp_qp_set_ug(k, h->d.ug + gen, &h->qp);
+            gen += h->d.ng[k];
         }
     }
     d_ocp_qp_ipm_solve(&h->qp, &h->sol, &h->arg, &h->ws);

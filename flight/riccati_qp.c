@@ -29,13 +29,7 @@
  * Rows are padded with zeros to NXP / NZP so every inner loop is whole vectors.
  */
 #include <math.h>
-#include <stdlib.h>
-#include <string.h>
-
-#define CAT2(a, b) a##b
-#define CAT(a, b) CAT2(a, b)
-int SWARMD_QP_FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *w, int mem);
-int CAT(SWARMD_QP_FN, _work)(casadi_int *sz_arg, casadi_int *sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+/* qp_data, copy_int, copy_double: flight/qp_data.c, prepended by flight/hpipm_direct.py */
 
 #define NX SWARMD_NX
 #define NU SWARMD_NU
@@ -78,35 +72,16 @@ typedef struct {
 } stage_t;
 
 typedef struct {
-    int N, nx, nu, stage_w, n_g, nnz, iter_max;
-    int *ng, *jac_dst, *g_b, *g_gen, *blk_off;
-    double *blk, *b, *lg, *ug, *lo_off, *hi_off, *g, *jac;
+    qp_data d;
+    int N, iter_max;
     double big, mu0;
-    const casadi_real **f_arg;
-    casadi_real **f_res;
-    casadi_int *f_iw;
-    casadi_real *f_w;
     stage_t *st;
 } swarmd_qp;
 
-static int *copy_int(const int *src, int n) {
-    int *dst = malloc(sizeof(int) * (n > 0 ? n : 1));
-    if (dst && n > 0) memcpy(dst, src, sizeof(int) * n);
-    return dst;
-}
-
-static double *copy_double(const double *src, int n) {
-    double *dst = calloc(n > 0 ? n : 1, sizeof(double));
-    if (dst && src && n > 0) memcpy(dst, src, sizeof(double) * n);
-    return dst;
-}
-
 void swarmd_qp_free(swarmd_qp *h) {
     if (!h) return;
-    free(h->ng); free(h->jac_dst); free(h->g_b); free(h->g_gen); free(h->blk_off);
-    free(h->blk); free(h->b); free(h->lg); free(h->ug); free(h->lo_off); free(h->hi_off);
-    free(h->g); free(h->jac);
-    free(h->f_arg); free(h->f_res); free(h->f_iw); free(h->f_w); free(h->st);
+    qp_data_free(&h->d);
+    free(h->st);
     free(h);
 }
 
@@ -117,40 +92,18 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
                             const double *hdiag, const double *lo_off, const double *hi_off, double big,
                             int mode, int iter_max, double mu0) {
     (void)mode;
-    int k, i, j, r, e, n_gen = 0;
+    int k, i, j, r, e;
     if (nx != NX || nu != NU || stage_w != NZ || N < 1) return NULL;
-    for (k = 0; k <= N; k++) {
+    for (k = 0; k <= N; k++)
         if (ng[k] < 0 || ng[k] > NG) return NULL;
-        n_gen += ng[k];
-    }
     swarmd_qp *h = calloc(1, sizeof(swarmd_qp));
     if (!h) return NULL;
-    h->N = N; h->nx = nx; h->nu = nu; h->stage_w = stage_w; h->n_g = n_g; h->nnz = nnz; h->big = big;
-    h->iter_max = iter_max; h->mu0 = mu0;
-    h->ng = copy_int(ng, N + 1);
-    h->jac_dst = copy_int(jac_dst, nnz);
-    h->g_b = copy_int(g_b, n_g);
-    h->g_gen = copy_int(g_gen, n_g);
-    h->blk_off = copy_int(blk_off, 4 * (N + 1));
-    h->blk = copy_double(NULL, blk_size); /* structural zeros stay zero: only nonzeros are written */
-    h->b = copy_double(NULL, N * nx);
-    h->lg = copy_double(NULL, n_gen);
-    h->ug = copy_double(NULL, n_gen);
-    h->lo_off = copy_double(lo_off, n_gen);
-    h->hi_off = copy_double(hi_off, n_gen);
-    h->g = copy_double(NULL, n_g);
-    h->jac = copy_double(NULL, nnz);
+    int bad = qp_data_init(&h->d, N, nx, ng, stage_w, n_g, nnz, jac_dst, g_b, g_gen, blk_off, blk_size, lo_off,
+                           hi_off, big);
+    h->N = N; h->big = big; h->iter_max = iter_max; h->mu0 = mu0;
     h->st = calloc(N + 1, sizeof(stage_t));
     unsigned char *nzmark = calloc(blk_size > 0 ? blk_size : 1, 1);
-    casadi_int sz_arg, sz_res, sz_iw, sz_w;
-    CAT(SWARMD_QP_FN, _work)(&sz_arg, &sz_res, &sz_iw, &sz_w);
-    h->f_arg = calloc(sz_arg > 4 ? sz_arg : 4, sizeof(casadi_real *));
-    h->f_res = calloc(sz_res > 2 ? sz_res : 2, sizeof(casadi_real *));
-    h->f_iw = calloc(sz_iw > 0 ? sz_iw : 1, sizeof(casadi_int));
-    h->f_w = calloc(sz_w > 0 ? sz_w : 1, sizeof(casadi_real));
-    if (!h->ng || !h->jac_dst || !h->g_b || !h->g_gen || !h->blk_off || !h->blk || !h->b || !h->lg || !h->ug ||
-        !h->lo_off || !h->hi_off || !h->g || !h->jac || !h->st || !nzmark || !h->f_arg || !h->f_res ||
-        !h->f_iw || !h->f_w) {
+    if (bad || !h->st || !nzmark) {
         free(nzmark);
         swarmd_qp_free(h);
         return NULL;
@@ -185,42 +138,28 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
 /* Whole padded rows with restrict pointers, which the compiler turns into vector code; a sum of rows
    is kept in local rows (registers) and stored once. y += sum_i coef[i] rows[i], in two interleaved
    sums (one chain of dependent FMAs waits on the FMA latency at every row; measured: no slower). */
-static inline void sum_rows_z(double *restrict y, const double *restrict coef, const double (*restrict rows)[NZP], int n) {
-    double a0[NZP], a1[NZP] = {0.0};
-    int i, j;
-    memcpy(a0, y, sizeof(a0));
-    for (i = 0; i + 1 < n; i += 2) {
-        double c0 = coef[i], c1 = coef[i + 1];
-#pragma GCC unroll 32
-        for (j = 0; j < NZP; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }
+#define ROW_KERNELS(SUFFIX, W)                                                                                \
+    static inline void sum_rows_##SUFFIX(double *restrict y, const double *restrict coef,                     \
+                                         const double (*restrict rows)[W], int n) {                            \
+        double a0[W], a1[W] = {0.0};                                                                          \
+        int i, j;                                                                                             \
+        memcpy(a0, y, sizeof(a0));                                                                            \
+        for (i = 0; i + 1 < n; i += 2) {                                                                      \
+            double c0 = coef[i], c1 = coef[i + 1];                                                            \
+            for (j = 0; j < W; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }               \
+        }                                                                                                     \
+        if (i < n)                                                                                            \
+            for (j = 0; j < W; j++) a0[j] += coef[i] * rows[i][j];                                            \
+        for (j = 0; j < W; j++) y[j] = a0[j] + a1[j];                                                         \
+    }                                                                                                         \
+    static inline double dot_##SUFFIX(const double *restrict a, const double *restrict b) {                   \
+        double acc = 0.0;                                                                                     \
+        for (int i = 0; i < W; i++) acc += a[i] * b[i];                                                       \
+        return acc;                                                                                           \
     }
-    if (i < n)
-        for (j = 0; j < NZP; j++) a0[j] += coef[i] * rows[i][j];
-    for (j = 0; j < NZP; j++) y[j] = a0[j] + a1[j];
-}
-static inline void sum_rows_x(double *restrict y, const double *restrict coef, const double (*restrict rows)[NXP], int n) {
-    double a0[NXP], a1[NXP] = {0.0};
-    int i, j;
-    memcpy(a0, y, sizeof(a0));
-    for (i = 0; i + 1 < n; i += 2) {
-        double c0 = coef[i], c1 = coef[i + 1];
-#pragma GCC unroll 16
-        for (j = 0; j < NXP; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }
-    }
-    if (i < n)
-        for (j = 0; j < NXP; j++) a0[j] += coef[i] * rows[i][j];
-    for (j = 0; j < NXP; j++) y[j] = a0[j] + a1[j];
-}
-static inline double dot_z(const double *restrict a, const double *restrict b) {
-    double acc = 0.0;
-    for (int i = 0; i < NZP; i++) acc += a[i] * b[i];
-    return acc;
-}
-static inline double dot_x(const double *restrict a, const double *restrict b) {
-    double acc = 0.0;
-    for (int i = 0; i < NXP; i++) acc += a[i] * b[i];
-    return acc;
-}
+/* sum_rows_z, dot_z over whole NZP-wide rows; sum_rows_x, dot_x over NXP-wide rows */
+ROW_KERNELS(z, NZP)
+ROW_KERNELS(x, NXP)
 
 /* the stage's constrained values at z: the variables, then the general rows CD z */
 static void row_values(const stage_t *s, const double *z, double *v) {
@@ -509,32 +448,32 @@ static double take_step(swarmd_qp *h, double alpha, double *res) {
 
 /* the data of one step into the stages, and the sides; -2 if x_0 is not fixed */
 static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double *grad) {
-    int N = h->N, sw = h->stage_w, k, i, j, r, gen = 0;
+    int N = h->N, sw = NZ, k, i, j, r, gen = 0;
     double half_big = 0.5 * h->big;
     for (j = 0; j < NX; j++)
         if (!(lbx[j] == ubx[j])) return -2;
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
-        const int *off = h->blk_off + 4 * k;
+        const int *off = h->d.blk_off + 4 * k;
         int o = k * sw, ng = s->ng, ns = 0;
         if (k < N) {
-            for (j = 0; j < NX; j++) memcpy(s->AB[j], h->blk + off[0] + j * NX, sizeof(double) * NX);
-            for (j = 0; j < NU; j++) memcpy(s->AB[NX + j], h->blk + off[1] + j * NX, sizeof(double) * NX);
+            for (j = 0; j < NX; j++) memcpy(s->AB[j], h->d.blk + off[0] + j * NX, sizeof(double) * NX);
+            for (j = 0; j < NU; j++) memcpy(s->AB[NX + j], h->d.blk + off[1] + j * NX, sizeof(double) * NX);
             for (r = 0; r < NX; r++)
                 for (j = 0; j < NZ; j++) s->X[r][j] = s->AB[j][r];
-            memcpy(s->b, h->b + k * NX, sizeof(double) * NX);
+            memcpy(s->b, h->d.b + k * NX, sizeof(double) * NX);
         }
         for (i = 0; i < ng; i++)
             for (j = 0; j < s->nz; j++)
-                s->CD[i][j] = j < NX ? h->blk[off[2] + i + j * ng] : h->blk[off[3] + i + (j - NX) * ng];
+                s->CD[i][j] = j < NX ? h->d.blk[off[2] + i + j * ng] : h->d.blk[off[3] + i + (j - NX) * ng];
         for (j = 0; j < s->nz; j++) s->g[j] = 0.5 * grad[o + j];
         memset(s->fix, 0, sizeof(s->fix));
         for (j = (k == 0 ? NX : 0); j < s->nz + ng; j++) { /* x_0 is substituted: no sides */
             int gen_row = j >= s->nz;
             if (!gen_row && j >= NX && lbx[o + j] == ubx[o + j]) { s->fix[j] = 1; continue; }
             int row = gen_row ? NZ + (j - s->nz) : j;
-            double lo = gen_row ? h->lg[gen + j - s->nz] : lbx[o + j];
-            double hi = gen_row ? h->ug[gen + j - s->nz] : ubx[o + j];
+            double lo = gen_row ? h->d.lg[gen + j - s->nz] : lbx[o + j];
+            double hi = gen_row ? h->d.ug[gen + j - s->nz] : ubx[o + j];
             if (lo > -half_big) { s->s_row[ns] = row; s->s_sign[ns] = 1.0; s->s_bnd[ns] = lo; ns++; }
             if (hi < half_big) { s->s_row[ns] = row; s->s_sign[ns] = -1.0; s->s_bnd[ns] = -hi; ns++; }
         }
@@ -561,7 +500,7 @@ static void initialize(swarmd_qp *h, const double *lbx) {
             if (s->s_sign[q] > 0) lo[row] = s->s_bnd[q]; else hi[row] = -s->s_bnd[q];
         }
         for (j = NX; j < s->nz; j++)
-            if (s->fix[j]) s->z[j] = lbx[k * h->stage_w + j];
+            if (s->fix[j]) s->z[j] = lbx[k * NZ + j];
         for (j = (k == 0 ? NX : 0); j < s->nz; j++) {
             if (s->fix[j]) continue;
             if (hi[j] - lo[j] < 2.0 * THR) s->z[j] = 0.5 * (lo[j] + hi[j]);
@@ -582,26 +521,8 @@ static void initialize(swarmd_qp *h, const double *lbx) {
    -2 x_0 not fixed, -3 a reduced Hessian not positive definite. */
 int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const double *d, const double *gains,
                     const double *lbx, const double *ubx, const double *grad, double *dw, double *info) {
-    int N = h->N, nx = h->nx, sw = h->stage_w, k, i, e, n_sides = 0;
-    h->f_arg[0] = w; h->f_arg[1] = nb; h->f_arg[2] = d; h->f_arg[3] = gains;
-    h->f_res[0] = h->g; h->f_res[1] = h->jac;
-    if (SWARMD_QP_FN(h->f_arg, h->f_res, h->f_iw, h->f_w, 0)) return -1;
-    for (e = 0; e < h->nnz; e++) {
-        int dst = h->jac_dst[e];
-        if (dst >= 0) h->blk[dst] = h->jac[e];
-    }
-    for (i = 0; i < h->n_g; i++) {
-        double gi = h->g[i];
-        if (h->g_b[i] >= 0) {
-            h->b[h->g_b[i]] = gi; /* x_{k+1} = A x_k + B u_k + b: the row is f(x_k, u_k) - x_{k+1} */
-        } else {
-            int j = h->g_gen[i];
-            double lo = h->lo_off[j] <= -h->big ? -h->big : h->lo_off[j] - gi;
-            double hi = h->hi_off[j] >= h->big ? h->big : h->hi_off[j] - gi;
-            h->lg[j] = lo < -h->big ? -h->big : (lo > h->big ? h->big : lo);
-            h->ug[j] = hi < -h->big ? -h->big : (hi > h->big ? h->big : hi);
-        }
-    }
+    int N = h->N, sw = NZ, k, n_sides = 0;
+    if (qp_data_eval(&h->d, w, nb, d, gains)) return -1;
     int status = load(h, lbx, ubx, grad);
     if (status) return status;
     for (k = 0; k <= N; k++) n_sides += h->st[k].ns;
@@ -656,6 +577,6 @@ int swarmd_qp_solve(swarmd_qp *h, const double *w, const double *nb, const doubl
     }
     info[0] = it;
     info[1] = res[0]; info[2] = res[1]; info[3] = res[2]; info[4] = mu;
-    for (k = 0; k <= N; k++) memcpy(dw + k * sw, h->st[k].z, sizeof(double) * (k < N ? sw : nx));
+    for (k = 0; k <= N; k++) memcpy(dw + k * sw, h->st[k].z, sizeof(double) * (k < N ? sw : NX));
     return status;
 }

@@ -45,3 +45,17 @@ def fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0)):
         direct.w_bar = None if conic.w_bar is None else conic.w_bar.copy()
         x = pair[0].state_at(0.01, conic.cfg.dt_s)
     return out
+
+
+def past_neighbours(seed: int = 4):
+    """slots_at for fly_both: six neighbours beside the path, the nearest 0, 2 and 6 in turn (every built
+    problem variant)."""
+    rng = np.random.default_rng(seed)
+    nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
+
+    def slots(k, x):
+        count = (0, 2, 6)[k % 3]
+        near = np.argsort(np.linalg.norm(nb_pos - x[:3], axis=1))[:count]
+        return [(nb_pos[j], np.zeros(3), 0.02, 0.5, D.d_eff_m) for j in near]
+
+    return slots

@@ -9,7 +9,7 @@ import pytest
 import flight.hpipm_direct as hd
 from flight.nmpc import EcbfNmpc, NmpcConfig
 
-from .qp_helpers import D, fly_both, hover, step
+from .qp_helpers import D, fly_both, hover, past_neighbours, step
 
 
 @pytest.fixture(scope="module")
@@ -24,15 +24,7 @@ def test_the_direct_path_builds_its_driver(pair):
 
 def test_same_qp_same_solution_past_neighbours(pair):
     conic, direct = pair
-    rng = np.random.default_rng(4)
-    nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
-
-    def slots(k, x):  # 0, 2 and 6 active neighbours: every built problem variant
-        count = (0, 2, 6)[k % 3]
-        near = np.argsort(np.linalg.norm(nb_pos - x[:3], axis=1))[:count]
-        return [(nb_pos[j], np.zeros(3), 0.02, 0.5, D.d_eff_m) for j in near]
-
-    steps = fly_both(conic, direct, slots, 90)
+    steps = fly_both(conic, direct, past_neighbours(), 90)
     for a, b in steps:
         assert a.ok and b.ok and b.status == "SUCCESS"
         assert a.qp_iterations == b.qp_iterations

@@ -14,7 +14,7 @@ import pytest
 import flight.hpipm_direct as hd
 from flight.nmpc import EcbfNmpc, NmpcConfig
 
-from .qp_helpers import D, fly_both, step
+from .qp_helpers import D, fly_both, past_neighbours, step
 
 
 @pytest.fixture(scope="module")
@@ -46,15 +46,7 @@ def test_if_it_will_not_build_hpipm_takes_over(monkeypatch, caplog):
 
 def test_same_optimum_as_hpipm_past_neighbours(pair):
     conic, ric = pair
-    rng = np.random.default_rng(4)
-    nb_pos = np.column_stack([rng.uniform(1.0, 7.0, 6), rng.choice([-1.2, 1.2], 6), np.full(6, -2.0)])
-
-    def slots(k, x):  # 0, 2 and 6 active neighbours: every built problem variant
-        count = (0, 2, 6)[k % 3]
-        near = np.argsort(np.linalg.norm(nb_pos - x[:3], axis=1))[:count]
-        return [(nb_pos[j], np.zeros(3), 0.02, 0.5, D.d_eff_m) for j in near]
-
-    steps = fly_both(conic, ric, slots, 90)
+    steps = fly_both(conic, ric, past_neighbours(), 90)
     worst_x = worst_u = 0.0
     for a, b in steps:
         assert a.ok and b.ok and b.status == "SUCCESS"
