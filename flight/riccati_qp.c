@@ -6,7 +6,11 @@
  * for its GENERIC target, and at this problem's size hpipm spent 75-100 us per IPM iteration here
  * (docs/flight.md#solver). With the dimensions fixed at compile time (SWARMD_NX, SWARMD_NU,
  * SWARMD_NG_MAX, prepended by flight/hpipm_direct.py), rows padded to whole vectors and the host's
- * vector units (-O3 -march=native), the compiler unrolls and vectorizes the small dense kernels.
+ * vector units (-O3 -march=native), the small dense kernels are written on vector types of four
+ * doubles with compile-time vector ranges, so their sums stay in registers; the symmetric blocks are
+ * formed by their upper triangle only, and rows skip the vectors that the model's structure leaves
+ * zero (x's leading ones in [A B]', trailing ones in [A B]). Plain scalar code let gcc spill partial
+ * sums through memory in halves (store-forwarding stalls): that form was 1.4x slower.
  *
  * Method: infeasible-start primal-dual interior point with Mehrotra's predictor-corrector and one
  * step length for primal and dual variables; the Newton system is solved by a Riccati recursion
@@ -36,10 +40,26 @@
 #define NZ (NX + NU)
 #define NG SWARMD_NG_MAX
 #define NGA (NG > 0 ? NG : 1)
-#define NC (NZ + NG)  /* a stage's constrained values: every variable, then the general rows */
-#define NS (2 * NC)   /* sides: at most two per value */
 #define NXP ((NX + 3) & ~3)
 #define NZP ((NZ + 3) & ~3)
+#define NXV (NXP / 4) /* whole vectors of four doubles per row */
+#define NZV (NZP / 4)
+#define AL __attribute__((aligned(32)))
+#define NC (NZP + NGA) /* a stage's constrained values: the variables (padded), then the general rows */
+#define NS (2 * NC)    /* sides: at most two per value */
+
+/* GCC/Clang vector extensions: four doubles, lowered to the host's vector unit (AVX2 here, NEON pairs
+   on ARM); may_alias because rows are also read and written as doubles */
+typedef double v4 __attribute__((vector_size(32), __may_alias__));
+typedef long long v4i __attribute__((vector_size(32), __may_alias__));
+#define VR(row, v) (((v4 *)(row))[v]) /* vector v of a 32-byte-aligned row */
+#define VC(row, v) (((const v4 *)(row))[v])
+/* acc[v] += c * row[v] for v in [v0, w); with v0 and w constants the loop unrolls and acc stays in registers */
+#define AXPY_V(acc, c, row, v0, w)                                  \
+    do {                                                            \
+        v4 c4_ = (v4){0.0, 0.0, 0.0, 0.0} + (c);                    \
+        for (int v_ = (v0); v_ < (w); v_++) acc[v_] += c4_ * VC(row, v_); \
+    } while (0)
 
 #define TOL_EQ 1e-8
 #define TOL_INEQ 1e-8
@@ -51,24 +71,27 @@
 
 typedef struct {
     /* data */
-    double AB[NZ][NXP], X[NX][NZP], CD[NGA][NZP];
-    double b[NXP], h[NZP], g[NZP];
+    double AB[NZ][NXP] AL, X[NX][NZP] AL, CD[NGA][NZP] AL;
+    double b[NXP] AL, h[NZP] AL, g[NZP] AL;
     int nz, ng;
     unsigned char fix[NZ]; /* an input with lb = ub: held at its value, not barriered */
     int ab_n[NZ], ab_r[NZ][NX]; /* structural nonzeros of AB[j] */
     int cd_n[NZ], cd_i[NZ][NGA]; /* structural nonzeros of CD's column j: the rows i */
+    int x_ord[NX], x_grp[NZV + 1]; /* X's rows by their first nonzero vector: x_ord[x_grp[v] .. x_grp[v+1]) */
+    int ab_grp[NXV + 2]; /* AB's rows j (in order) by the vector after their last nonzero: ab_ord likewise */
+    int ab_ord[NZ];
     /* sides */
     int ns, s_row[NS];
     double s_sign[NS], s_bnd[NS];
     /* iterate */
-    double z[NZP], pi[NXP], t[NS], lam[NS];
+    double z[NZP] AL, pi[NXP] AL, t[NS], lam[NS];
     /* per iteration: residuals, 1/t, lam/t, the barrier Hessian per value */
-    double rs[NZP], rd[NXP], r[NS], it[NS], sg[NS], srow[NC];
+    double rs[NZP] AL, rd[NXP] AL, r[NS], it[NS], sg[NS], srow[NC] AL;
     /* Newton direction, the predictor's products dlam*dt */
-    double dz[NZP], dpi[NXP], dt[NS], dlam[NS], caff[NS];
+    double dz[NZP] AL, dpi[NXP] AL, dt[NS], dlam[NS], caff[NS];
     /* Riccati */
-    double P[NX][NXP], p[NXP], L[NU][NU], Linv[NU], K[NU][NXP], kf[NU], gh[NZP];
-    double G[NU][NXP], gff[NU]; /* the step's feedback du = G dx + gff: G = -L^-T K, gff = -L^-T kf */
+    double P[NX][NXP] AL, p[NXP] AL, L[NU][NU], Linv[NU], K[NU][NXP] AL, kf[NU], gh[NZP] AL;
+    double G[NU][NXP] AL, gff[NU]; /* the step's feedback du = G dx + gff: G = -L^-T K, gff = -L^-T kf */
 } stage_t;
 
 typedef struct {
@@ -101,7 +124,8 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
     int bad = qp_data_init(&h->d, N, nx, ng, stage_w, n_g, nnz, jac_dst, g_b, g_gen, blk_off, blk_size, lo_off,
                            hi_off, big);
     h->N = N; h->big = big; h->iter_max = iter_max; h->mu0 = mu0;
-    h->st = calloc(N + 1, sizeof(stage_t));
+    h->st = aligned_alloc(32, (N + 1) * sizeof(stage_t)); /* sizeof is a multiple of 32 (AL members) */
+    if (h->st) memset(h->st, 0, (N + 1) * sizeof(stage_t));
     unsigned char *nzmark = calloc(blk_size > 0 ? blk_size : 1, 1);
     if (bad || !h->st || !nzmark) {
         free(nzmark);
@@ -123,6 +147,28 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
                 for (r = 0; r < NX; r++)
                     if (nzmark[j < NX ? off[0] + r + j * NX : off[1] + r + (j - NX) * NX]) s->ab_r[j][s->ab_n[j]++] = r;
             }
+        if (k < N) { /* X's row r has nonzeros from column min{j : r in AB[j]}; AB[j]'s last nonzero row */
+            int first[NX], n = 0, v;
+            for (r = 0; r < NX; r++) first[r] = NZ;
+            for (j = 0; j < NZ; j++)
+                for (i = 0; i < s->ab_n[j]; i++)
+                    if (j < first[s->ab_r[j][i]]) first[s->ab_r[j][i]] = j;
+            for (v = 0; v < NZV; v++) {
+                s->x_grp[v] = n;
+                for (r = 0; r < NX; r++)
+                    if (first[r] / 4 == v || (v == NZV - 1 && first[r] >= NZ)) s->x_ord[n++] = r;
+            }
+            s->x_grp[NZV] = n;
+            n = 0;
+            for (v = 0; v <= NXV; v++) { /* group v: rows j whose nonzeros end within vector v - 1 */
+                s->ab_grp[v] = n;
+                for (j = 0; j < NZ; j++) {
+                    int end = s->ab_n[j] ? s->ab_r[j][s->ab_n[j] - 1] / 4 + 1 : 0;
+                    if (end == v) s->ab_ord[n++] = j;
+                }
+            }
+            s->ab_grp[NXV + 1] = n;
+        }
         for (j = 0; j < s->nz; j++) {
             s->cd_n[j] = 0;
             for (i = 0; i < s->ng; i++)
@@ -135,46 +181,78 @@ swarmd_qp *swarmd_qp_create(int N, int nx, int nu, const int *ng, int stage_w, i
 
 /* ---- kernels ------------------------------------------------------------------------------------ */
 
-/* Whole padded rows with restrict pointers, which the compiler turns into vector code; a sum of rows
-   is kept in local rows (registers) and stored once. y += sum_i coef[i] rows[i], in two interleaved
-   sums (one chain of dependent FMAs waits on the FMA latency at every row; measured: no slower). */
-#define ROW_KERNELS(SUFFIX, W)                                                                                \
-    static inline void sum_rows_##SUFFIX(double *restrict y, const double *restrict coef,                     \
-                                         const double (*restrict rows)[W], int n) {                            \
-        double a0[W], a1[W] = {0.0};                                                                          \
-        int i, j;                                                                                             \
-        memcpy(a0, y, sizeof(a0));                                                                            \
-        for (i = 0; i + 1 < n; i += 2) {                                                                      \
-            double c0 = coef[i], c1 = coef[i + 1];                                                            \
-            for (j = 0; j < W; j++) { a0[j] += c0 * rows[i][j]; a1[j] += c1 * rows[i + 1][j]; }               \
-        }                                                                                                     \
-        if (i < n)                                                                                            \
-            for (j = 0; j < W; j++) a0[j] += coef[i] * rows[i][j];                                            \
-        for (j = 0; j < W; j++) y[j] = a0[j] + a1[j];                                                         \
-    }                                                                                                         \
-    static inline double dot_##SUFFIX(const double *restrict a, const double *restrict b) {                   \
-        double acc = 0.0;                                                                                     \
-        for (int i = 0; i < W; i++) acc += a[i] * b[i];                                                       \
-        return acc;                                                                                           \
-    }
-/* sum_rows_z, dot_z over whole NZP-wide rows; sum_rows_x, dot_x over NXP-wide rows */
-ROW_KERNELS(z, NZP)
-ROW_KERNELS(x, NXP)
+/* Unit vectors, for a diagonal entry added in registers; the mask of the x lanes of x's last vector */
+static const v4 E4[4] = {{1.0, 0.0, 0.0, 0.0}, {0.0, 1.0, 0.0, 0.0}, {0.0, 0.0, 1.0, 0.0}, {0.0, 0.0, 0.0, 1.0}};
+#define XLANE(i) (4 * (NXV - 1) + (i) < NX ? -1LL : 0LL)
+static const v4i XMASK = {XLANE(0), XLANE(1), XLANE(2), XLANE(3)};
+
+/* Code per block of four rows, with its first vector a compile-time constant (so AXPY_V unrolls):
+   BLOCKS(B, n) runs B(0) .. B(n - 1); up to 8 vectors (rows of 32 doubles) */
+#define BLOCKS(B, n) B(0) B(1) B(2) B(3) B(4) B(5) B(6) B(7)
+#if NZV > 8
+#error "rows wider than 8 vectors: extend BLOCKS"
+#endif
+
+static inline double hsum(v4 a) { return (a[0] + a[1]) + (a[2] + a[3]); }
 
 /* the stage's constrained values at z: the variables, then the general rows CD z */
 static void row_values(const stage_t *s, const double *z, double *v) {
-    int i, j;
-    for (j = 0; j < NZ; j++) v[j] = z[j];
+    int i, c;
+    for (c = 0; c < NZV; c++) VR(v, c) = VC(z, c);
     for (i = 0; i < s->ng; i++) {
-        v[NZ + i] = dot_z(s->CD[i], z);
+        v4 acc = VC(s->CD[i], 0) * VC(z, 0);
+        for (c = 1; c < NZV; c++) acc += VC(s->CD[i], c) * VC(z, c);
+        v[NZP + i] = hsum(acc);
     }
 }
 
-/* out += J' y over the stage's values (y per value) */
+/* out += J' y over the stage's values (y per value, its padding 0) */
 static void add_jt(const stage_t *s, const double *y, double *out) {
-    int j;
-    for (j = 0; j < NZ; j++) out[j] += y[j];
-    sum_rows_z(out, y + NZ, s->CD, s->ng);
+    v4 acc[NZV];
+    int i, c;
+    for (c = 0; c < NZV; c++) acc[c] = VC(out, c) + VC(y, c);
+    for (i = 0; i < s->ng; i++) AXPY_V(acc, y[NZP + i], s->CD[i], 0, NZV);
+    for (c = 0; c < NZV; c++) VR(out, c) = acc[c];
+}
+
+/* y = x + X' c with X's rows (x_ord, x_grp) from their first nonzero vector: the stage's
+   [A B]' c (NZP wide) */
+static void add_xt(const stage_t *s, const double *c, const double *x, double *y) {
+    v4 acc[NZV];
+    int a, v;
+    for (v = 0; v < NZV; v++) acc[v] = VC(x, v);
+#define XT_BLOCK(V0)                                          \
+    if ((V0) < NZV)                                           \
+        for (a = s->x_grp[V0]; a < s->x_grp[(V0) + 1]; a++) { \
+            int rr = s->x_ord[a];                             \
+            AXPY_V(acc, c[rr], s->X[rr], (V0), NZV);          \
+        }
+    BLOCKS(XT_BLOCK, NZV)
+    for (v = 0; v < NZV; v++) VR(y, v) = acc[v];
+}
+
+/* y = x + [A B] z over AB's rows, each up to its last nonzero vector (ab_ord, ab_grp): NXP wide */
+static void add_ab(const stage_t *s, const double *z, const double *x, double *y) {
+    v4 acc[NXV];
+    int a, v;
+    for (v = 0; v < NXV; v++) acc[v] = VC(x, v);
+#define AB_BLOCK(V0)                                                   \
+    if ((V0) <= NXV)                                                   \
+        for (a = s->ab_grp[V0]; a < s->ab_grp[(V0) + 1]; a++) {        \
+            int jj = s->ab_ord[a];                                     \
+            AXPY_V(acc, z[jj], s->AB[jj], 0, (V0) <= NXV ? (V0) : 0);  \
+        }
+    BLOCKS(AB_BLOCK, NXV + 1)
+    for (v = 0; v < NXV; v++) VR(y, v) = acc[v];
+}
+
+/* y = x + P c (P symmetric, full rows), NXP wide */
+static void add_p(const double (*P)[NXP], const double *c, const double *x, double *y) {
+    v4 acc[NXV];
+    int r, v;
+    for (v = 0; v < NXV; v++) acc[v] = VC(x, v);
+    for (r = 0; r < NX; r++) AXPY_V(acc, c[r], P[r], 0, NXV);
+    for (v = 0; v < NXV; v++) VR(y, v) = acc[v];
 }
 
 /* Residuals at the iterate into res = [stat, eq, ineq] (max abs); returns the sum of lam*t. Also sets
@@ -182,15 +260,14 @@ static void add_jt(const stage_t *s, const double *y, double *out) {
 static double residuals(swarmd_qp *h, double *res) {
     int N = h->N, k, j, r, q;
     double comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
-    double v[NC], y[NC];
+    double v[NC] AL, y[NC] AL;
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
         /* stationarity: H z + g + [A B]' pi_k - [pi_{k-1}; 0] - J' (sign lam) */
-        for (j = 0; j < NZP; j++) s->rs[j] = s->h[j] * s->z[j] + s->g[j];
-        if (k < N)
-            sum_rows_z(s->rs, s->pi, s->X, NX);
-        if (k > 0)
-            for (r = 0; r < NX; r++) s->rs[r] -= h->st[k - 1].pi[r];
+        for (j = 0; j < NZV; j++) VR(s->rs, j) = VC(s->h, j) * VC(s->z, j) + VC(s->g, j);
+        if (k < N) add_xt(s, s->pi, s->rs, s->rs);
+        if (k > 0) /* pi's padding is 0 */
+            for (j = 0; j < NXV; j++) VR(s->rs, j) -= VC(h->st[k - 1].pi, j);
         row_values(s, s->z, v);
         for (j = 0; j < NC; j++) { y[j] = 0.0; s->srow[j] = 0.0; }
         for (q = 0; q < s->ns; q++) {
@@ -212,9 +289,10 @@ static double residuals(swarmd_qp *h, double *res) {
         if (k < N) {
             /* dynamics: A x + B u + b - x_{k+1} */
             const double *zn = h->st[k + 1].z;
-            for (r = 0; r < NXP; r++) s->rd[r] = s->b[r] - zn[r];
-            sum_rows_x(s->rd, s->z, s->AB, NZ);
-            for (r = NX; r < NXP; r++) s->rd[r] = 0.0; /* the padding read z_{k+1}'s inputs: not a residual */
+            double bz[NXP] AL;
+            for (j = 0; j < NXV; j++) VR(bz, j) = VC(s->b, j) - VC(zn, j);
+            VR(bz, NXV - 1) = (v4)((v4i)VC(bz, NXV - 1) & XMASK); /* the padding read z_{k+1}'s inputs */
+            add_ab(s, s->z, bz, s->rd);
             for (r = 0; r < NX; r++)
                 if (fabs(s->rd[r]) > rd_max) rd_max = fabs(s->rd[r]);
         }
@@ -225,97 +303,113 @@ static double residuals(swarmd_qp *h, double *res) {
 
 /* Riccati factorization of the Newton system, from the last stage: P_N, then per stage
    M = H + diag(barrier) + CD' diag(barrier) CD + [A B]' P_{k+1} [A B], L L' = M_uu, K = L^-1 M_ux,
-   P_k = M_xx - K' K. Returns -1 if an M_uu is not positive definite. */
+   P_k = M_xx - K' K. M is symmetric: only its upper triangle is formed, by whole vectors (row j from
+   vector j/4 on). Returns -1 if an M_uu is not positive definite. */
 static int factorize(swarmd_qp *h) {
-    int N = h->N, k, i, j, a, r, c;
-    double M[NZ][NZP], T[NX][NZP];
+    int N = h->N, k, i, a, r, c;
+    double M[NZ][NZP] AL, T[NX][NZP] AL, W[NGA][NZP] AL;
     for (k = N; k >= 0; k--) {
         stage_t *s = h->st + k;
-        /* M[j] = (h_j + barrier_j) e_j + sum over the rows i with CD[i][j] != 0 of CD[i][j] barrier_i CD[i] */
-        double W[NGA][NZP];
+        const stage_t *n1 = h->st + (k < N ? k + 1 : k);
         for (i = 0; i < s->ng; i++) {
-            double sgi = s->srow[NZ + i];
-            for (c = 0; c < NZP; c++) W[i][c] = sgi * s->CD[i][c];
+            v4 sgi = (v4){0.0, 0.0, 0.0, 0.0} + s->srow[NZP + i];
+            for (c = 0; c < NZV; c++) VR(W[i], c) = sgi * VC(s->CD[i], c);
         }
-        int j0 = k == 0 ? NX : 0; /* stage 0 needs M's input rows only */
-        for (j = j0; j < NZ; j++) {
-            double acc[NZP] = {0.0};
-            if (j < s->nz) acc[j] = s->h[j] + s->srow[j];
-            for (a = 0; a < s->cd_n[j]; a++) {
-                int ii = s->cd_i[j][a];
-                double cij = s->CD[ii][j];
-#pragma GCC unroll 32
-                for (c = 0; c < NZP; c++) acc[c] += cij * W[ii][c];
+        if (k < N) /* T = P X, row c: sum_r P[c][r] X[r], X's rows from their first nonzero vector */
+            for (c = 0; c < NX; c++) {
+                v4 acc[NZV];
+                for (r = 0; r < NZV; r++) acc[r] = (v4){0.0, 0.0, 0.0, 0.0};
+#define T_BLOCK(V0)                                                   \
+    if ((V0) < NZV)                                                   \
+        for (a = s->x_grp[V0]; a < s->x_grp[(V0) + 1]; a++) {         \
+            int rr = s->x_ord[a];                                     \
+            AXPY_V(acc, n1->P[c][rr], s->X[rr], (V0), NZV);           \
+        }
+                BLOCKS(T_BLOCK, NZV)
+                for (r = 0; r < NZV; r++) VR(T[c], r) = acc[r];
             }
-            memcpy(M[j], acc, sizeof(acc));
+        /* M's row j from vector j/4: (h_j + barrier_j) e_j + sum over CD's rows i with CD[i][j] != 0 of
+           CD[i][j] barrier_i CD[i] + sum over AB[j]'s nonzeros r of AB[j][r] T[r] */
+        int j0 = k == 0 ? NX : 0, jn = s->nz; /* stage 0 needs M's input rows only */
+#define M_BLOCK(V0)                                                                         \
+    if ((V0) < NZV)                                                                         \
+        for (int j = 4 * (V0) > j0 ? 4 * (V0) : j0; j < 4 * (V0) + 4 && j < jn; j++) {      \
+            v4 acc[NZV];                                                                    \
+            for (a = (V0); a < NZV; a++) acc[a] = (v4){0.0, 0.0, 0.0, 0.0};                 \
+            acc[V0] = E4[j - 4 * (V0)] * (s->h[j] + s->srow[j]);                             \
+            for (a = 0; a < s->cd_n[j]; a++) {                                              \
+                int ii = s->cd_i[j][a];                                                     \
+                AXPY_V(acc, s->CD[ii][j], W[ii], (V0), NZV);                                \
+            }                                                                               \
+            if (k < N)                                                                      \
+                for (a = 0; a < s->ab_n[j]; a++) {                                          \
+                    int rr = s->ab_r[j][a];                                                 \
+                    AXPY_V(acc, s->AB[j][rr], T[rr], (V0), NZV);                            \
+                }                                                                           \
+            for (a = (V0); a < NZV; a++) VR(M[j], a) = acc[a];                              \
         }
-        if (k == N) {
+        BLOCKS(M_BLOCK, NZV)
+        if (k == N) { /* P_N = M_xx: the upper triangle by vectors, then mirrored */
             for (r = 0; r < NX; r++)
-                for (c = 0; c < NXP; c++) s->P[r][c] = c < NX ? M[r][c] : 0.0;
-            continue;
-        }
-        const stage_t *n1 = h->st + k + 1;
-        /* T = P X (row c: sum_r P[c][r] X[r][.]), then M[j] += sum over AB[j]'s nonzeros r of AB[j][r] T[r] */
-        for (c = 0; c < NX; c++) {
-            memset(T[c], 0, sizeof(T[c]));
-            sum_rows_z(T[c], n1->P[c], s->X, NX);
-        }
-        for (j = j0; j < NZ; j++) {
-            double acc[NZP];
-            memcpy(acc, M[j], sizeof(acc));
-            for (a = 0; a < s->ab_n[j]; a++) {
-                int rr = s->ab_r[j][a];
-                double ajr = s->AB[j][rr];
-#pragma GCC unroll 32
-                for (c = 0; c < NZP; c++) acc[c] += ajr * T[rr][c];
-            }
-            memcpy(M[j], acc, sizeof(acc));
+                for (c = r / 4; c < NXV; c++) {
+                    v4 m = VC(M[r], c);
+                    VR(s->P[r], c) = c == NXV - 1 ? (v4)((v4i)m & XMASK) : m;
+                }
+            goto mirror;
         }
         /* a fixed input: its row and column become the identity's, so its step is 0 */
         for (a = 0; a < NU; a++)
             if (s->fix[NX + a]) {
-                for (j = 0; j < NZ; j++) M[NX + a][j] = M[j][NX + a] = 0.0;
+                for (c = 0; c < NX + a; c++) M[c][NX + a] = 0.0;
+                for (c = NX + a + 1; c < NZ; c++) M[NX + a][c] = 0.0;
                 M[NX + a][NX + a] = 1.0;
             }
-        /* L L' = M_uu */
+        /* L L' = M_uu (upper triangle: M_uu[a][j] = M[NX + j][NX + a] for j <= a) */
         for (a = 0; a < NU; a++) {
-            for (j = 0; j <= a; j++) {
-                double acc = M[NX + a][NX + j];
-                for (c = 0; c < j; c++) acc -= s->L[a][c] * s->L[j][c];
-                if (j == a) {
+            int jj;
+            for (jj = 0; jj <= a; jj++) {
+                double acc = M[NX + jj][NX + a];
+                for (c = 0; c < jj; c++) acc -= s->L[a][c] * s->L[jj][c];
+                if (jj == a) {
                     if (!(acc > 0.0)) return -1;
                     s->L[a][a] = sqrt(acc);
                     s->Linv[a] = 1.0 / s->L[a][a];
                 } else {
-                    s->L[a][j] = acc * s->Linv[j];
+                    s->L[a][jj] = acc * s->Linv[jj];
                 }
             }
-            for (j = a + 1; j < NU; j++) s->L[a][j] = 0.0;
+            for (jj = a + 1; jj < NU; jj++) s->L[a][jj] = 0.0;
         }
         if (k == 0) break; /* x_0 fixed: no gain, no P_0 */
+        /* K = L^-1 M_ux by rows (vectors over x), M_ux[a][r] = M[r][NX + a]; the padding lanes 0 */
         for (a = 0; a < NU; a++)
-            for (r = 0; r < NXP; r++) {
-                double acc = r < NX ? M[NX + a][r] : 0.0;
-                for (c = 0; c < a; c++) acc -= s->L[a][c] * s->K[c][r];
-                s->K[a][r] = acc * s->Linv[a];
+            for (r = 0; r < NXV; r++) {
+                v4 acc;
+                for (i = 0; i < 4; i++) acc[i] = 4 * r + i < NX ? M[4 * r + i][NX + a] : 0.0;
+                for (c = 0; c < a; c++) acc -= s->L[a][c] * VC(s->K[c], r);
+                VR(s->K[a], r) = acc * s->Linv[a];
             }
         /* L' G = -K, from the last row up: the forward pass then needs no triangular solve */
         for (a = NU - 1; a >= 0; a--)
-            for (r = 0; r < NXP; r++) {
-                double acc = -s->K[a][r];
-                for (c = a + 1; c < NU; c++) acc -= s->L[c][a] * s->G[c][r];
-                s->G[a][r] = acc * s->Linv[a];
+            for (r = 0; r < NXV; r++) {
+                v4 acc = -VC(s->K[a], r);
+                for (c = a + 1; c < NU; c++) acc -= s->L[c][a] * VC(s->G[c], r);
+                VR(s->G[a], r) = acc * s->Linv[a];
             }
-        for (r = 0; r < NX; r++) {
-            double acc[NXP];
-            for (c = 0; c < NXP; c++) acc[c] = c < NX ? M[r][c] : 0.0;
-            for (a = 0; a < NU; a++) {
-                double kar = s->K[a][r];
-#pragma GCC unroll 16
-                for (c = 0; c < NXP; c++) acc[c] -= kar * s->K[a][c];
-            }
-            memcpy(s->P[r], acc, sizeof(acc));
+        /* P = M_xx - K' K, the upper triangle by vectors, then mirrored */
+#define P_BLOCK(V0)                                                                   \
+    if ((V0) < NXV)                                                                   \
+        for (r = 4 * (V0); r < 4 * (V0) + 4 && r < NX; r++) {                          \
+            v4 acc[NXV];                                                              \
+            for (a = (V0); a < NXV; a++) acc[a] = VC(M[r], a);                        \
+            acc[NXV - 1] = (v4)((v4i)acc[NXV - 1] & XMASK);                           \
+            for (a = 0; a < NU; a++) AXPY_V(acc, -s->K[a][r], s->K[a], (V0), NXV);    \
+            for (a = (V0); a < NXV; a++) VR(s->P[r], a) = acc[a];                     \
         }
+        BLOCKS(P_BLOCK, NXV)
+    mirror:
+        for (r = 4; r < NX; r++)
+            for (c = 0; c < 4 * (r / 4); c++) s->P[r][c] = s->P[c][r];
     }
     return 0;
 }
@@ -333,7 +427,7 @@ typedef struct {
    known). */
 static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double cap) {
     int N = h->N, k, j, r, a, q;
-    double y[NC], v[NC];
+    double y[NC] AL, v[NC] AL;
     sweep_t out = {cap, 0.0, 0.0};
     /* backward: gh = rs - J' (sign rho), rho = target/t - lam - (lam/t) r; p_N = gh_N;
        m = gh_k + [A B]' (P_{k+1} rd_k + p_{k+1}); kf = L^-1 m_u; gff = -L^-T kf; p_k = m_x - K' kf */
@@ -345,18 +439,16 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
             double rho = tgt * s->it[q] - s->lam[q] - s->sg[q] * s->r[q];
             y[s->s_row[q]] -= s->s_sign[q] * rho;
         }
-        for (j = 0; j < NZP; j++) s->gh[j] = s->rs[j];
+        memcpy(s->gh, s->rs, sizeof(s->gh));
         add_jt(s, y, s->gh);
         if (k == N) {
             for (r = 0; r < NXP; r++) s->p[r] = r < NX ? s->gh[r] : 0.0;
             continue;
         }
         const stage_t *n1 = h->st + k + 1;
-        double vv[NXP], m[NZP];
-        for (r = 0; r < NXP; r++) vv[r] = n1->p[r];
-        sum_rows_x(vv, s->rd, n1->P, NX); /* P symmetric */
-        for (j = 0; j < NZP; j++) m[j] = s->gh[j];
-        sum_rows_z(m, vv, s->X, NX);
+        double vv[NXP] AL, m[NZP] AL;
+        add_p(n1->P, s->rd, n1->p, vv);
+        add_xt(s, vv, s->gh, m);
         for (a = 0; a < NU; a++) {
             double acc = s->fix[NX + a] ? 0.0 : m[NX + a];
             for (j = 0; j < a; j++) acc -= s->L[a][j] * s->kf[j];
@@ -368,10 +460,11 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
             s->gff[a] = acc * s->Linv[a];
         }
         if (k > 0) {
-            double nkf[NU];
-            for (r = 0; r < NXP; r++) s->p[r] = r < NX ? m[r] : 0.0;
-            for (a = 0; a < NU; a++) nkf[a] = -s->kf[a];
-            sum_rows_x(s->p, nkf, s->K, NU);
+            v4 acc[NXV];
+            for (r = 0; r < NXV; r++) acc[r] = VC(m, r);
+            acc[NXV - 1] = (v4)((v4i)acc[NXV - 1] & XMASK);
+            for (a = 0; a < NU; a++) AXPY_V(acc, -s->kf[a], s->K[a], 0, NXV);
+            for (r = 0; r < NXV; r++) VR(s->p, r) = acc[r];
         }
     }
     /* forward: dx_0 = 0; du = G dx + gff (= -L^-T (K dx + kf)); dx_{k+1} = A dx + B du + rd;
@@ -381,14 +474,30 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
         stage_t *s = h->st + k;
         if (k < N) {
             stage_t *n1 = h->st + k + 1;
-            for (a = 0; a < NU; a++) s->dz[NX + a] = s->gff[a] + (k > 0 ? dot_x(s->G[a], s->dz) : 0.0);
-            for (r = 0; r < NXP; r++) n1->dz[r] = s->rd[r];
-            sum_rows_x(n1->dz, s->dz, s->AB, NZ);
-            for (r = NX; r < NZP; r++) n1->dz[r] = 0.0; /* padding, and the terminal stage's absent inputs */
-            if (corrector) { /* the predictor's dpi is never used: only its slacks and multipliers are */
-                for (r = 0; r < NXP; r++) s->dpi[r] = n1->p[r];
-                sum_rows_x(s->dpi, n1->dz, n1->P, NX);
+            double du[NU];
+            for (a = 0; a < NU; a++) {
+                double acc = s->gff[a];
+                if (k > 0) {
+                    v4 d4 = VC(s->G[a], 0) * VC(s->dz, 0);
+                    for (r = 1; r < NXV; r++) d4 += VC(s->G[a], r) * VC(s->dz, r);
+                    acc += hsum(d4);
+                }
+                du[a] = acc;
             }
+            /* dz's vectors from x's last on, built in registers (a narrow store followed by a wide load
+               of the same bytes stalls) */
+            for (r = NX / 4; r < NZV; r++) {
+                v4 d4;
+                for (a = 0; a < 4; a++) {
+                    int idx = 4 * r + a;
+                    d4[a] = idx < NX ? s->dz[idx] : idx < NZ ? du[idx - NX] : 0.0;
+                }
+                VR(s->dz, r) = d4;
+            }
+            add_ab(s, s->dz, s->rd, n1->dz); /* rd's padding is 0: so is dz_{k+1}'s */
+            for (r = NXV; r < NZV; r++) VR(n1->dz, r) = (v4){0.0, 0.0, 0.0, 0.0}; /* until its du is known */
+            if (corrector) /* the predictor's dpi is never used: only its slacks and multipliers are */
+                add_p(n1->P, n1->dz, n1->p, s->dpi);
         }
         row_values(s, s->dz, v);
         for (q = 0; q < s->ns; q++) {
@@ -471,7 +580,7 @@ static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double
         for (j = (k == 0 ? NX : 0); j < s->nz + ng; j++) { /* x_0 is substituted: no sides */
             int gen_row = j >= s->nz;
             if (!gen_row && j >= NX && lbx[o + j] == ubx[o + j]) { s->fix[j] = 1; continue; }
-            int row = gen_row ? NZ + (j - s->nz) : j;
+            int row = gen_row ? NZP + (j - s->nz) : j;
             double lo = gen_row ? h->d.lg[gen + j - s->nz] : lbx[o + j];
             double hi = gen_row ? h->d.ug[gen + j - s->nz] : ubx[o + j];
             if (lo > -half_big) { s->s_row[ns] = row; s->s_sign[ns] = 1.0; s->s_bnd[ns] = lo; ns++; }
@@ -487,7 +596,7 @@ static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double
    lam = mu0 / t */
 static void initialize(swarmd_qp *h, const double *lbx) {
     int N = h->N, k, j, q;
-    double v[NC], lo[NZ], hi[NZ];
+    double v[NC] AL, lo[NZ], hi[NZ];
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
         memset(s->z, 0, sizeof(s->z));
