@@ -9,8 +9,8 @@
  * vector units (-O3 -march=native), the small dense kernels are written on vector types of four
  * doubles with compile-time vector ranges, so their sums stay in registers; the symmetric blocks are
  * formed by their upper triangle only, and rows skip the vectors that the model's structure leaves
- * zero (x's leading ones in [A B]', trailing ones in [A B]). Plain scalar code let gcc spill partial
- * sums through memory in halves (store-forwarding stalls): that form was 1.4x slower.
+ * zero (x's leading ones in [A B]', trailing ones in [A B]). Plain scalar loops let gcc spill partial
+ * sums through memory in halves (store-forwarding stalls): that form took 1.6x as long.
  *
  * Method: infeasible-start primal-dual interior point with Mehrotra's predictor-corrector and one
  * step length for primal and dual variables; the Newton system is solved by a Riccati recursion
@@ -18,8 +18,12 @@
  * as the NMPC's measured state is): it is substituted, not barriered. A bound beyond +-big/2 is
  * absent. Every other bound and general-row bound is a "side": sign * value - bound - t = 0 with
  * its own slack t > 0 and multiplier lam > 0 (lower: sign +1, bound lb; upper: sign -1, bound
- * -ub). An input with lb = ub is held at its value (its row and column of the Newton system become
- * the identity's); a state with lb = ub keeps both sides (their slacks shrink to zero).
+ * -ub). Sides are stored densely by value, a lower and an upper lane per value: an absent one has
+ * presence 0, bound -1, t = 1 and lam = 0, which makes each of its terms exactly 0, so every loop
+ * over the sides is whole vectors with no index lists and no branches (an indexed list of the
+ * present sides, half as many lanes, was 1.1x slower). An input with lb = ub is held at its value
+ * (its row and column of the Newton system become the identity's); a state with lb = ub keeps both
+ * sides (their slacks shrink to zero).
  *
  * Exit: mean complementarity <= 1e-8, hpipm's speed_abs test, and also the dynamics and the sides
  * met to 1e-8 (computed from the iterate, not estimated); the stationarity residual is reported, not
@@ -45,8 +49,9 @@
 #define NXV (NXP / 4) /* whole vectors of four doubles per row */
 #define NZV (NZP / 4)
 #define AL __attribute__((aligned(32)))
-#define NC (NZP + NGA) /* a stage's constrained values: the variables (padded), then the general rows */
-#define NS (2 * NC)    /* sides: at most two per value */
+#define NGP ((NGA + 3) & ~3)
+#define NC (NZP + NGP) /* a stage's constrained values: the variables, then the general rows (each padded) */
+#define NCV (NC / 4)
 
 /* GCC/Clang vector extensions: four doubles, lowered to the host's vector unit (AVX2 here, NEON pairs
    on ARM); may_alias because rows are also read and written as doubles */
@@ -80,15 +85,16 @@ typedef struct {
     int x_ord[NX], x_grp[NZV + 1]; /* X's rows by their first nonzero vector: x_ord[x_grp[v] .. x_grp[v+1]) */
     int ab_grp[NXV + 2]; /* AB's rows j (in order) by the vector after their last nonzero: ab_ord likewise */
     int ab_ord[NZ];
-    /* sides */
-    int ns, s_row[NS];
-    double s_sign[NS], s_bnd[NS];
+    /* sides by value, lower (suffix L) and upper (U): presence (1 or 0) and bound (lb, or -ub); an
+       absent side has bound -1, t = 1 and lam = 0, which makes every term of it exactly 0 */
+    int ns;
+    double mL[NC] AL, mU[NC] AL, bL[NC] AL, bU[NC] AL;
     /* iterate */
-    double z[NZP] AL, pi[NXP] AL, t[NS], lam[NS];
+    double z[NZP] AL, pi[NXP] AL, tL[NC] AL, tU[NC] AL, lL[NC] AL, lU[NC] AL;
     /* per iteration: residuals, 1/t, lam/t, the barrier Hessian per value */
-    double rs[NZP] AL, rd[NXP] AL, r[NS], it[NS], sg[NS], srow[NC] AL;
+    double rs[NZP] AL, rd[NXP] AL, rL[NC] AL, rU[NC] AL, iL[NC] AL, iU[NC] AL, gL[NC] AL, gU[NC] AL, srow[NC] AL;
     /* Newton direction, the predictor's products dlam*dt */
-    double dz[NZP] AL, dpi[NXP] AL, dt[NS], dlam[NS], caff[NS];
+    double dz[NZP] AL, dpi[NXP] AL, dtL[NC] AL, dtU[NC] AL, dlL[NC] AL, dlU[NC] AL, cL[NC] AL, cU[NC] AL;
     /* Riccati */
     double P[NX][NXP] AL, p[NXP] AL, L[NU][NU], Linv[NU], K[NU][NXP] AL, kf[NU], gh[NZP] AL;
     double G[NU][NXP] AL, gff[NU]; /* the step's feedback du = G dx + gff: G = -L^-T K, gff = -L^-T kf */
@@ -194,11 +200,21 @@ static const v4i XMASK = {XLANE(0), XLANE(1), XLANE(2), XLANE(3)};
 #endif
 
 static inline double hsum(v4 a) { return (a[0] + a[1]) + (a[2] + a[3]); }
+static const v4i ABSMASK = {0x7fffffffffffffffLL, 0x7fffffffffffffffLL, 0x7fffffffffffffffLL, 0x7fffffffffffffffLL};
+static inline v4 vabs(v4 a) { return (v4)((v4i)a & ABSMASK); }
+static inline v4 vblend(v4i m, v4 a, v4 b) { return (v4)(((v4i)a & m) | ((v4i)b & ~m)); } /* m ? a : b */
+static inline v4 vmax(v4 a, v4 b) { return vblend(a > b, a, b); }
+static inline v4 vmin(v4 a, v4 b) { return vblend(a < b, a, b); }
+static inline double hmax(v4 a) { double x = a[0] > a[1] ? a[0] : a[1], y = a[2] > a[3] ? a[2] : a[3]; return x > y ? x : y; }
+static inline double hmin(v4 a) { double x = a[0] < a[1] ? a[0] : a[1], y = a[2] < a[3] ? a[2] : a[3]; return x < y ? x : y; }
+static inline int any(v4i m) { return (m[0] | m[1] | m[2] | m[3]) != 0; }
+#define VZERO ((v4){0.0, 0.0, 0.0, 0.0})
 
 /* the stage's constrained values at z: the variables, then the general rows CD z */
 static void row_values(const stage_t *s, const double *z, double *v) {
     int i, c;
     for (c = 0; c < NZV; c++) VR(v, c) = VC(z, c);
+    for (c = NZV; c < NCV; c++) VR(v, c) = VZERO; /* rows past ng: no sides, but their terms need v finite */
     for (i = 0; i < s->ng; i++) {
         v4 acc = VC(s->CD[i], 0) * VC(z, 0);
         for (c = 1; c < NZV; c++) acc += VC(s->CD[i], c) * VC(z, c);
@@ -258,7 +274,7 @@ static void add_p(const double (*P)[NXP], const double *c, const double *x, doub
 /* Residuals at the iterate into res = [stat, eq, ineq] (max abs); returns the sum of lam*t. Also sets
    1/t, lam/t and the barrier Hessian per value for this iteration. */
 static double residuals(swarmd_qp *h, double *res) {
-    int N = h->N, k, j, r, q;
+    int N = h->N, k, j, r, c;
     double comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
     double v[NC] AL, y[NC] AL;
     for (k = 0; k <= N; k++) {
@@ -269,18 +285,24 @@ static double residuals(swarmd_qp *h, double *res) {
         if (k > 0) /* pi's padding is 0 */
             for (j = 0; j < NXV; j++) VR(s->rs, j) -= VC(h->st[k - 1].pi, j);
         row_values(s, s->z, v);
-        for (j = 0; j < NC; j++) { y[j] = 0.0; s->srow[j] = 0.0; }
-        for (q = 0; q < s->ns; q++) {
-            int row = s->s_row[q];
-            double rq = s->s_sign[q] * v[row] - s->s_bnd[q] - s->t[q];
-            s->r[q] = rq;
-            y[row] -= s->s_sign[q] * s->lam[q];
-            comp += s->lam[q] * s->t[q];
-            s->it[q] = 1.0 / s->t[q];
-            s->sg[q] = s->lam[q] * s->it[q];
-            s->srow[row] += s->sg[q];
-            if (fabs(rq) > ri_max) ri_max = fabs(rq);
+        v4 cp = VZERO, ri = VZERO, rsum = VZERO;
+        for (c = 0; c < NCV; c++) { /* r = sign v - bound - t; y = -J' (sign lam) per value */
+            v4 vc = VC(v, c), tl = VC(s->tL, c), tu = VC(s->tU, c), ll = VC(s->lL, c), lu = VC(s->lU, c);
+            v4 rl = VC(s->mL, c) * vc - VC(s->bL, c) - tl, ru = -VC(s->mU, c) * vc - VC(s->bU, c) - tu;
+            v4 il = 1.0 / tl, iu = 1.0 / tu;
+            VR(s->rL, c) = rl; VR(s->rU, c) = ru;
+            VR(y, c) = lu - ll;
+            cp += ll * tl + lu * tu;
+            VR(s->iL, c) = il; VR(s->iU, c) = iu;
+            VR(s->gL, c) = ll * il; VR(s->gU, c) = lu * iu;
+            VR(s->srow, c) = ll * il + lu * iu;
+            ri = vmax(ri, vmax(vabs(rl), vabs(ru)));
+            rsum += rl + ru; /* NaN-sticky, which vmax is not */
         }
+        comp += hsum(cp);
+        double rim = hmax(ri);
+        if (!isfinite(hsum(rsum))) rim = NAN;
+        if (!(rim <= ri_max)) ri_max = rim;
         add_jt(s, y, s->rs);
         for (j = 0; j < s->nz; j++) { /* x_0 and fixed inputs: no stationarity for them */
             if (s->fix[j] || (k == 0 && j < NX)) s->rs[j] = 0.0;
@@ -426,18 +448,20 @@ typedef struct {
    linear terms), forward (the steps, then each stage's slacks and multipliers as soon as its dz is
    known). */
 static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double cap) {
-    int N = h->N, k, j, r, a, q;
+    int N = h->N, k, j, r, a, c;
     double y[NC] AL, v[NC] AL;
     sweep_t out = {cap, 0.0, 0.0};
+    v4 smu = VZERO + sigma_mu, vcap = VZERO + cap, amin = vcap, s1 = VZERO, s2 = VZERO;
     /* backward: gh = rs - J' (sign rho), rho = target/t - lam - (lam/t) r; p_N = gh_N;
        m = gh_k + [A B]' (P_{k+1} rd_k + p_{k+1}); kf = L^-1 m_u; gff = -L^-T kf; p_k = m_x - K' kf */
     for (k = N; k >= 0; k--) {
         stage_t *s = h->st + k;
-        for (j = 0; j < NC; j++) y[j] = 0.0;
-        for (q = 0; q < s->ns; q++) {
-            double tgt = corrector ? sigma_mu - s->caff[q] : 0.0;
-            double rho = tgt * s->it[q] - s->lam[q] - s->sg[q] * s->r[q];
-            y[s->s_row[q]] -= s->s_sign[q] * rho;
+        for (c = 0; c < NCV; c++) {
+            v4 tgl = VZERO, tgu = VZERO; /* the targets of lam t (predictor: 0) */
+            if (corrector) { tgl = (smu - VC(s->cL, c)) * VC(s->mL, c); tgu = (smu - VC(s->cU, c)) * VC(s->mU, c); }
+            v4 rhl = tgl * VC(s->iL, c) - VC(s->lL, c) - VC(s->gL, c) * VC(s->rL, c);
+            v4 rhu = tgu * VC(s->iU, c) - VC(s->lU, c) - VC(s->gU, c) * VC(s->rU, c);
+            VR(y, c) = rhu - rhl;
         }
         memcpy(s->gh, s->rs, sizeof(s->gh));
         add_jt(s, y, s->gh);
@@ -495,27 +519,39 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
                 VR(s->dz, r) = d4;
             }
             add_ab(s, s->dz, s->rd, n1->dz); /* rd's padding is 0: so is dz_{k+1}'s */
-            for (r = NXV; r < NZV; r++) VR(n1->dz, r) = (v4){0.0, 0.0, 0.0, 0.0}; /* until its du is known */
+            for (r = NXV; r < NZV; r++) VR(n1->dz, r) = VZERO; /* until its du is known */
             if (corrector) /* the predictor's dpi is never used: only its slacks and multipliers are */
                 add_p(n1->P, n1->dz, n1->p, s->dpi);
         }
         row_values(s, s->dz, v);
-        for (q = 0; q < s->ns; q++) {
-            double tgt = corrector ? sigma_mu - s->caff[q] : 0.0;
-            double dtq = s->s_sign[q] * v[s->s_row[q]] + s->r[q];
-            double dlq = tgt * s->it[q] - s->lam[q] - s->sg[q] * dtq;
-            s->dt[q] = dtq;
-            s->dlam[q] = dlq;
-            if (s->t[q] + out.alpha * dtq < 0.0) out.alpha = -s->t[q] / dtq;
-            if (s->lam[q] + out.alpha * dlq < 0.0) out.alpha = -s->lam[q] / dlq;
+        for (c = 0; c < NCV; c++) {
+            v4 vc = VC(v, c), tl = VC(s->tL, c), tu = VC(s->tU, c), ll = VC(s->lL, c), lu = VC(s->lU, c);
+            v4 tgl = VZERO, tgu = VZERO; /* the targets of lam t (predictor: 0) */
+            if (corrector) { tgl = (smu - VC(s->cL, c)) * VC(s->mL, c); tgu = (smu - VC(s->cU, c)) * VC(s->mU, c); }
+            v4 dtl = VC(s->mL, c) * vc + VC(s->rL, c), dtu = VC(s->rU, c) - VC(s->mU, c) * vc;
+            v4 dll = tgl * VC(s->iL, c) - ll - VC(s->gL, c) * dtl;
+            v4 dlu = tgu * VC(s->iU, c) - lu - VC(s->gU, c) * dtu;
+            VR(s->dtL, c) = dtl; VR(s->dtU, c) = dtu; VR(s->dlL, c) = dll; VR(s->dlU, c) = dlu;
+            /* the longest step <= cap keeping t and lam >= 0: ratios only where the cap would cross 0 */
+            v4i xl = tl + vcap * dtl < 0.0, xu = tu + vcap * dtu < 0.0, yl = ll + vcap * dll < 0.0,
+                yu = lu + vcap * dlu < 0.0;
+            if (any(xl | xu | yl | yu)) {
+                amin = vmin(amin, vblend(xl, -tl / dtl, vcap));
+                amin = vmin(amin, vblend(xu, -tu / dtu, vcap));
+                amin = vmin(amin, vblend(yl, -ll / dll, vcap));
+                amin = vmin(amin, vblend(yu, -lu / dlu, vcap));
+            }
             if (!corrector) {
-                double c = dlq * dtq;
-                s->caff[q] = c;
-                out.s1 += s->lam[q] * dtq + s->t[q] * dlq;
-                out.s2 += c;
+                v4 cl = dll * dtl, cu = dlu * dtu;
+                VR(s->cL, c) = cl; VR(s->cU, c) = cu;
+                s1 += ll * dtl + tl * dll + lu * dtu + tu * dlu;
+                s2 += cl + cu;
             }
         }
     }
+    out.alpha = hmin(amin);
+    out.s1 = hsum(s1);
+    out.s2 = hsum(s2);
     return out;
 }
 
@@ -524,35 +560,41 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
    (up to rounding; the exit test recomputes them, see swarmd_qp_solve); 1/t, lam/t and the barrier
    per value are recomputed. Returns sum(lam t) and writes the residuals' max abs to res. */
 static double take_step(swarmd_qp *h, double alpha, double *res) {
-    int k, j, q;
-    double keep = 1.0 - alpha, comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
+    int k, j, c;
+    double keep = 1.0 - alpha, rd_max = 0.0, ri_max = 0.0;
+    v4 va = VZERO + alpha, vk = VZERO + keep, cp = VZERO, rsm = VZERO, rdm = VZERO, ri = VZERO, rsum = VZERO;
     for (k = 0; k <= h->N; k++) {
         stage_t *s = h->st + k;
-        for (j = 0; j < NZP; j++) s->z[j] += alpha * s->dz[j];
-        for (j = 0; j < NXP; j++) s->pi[j] += alpha * s->dpi[j];
-        for (j = 0; j < NZP; j++) {
-            s->rs[j] *= keep;
-            if (fabs(s->rs[j]) > rs_max) rs_max = fabs(s->rs[j]);
+        for (j = 0; j < NZV; j++) {
+            VR(s->z, j) += va * VC(s->dz, j);
+            v4 rs = vk * VC(s->rs, j);
+            VR(s->rs, j) = rs;
+            rsm = vmax(rsm, vabs(rs));
         }
-        for (j = 0; j < NXP; j++) {
-            s->rd[j] *= keep;
-            if (fabs(s->rd[j]) > rd_max) rd_max = fabs(s->rd[j]);
+        for (j = 0; j < NXV; j++) {
+            VR(s->pi, j) += va * VC(s->dpi, j);
+            v4 rd = vk * VC(s->rd, j);
+            VR(s->rd, j) = rd;
+            rdm = vmax(rdm, vabs(rd));
         }
-        for (j = 0; j < NC; j++) s->srow[j] = 0.0;
-        for (q = 0; q < s->ns; q++) {
-            double tq = s->t[q] + alpha * s->dt[q], lq = s->lam[q] + alpha * s->dlam[q];
-            s->t[q] = tq;
-            s->lam[q] = lq;
-            s->r[q] *= keep;
-            if (fabs(s->r[q]) > ri_max) ri_max = fabs(s->r[q]);
-            comp += lq * tq;
-            s->it[q] = 1.0 / tq;
-            s->sg[q] = lq * s->it[q];
-            s->srow[s->s_row[q]] += s->sg[q];
+        for (c = 0; c < NCV; c++) {
+            v4 tl = VC(s->tL, c) + va * VC(s->dtL, c), tu = VC(s->tU, c) + va * VC(s->dtU, c);
+            v4 ll = VC(s->lL, c) + va * VC(s->dlL, c), lu = VC(s->lU, c) + va * VC(s->dlU, c);
+            v4 rl = vk * VC(s->rL, c), ru = vk * VC(s->rU, c), il = 1.0 / tl, iu = 1.0 / tu;
+            VR(s->tL, c) = tl; VR(s->tU, c) = tu; VR(s->lL, c) = ll; VR(s->lU, c) = lu;
+            VR(s->rL, c) = rl; VR(s->rU, c) = ru; VR(s->iL, c) = il; VR(s->iU, c) = iu;
+            VR(s->gL, c) = ll * il; VR(s->gU, c) = lu * iu;
+            VR(s->srow, c) = ll * il + lu * iu;
+            cp += ll * tl + lu * tu;
+            ri = vmax(ri, vmax(vabs(rl), vabs(ru)));
+            rsum += rl + ru;
         }
     }
-    res[0] = rs_max; res[1] = rd_max; res[2] = ri_max;
-    return comp;
+    rd_max = hmax(rdm);
+    ri_max = hmax(ri);
+    if (!isfinite(hsum(rsum))) ri_max = NAN; /* vmax drops NaN */
+    res[0] = hmax(rsm); res[1] = rd_max; res[2] = ri_max;
+    return hsum(cp);
 }
 
 /* the data of one step into the stages, and the sides; -2 if x_0 is not fixed */
@@ -577,14 +619,15 @@ static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double
                 s->CD[i][j] = j < NX ? h->d.blk[off[2] + i + j * ng] : h->d.blk[off[3] + i + (j - NX) * ng];
         for (j = 0; j < s->nz; j++) s->g[j] = 0.5 * grad[o + j];
         memset(s->fix, 0, sizeof(s->fix));
+        for (j = 0; j < NC; j++) { s->mL[j] = s->mU[j] = 0.0; s->bL[j] = s->bU[j] = -1.0; }
         for (j = (k == 0 ? NX : 0); j < s->nz + ng; j++) { /* x_0 is substituted: no sides */
             int gen_row = j >= s->nz;
             if (!gen_row && j >= NX && lbx[o + j] == ubx[o + j]) { s->fix[j] = 1; continue; }
             int row = gen_row ? NZP + (j - s->nz) : j;
             double lo = gen_row ? h->d.lg[gen + j - s->nz] : lbx[o + j];
             double hi = gen_row ? h->d.ug[gen + j - s->nz] : ubx[o + j];
-            if (lo > -half_big) { s->s_row[ns] = row; s->s_sign[ns] = 1.0; s->s_bnd[ns] = lo; ns++; }
-            if (hi < half_big) { s->s_row[ns] = row; s->s_sign[ns] = -1.0; s->s_bnd[ns] = -hi; ns++; }
+            if (lo > -half_big) { s->mL[row] = 1.0; s->bL[row] = lo; ns++; }
+            if (hi < half_big) { s->mU[row] = 1.0; s->bU[row] = -hi; ns++; }
         }
         s->ns = ns;
         gen += ng;
@@ -595,18 +638,16 @@ static int load(swarmd_qp *h, const double *lbx, const double *ubx, const double
 /* hpipm's cold start: z = 0 moved inside its bounds, x_0 at its value, slacks at least THR,
    lam = mu0 / t */
 static void initialize(swarmd_qp *h, const double *lbx) {
-    int N = h->N, k, j, q;
+    int N = h->N, k, j;
     double v[NC] AL, lo[NZ], hi[NZ];
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
         memset(s->z, 0, sizeof(s->z));
         memset(s->pi, 0, sizeof(s->pi));
         if (k == 0) memcpy(s->z, lbx, sizeof(double) * NX);
-        for (j = 0; j < NZ; j++) { lo[j] = -INFINITY; hi[j] = INFINITY; }
-        for (q = 0; q < s->ns; q++) {
-            int row = s->s_row[q];
-            if (row >= NZ) continue;
-            if (s->s_sign[q] > 0) lo[row] = s->s_bnd[q]; else hi[row] = -s->s_bnd[q];
+        for (j = 0; j < NZ; j++) {
+            lo[j] = s->mL[j] != 0.0 ? s->bL[j] : -INFINITY;
+            hi[j] = s->mU[j] != 0.0 ? -s->bU[j] : INFINITY;
         }
         for (j = NX; j < s->nz; j++)
             if (s->fix[j]) s->z[j] = lbx[k * NZ + j];
@@ -617,10 +658,13 @@ static void initialize(swarmd_qp *h, const double *lbx) {
             else if (s->z[j] > hi[j] - THR) s->z[j] = hi[j] - THR;
         }
         row_values(s, s->z, v);
-        for (q = 0; q < s->ns; q++) {
-            double tq = s->s_sign[q] * v[s->s_row[q]] - s->s_bnd[q];
-            s->t[q] = tq > THR ? tq : THR;
-            s->lam[q] = h->mu0 / s->t[q];
+        for (j = 0; j < NC; j++) {
+            double tl = v[j] - s->bL[j], tu = -v[j] - s->bU[j];
+            s->tL[j] = s->mL[j] != 0.0 ? (tl > THR ? tl : THR) : 1.0;
+            s->tU[j] = s->mU[j] != 0.0 ? (tu > THR ? tu : THR) : 1.0;
+            s->lL[j] = s->mL[j] != 0.0 ? h->mu0 / s->tL[j] : 0.0;
+            s->lU[j] = s->mU[j] != 0.0 ? h->mu0 / s->tU[j] : 0.0;
+            s->cL[j] = s->cU[j] = 0.0;
         }
     }
 }
