@@ -166,50 +166,73 @@ class _Problem:
 
 
 def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.Function, list[str], ca.Sparsity]:
-    n, dt = lay.n, cfg.dt_s
-    w = ca.SX.sym("w", lay.n_w)
+    """The QP-data function (row values and their Jacobian over w) for ``slots`` neighbour slots, its row
+    kinds and its Jacobian's sparsity.
+
+    Built stage by stage: one SX function per kind of stage (its rows and their exact Jacobian over
+    [x_k, u_k, s_k, x_{k+1}]) called from an MX function that places the blocks. The rows, their
+    sparsity and their values are the same as one SX function over all of w, but the generated code
+    holds each stage's code once instead of N times (0.30 instead of 0.53-0.63 MB with six slots):
+    paced at 100 Hz the code is out of the caches at every step, and fetching it cost 0.23 ms a
+    step against 0.10 ms (docs/flight.md#solver); gcc also builds it 5x faster.
+    """
+    n, dt, sw = lay.n, cfg.dt_s, lay.stage
+    z = ca.SX.sym("z", sw + NX)  # stage k's x_k, u_k, s_k and x_{k+1}: contiguous in w
     nbp = ca.SX.sym("nb", slots * NB_FIELDS)
     d = ca.SX.sym("d", 3)
     gains = ca.SX.sym("gains", 6)  # k0, k1, p1, own velocity at t0 (3)
-    xs = [w[lay.x(k)] for k in range(n + 1)]
-    us = [w[lay.u(k)] for k in range(n)]
-    ss = [w[lay.s(k)] for k in range(n)]
-    xk, uk = ca.SX.sym("x", NX), ca.SX.sym("u", NU)
-    step = ca.Function("f", [xk, uk, d], [model.rk4_step(af, xk, uk, d, dt, cfg.rk4_substeps)])
-    rows, kinds = [], []
-    for k in range(n):
-        rows.append(step(xs[k], us[k], d) - xs[k + 1])
-        kinds += ["eq"] * NX
-        if k >= 1:
-            a_i = model.acceleration(af, xs[k], us[k], d)
+    t_k = ca.SX.sym("t_k")  # the stage's time from t0
+    x, u, s, x_next = z[:NX], z[NX:NX + NU], z[NX + NU], z[sw:]
+
+    def stage(kind: str) -> tuple[ca.Function, list[str]]:
+        """kind: "first" (stage 0: dynamics only), "off" (ECBF rows present but inactive), "on"."""
+        rows, kinds = [model.rk4_step(af, x, u, d, dt, cfg.rk4_substeps) - x_next], ["eq"] * NX
+        if kind != "first":
+            a_i = model.acceleration(af, x, u, d)
             for j in range(slots):
                 o = j * NB_FIELDS
                 pj, vj = nbp[o:o + 3], nbp[o + 3:o + 6]
                 age, share, active, deff = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9]
-                p_rel = xs[k][POS] - (pj + vj * (age + k * dt))
-                v_rel = xs[k][VEL] - vj
+                p_rel = x[POS] - (pj + vj * (age + t_k))
+                v_rel = x[VEL] - vj
                 h = ca.dot(p_rel, p_rel) - deff * deff
                 hd = 2 * ca.dot(p_rel, v_rel)
                 row = 2 * ca.dot(p_rel, a_i) + share * (2 * ca.dot(v_rel, v_rel) + gains[1] * hd + gains[0] * h)
-                on = active if k >= cfg.ecbf_first_stage else 0.0
-                rows.append(on * row + (1 - on) * 1e3 + ss[k])
+                on = active if kind == "on" else 0.0
+                rows.append(on * row + (1 - on) * 1e3 + s)
                 kinds.append(f"ecbf{j}")
                 # the ECBF's first nested set, psi1 = h' + p1 h >= 0, as a state constraint: it has no
                 # instantaneous thrust lever, so a plan cannot meet it with an acceleration it never flies
                 v0 = gains[3:6]
-                psi1 = 2 * ca.dot(p_rel, xs[k][VEL] - v0) + share * (2 * ca.dot(p_rel, v0 - vj) + gains[2] * h)
-                rows.append(active * psi1 + (1 - active) * 1e3 + ss[k])
+                psi1 = 2 * ca.dot(p_rel, x[VEL] - v0) + share * (2 * ca.dot(p_rel, v0 - vj) + gains[2] * h)
+                rows.append(active * psi1 + (1 - active) * 1e3 + s)
                 kinds.append(f"psi{j}")
-        if k >= 1:
-            q = xs[k][QUAT]
+            q = x[QUAT]
             rows.append(q[1] * q[1] + q[2] * q[2])
             kinds.append("tilt")
-    q = xs[n][QUAT]
-    rows.append(q[1] * q[1] + q[2] * q[2])
+        g = ca.vertcat(*rows)
+        return ca.Function(f"stage_{kind}", [z, nbp, d, gains, t_k], [g, ca.jacobian(g, z)]), kinds
+
+    stages = {kind: stage(kind) for kind in ("first", "off", "on")}
+    q = x[QUAT]
+    g_tilt = q[1] * q[1] + q[2] * q[2]
+    terminal = ca.Function("stage_terminal", [x], [g_tilt, ca.jacobian(g_tilt, x)])
+    w, nb_m, d_m, gains_m = (ca.MX.sym(name, size) for name, size in
+                             (("w", lay.n_w), ("nb", slots * NB_FIELDS), ("d", 3), ("gains", 6)))
+    gs, jacs, kinds = [], [], []
+    for k in range(n):
+        kind = "first" if k == 0 else "on" if k >= cfg.ecbf_first_stage else "off"
+        fn_k, kinds_k = stages[kind]
+        g_k, jac_k = fn_k(w[k * sw:k * sw + sw + NX], nb_m, d_m, gains_m, k * dt)
+        gs.append(g_k)
+        kinds += kinds_k
+        jacs.append(ca.horzcat(ca.MX(len(kinds_k), k * sw), jac_k, ca.MX(len(kinds_k), lay.n_w - k * sw - sw - NX)))
+    g_n, jac_n = terminal(w[n * sw:])
+    gs.append(g_n)
     kinds.append("tilt")
-    g = ca.vertcat(*rows)
-    jac = ca.jacobian(g, w)
-    fn = ca.Function(f"swarmd_nmpc_qp_n{n}_s{slots}", [w, nbp, d, gains], [g, jac], ["w", "nb", "d", "gains"],
+    jacs.append(ca.horzcat(ca.MX(1, n * sw), jac_n))
+    g, jac = ca.vertcat(*gs), ca.vertcat(*jacs)
+    fn = ca.Function(f"swarmd_nmpc_qp_n{n}_s{slots}", [w, nb_m, d_m, gains_m], [g, jac], ["w", "nb", "d", "gains"],
                      ["g", "jac"])
     return fn, kinds, jac.sparsity()
 

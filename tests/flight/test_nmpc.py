@@ -106,3 +106,29 @@ def test_headroom_that_leaves_too_little_thrust_for_the_tilt_bound_is_refused():
     weak = replace(SIH_QUADX, motor_thrust_max_n=3.6)  # 4 x 0.8 x 3.6 = 11.5 N < 13.9 N at 45 deg
     with pytest.raises(ValueError, match="level flight at the 45 deg tilt bound"):
         EcbfNmpc(weak, NmpcConfig(), compile=False)
+
+
+@pytest.mark.parametrize("first", [1, 2])
+def test_the_staged_qp_data_jacobian_is_the_exact_derivative_of_its_rows(first):
+    """The QP-data function is assembled from per-stage functions (flight.nmpc._build); its Jacobian
+    output must equal CasADi's own derivative of its row output over all of w, pattern included."""
+    import casadi as ca
+
+    from flight.nmpc import NB_FIELDS, _build, _Layout
+
+    cfg = NmpcConfig(nodes=6, ecbf_first_stage=first)
+    lay = _Layout(cfg.nodes)
+    m = EcbfNmpc(cfg=cfg, compile=False)
+    fn, kinds, jac_sp = _build(m.af, cfg, lay, 2)
+    w, nb = ca.MX.sym("w", lay.n_w), ca.MX.sym("nb", 2 * NB_FIELDS)
+    d, gains = ca.MX.sym("d", 3), ca.MX.sym("gains", 6)
+    g, jac = fn(w, nb, d, gains)
+    check = ca.Function("check", [w, nb, d, gains], [jac, ca.jacobian(g, w)])
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        args = [rng.normal(size=lay.n_w), rng.normal(size=2 * NB_FIELDS), rng.normal(size=3), rng.normal(size=6)]
+        ours, ad = (x.full() for x in check(*args))
+        assert np.allclose(ours, ad, rtol=1e-12, atol=1e-12)
+        assert np.all((ad != 0) <= (np.array(ca.DM(jac_sp, 1).full()) != 0))  # no value outside the pattern
+    assert len(kinds) == jac_sp.size1() == fn.size1_out(0)
+    assert kinds[:13] == ["eq"] * 13 and kinds[-1] == "tilt"
