@@ -570,12 +570,14 @@ static double take_step(swarmd_qp *h, double alpha, double *res) {
             v4 rs = vk * VC(s->rs, j);
             VR(s->rs, j) = rs;
             rsm = vmax(rsm, vabs(rs));
+            rsum += rs;
         }
         for (j = 0; j < NXV; j++) {
             VR(s->pi, j) += va * VC(s->dpi, j);
             v4 rd = vk * VC(s->rd, j);
             VR(s->rd, j) = rd;
             rdm = vmax(rdm, vabs(rd));
+            rsum += rd;
         }
         for (c = 0; c < NCV; c++) {
             v4 tl = VC(s->tL, c) + va * VC(s->dtL, c), tu = VC(s->tU, c) + va * VC(s->dtU, c);
@@ -592,7 +594,7 @@ static double take_step(swarmd_qp *h, double alpha, double *res) {
     }
     rd_max = hmax(rdm);
     ri_max = hmax(ri);
-    if (!isfinite(hsum(rsum))) ri_max = NAN; /* vmax drops NaN */
+    if (!isfinite(hsum(rsum))) ri_max = NAN; /* vmax drops NaN: any residual's NaN ends up here */
     res[0] = hmax(rsm); res[1] = rd_max; res[2] = ri_max;
     return hsum(cp);
 }
