@@ -101,6 +101,18 @@ def index_maps(jac_sp: ca.Sparsity, is_eq: np.ndarray, ng: list[int], nx: int, n
     return Maps(ng, jac_dst, g_b, g_gen, blk_off, o)
 
 
+def _qp_data_head(fn: ca.Function) -> bytes:
+    """What either driver's source starts with: the QP-data function's C code and flight/qp_data.c."""
+    return generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode() + _QP_DATA.read_bytes()
+
+
+def riccati_source(fn: ca.Function, nx: int, nu: int, ng: list[int], note: str = "") -> bytes:
+    """The whole C source of one riccati library: the QP-data function, flight/qp_data.c, the
+    compile-time dimensions and flight/riccati_qp.c (``note`` goes before the dimensions)."""
+    dims = f"#define SWARMD_NX {nx}\n#define SWARMD_NU {nu}\n#define SWARMD_NG_MAX {max(ng)}\n"
+    return _qp_data_head(fn) + (note + dims).encode() + _RICCATI.read_bytes()
+
+
 class DirectQp:
     """One compiled QP-data function + hpipm driver for one problem variant; ``solve`` is one step."""
 
@@ -117,18 +129,16 @@ class DirectQp:
               mu0: float, *, solver: str = "hpipm", directory: Path | None = None) -> DirectQp | None:
         """None (logged) without a compiler or hpipm library, so the caller keeps CasADi's conic."""
         maps = index_maps(jac_sp, is_eq, ng, nx, nu)
-        head = generated_source(fn) + f"\n#define SWARMD_QP_FN {fn.name()}\n".encode() + _QP_DATA.read_bytes()
         if solver == "riccati":
-            dims = f"#define SWARMD_NX {nx}\n#define SWARMD_NU {nu}\n#define SWARMD_NG_MAX {max(ng)}\n"
             # -march=native: the key carries the CPU, so a cache copied to another machine is rebuilt
-            source = head + f"/* cpu: {cpu_fingerprint()} */\n{dims}".encode() + _RICCATI.read_bytes()
+            source = riccati_source(fn, nx, nu, ng, f"/* cpu: {cpu_fingerprint()} */\n")
             flags = ("-O3", *native_flags(), "-lm")
         else:
             inc = casadi_dir()
             if not (inc / "libhpipm.so").exists() or not (inc / "include" / "hpipm_d_ocp_qp_ipm.h").exists():
                 log.warning("no hpipm library or headers in %s: the QP goes through CasADi's conic (slower)", inc)
                 return None
-            source = head + _DRIVER.read_bytes()
+            source = _qp_data_head(fn) + _DRIVER.read_bytes()
             flags = (f"-I{inc / 'include'}", f"-L{inc}", "-lhpipm", "-lblasfeo", "-lm", f"-Wl,-rpath,{inc}")
         suffix = "_riccati" if solver == "riccati" else "_direct"
         path, how = shared_library(f"{fn.name()}{suffix}", source, flags, directory=directory)

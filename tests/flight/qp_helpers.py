@@ -29,21 +29,29 @@ def step(m, target_n: float = 0.0, slots=(), d=None):
 def fly_both(conic, direct, slots_at, steps, goal=(8.0, 0.0, -2.0)):
     """Closed loop on the conic solution; the direct solver gets the same linearization point each
     step, so every QP is the same for both. Returns the per-step (conic, direct) results."""
-    n = conic.cfg.nodes
+    return fly(conic, slots_at, steps, goal, followers=(direct,))
+
+
+def fly(lead, slots_at, steps, goal=(8.0, 0.0, -2.0), followers=()):
+    """Closed loop on ``lead``'s solution from hover toward ``goal``; each follower is stepped from the
+    lead's linearization point. Returns the per-step tuples (lead, *followers) of results."""
+    n = lead.cfg.nodes
     x = hover()
     ref = MinJerk.plan(0.0, x[:3], x[3:6], np.zeros(3), np.asarray(goal), v_max_mps=2.0, a_ref_mps2=3.0)
-    conic.w_bar = direct.w_bar = None
+    for m in (lead, *followers):
+        m.w_bar = None
     out = []
     for k in range(steps):
-        p_ref, v_ref, _ = ref.sample(k * 0.01 + conic.stage_times_s())
+        p_ref, v_ref, _ = ref.sample(k * 0.01 + lead.stage_times_s())
         xr = np.zeros((n + 1, 13))
         xr[:, :3], xr[:, 3:6], xr[:, 6] = p_ref, v_ref, 1.0
-        nb = conic.neighbour_rows(slots_at(k, x))
-        pair = [m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
-                for m in (conic, direct)]
-        out.append(pair)
-        direct.w_bar = None if conic.w_bar is None else conic.w_bar.copy()
-        x = pair[0].state_at(0.01, conic.cfg.dt_s)
+        nb = lead.neighbour_rows(slots_at(k, x))
+        results = tuple(m.step(x, xr, np.full((n, 4), m.hover_u_n), nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+                        for m in (lead, *followers))
+        out.append(results)
+        for m in followers:
+            m.w_bar = None if lead.w_bar is None else lead.w_bar.copy()
+        x = results[0].state_at(0.01, lead.cfg.dt_s)
     return out
 
 
