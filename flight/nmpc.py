@@ -172,9 +172,10 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.
     Built stage by stage: one SX function per kind of stage (its rows and their exact Jacobian over
     [x_k, u_k, s_k, x_{k+1}]) called from an MX function that places the blocks. The rows, their
     sparsity and their values are the same as one SX function over all of w, but the generated code
-    holds each stage's code once instead of N times (0.30 instead of 0.53-0.63 MB with six slots):
-    paced at 100 Hz the code is out of the caches at every step, and fetching it cost 0.23 ms a
-    step against 0.10 ms (docs/flight.md#solver); gcc also builds it 5x faster.
+    holds each kind of stage once instead of N times (with six slots the library, riccati driver
+    included, is 0.34 MB instead of 0.68 MB): paced at 100 Hz the code is out of the caches at every
+    step, and fetching it cost 0.23 ms a step against 0.10 ms (docs/flight.md#solver); gcc also
+    builds it 4-5x faster.
     """
     n, dt, sw = lay.n, cfg.dt_s, lay.stage
     z = ca.SX.sym("z", sw + NX)  # stage k's x_k, u_k, s_k and x_{k+1}: contiguous in w
