@@ -271,12 +271,43 @@ static void add_p(const double (*P)[NXP], const double *c, const double *x, doub
     for (v = 0; v < NXV; v++) VR(y, v) = acc[v];
 }
 
+/* Sums over the sides as vectors: lam t, max |r|, and r itself (NaN-sticky, which vmax is not) */
+typedef struct {
+    v4 comp, rmax, rsum;
+} side_sums;
+
+/* Lane block c of a stage's sides at slacks t, multipliers lam and residuals r: stores them with what
+   the next Newton system needs (1/t, lam/t, the barrier per value) and adds to the sums */
+static inline void set_sides(stage_t *s, int c, v4 tl, v4 tu, v4 ll, v4 lu, v4 rl, v4 ru, side_sums *sum) {
+    v4 il = 1.0 / tl, iu = 1.0 / tu;
+    VR(s->tL, c) = tl; VR(s->tU, c) = tu; VR(s->lL, c) = ll; VR(s->lU, c) = lu;
+    VR(s->rL, c) = rl; VR(s->rU, c) = ru; VR(s->iL, c) = il; VR(s->iU, c) = iu;
+    VR(s->gL, c) = ll * il; VR(s->gU, c) = lu * iu;
+    VR(s->srow, c) = ll * il + lu * iu;
+    sum->comp += ll * tl + lu * tu;
+    sum->rmax = vmax(sum->rmax, vmax(vabs(rl), vabs(ru)));
+    sum->rsum += rl + ru;
+}
+
+/* sum(lam t); *r_max = max |r|, NaN if any residual summed was NaN */
+static double side_totals(side_sums sum, double *r_max) {
+    *r_max = isfinite(hsum(sum.rsum)) ? hmax(sum.rmax) : NAN;
+    return hsum(sum.comp);
+}
+
+/* The targets of lam t in lane block c: sigma mu minus the predictor's dlam dt (corrector), 0 (predictor) */
+static inline void targets(const stage_t *s, int c, int corrector, v4 smu, v4 *tl, v4 *tu) {
+    *tl = corrector ? (v4)((smu - VC(s->cL, c)) * VC(s->mL, c)) : VZERO;
+    *tu = corrector ? (v4)((smu - VC(s->cU, c)) * VC(s->mU, c)) : VZERO;
+}
+
 /* Residuals at the iterate into res = [stat, eq, ineq] (max abs); returns the sum of lam*t. Also sets
    1/t, lam/t and the barrier Hessian per value for this iteration. */
 static double residuals(swarmd_qp *h, double *res) {
     int N = h->N, k, j, r, c;
-    double comp = 0.0, rs_max = 0.0, rd_max = 0.0, ri_max = 0.0;
+    double rs_max = 0.0, rd_max = 0.0, ri_max;
     double v[NC] AL, y[NC] AL;
+    side_sums sum = {VZERO, VZERO, VZERO};
     for (k = 0; k <= N; k++) {
         stage_t *s = h->st + k;
         /* stationarity: H z + g + [A B]' pi_k - [pi_{k-1}; 0] - J' (sign lam) */
@@ -285,24 +316,12 @@ static double residuals(swarmd_qp *h, double *res) {
         if (k > 0) /* pi's padding is 0 */
             for (j = 0; j < NXV; j++) VR(s->rs, j) -= VC(h->st[k - 1].pi, j);
         row_values(s, s->z, v);
-        v4 cp = VZERO, ri = VZERO, rsum = VZERO;
         for (c = 0; c < NCV; c++) { /* r = sign v - bound - t; y = -J' (sign lam) per value */
             v4 vc = VC(v, c), tl = VC(s->tL, c), tu = VC(s->tU, c), ll = VC(s->lL, c), lu = VC(s->lU, c);
-            v4 rl = VC(s->mL, c) * vc - VC(s->bL, c) - tl, ru = -VC(s->mU, c) * vc - VC(s->bU, c) - tu;
-            v4 il = 1.0 / tl, iu = 1.0 / tu;
-            VR(s->rL, c) = rl; VR(s->rU, c) = ru;
+            set_sides(s, c, tl, tu, ll, lu, VC(s->mL, c) * vc - VC(s->bL, c) - tl,
+                      -VC(s->mU, c) * vc - VC(s->bU, c) - tu, &sum);
             VR(y, c) = lu - ll;
-            cp += ll * tl + lu * tu;
-            VR(s->iL, c) = il; VR(s->iU, c) = iu;
-            VR(s->gL, c) = ll * il; VR(s->gU, c) = lu * iu;
-            VR(s->srow, c) = ll * il + lu * iu;
-            ri = vmax(ri, vmax(vabs(rl), vabs(ru)));
-            rsum += rl + ru; /* NaN-sticky, which vmax is not */
         }
-        comp += hsum(cp);
-        double rim = hmax(ri);
-        if (!isfinite(hsum(rsum))) rim = NAN;
-        if (!(rim <= ri_max)) ri_max = rim;
         add_jt(s, y, s->rs);
         for (j = 0; j < s->nz; j++) { /* x_0 and fixed inputs: no stationarity for them */
             if (s->fix[j] || (k == 0 && j < NX)) s->rs[j] = 0.0;
@@ -319,6 +338,7 @@ static double residuals(swarmd_qp *h, double *res) {
                 if (fabs(s->rd[r]) > rd_max) rd_max = fabs(s->rd[r]);
         }
     }
+    double comp = side_totals(sum, &ri_max);
     res[0] = rs_max; res[1] = rd_max; res[2] = ri_max;
     return comp;
 }
@@ -457,8 +477,8 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
     for (k = N; k >= 0; k--) {
         stage_t *s = h->st + k;
         for (c = 0; c < NCV; c++) {
-            v4 tgl = VZERO, tgu = VZERO; /* the targets of lam t (predictor: 0) */
-            if (corrector) { tgl = (smu - VC(s->cL, c)) * VC(s->mL, c); tgu = (smu - VC(s->cU, c)) * VC(s->mU, c); }
+            v4 tgl, tgu;
+            targets(s, c, corrector, smu, &tgl, &tgu);
             v4 rhl = tgl * VC(s->iL, c) - VC(s->lL, c) - VC(s->gL, c) * VC(s->rL, c);
             v4 rhu = tgu * VC(s->iU, c) - VC(s->lU, c) - VC(s->gU, c) * VC(s->rU, c);
             VR(y, c) = rhu - rhl;
@@ -526,8 +546,8 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
         row_values(s, s->dz, v);
         for (c = 0; c < NCV; c++) {
             v4 vc = VC(v, c), tl = VC(s->tL, c), tu = VC(s->tU, c), ll = VC(s->lL, c), lu = VC(s->lU, c);
-            v4 tgl = VZERO, tgu = VZERO; /* the targets of lam t (predictor: 0) */
-            if (corrector) { tgl = (smu - VC(s->cL, c)) * VC(s->mL, c); tgu = (smu - VC(s->cU, c)) * VC(s->mU, c); }
+            v4 tgl, tgu;
+            targets(s, c, corrector, smu, &tgl, &tgu);
             v4 dtl = VC(s->mL, c) * vc + VC(s->rL, c), dtu = VC(s->rU, c) - VC(s->mU, c) * vc;
             v4 dll = tgl * VC(s->iL, c) - ll - VC(s->gL, c) * dtl;
             v4 dlu = tgu * VC(s->iU, c) - lu - VC(s->gU, c) * dtu;
@@ -555,48 +575,37 @@ static sweep_t direction(swarmd_qp *h, int corrector, double sigma_mu, double ca
     return out;
 }
 
+/* x += a dx and r *= keep over n vectors, adding max |r| and r (NaN-sticky) to rmax and rsum */
+static inline void advance(double *x, const double *dx, double *r, int n, v4 va, v4 vk, v4 *rmax, v4 *rsum) {
+    for (int j = 0; j < n; j++) {
+        VR(x, j) += va * VC(dx, j);
+        v4 rj = vk * VC(r, j);
+        VR(r, j) = rj;
+        *rmax = vmax(*rmax, vabs(rj));
+        *rsum += rj;
+    }
+}
+
 /* The step, and what the next iteration needs of the new iterate: every residual of a QP is linear in
    the iterate and the direction zeroes its linearization, so each shrinks by exactly (1 - alpha)
    (up to rounding; the exit test recomputes them, see swarmd_qp_solve); 1/t, lam/t and the barrier
    per value are recomputed. Returns sum(lam t) and writes the residuals' max abs to res. */
 static double take_step(swarmd_qp *h, double alpha, double *res) {
-    int k, j, c;
-    double keep = 1.0 - alpha, rd_max = 0.0, ri_max = 0.0;
-    v4 va = VZERO + alpha, vk = VZERO + keep, cp = VZERO, rsm = VZERO, rdm = VZERO, ri = VZERO, rsum = VZERO;
-    for (k = 0; k <= h->N; k++) {
+    v4 va = VZERO + alpha, vk = VZERO + (1.0 - alpha), rsm = VZERO, rdm = VZERO;
+    side_sums sum = {VZERO, VZERO, VZERO};
+    for (int k = 0; k <= h->N; k++) {
         stage_t *s = h->st + k;
-        for (j = 0; j < NZV; j++) {
-            VR(s->z, j) += va * VC(s->dz, j);
-            v4 rs = vk * VC(s->rs, j);
-            VR(s->rs, j) = rs;
-            rsm = vmax(rsm, vabs(rs));
-            rsum += rs;
-        }
-        for (j = 0; j < NXV; j++) {
-            VR(s->pi, j) += va * VC(s->dpi, j);
-            v4 rd = vk * VC(s->rd, j);
-            VR(s->rd, j) = rd;
-            rdm = vmax(rdm, vabs(rd));
-            rsum += rd;
-        }
-        for (c = 0; c < NCV; c++) {
-            v4 tl = VC(s->tL, c) + va * VC(s->dtL, c), tu = VC(s->tU, c) + va * VC(s->dtU, c);
-            v4 ll = VC(s->lL, c) + va * VC(s->dlL, c), lu = VC(s->lU, c) + va * VC(s->dlU, c);
-            v4 rl = vk * VC(s->rL, c), ru = vk * VC(s->rU, c), il = 1.0 / tl, iu = 1.0 / tu;
-            VR(s->tL, c) = tl; VR(s->tU, c) = tu; VR(s->lL, c) = ll; VR(s->lU, c) = lu;
-            VR(s->rL, c) = rl; VR(s->rU, c) = ru; VR(s->iL, c) = il; VR(s->iU, c) = iu;
-            VR(s->gL, c) = ll * il; VR(s->gU, c) = lu * iu;
-            VR(s->srow, c) = ll * il + lu * iu;
-            cp += ll * tl + lu * tu;
-            ri = vmax(ri, vmax(vabs(rl), vabs(ru)));
-            rsum += rl + ru;
-        }
+        advance(s->z, s->dz, s->rs, NZV, va, vk, &rsm, &sum.rsum);
+        advance(s->pi, s->dpi, s->rd, NXV, va, vk, &rdm, &sum.rsum);
+        for (int c = 0; c < NCV; c++)
+            set_sides(s, c, VC(s->tL, c) + va * VC(s->dtL, c), VC(s->tU, c) + va * VC(s->dtU, c),
+                      VC(s->lL, c) + va * VC(s->dlL, c), VC(s->lU, c) + va * VC(s->dlU, c), vk * VC(s->rL, c),
+                      vk * VC(s->rU, c), &sum);
     }
-    rd_max = hmax(rdm);
-    ri_max = hmax(ri);
-    if (!isfinite(hsum(rsum))) ri_max = NAN; /* vmax drops NaN: any residual's NaN ends up here */
-    res[0] = hmax(rsm); res[1] = rd_max; res[2] = ri_max;
-    return hsum(cp);
+    double comp = side_totals(sum, &res[2]); /* NaN there if any residual is NaN: vmax drops it */
+    res[0] = hmax(rsm);
+    res[1] = hmax(rdm);
+    return comp;
 }
 
 /* the data of one step into the stages, and the sides; -2 if x_0 is not fixed */
