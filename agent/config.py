@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 from agent.configtree import ConfigError, build, load_toml
 from flight.io import LinkUrl, LinkUrlError
+from flight.link import parse_px4_params
 
 
 @dataclass(frozen=True)
@@ -29,14 +30,23 @@ class LinkSection:
     sysid: int = 0  # 0: the vehicle id
     origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the vehicle's EKF origin in the swarm frame
     signing_key_hex: str = ""
+    # PARAM_SET on the vehicle before arming, read back: "swarm" (COM_OBL_RC_ACT=5, COM_OF_LOSS_T=0.5) or
+    # "NAME=VALUE,..."; empty: set nothing (the vehicle must already be configured: docs/px4.md)
+    set_px4_params: str = ""
 
     def __post_init__(self) -> None:
         try:
             LinkUrl.parse(self.connect)
         except LinkUrlError as e:
             raise ValueError(f"connect: {e}") from None
+        if self.set_px4_params:
+            parse_px4_params(self.set_px4_params)
         if not 0 <= self.sysid <= 250:
             raise ValueError("sysid must be in [0, 250] (0: the vehicle id)")
+
+    @property
+    def px4_params(self) -> tuple[tuple[str, float], ...]:
+        return parse_px4_params(self.set_px4_params) if self.set_px4_params else ()
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import signal
+import math
 import sys
 import time
 from collections import deque
@@ -32,6 +32,7 @@ from agent.mission import MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
 from flight.controller import ControllerConfig, FlightController
 from flight.ladder import Rung
+from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
 from flight.link import LinkConfig, Px4Link
 from flight.nmpc import NmpcConfig
 from flight.runner import VehicleRunner
@@ -190,8 +191,11 @@ class Agent:
         out, self._pending = self._pending, []
         if now_s >= self._next["beacon"]:
             self._next["beacon"] = now_s + 1.0 / self.cfg.transport.beacon_hz
-            if s.state_fresh(now_s):
-                self.beacons.publish(t_sw, st.pos_ned_m, st.vel_ned_mps, s.neighbour_mode())
+            # DESIGN §9: a vehicle that may be in the air beacons in every state, with its mode flag; a stale
+            # estimate goes out stamped with its own age, so the neighbours' margins grow with it
+            age_s = now_s - st.stamp_s
+            if math.isfinite(age_s) and (s.state_fresh(now_s) or st.armed):
+                self.beacons.publish(t_sw - max(0.0, age_s), st.pos_ned_m, st.vel_ned_mps, s.neighbour_mode())
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
@@ -384,7 +388,9 @@ def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
     return (n0 - m, e0 - m, -120.0), (n1 + m, e1 + m, 1e3)
 
 
-async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False) -> int:
+async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False,
+                    shutdown_trigger=None) -> int:
+    """The daemon. ``shutdown_trigger``: an awaitable factory that replaces SIGINT/SIGTERM (tests, embedding)."""
     backend = open_transport(cfg)
     try:
         planner = make_planner(cfg, backend)
@@ -404,7 +410,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     # back to the unit's own start budget, counted from now (systemd never shortens the original one)
     notify.send("EXTEND_TIMEOUT_USEC=120000000", f"STATUS=NMPC ready ({ctrl.nmpc.how}); connecting")
     link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
-                              signing_key_hex=cfg.link.signing_key_hex))
+                              signing_key_hex=cfg.link.signing_key_hex, set_params=cfg.link.px4_params))
     session = FlightSession(link, ctrl)
     offset = cfg.clock_offset_s
     clock = (lambda: time.time() + offset) if offset else time.time
@@ -416,29 +422,23 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
 
     runner = VehicleRunner(cfg.link.connect, session, neighbours=_Nbrs(), rate_hz=cfg.control.rate_hz,
                            swarm_clock=clock)
-    stop = asyncio.Event()
-    state = {"quit_at": None, "ready_sent": False, "next_wd": 0.0, "took_control": False}
+    life = FlightLifecycle(session, exit_when_landed=False)
+    state = {"ready_sent": False, "next_wd": 0.0, "took_control": False}
     t_start = time.monotonic()
     ph_cpu = {"airborne": None, "landed": None}  # CPU from take-off to touchdown: the loop's own cost
 
-    def on_signal() -> None:
-        if state["quit_at"] is None:
-            state["quit_at"] = time.monotonic()
-            notify.send("STOPPING=1", "STATUS=landing (signal)")
-            agent.held_by_command = True
-            agent._event(time.monotonic() - t_start, "signal", "stop requested: landing under control")
-            runner.send(session.land(time.monotonic()))
-            if not session.flying and session.phase is not Phase.LANDING:
-                stop.set()
-
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, on_signal)
+    def on_stop(reason: str) -> None:
+        notify.send("STOPPING=1", "STATUS=landing (stop requested); exiting once disarmed")
+        agent.held_by_command = True
+        agent._event(time.monotonic() - t_start, "signal", f"stop requested ({reason}): landing under control")
 
     def on_tick(now: float) -> None:
         runner.send(agent.tick(now))
         for e in session.take_events():
             agent._event(now - t_start, e.kind, e.text, logged=e.kind != "ladder")  # the flight stack logged it
+        for t, text in life.events:
+            agent._event(t - t_start, "lifecycle", text, logged=True)
+        life.events.clear()
         if ph_cpu["airborne"] is None and session.flying:
             ph_cpu["airborne"] = (now, time.process_time())
         elif ph_cpu["airborne"] is not None and ph_cpu["landed"] is None and session.phase is Phase.LANDED:
@@ -451,30 +451,21 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
             state["ready_sent"] = notify.send("READY=1", f"STATUS={ph.value}") or not notify.enabled
         if state["ready_sent"] and agent.healthy and now >= state["next_wd"]:
             state["next_wd"] = now + (notify.watchdog_s or 2.0) / 4.0
-            notify.send("WATCHDOG=1", f"STATUS={ph.value}")
-        if state["quit_at"] is not None:
-            if ph in (Phase.LANDED, Phase.BOOT, Phase.PREFLIGHT, Phase.READY, Phase.PREFLIGHT_FAILED,
-                      Phase.ESTOP, Phase.OBSERVE_ONLY) or (ph is Phase.EXTERNAL and not session.state.armed):
-                stop.set()
-            elif now - state["quit_at"] > 90.0:
-                stop.set()
-        if ph is Phase.ESTOP and not session.state.armed:
-            stop.set()
+            notify.send("WATCHDOG=1", f"STATUS={ph.value}" + (" ARMED, stop requested" if life.stopping and
+                                                               session.state.armed else ""))
 
-    runner.on_tick = on_tick
     runner.idle = agent.idle
     try:
-        await runner.run(stop)
+        await run_lifecycle(runner, life, on_tick=on_tick, on_stop=on_stop, shutdown_trigger=shutdown_trigger)
     finally:
         rep = agent.report
-        out = {"id": cfg.id, "phase": session.phase.value, "events": rep.events, "refusal": rep.refusal,
+        out = {"id": cfg.id, "events": rep.events, "refusal": rep.refusal,
                "mission": rep.mission_id, "outcome": rep.outcome, "stages": rep.stages,
-               "ticks": runner.stats.as_dict(), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
+               **flight_report(runner, life), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
                "clock_bound_ms": round(1e3 * agent._clock_bound, 3),
                "clock_offsets_ms": {str(j): round(1e3 * o.offset_s, 3)
                                     for j, o in agent.offsets.offsets(clock()).items()},
                "neighbours_rejected": agent.neighbours.rejected.counts,
-               "preflight_problems": session.preflight_problems,
                "cpu": {"process_s": round(time.process_time(), 3), "wall_s": round(time.monotonic() - t_start, 3)}}
         if ph_cpu["airborne"]:
             (a_t, a_c), (b_t, b_c) = ph_cpu["airborne"], ph_cpu["landed"] or (time.monotonic(), time.process_time())
@@ -511,6 +502,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nodes", type=int, help="NMPC shooting nodes (control.nodes)")
     p.add_argument("--planner", choices=["gatp", "hungarian"])
     p.add_argument("--bundle", help="GATP model bundle folder")
+    p.add_argument("--set-px4-params", metavar="swarm|NAME=VALUE,...",
+                   help="PARAM_SET on the vehicle and read back before arming (link.set_px4_params); 'swarm' = "
+                        "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5")
     p.add_argument("--take-control", action="store_true",
                    help="take over a vehicle found flying at start (otherwise observe-only)")
     p.add_argument("--summary", help="write a JSON report here at exit")
@@ -519,7 +513,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         stream=sys.stdout)
     over = {"id": args.id, "swarm": args.swarm, "link.connect": args.connect, "control.rate_hz": args.rate_hz,
-            "control.nodes": args.nodes, "planner.kind": args.planner, "planner.bundle": args.bundle}
+            "control.nodes": args.nodes, "planner.kind": args.planner, "planner.bundle": args.bundle,
+            "link.set_px4_params": args.set_px4_params}
     try:
         if args.origin:
             o = parse_point(args.origin, name="--origin")

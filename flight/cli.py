@@ -3,8 +3,9 @@
     swarmd fly --connect udpin://127.0.0.1:14540 --goto 4,0,2
 
 Takes off to ``--alt`` (or the goto's ALT), flies to (N, E) in the swarm frame, holds.
-Ctrl-C (or SIGTERM) lands under control, disarms and exits. ``--land-after S`` lands S
-seconds after reaching the goal; ``--summary FILE`` writes a JSON report at exit.
+Ctrl-C (or SIGTERM) lands under control and exits once HEARTBEAT shows the vehicle
+disarmed (never before: flight/lifecycle.py). ``--land-after S`` lands S seconds after
+reaching the goal, with the same guarantees; ``--summary FILE`` writes a JSON report at exit.
 Neighbours for the ECBF come from the simulator's ground-truth feed (``--feed-port``).
 """
 
@@ -15,7 +16,6 @@ import asyncio
 import json
 import logging
 import math
-import signal
 import sys
 import time
 from pathlib import Path
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goto", default=None, help="N,E[,ALT] in the swarm frame; ALT above the takeoff point")
     p.add_argument("--alt", type=float, default=2.0, help="takeoff altitude above the takeoff point (m)")
     p.add_argument("--yaw-deg", type=float, default=0.0)
-    p.add_argument("--output", choices=("attitude", "rates"), default=None, help="setpoint type (default: rates)")
+    p.add_argument("--output", choices=("attitude", "rates"), default=None, help="setpoint type (default: attitude)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="control rate")
     p.add_argument("--nodes", type=int, default=None, help="NMPC shooting nodes over the 1.5 s horizon (default 15)")
     p.add_argument("--qp-interface", choices=QP_INTERFACES, default=DEFAULT_QP_INTERFACE,
@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--land-after", type=float, default=None, help="land this many seconds after reaching the goal")
     p.add_argument("--timeout", type=float, default=600.0, help="land after this many seconds in the air")
     p.add_argument("--fence", default=None, help="geofence N0,E0,N1,E1 (m, swarm frame); default none")
+    p.add_argument("--set-px4-params", default=None, metavar="swarm|NAME=VALUE,...",
+                   help="PARAM_SET these on the vehicle and read them back before arming; 'swarm' = "
+                        "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5, what a swarm without RC needs (docs/px4.md)")
     p.add_argument("--summary", default=None, help="write a JSON report here at exit")
     p.add_argument("--quiet", action="store_true", help="no live display")
     return p
@@ -58,10 +61,12 @@ def _fail(msg: str) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from flight.io import LinkUrl, LinkUrlError
+    from flight.link import parse_px4_params
     from flight.runner import parse_point
 
     try:
         url = LinkUrl.parse(args.connect)
+        args.px4_params = parse_px4_params(args.set_px4_params) if args.set_px4_params else ()
         origin = parse_point(args.origin, name="--origin")
         origin = origin + (0.0,) * (3 - len(origin))
         goto = parse_point(args.goto, name="--goto") if args.goto else None
@@ -91,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
 async def _fly(args, url, origin, goto, fence) -> int:
     from flight.controller import ControllerConfig, FlightController
+    from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
     from flight.link import LinkConfig, Px4Link
     from flight.neighbours import TruthFeedReceiver
     from flight.nmpc import NmpcConfig
@@ -106,31 +112,27 @@ async def _fly(args, url, origin, goto, fence) -> int:
         kw["fence_hi_ned_m"] = (fence[2], fence[3], 1e3)
     ctrl = FlightController(ControllerConfig(**kw))
     # state at the control rate: a faster stream only costs parsing here and sending in PX4
-    link = Px4Link(LinkConfig(sysid=args.sysid, origin_ned_m=tuple(origin), odometry_hz=args.rate_hz))
+    link = Px4Link(LinkConfig(sysid=args.sysid, origin_ned_m=tuple(origin), odometry_hz=args.rate_hz,
+                              set_params=args.px4_params))
     session = FlightSession(link, ctrl)
-    loop = asyncio.get_running_loop()
     feed = None
     if args.feed_port:
         feed_transport, feed = await TruthFeedReceiver.open(args.sysid - 1, "127.0.0.1", args.feed_port)
     runner = VehicleRunner(url, session, neighbours=feed, rate_hz=args.rate_hz)
-    stop = asyncio.Event()
-    quit_requested = {"at": None}
-
-    def on_signal() -> None:
-        if quit_requested["at"] is None:
-            quit_requested["at"] = time.monotonic()
-            print("swarmd fly: landing (signal received)", file=sys.stderr, flush=True)
-            runner.send(session.land(time.monotonic()))
-            if not session.flying and session.phase is not Phase.LANDING:
-                stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, on_signal)
+    life = FlightLifecycle(session, exit_when_landed=True)
 
     report = {"events": [], "reached_s": None, "takeoff_s": None, "goal_ned_m": None}
     t_start = time.monotonic()
     state = {"goto_sent_s": None, "reached_at": None, "last_print": 0.0, "airborne_at": None}
     goal = None
+
+    def on_stop(reason: str) -> None:
+        print(f"swarmd fly: landing ({reason}); exiting once the vehicle is disarmed", file=sys.stderr, flush=True)
+
+    def land(now: float, why: str) -> None:
+        if session.flying:
+            log.info("landing: %s", why)
+            runner.send(session.land(now))
 
     def on_tick(now: float) -> None:
         nonlocal goal
@@ -138,8 +140,11 @@ async def _fly(args, url, origin, goto, fence) -> int:
             report["events"].append({"t_s": round(now - t_start, 3), "kind": e.kind, "text": e.text})
             if not args.quiet or e.kind not in ("phase",):
                 log.info("%s: %s", e.kind, e.text)
+        for t, text in life.events:
+            report["events"].append({"t_s": round(t - t_start, 3), "kind": "lifecycle", "text": text})
+        life.events.clear()
         ph = session.phase
-        if ph is Phase.READY and state["airborne_at"] is None and quit_requested["at"] is None:
+        if ph is Phase.READY and state["airborne_at"] is None and not life.stopping:
             alt = goto[2] if goto and len(goto) == 3 else args.alt
             session.takeoff(now, alt)
             state["airborne_at"] = now
@@ -155,39 +160,30 @@ async def _fly(args, url, origin, goto, fence) -> int:
         if goal is not None and state["reached_at"] is None and np.linalg.norm(link.state.pos_ned_m - goal) <= 0.2:
             state["reached_at"] = now
             report["reached_s"] = round(now - state["goto_sent_s"], 3)
-        if args.land_after is not None and state["reached_at"] is not None and session.flying \
-                and now - state["reached_at"] >= args.land_after:
-            runner.send(session.land(now))
-        if state["airborne_at"] is not None and session.flying and now - state["airborne_at"] > args.timeout:
-            runner.send(session.land(now))
-        if ph in (Phase.LANDED, Phase.PREFLIGHT_FAILED, Phase.ESTOP):
-            if "cpu_airborne" in state and "cpu_flying" not in state:
-                t0, c0 = state["cpu_airborne"]
-                state["cpu_flying"] = (now - t0, time.process_time() - c0)
-            stop.set()
-        if ph is Phase.EXTERNAL and not link.state.armed:
-            stop.set()
-        if quit_requested["at"] is not None and now - quit_requested["at"] > 60.0:
-            stop.set()
+        if args.land_after is not None and state["reached_at"] is not None and \
+                now - state["reached_at"] >= args.land_after:
+            land(now, f"--land-after {args.land_after:g} s")
+        if state["airborne_at"] is not None and now - state["airborne_at"] > args.timeout:
+            land(now, f"--timeout {args.timeout:g} s")
+        if ph in (Phase.LANDED, Phase.PREFLIGHT_FAILED, Phase.ESTOP) and "cpu_airborne" in state \
+                and "cpu_flying" not in state:
+            t0, c0 = state["cpu_airborne"]
+            state["cpu_flying"] = (now - t0, time.process_time() - c0)
         if not args.quiet and now - state["last_print"] >= 0.5:
             state["last_print"] = now
             st = link.state
             sp = session.last_setpoint
             err = session.position_error_m()
-            print(f"[{now - t_start:7.2f}s] {ph.value:<12} pos N {st.pos_ned_m[0]:7.2f} E {st.pos_ned_m[1]:7.2f} "
-                  f"alt {-st.pos_ned_m[2]:6.2f}  err {err:5.2f} m  "
+            stage = session.landing_stage
+            print(f"[{now - t_start:7.2f}s] {(stage.value if stage else ph.value):<12} pos N {st.pos_ned_m[0]:7.2f} "
+                  f"E {st.pos_ned_m[1]:7.2f} alt {-st.pos_ned_m[2]:6.2f}  err {err:5.2f} m  "
                   f"{(sp.rung.value if sp else '-'):<8} solve {(sp.solve_s * 1e3 if sp else 0):5.2f} ms "
-                  f"missed {runner.stats.missed}", flush=True)
+                  f"missed {runner.stats.missed}{'  ARMED' if st.armed else ''}", flush=True)
 
-    runner.on_tick = on_tick
-    await runner.run(stop)
+    await run_lifecycle(runner, life, on_tick=on_tick, on_stop=on_stop)
     if feed is not None:
         feed_transport.close()
-    report["phase"] = session.phase.value
-    report["preflight_problems"] = session.preflight_problems
-    report["ticks"] = runner.stats.as_dict()
-    report["controller"] = dict(ctrl.stats, failed_by_status=dict(ctrl.failed_by_status))
-    report["solver"] = ctrl.nmpc.how
+    report.update(flight_report(runner, life))
     report["final_pos_ned_m"] = link.state.pos_ned_m.round(3).tolist()
     report["d_hat_mps2"] = ctrl.observer.d_hat.round(3).tolist()
     report["ecbf"] = ctrl.ecbf.as_dict()

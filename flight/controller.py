@@ -122,9 +122,13 @@ class FlightController:
         self._last_thrust_n = airframe.mass_kg * airframe.gravity_mps2
         self._brake_hold: np.ndarray | None = None
         self._offset = np.zeros(3)
+        self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
+        self._descend_int = 0.0
+        self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
-                      "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0}
+                      "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
+                      "faults": 0}
         self.failed_by_status: dict[str, int] = {}  # why solves failed (MAX_ITER, RESIDUAL, ...): for the report
 
     # --- commands ---------------------------------------------------------------------
@@ -149,6 +153,11 @@ class FlightController:
     def set_hover_thrust(self, hover_norm: float) -> None:
         if 0.05 <= hover_norm <= 0.95:
             self.hover_norm = float(hover_norm)
+
+    def set_reference(self, reference) -> None:
+        """Fly a reference planned elsewhere (anything with MinJerk's ``sample``/``end_s``, e.g. a landing
+        crawl); it is not clipped to the geofence."""
+        self.reference = reference
 
     def set_subgoal(self, goal_ned_m, now_s: float, state_vec: np.ndarray, *, v_max_mps: float | None = None) -> bool:
         """Re-plan the minimum-jerk reference from the current state to ``goal_ned_m``.
@@ -224,6 +233,7 @@ class FlightController:
         if self.reference is None:
             self.reference = MinJerk.hold(now_s, x[POS])
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
+        self._last_neighbours = (nb_pos, nb_vel)
         solved, result, solve_s = False, None, 0.0
         can_solve = self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s
         late = budget_s <= 0.0
@@ -265,6 +275,34 @@ class FlightController:
             self.stats["fallback_ticks"] += 1
         self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
         return sp
+
+    def fault_setpoint(self, now_s: float, state_vec: np.ndarray) -> Setpoint:
+        """An internal error in this tick (DESIGN §9): a failed solve for the ladder, and its braking fallback
+        against the last neighbours seen; if even that is not finite, level at hover thrust (what PX4 would
+        hold), which can always be sent."""
+        self.stats["faults"] += 1
+        self.stats["fallback_ticks"] += 1
+        try:
+            rung = self.ladder.update(now_s, state_age_s=0.0, solve_ok=False)
+            for ev in self.ladder.take_events():
+                self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
+            rung = Rung.BRAKING if rung in (Rung.NOMINAL, Rung.SHIFTED) else rung
+            x = np.array(state_vec, dtype=float)
+            sp = self._brake(x, *self._last_neighbours, rung, 0.0, descend=rung is Rung.LANDING)
+            vals = [*sp.q_nb, float(sp.thrust_norm)]
+            if all(map(math.isfinite, vals)) and 0.0 <= sp.thrust_norm <= 1.0:
+                self._last_thrust_n = sp.thrust_norm / self.hover_norm * self.af.mass_kg * self.af.gravity_mps2
+                return sp
+        except Exception:  # noqa: BLE001 - the last line of defence must not raise
+            pass
+        yaw = 0.0
+        try:
+            yaw = float(quat.to_euler(np.asarray(state_vec, dtype=float)[QUAT])[2])
+            yaw = yaw if math.isfinite(yaw) else 0.0
+        except Exception:  # noqa: BLE001
+            pass
+        return Setpoint("attitude", quat.from_euler(0.0, 0.0, yaw), np.zeros(3), self.hover_norm, Rung.BRAKING,
+                        False, 0.0)
 
     def _solve(self, now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed) -> NmpcResult:
         cfg, nm = self.cfg, self.nmpc
@@ -317,7 +355,13 @@ class FlightController:
             self._brake_hold = p + v * np.linalg.norm(v) / (2 * cfg.brake_mps2)
         a = 2.0 * (self._brake_hold - p) - 3.0 * v
         if descend:
-            a[2] = 2.0 * (cfg.land_speed_mps - v[2])
+            # speed loop with an integral, as PX4's: on the ground the thrust keeps falling (the landing's
+            # touchdown detector needs thrust well below hover with the vehicle not sinking)
+            err = self.descend_speed_mps - v[2]
+            self._descend_int = float(np.clip(self._descend_int + err / cfg.rate_hz, -0.5, 0.5))
+            a[2] = 2.0 * err + 6.0 * self._descend_int
+        else:
+            self._descend_int = 0.0
         k0, k1, d = self.ecbf.k0, self.ecbf.k1, self.ecbf.d_eff_m
         for pj, vj in zip(nb_pos, nb_vel):  # one closed-form ECBF projection per neighbour, nearest first
             pr, vr = p - pj, v - vj

@@ -40,10 +40,17 @@ class LinkUrl:
         if u.scheme == "serial":
             dev = u.path or u.netloc
             if not dev:
-                raise LinkUrlError(f"{text!r}: expected serial:///dev/ttyX?baud=921600")
+                raise LinkUrlError(f"{text!r}: expected serial:///dev/ttyX:921600 or serial:///dev/ttyX?baud=921600")
             q = parse_qs(u.query)
+            baud_text = q.get("baud", [""])[0]
+            # serial:///dev/ttyAMA0:921600 (the form the example configs use): a trailing :digits is the baud
+            head, sep, tail = dev.rpartition(":")
+            if sep and tail.isdigit() and head:
+                if baud_text and baud_text != tail:
+                    raise LinkUrlError(f"{text!r}: two baud rates ({tail} and ?baud={baud_text})")
+                dev, baud_text = head, tail
             try:
-                baud = int(q.get("baud", ["921600"])[0])
+                baud = int(baud_text or "921600")
             except ValueError as e:
                 raise LinkUrlError(f"{text!r}: baud must be an integer") from e
             if not hasattr(termios, f"B{baud}"):

@@ -39,8 +39,41 @@ ATTITUDE_MASK = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | M.ATTITUDE_T
                  | M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)  # 7
 RATES_MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE  # 128
 CHECKED_PARAMS = ("COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MPC_THR_HOVER")
+# What a swarm without RC needs from PX4 (docs/px4.md): Hold on offboard loss, and a short offboard timeout,
+# since with attitude/thrust setpoints PX4 flies the last one until then (a frozen companion must not let the
+# vehicle sink). ``--set-px4-params swarm`` sets these by PARAM_SET and reads them back.
+SWARM_PX4_PARAMS = (("COM_OBL_RC_ACT", 5), ("COM_OF_LOSS_T", 0.5))
+OFFBOARD_LOSS_MAX_S = 0.5  # the longest COM_OF_LOSS_T preflight accepts (attitude or rate setpoints)
+PARAM_SET_TRIES = 6
+
+
+def parse_px4_params(text: str) -> tuple[tuple[str, float], ...]:
+    """``swarm`` or ``NAME=VALUE[,NAME=VALUE...]`` (the ``--set-px4-params`` syntax); ValueError with a reason."""
+    text = text.strip()
+    if text == "swarm":
+        return SWARM_PX4_PARAMS
+    out = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, sep, value = item.partition("=")
+        name = name.strip().upper()
+        if not sep or not name or len(name) > 16 or not all(c.isalnum() or c == "_" for c in name):
+            raise ValueError(f"--set-px4-params: {item!r} is not NAME=VALUE (or use 'swarm')")
+        try:
+            v = float(value)
+        except ValueError:
+            raise ValueError(f"--set-px4-params: {name} = {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"--set-px4-params: {name} must be finite")
+        out.append((name, v))
+    if not out:
+        raise ValueError("--set-px4-params: nothing to set")
+    return tuple(out)
 _INT32 = struct.Struct("<i")
 _F32 = struct.Struct("<f")
+
+
+class SetpointError(ValueError):
+    """A setpoint that must not reach PX4 (non-finite, thrust out of range): a fault for the ladder."""
 
 
 class LandedState(enum.IntEnum):
@@ -62,8 +95,12 @@ class LinkConfig:
     command_retry_s: float = 0.25
     command_retries: int = 8
     signing_key_hex: str = ""  # 64 hex chars enable MAVLink 2 signing on outgoing frames
+    set_params: tuple[tuple[str, float], ...] = ()  # PARAM_SET at link-up, read back before preflight passes
 
     def __post_init__(self) -> None:
+        for item in self.set_params:
+            if len(item) != 2 or not isinstance(item[0], str) or not math.isfinite(float(item[1])):
+                raise ValueError(f"link.set_params: {item!r} is not (NAME, finite value)")
         if not 1 <= self.sysid <= 250:
             raise ValueError("link.sysid must be in [1, 250]")
         if not 20.0 <= self.odometry_hz <= 250.0:
@@ -148,6 +185,10 @@ class Px4Link:
         self._streams_set: set[int] = set()
         self._stream_sent_s: dict[int, float] = {}
         self._param_sent_s: dict[str, float] = {}
+        self.param_types: dict[str, int] = {}
+        self._set_wanted = dict(cfg.set_params)
+        self._set_tries: dict[str, int] = {}
+        self.param_set_failed: list[str] = []
         self._next_heartbeat_s = -math.inf
         self._link_up = False
         self._events: list[LinkEvent] = []
@@ -178,15 +219,28 @@ class Px4Link:
             rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
             if m.child_frame_id == M.MAV_FRAME_BODY_FRD:  # velocity in body axes: rotate to NED
                 vel = rotate(q, vel)
-            if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(q)):
-                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q / np.linalg.norm(q),
+            qn = float(np.linalg.norm(q))
+            if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(rates)) \
+                    and math.isfinite(qn) and qn > 0.5:
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q / qn,
                                      rates_frd_radps=rates, stamp_s=now_s)
+            else:
+                self._reject("non_finite_state", t)
         elif t == "LOCAL_POSITION_NED":
             pos = np.array([m.x, m.y, m.z]) + self._origin
-            self.state = replace(st, pos_ned_m=pos, vel_ned_mps=np.array([m.vx, m.vy, m.vz]), stamp_s=now_s)
+            vel = np.array([m.vx, m.vy, m.vz])
+            if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, stamp_s=now_s)
+            else:
+                self._reject("non_finite_state", t)
         elif t == "ATTITUDE_QUATERNION":
-            self.state = replace(st, q_nb=np.array([m.q1, m.q2, m.q3, m.q4]),
-                                 rates_frd_radps=np.array([m.rollspeed, m.pitchspeed, m.yawspeed]))
+            q = np.array([m.q1, m.q2, m.q3, m.q4])
+            rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
+            qn = float(np.linalg.norm(q))
+            if np.all(np.isfinite(rates)) and math.isfinite(qn) and qn > 0.5:
+                self.state = replace(st, q_nb=q / qn, rates_frd_radps=rates)
+            else:
+                self._reject("non_finite_state", t)
         elif t == "HEARTBEAT":
             if m.get_srcComponent() != M.MAV_COMP_ID_AUTOPILOT1:
                 return
@@ -216,12 +270,22 @@ class Px4Link:
                 value: float | int = _INT32.unpack(_F32.pack(m.param_value))[0]
             else:
                 value = float(m.param_value)
+            if m.param_type != M.MAV_PARAM_TYPE_INT32 and not math.isfinite(value):
+                self._reject("non_finite_param", name)
+                return
             self.params[name] = value
+            self.param_types[name] = m.param_type
             self._events.append(LinkEvent("param", {"name": name, "value": value}))
         elif t == "MESSAGE_INTERVAL":
             hz = self._streams_wanted.get(m.message_id)
-            if hz is not None and (m.interval_us == -1 if hz < 0 else abs(m.interval_us * hz * 1e-6 - 1.0) < 0.05):
+            # a stream that is off answers -1 from our simulator and 0 from PX4 ("not sent"): both mean off
+            if hz is not None and (m.interval_us in (-1, 0) if hz < 0 else abs(m.interval_us * hz * 1e-6 - 1.0) < 0.05):
                 self._streams_set.add(m.message_id)
+
+    def _reject(self, kind: str, what: str) -> None:
+        self.counters[kind] = self.counters.get(kind, 0) + 1
+        if self.counters[kind] in (1, 10, 100, 1000):
+            log.warning("vehicle %d: %s rejected (%s, %d so far)", self.cfg.sysid, what, kind, self.counters[kind])
 
     # --- output -----------------------------------------------------------------------
     def poll(self, now_s: float) -> list[bytes]:
@@ -268,12 +332,36 @@ class Px4Link:
 
     def _poll_params(self, now_s: float) -> list[bytes]:
         out = []
-        for name in CHECKED_PARAMS:
-            if name in self.params or now_s - self._param_sent_s.get(name, -math.inf) < 0.5:
+        for name in (*CHECKED_PARAMS, *self._set_wanted):
+            if name in self.params and not self._needs_set(name):
+                continue
+            if now_s - self._param_sent_s.get(name, -math.inf) < 0.5:
                 continue
             self._param_sent_s[name] = now_s
-            out.append(self.enc.pack(M.MAVLink_param_request_read_message(self.cfg.sysid, 1, name.encode(), -1)))
+            if name not in self.params:  # read first: PARAM_SET must carry the parameter's own type
+                out.append(self.enc.pack(M.MAVLink_param_request_read_message(self.cfg.sysid, 1, name.encode(), -1)))
+                continue
+            tries = self._set_tries.get(name, 0)
+            if tries >= PARAM_SET_TRIES:
+                if name not in self.param_set_failed:
+                    self.param_set_failed.append(name)
+                continue
+            self._set_tries[name] = tries + 1
+            out.append(self._param_set_bytes(name, self._set_wanted[name]))
         return out
+
+    def _needs_set(self, name: str) -> bool:
+        if name not in self._set_wanted or name in self.param_set_failed:
+            return False
+        want, have = self._set_wanted[name], self.params[name]
+        if self.param_types.get(name) == M.MAV_PARAM_TYPE_INT32:
+            return int(round(want)) != int(have)
+        return abs(float(want) - float(have)) > 1e-6 * max(1.0, abs(float(want)))
+
+    def _param_set_bytes(self, name: str, value: float) -> bytes:
+        ptype = self.param_types.get(name, M.MAV_PARAM_TYPE_REAL32)
+        wire = _F32.unpack(_INT32.pack(int(round(value))))[0] if ptype == M.MAV_PARAM_TYPE_INT32 else float(value)
+        return self.enc.pack(M.MAVLink_param_set_message(self.cfg.sysid, 1, name.encode(), wire, ptype))
 
     @property
     def streams_ready(self) -> bool:
@@ -281,7 +369,9 @@ class Px4Link:
 
     @property
     def params_ready(self) -> bool:
-        return all(n in self.params for n in CHECKED_PARAMS)
+        """Every checked parameter read, and every requested PARAM_SET read back (or given up on)."""
+        return all(n in self.params for n in (*CHECKED_PARAMS, *self._set_wanted)) and \
+            not any(self._needs_set(n) for n in self._set_wanted)
 
     @property
     def link_up(self) -> bool:
@@ -321,7 +411,7 @@ class Px4Link:
     def _setpoint(self, now_s: float, mask: int, q, rates, thrust: float) -> bytes:
         vals = [*map(float, q), *map(float, rates), float(thrust)]
         if not all(map(math.isfinite, vals)) or not 0.0 <= thrust <= 1.0:
-            raise ValueError(f"refusing to send a non-finite or out-of-range setpoint: {vals}")
+            raise SetpointError(f"refusing to send a non-finite or out-of-range setpoint: {vals}")
         self.counters["setpoints"] += 1
         t_ms = int(max(0.0, now_s - (self._t0_s or now_s)) * 1000) & 0xFFFFFFFF
         cls = M.MAVLink_set_attitude_target_message
@@ -333,18 +423,20 @@ class Px4Link:
 
 
 def unsafe_params(params: dict[str, float | int]) -> list[str]:
-    """Reasons the vehicle is unsafe to arm for a swarm without RC (DESIGN.md §9)."""
+    """Reasons the vehicle is unsafe to arm for a swarm without RC (DESIGN.md §9, docs/px4.md)."""
     out = []
     act = params.get("COM_OBL_RC_ACT")
     if act is None:
         out.append("COM_OBL_RC_ACT unknown")
-    elif int(act) not in (4, 5):  # 0-3 fall back to modes that need RC (Position, Altitude, Manual, RTL..)
-        out.append(f"COM_OBL_RC_ACT = {int(act)}: offboard loss would need RC; set 4 (Land) or 5 (Hold)")
+    elif int(act) != 5:  # 0-3 fall back to modes that need RC; 4 (Land) descends onto whatever is below
+        out.append(f"COM_OBL_RC_ACT = {int(act)}: offboard loss must hold position; set 5 (Hold), "
+                   "e.g. with --set-px4-params swarm")
     loss = params.get("COM_OF_LOSS_T")
     if loss is None:
         out.append("COM_OF_LOSS_T unknown")
-    elif not 0.1 <= float(loss) <= 3.0:
-        out.append(f"COM_OF_LOSS_T = {loss}: outside [0.1, 3] s")
+    elif not 0.1 <= float(loss) <= OFFBOARD_LOSS_MAX_S:
+        out.append(f"COM_OF_LOSS_T = {float(loss):g} s: with attitude setpoints PX4 flies the last one this long "
+                   f"after a companion stops; set 0.1-{OFFBOARD_LOSS_MAX_S:g} s, e.g. with --set-px4-params swarm")
     hover = params.get("MPC_THR_HOVER")
     if hover is None:
         out.append("MPC_THR_HOVER unknown")

@@ -33,6 +33,7 @@ class NeighbourMode(enum.IntEnum):
     LANDING = 3
     OBSERVE_ONLY = 4
     GROUND_TRUTH = 5  # from the simulator: the vehicle's controller state is not known
+    DOWN = 6  # landed and disarmed: no longer an obstacle in the air
 
 
 @dataclass(frozen=True)

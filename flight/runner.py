@@ -10,6 +10,7 @@ and slots the loop slept through count as missed.
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import time
 from collections.abc import Awaitable, Callable
@@ -21,23 +22,35 @@ from flight.io import LinkUrl, MavTransport
 from flight.neighbours import NeighbourSource, NeighbourState
 from flight.vehicle import FlightSession
 
+log = logging.getLogger("swarmd.runner")
+
 
 @dataclass
 class TickStats:
+    """DESIGN.md §6: a flying tick is *missed* unless it sent a fresh, successful NMPC setpoint on time, so
+    ``missed`` = late + fallback (+ faults); the parts are reported beside it."""
+
     slots: int = 0
     on_time: int = 0
-    missed: int = 0  # late or skipped slots, and solves that did not finish within their slot
-    fallback: int = 0  # setpoints from the failure ladder (shifted solution, braking)
+    late: int = 0  # late or skipped slots, and solves that did not finish within their slot
+    fallback: int = 0  # setpoints from the failure ladder (shifted solution, braking, internal faults)
+    faults: int = 0  # ticks whose code raised (counted, logged, served by the ladder)
+    hook_errors: int = 0  # the daemon's per-tick hook raised (counted, logged; flight goes on)
     idle: int = 0  # ticks outside flight (no solve expected)
     solve_s: list = field(default_factory=list)
     tick_s: list = field(default_factory=list)
+
+    @property
+    def missed(self) -> int:
+        return self.late + self.fallback
 
     def as_dict(self) -> dict:
         def q(v, p):
             return round(float(np.percentile(v, p)) * 1e3, 3) if v else None
 
-        flying = self.on_time + self.missed + self.fallback
-        return {"slots": self.slots, "on_time": self.on_time, "missed": self.missed, "fallback": self.fallback,
+        flying = self.on_time + self.missed
+        return {"slots": self.slots, "on_time": self.on_time, "missed": self.missed, "late": self.late,
+                "fallback": self.fallback, "faults": self.faults, "hook_errors": self.hook_errors,
                 "idle": self.idle, "missed_pct": round(100.0 * self.missed / flying, 3) if flying else 0.0,
                 "solve_ms_median": q(self.solve_s, 50), "solve_ms_p99": q(self.solve_s, 99),
                 "tick_ms_median": q(self.tick_s, 50), "tick_ms_p99": q(self.tick_s, 99)}
@@ -84,14 +97,20 @@ class VehicleRunner:
                     continue
                 late_slots = int((now - next_slot) / self.period_s)
                 if late_slots:
-                    self.stats.missed += late_slots
+                    self.stats.late += late_slots
                     self.stats.slots += late_slots
                     next_slot += late_slots * self.period_s
                 slot_end = next_slot + self.period_s
                 self._tick(time.monotonic(), slot_end)
                 next_slot = slot_end
                 if self.on_tick is not None:
-                    self.on_tick(time.monotonic())
+                    try:
+                        self.on_tick(time.monotonic())
+                    except Exception as e:  # the daemon's hook (planner, commands, status): log, keep flying
+                        self.stats.hook_errors += 1
+                        if self.stats.hook_errors in (1, 10, 100) or self.stats.hook_errors % 1000 == 0:
+                            log.exception("vehicle %d: tick hook raised (%d so far): %r",
+                                          self.session.link.cfg.sysid, self.stats.hook_errors, e)
                 await asyncio.sleep(0)  # let received datagrams in before the next slot
         finally:
             self.transport.close()
@@ -99,7 +118,16 @@ class VehicleRunner:
     def _tick(self, now: float, slot_end: float) -> None:
         ses = self.session
         before = ses.on_time_ticks + ses.fallback_ticks
-        out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
+        try:
+            out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
+        except Exception as e:  # DESIGN §9: nothing escapes a control tick (the session's own guard failed)
+            self.stats.faults += 1
+            self.stats.fallback += 1
+            self.stats.slots += 1
+            if self.stats.faults in (1, 10, 100) or self.stats.faults % 1000 == 0:
+                log.exception("vehicle %d: control tick raised (%d so far): %r", ses.link.cfg.sysid,
+                              self.stats.faults, e)
+            return
         self.send(out)
         done = time.monotonic()
         st = self.stats
@@ -115,7 +143,7 @@ class VehicleRunner:
         elif done <= slot_end:
             st.on_time += 1
         else:
-            st.missed += 1
+            st.late += 1
         if len(st.tick_s) > 200_000:  # bounded memory on long flights
             del st.tick_s[:100_000]
             del st.solve_s[:100_000]

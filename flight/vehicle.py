@@ -20,12 +20,25 @@ import numpy as np
 from flight import quaternion as quat
 from flight.controller import FlightController, Setpoint
 from flight.ladder import Rung
+from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
 from flight.link import LandedState, Px4Link, mavlink, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.neighbours import NeighbourMode, NeighbourState
 
 M = mavlink
 log = logging.getLogger("swarmd.vehicle")
+
+
+def sendable_problem(sp: Setpoint) -> str | None:
+    """Why a setpoint must not go to PX4 (None when it may)."""
+    vals = [*np.asarray(sp.q_nb, dtype=float), *np.asarray(sp.rates_frd_radps, dtype=float), float(sp.thrust_norm)]
+    if not all(map(math.isfinite, vals)):
+        return "non-finite"
+    if not 0.0 <= sp.thrust_norm <= 1.0:
+        return f"thrust {sp.thrust_norm:.3g} outside [0, 1]"
+    if sp.kind == "attitude" and not 0.5 < float(np.linalg.norm(sp.q_nb)) < 1.5:
+        return "not a unit quaternion"
+    return None
 
 
 class Phase(enum.Enum):
@@ -50,13 +63,24 @@ class SessionConfig:
     stream_before_offboard_s: float = 1.2  # PX4 needs >= 1 s of setpoints before OFFBOARD
     takeoff_tolerance_m: float = 0.2
     takeoff_settle_mps: float = 0.3  # and slower than this: a re-plan from a fast climb overshoots the altitude
-    land_below_ground_m: float = 0.3  # the landing reference ends this far below the takeoff point
-    touchdown_alt_m: float = 0.15  # below this height a landing vehicle sinks at 0.6 hover thrust
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
+    landing: LandingConfig = LandingConfig()
 
     def __post_init__(self) -> None:
         if self.stream_before_offboard_s < 1.0:
             raise ValueError("session.stream_before_offboard_s must be >= 1.0 (PX4's requirement)")
+
+
+@dataclass
+class LandingProgress:
+    """Where a landing stands (flight.landing's stages), for the session and its status."""
+
+    stage: LandStage
+    since_s: float
+    crawl: Crawl | None = None
+    contact_s: float | None = None
+    contact_thrust_norm: float = 0.0
+    disarm_sent_s: float = -math.inf
 
 
 @dataclass(frozen=True)
@@ -78,12 +102,16 @@ class FlightSession:
         self._ground_z: float | None = None
         self._takeoff_alt_m = 0.0
         self._target: np.ndarray | None = None
-        self._disarm_sent = False
+        self._landing: LandingProgress | None = None
+        self._touchdown = TouchdownDetector(cfg.landing)
+        self._px4_land_sent_s: float | None = None  # NAV_LAND handed to PX4 (last resort, or PX4 in charge)
         self._need_arm = False
         self._armed_ack = False
         self._hold_sent = False
         self.last_setpoint: Setpoint | None = None
         self.missed_ticks = 0
+        self.fault_ticks = 0
+        self.last_fault = ""
         self.on_time_ticks = 0
         self.fallback_ticks = 0
 
@@ -115,7 +143,9 @@ class FlightSession:
     def neighbour_mode(self) -> NeighbourMode:
         if self.phase is Phase.OBSERVE_ONLY:
             return NeighbourMode.OBSERVE_ONLY
-        if self.phase in (Phase.LANDING, Phase.LANDED):
+        if not self.link.state.armed and self.phase in (Phase.LANDED, Phase.EXTERNAL, Phase.ESTOP):
+            return NeighbourMode.DOWN
+        if self.phase is Phase.LANDING:
             return NeighbourMode.LANDING
         if self.phase in (Phase.TAKEOFF, Phase.FLYING):
             return self.ctrl.ladder.neighbour_mode()
@@ -161,18 +191,59 @@ class FlightSession:
         return self.goto(now_s, stop)
 
     def land(self, now_s: float) -> list[bytes]:
-        """Land under our own control when flying; PX4's NAV_LAND when it is in charge."""
+        """Land under our own control when flying (flight.landing); PX4's NAV_LAND when it is in charge.
+        Idempotent: a landing in progress goes on."""
         if self.phase in (Phase.TAKEOFF, Phase.FLYING):
-            ground = self._ground_z if self._ground_z is not None else self.link.state.pos_ned_m[2]
-            target = self.link.state.pos_ned_m.copy()
-            target[2] = ground + self.cfg.land_below_ground_m
-            self.ctrl.set_subgoal(target, now_s, self.link.state.state_vector(), v_max_mps=self.ctrl.cfg.land_speed_mps)
-            self._go(now_s, Phase.LANDING, "land requested")
+            self._begin_landing(now_s, "land requested")
             return []
         if self.phase in (Phase.EXTERNAL, Phase.OBSERVE_ONLY) and self.link.state.armed:
-            self._event(now_s, "command", "MAV_CMD_NAV_LAND sent (PX4 in charge)")
-            return [self.link.land(now_s)]
+            return self._px4_land(now_s, "PX4 in charge")
+        if self.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING):
+            self._go(now_s, Phase.READY, "take-off aborted by a land request")
+            if self.link.state.armed or self._armed_ack:
+                self._armed_ack = False
+                return [self.link.disarm(now_s)]  # still on the ground: the climb had not started
         return []
+
+    def _px4_land(self, now_s: float, why: str) -> list[bytes]:
+        self._px4_land_sent_s = now_s
+        self._event(now_s, "command", f"MAV_CMD_NAV_LAND sent ({why})")
+        return [self.link.land(now_s)]
+
+    @property
+    def landing_stage(self) -> LandStage | None:
+        return self._landing.stage if self._landing is not None and self.phase is Phase.LANDING else None
+
+    @property
+    def px4_landing(self) -> bool:
+        """PX4's own Land mode has been commanded by this session (beacons flag it non-cooperative)."""
+        return self._px4_land_sent_s is not None
+
+    def _begin_landing(self, now_s: float, why: str) -> None:
+        st = self.link.state
+        lc = self.cfg.landing
+        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        self._touchdown.reset()
+        self.ctrl.descend_speed_mps = lc.crawl_speed_mps  # the ladder's braking descent crawls too
+        self._go(now_s, Phase.LANDING, why)
+        if st.pos_ned_m[2] >= lc.crawl_from_z(ground) - 0.05:
+            self._start_crawl(now_s)
+            return
+        target = st.pos_ned_m.copy()
+        target[2] = lc.crawl_from_z(ground)
+        self._landing = LandingProgress(LandStage.DESCENT, now_s)
+        self.ctrl.set_subgoal(target, now_s, st.state_vector(), v_max_mps=lc.descent_speed_mps)
+
+    def _start_crawl(self, now_s: float) -> None:
+        st = self.link.state
+        lc = self.cfg.landing
+        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        crawl = Crawl.plan(now_s, st.pos_ned_m, float(st.vel_ned_mps[2]), lc.crawl_speed_mps, lc.floor_z(ground))
+        self.ctrl.set_reference(crawl)
+        self._landing = LandingProgress(LandStage.CRAWL, now_s, crawl=crawl)
+        self._touchdown.reset()
+        self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
+                                      "the vehicle (the estimated height is not trusted)")
 
     def estop(self, now_s: float) -> list[bytes]:
         self._go(now_s, Phase.ESTOP, "emergency stop")
@@ -228,7 +299,9 @@ class FlightSession:
         st = self.link.state
         ph = self.phase
         if ph is Phase.PREFLIGHT and self.link.params_ready and self.link.streams_ready and self.state_fresh(now_s):
-            self.preflight_problems = unsafe_params(self.link.params)
+            self.preflight_problems = [f"PARAM_SET {n} = {dict(self.link.cfg.set_params)[n]:g} not taken by PX4 "
+                                       f"(reads {self.link.params.get(n)})" for n in self.link.param_set_failed]
+            self.preflight_problems += unsafe_params(self.link.params)
             if self.preflight_problems:
                 self._go(now_s, Phase.PREFLIGHT_FAILED, "; ".join(self.preflight_problems))
             else:
@@ -254,6 +327,9 @@ class FlightSession:
                     self._go(now_s, Phase.READY, "not armed within 5 s")
         elif ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING):
             out += self._fly(now_s, swarm_now_s, neighbours, budget_s)
+        elif ph is Phase.EXTERNAL and self._px4_land_sent_s is not None and st.armed and not st.landing and \
+                now_s - self._px4_land_sent_s >= self.cfg.landing.land_command_retry_s:
+            out += self._px4_land(now_s, f"vehicle still armed in mode {st.main_mode}/{st.sub_mode}")
         return out
 
     def _level_q(self) -> np.ndarray:
@@ -273,22 +349,14 @@ class FlightSession:
     def _fly(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
              budget_s: float) -> list[bytes]:
         st = self.link.state
-        out: list[bytes] = []
-        if self.phase is Phase.LANDING and (st.landed is LandedState.ON_GROUND or not st.armed):
-            if st.armed and not self._disarm_sent:
-                out.append(self.link.disarm(now_s))
-                self._disarm_sent = True
-            out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.0))
+        L = self._landing if self.phase is Phase.LANDING else None
+        if L is not None:
             if not st.armed:
-                self._go(now_s, Phase.LANDED, "touched down and disarmed")
-            return out
-        if self.phase is Phase.LANDING and self._ground_z is not None and \
-                st.pos_ned_m[2] > self._ground_z - self.cfg.touchdown_alt_m:
-            # the last few centimetres: level, a little under hover thrust, until PX4 detects the ground
-            # (an NMPC pushing towards a target below the ground would cut the motors to zero on touchdown)
-            out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.6 * self.ctrl.hover_norm))
-            return out
-        sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
+                self._go(now_s, Phase.LANDED, "touched down and disarmed (HEARTBEAT)")
+                return []
+            if L.stage in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
+                return self._on_ground(now_s, L)
+        sp = self._control(now_s, swarm_now_s, neighbours, budget_s)
         self.last_setpoint = sp
         if sp.solved:
             self.on_time_ticks += 1
@@ -297,21 +365,121 @@ class FlightSession:
         if sp.rung is Rung.HOLD:
             if not self._hold_sent:
                 self._hold_sent = True
-                out.append(self.link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                             PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER, now_s=now_s))
+                out = [self.link.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                         PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER, now_s=now_s)]
                 self._go(now_s, Phase.EXTERNAL, "state estimate stale: PX4 Hold commanded")
-            return out
+                return out
+            return []
         if sp.rung is Rung.LANDING and self.phase is not Phase.LANDING:
-            self._go(now_s, Phase.LANDING, "failure ladder: landing")
-        if sp.kind == "rates":
-            out.append(self.link.rates_setpoint(now_s, sp.rates_frd_radps, sp.thrust_norm))
-        else:
-            out.append(self.link.attitude_setpoint(now_s, sp.q_nb, sp.thrust_norm))
-        if self.phase is Phase.TAKEOFF and self._target is not None and \
+            self._begin_landing(now_s, "failure ladder: landing")
+            L = self._landing
+        out = [self._send(now_s, sp)]
+        if L is not None:
+            out += self._landing_step(now_s, L, sp, neighbours, swarm_now_s)
+        elif self.phase is Phase.TAKEOFF and self._target is not None and \
                 np.linalg.norm(st.pos_ned_m - self._target) <= self.cfg.takeoff_tolerance_m and \
                 np.linalg.norm(st.vel_ned_mps) <= self.cfg.takeoff_settle_mps:
             self._go(now_s, Phase.FLYING, f"at {-st.pos_ned_m[2] + (self._ground_z or 0.0):.2f} m")
         return out
+
+    def _control(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
+                 budget_s: float) -> Setpoint:
+        """The controller's tick; an exception or an unsendable setpoint is a fault (DESIGN §9): counted,
+        logged with its cause, shown in status, and the ladder's fallback flies this tick."""
+        st = self.link.state
+        try:
+            sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
+            bad = sendable_problem(sp)
+            if bad is None:
+                return sp
+            why = f"setpoint not sendable: {bad}"
+        except Exception as e:
+            why = f"controller raised {e!r}"
+        self.fault_ticks += 1
+        self.last_fault = why[:200]
+        if self.fault_ticks in (1, 10, 100) or self.fault_ticks % 1000 == 0:
+            self._event(now_s, "fault", f"{why} ({self.fault_ticks} fault ticks): failure ladder")
+        return self.ctrl.fault_setpoint(now_s, st.state_vector())
+
+    def _send(self, now_s: float, sp: Setpoint) -> bytes:
+        if sp.kind == "rates":
+            return self.link.rates_setpoint(now_s, sp.rates_frd_radps, sp.thrust_norm)
+        return self.link.attitude_setpoint(now_s, sp.q_nb, sp.thrust_norm)
+
+    def _landing_step(self, now_s: float, L: LandingProgress, sp: Setpoint, neighbours: dict[int, NeighbourState],
+                      swarm_now_s: float) -> list[bytes]:
+        """Descent and crawl, flown by the controller: stage changes and the touchdown detector."""
+        st = self.link.state
+        lc = self.cfg.landing
+        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        if L.stage is LandStage.DESCENT and (st.pos_ned_m[2] >= lc.crawl_from_z(ground) - 0.05
+                                              or now_s >= self.ctrl.reference.end_s):
+            self._start_crawl(now_s)
+            return []
+        if L.stage is LandStage.CRAWL and L.crawl is not None and L.crawl.reached_floor(now_s) and \
+                st.pos_ned_m[2] >= L.crawl.floor_z_ned_m - 0.1:
+            # below every ground the budget allows and still not supported: hover, then PX4's Land
+            self._landing = LandingProgress(LandStage.HANDOVER, now_s)
+            v = st.vel_ned_mps
+            self.ctrl.set_subgoal(st.pos_ned_m + v * np.linalg.norm(v) / (2 * self.ctrl.cfg.brake_mps2), now_s,
+                                  st.state_vector())
+            self._event(now_s, "landing", "no ground contact down to the floor of the crawl: braking to a hover "
+                                          "to hand over to PX4's Land")
+            return []
+        if L.stage is LandStage.HANDOVER:
+            return self._maybe_hand_over(now_s, neighbours, swarm_now_s)
+        _, v_ref, _ = self.ctrl.reference.sample(now_s)
+        descending = float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
+        if self._touchdown.update(now_s, float(st.vel_ned_mps[2]), sp.thrust_norm, self.ctrl.hover_norm,
+                                  descending):
+            self._landing = LandingProgress(LandStage.SPOOL_DOWN, now_s, contact_s=now_s,
+                                            contact_thrust_norm=sp.thrust_norm)
+            self._event(now_s, "landing", f"ground contact (v_down {st.vel_ned_mps[2]:+.2f} m/s at thrust "
+                                          f"{sp.thrust_norm:.2f}, hover {self.ctrl.hover_norm:.2f}): spooling down")
+        return []
+
+    def _maybe_hand_over(self, now_s: float, neighbours: dict[int, NeighbourState],
+                         swarm_now_s: float) -> list[bytes]:
+        st = self.link.state
+        if np.linalg.norm(st.vel_ned_mps) > self.cfg.landing.handover_speed_mps:
+            return []
+        d_eff = self.ctrl.ecbf.d_eff_m
+        for nb in neighbours.values():
+            pred = np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * max(0.0, swarm_now_s - nb.stamp_s)
+            if np.linalg.norm(pred - st.pos_ned_m) < d_eff:
+                return []  # not clear of every neighbour: keep hovering (the NMPC keeps the barriers)
+        self._go(now_s, Phase.EXTERNAL, "handing over to PX4's Land from a braked hover (last resort)")
+        return self._px4_land(now_s, "last resort")
+
+    def _on_ground(self, now_s: float, L: LandingProgress) -> list[bytes]:
+        """Contact detected: idle thrust, level, streaming, until PX4 reports landed and disarm is confirmed."""
+        st = self.link.state
+        lc = self.cfg.landing
+        if st.vel_ned_mps[2] > lc.fall_speed_mps:
+            self._event(now_s, "landing", f"sinking at {st.vel_ned_mps[2]:.2f} m/s after the contact: not on the "
+                                          "ground, crawling again")
+            self._start_crawl(now_s)
+            return []
+        t = now_s - (L.contact_s if L.contact_s is not None else now_s)
+        thrust = spool_thrust(t, L.contact_thrust_norm, lc)
+        if L.stage is LandStage.SPOOL_DOWN and t >= lc.spool_down_s:
+            L.stage = LandStage.ON_GROUND
+            self._event(now_s, "landing", f"idle thrust {thrust:.2f}: waiting for PX4's land detector")
+        out = [self.link.attitude_setpoint(now_s, self._level_q_now(), thrust)]
+        if st.landed is LandedState.ON_GROUND:
+            if now_s - L.disarm_sent_s >= lc.disarm_retry_s:
+                if L.disarm_sent_s > -math.inf:
+                    self._event(now_s, "landing", "still armed on the ground: disarm sent again")
+                L.disarm_sent_s = now_s
+                out.append(self.link.disarm(now_s))
+        elif t >= lc.px4_confirm_s:
+            self._go(now_s, Phase.EXTERNAL, f"PX4 reports no landing {t:.1f} s after ground contact: PX4's Land "
+                                            "takes over on the ground")
+            out += self._px4_land(now_s, "landing not confirmed by PX4")
+        return out
+
+    def _level_q_now(self) -> np.ndarray:
+        return quat.from_euler(0.0, 0.0, quat.to_euler(self.link.state.q_nb)[2])
 
     @property
     def ground_z_ned_m(self) -> float | None:

@@ -23,13 +23,13 @@ from flight.mavlink_io import (
     PX4_SUB_AUTO_LOITER,
     mavlink,
 )
+from sim.land_detector import LandDetector, LandDetectorParams, LandInputs
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
-LANDED_AFTER_CONTACT_S = 0.3  # ground contact this long => landed (PX4's land detector is slower)
 
 
 class NavState(enum.Enum):
@@ -73,6 +73,9 @@ class Control(enum.Enum):
     LAND = "land"
 
 
+# COM_OBL_RC_ACT values (PX4 v1.16): 0 Position (needs RC), 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold,
+# 6 Terminate, 7 Disarm. PX4's default is 0; a swarm without RC needs 4 or 5, set like a user sets it.
+PX4_ACTIONS = {"px4-default": 0, "land": 4, "hold": 5}
 PARAM_INT32 = mavlink.MAV_PARAM_TYPE_INT32
 PARAM_REAL32 = mavlink.MAV_PARAM_TYPE_REAL32
 
@@ -86,12 +89,18 @@ class Px4Params:
     @classmethod
     def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float) -> Px4Params:
         return cls({
-            "COM_OBL_RC_ACT": (PARAM_INT32, 4 if failsafe_action == "land" else 5),
+            "COM_OBL_RC_ACT": (PARAM_INT32, PX4_ACTIONS[failsafe_action]),
             "COM_OF_LOSS_T": (PARAM_REAL32, 1.0),
             "MPC_THR_HOVER": (PARAM_REAL32, round(hover_thrust_norm, 4)),
             "COM_DISARM_LAND": (PARAM_REAL32, 2.0),
             "COM_DISARM_PRFLT": (PARAM_REAL32, 10.0),
             "MPC_LAND_SPEED": (PARAM_REAL32, 0.7),
+            "MPC_THR_MIN": (PARAM_REAL32, 0.12),
+            "MPC_MANTHR_MIN": (PARAM_REAL32, 0.08),
+            "LNDMC_TRIG_TIME": (PARAM_REAL32, 1.0),
+            "LNDMC_Z_VEL_MAX": (PARAM_REAL32, 0.25),
+            "LNDMC_XY_VEL_MAX": (PARAM_REAL32, 1.5),
+            "LNDMC_ROT_MAX": (PARAM_REAL32, 20.0),
             "MPC_TILTMAX_AIR": (PARAM_REAL32, 45.0),
             "MC_ROLLRATE_MAX": (PARAM_REAL32, 220.0),
             "MC_PITCHRATE_MAX": (PARAM_REAL32, 220.0),
@@ -125,6 +134,7 @@ class Px4Params:
 
 class Commander:
     def __init__(self, params: Px4Params) -> None:
+        self.detector = LandDetector(self._detector_params(params), float(params.get("MPC_THR_HOVER")))
         self.params = params
         self.armed = False
         self.terminated = False
@@ -135,7 +145,6 @@ class Commander:
         self.armed_at_s = -math.inf
         self.took_off = False
         self.on_ground = True
-        self._contact_since_s = 0.0
         self.landed = True
         self._landed_since_s = 0.0
         self.events: list[tuple[float, str]] = []
@@ -198,7 +207,7 @@ class Commander:
     def disarm(self, now_s: float, *, force: bool, reason: str = "command") -> int:
         if not self.armed:
             return ACCEPTED
-        if not force and not self.landed:
+        if not force and not (self.landed or self.detector.maybe_landed):
             self._event(now_s, "disarming denied: not landed")
             return TEMPORARILY_REJECTED
         self.armed = False
@@ -236,13 +245,25 @@ class Commander:
         return ACCEPTED
 
     # --- periodic ------------------------------------------------------------------
-    def update(self, now_s: float, on_ground: bool) -> None:
-        if on_ground and not self.on_ground:
-            self._contact_since_s = now_s
+    @staticmethod
+    def _detector_params(p: Px4Params) -> LandDetectorParams:
+        return LandDetectorParams(trig_time_s=float(p.get("LNDMC_TRIG_TIME")),
+                                  z_vel_max_mps=float(p.get("LNDMC_Z_VEL_MAX")),
+                                  xy_vel_max_mps=float(p.get("LNDMC_XY_VEL_MAX")),
+                                  rot_max_deg=float(p.get("LNDMC_ROT_MAX")), thr_min_norm=float(p.get("MPC_THR_MIN")),
+                                  manthr_min_norm=float(p.get("MPC_MANTHR_MIN")))
+
+    def climb_rate_control(self) -> bool:
+        """PX4 controls the climb rate itself (its land detector's thresholds differ): Hold and Land."""
+        return self.control() in (Control.HOLD, Control.LAND)
+
+    def update(self, now_s: float, on_ground: bool, land: LandInputs) -> None:
+        """``on_ground``: the physics' contact (for take-off); ``land``: what PX4's land detector sees."""
         self.on_ground = on_ground
         was_landed = self.landed
-        self.landed = on_ground and (now_s - self._contact_since_s >= LANDED_AFTER_CONTACT_S
-                                     or not self.took_off)
+        self.detector.p = self._detector_params(self.params)  # parameters may be set in flight
+        self.detector.hover = float(self.params.get("MPC_THR_HOVER"))
+        self.landed = self.detector.update(now_s, land)
         if self.landed and not was_landed:
             self._landed_since_s = now_s
             self._event(now_s, "landed")
@@ -255,7 +276,7 @@ class Commander:
         if self.took_off and self.landed and now_s - self._landed_since_s >= float(p.get("COM_DISARM_LAND")):
             self.disarm(now_s, force=True, reason="auto-disarm after landing")
             return
-        if not self.took_off and now_s - self.armed_at_s >= float(p.get("COM_DISARM_PRFLT")):
+        if not self.took_off and self.landed and now_s - self.armed_at_s >= float(p.get("COM_DISARM_PRFLT")):
             self.disarm(now_s, force=True, reason="auto-disarm, no takeoff")
             return
         if self.user_mode is NavState.OFFBOARD and self.failsafe is None and not self.setpoint_fresh(now_s):

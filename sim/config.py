@@ -84,7 +84,8 @@ class SimConfig:
     wake_hz: float = 250.0  # pacing loop wake-ups; physics substeps in between
     engine: Literal["casadi", "numpy"] = "casadi"  # numpy: the readable reference, several times the CPU
     compile_kernel: bool = True  # build the casadi tick to C once (cached); False: CasADi's interpreter
-    failsafe_action: Literal["hold", "land"] = "hold"
+    # COM_OBL_RC_ACT at start: PX4's default (0, needs RC: swarmd refuses it), or what a swarm sets
+    failsafe_action: Literal["px4-default", "hold", "land"] = "px4-default"
     speed: float = 1.0  # demos and viewing only; daemons expect real time
     spawn_spacing_m: float = 2.0  # grid layout when spawn_ned_m is empty
     spawn_ne_m: tuple[tuple[float, float], ...] = ()

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flight.controller import ControllerConfig, FlightController
-from flight.link import LinkConfig, Px4Link
+from flight.link import SWARM_PX4_PARAMS, LinkConfig, Px4Link
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.nmpc import EcbfNmpc
 from flight.vehicle import FlightSession, Phase
@@ -31,7 +31,8 @@ class Trace:
 
 class LoopbackFlight:
     def __init__(self, sim_cfg: SimConfig, ctrl_cfg: ControllerConfig | None = None, *,
-                 tick_hz: float = 100.0, neighbour_age_s: float = 0.0, nmpc: EcbfNmpc | None = None) -> None:
+                 tick_hz: float = 100.0, neighbour_age_s: float = 0.0, nmpc: EcbfNmpc | None = None,
+                 set_params: tuple[tuple[str, float], ...] = SWARM_PX4_PARAMS) -> None:
         ctrl_cfg = ctrl_cfg or ControllerConfig()
         self.world = SimWorld(sim_cfg)
         self.tick_s = 1.0 / tick_hz
@@ -41,7 +42,9 @@ class LoopbackFlight:
         self.sessions = []
         for i in range(sim_cfg.vehicles):
             nm = proto if i == 0 else proto.clone()
-            link = Px4Link(LinkConfig(sysid=i + 1, origin_ned_m=tuple(self.world.spawn_ned_m[i])))
+            # the simulator starts with PX4's defaults; the swarm's parameters are set as a user sets them
+            link = Px4Link(LinkConfig(sysid=i + 1, origin_ned_m=tuple(self.world.spawn_ned_m[i]),
+                                      set_params=set_params))
             self.sessions.append(FlightSession(link, FlightController(ctrl_cfg, self.world.airframe, nmpc=nm)))
         self.trace = Trace()
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []

@@ -111,6 +111,9 @@ class VehicleEndpoint:
         self._earliest_due_s = 0.0
         self._grid_phase_s = (index * 0.0037) % STREAM_GRID_S
         self._queue: deque[tuple[float, bytes]] = deque()
+        # the estimator's bias (swarm-frame NED, m) added to every position it reports: tests set it to
+        # give the estimate PX4's error against truth (a vertical drift between take-off and landing)
+        self.est_bias_ned_m = np.zeros(3)
 
     # --- outgoing ------------------------------------------------------------------
     def _emit(self, now_s: float, msg) -> None:
@@ -226,7 +229,7 @@ class VehicleEndpoint:
     def _estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Position (relative to spawn) and velocity with the realism profile's white noise."""
         w, i = self.world, self.index
-        p = w.local_pos_ned(i)
+        p = w.local_pos_ned(i) + self.est_bias_ned_m
         v = w.vel_ned(i)
         if w.pos_noise_m > 0 or w.vel_noise_mps > 0:
             if self._noise_k >= NOISE_BLOCK:

@@ -17,6 +17,7 @@ from flight import quaternion as quat
 from flight.airframe import SIH_QUADX, Airframe
 from sim.commander import Commander, Control, Px4Params
 from sim.config import SimConfig
+from sim.land_detector import LandInputs
 from sim.mavlink_endpoint import VehicleEndpoint
 from sim.physics import QuadPhysics
 from sim.px4_control import Allocator, PositionController, Px4Gains, RateController, attitude_control
@@ -95,6 +96,7 @@ class SimWorld:
         self.sp_thrust = np.zeros(n)
         self.sp_use_rates = np.zeros(n, dtype=bool)
         self.setpoints_accepted = np.zeros(n, dtype=np.int64)
+        self.thrust_flown = np.zeros(n)  # the collective thrust the inner loops flew last tick (land detector)
         # Hold / Land targets
         self.hold_pos = self.spawn_ned_m.copy()
         self.hold_yaw = yaw0.copy()
@@ -192,8 +194,18 @@ class SimWorld:
     def _update_commanders(self) -> None:
         on_ground = self.physics.state.on_ground
         s = self.physics.state
+        af = self.airframe
+        force = s.motor_norm.sum(axis=1) * af.motor_thrust_max_n / af.mass_kg
         for i, c in enumerate(self.commanders):
-            c.update(self.now_s, bool(on_ground[i]))
+            v = s.vel_ned_mps[i]
+            mode = self._control[i]
+            land = LandInputs(armed=c.armed, thrust_norm=float(self.thrust_flown[i]),
+                              vel_ned_mps=(float(v[0]), float(v[1]), float(v[2])),
+                              rate_xy_radps=float(np.hypot(s.rate_frd_radps[i, 0], s.rate_frd_radps[i, 1])),
+                              specific_force_mps2=af.gravity_mps2 if on_ground[i] else float(force[i]),
+                              climb_rate_control=mode in (Control.HOLD, Control.LAND),
+                              descent_commanded=mode is Control.LAND)
+            c.update(self.now_s, bool(on_ground[i]), land)
             if c.events:
                 self.events.extend((t, i, text) for t, text in c.events)
                 c.events.clear()
@@ -232,8 +244,17 @@ class SimWorld:
             vz = np.where(land, self.gains.land_speed_mps, np.nan)
             q_auto, thr_auto = self.pos_ctrl.update(s.pos_ned_m, s.vel_ned_mps, self.hold_pos,
                                                     np.zeros((self.n, 3)), vz, self.hold_yaw)
+            # PX4's position controller on ground contact (or before take-off) flies an empty setpoint with
+            # a large downward acceleration: level, minimum thrust (what lets its land detector finish)
+            contact = auto & np.array([c.detector.ground_contact for c in self.commanders])
+            if np.any(contact):
+                thr_auto = np.where(contact, self.gains.thr_min, thr_auto)
+                level = np.array([quat.from_euler(0.0, 0.0, y) for y in self.hold_yaw])
+                q_auto = np.where(contact[:, None], level, q_auto)
             q_sp = np.where(auto[:, None], q_auto, q_sp)
             thrust = np.where(auto, thr_auto, thrust)
+        self.thrust_flown = np.where(codes == _CODE[Control.IDLE], 0.0,
+                                     np.where(codes >= _CODE[Control.OFFBOARD], thrust, 0.0))
         return q_sp, thrust
 
     def _tick_numpy(self, q_sp: np.ndarray, thrust: np.ndarray, powered: np.ndarray) -> None:

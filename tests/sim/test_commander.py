@@ -11,17 +11,27 @@ from sim.commander import (
     Px4Params,
     nav_state_from_custom,
 )
+from sim.land_detector import LandInputs
 
 
 def make(action="hold"):
     return Commander(Px4Params.defaults(failsafe_action=action, hover_thrust_norm=0.49))
 
 
+def air(c, t, thrust=0.49):
+    c.update(t, False, LandInputs(c.armed, thrust, (0.0, 0.0, 0.0), 0.0, 9.8, c.climb_rate_control(), False))
+
+
+def ground(c, t, thrust=0.0, *, auto=False, descend=False):
+    """On the ground at rest: ``auto`` = PX4 flies the climb rate (Hold/Land), ``descend`` = it commands a descent."""
+    c.update(t, True, LandInputs(c.armed, thrust, (0.0, 0.0, 0.0), 0.0, 9.81, auto, descend))
+
+
 def fly(c, t=0.0):
     c.on_setpoint(t)
     assert c.set_mode(t, NavState.OFFBOARD) == ACCEPTED
     assert c.arm(t, force=False) == ACCEPTED
-    c.update(t + 0.01, on_ground=False)
+    air(c, t + 0.01)
     return t + 0.01
 
 
@@ -56,25 +66,26 @@ def test_offboard_in_air_needs_fresh_setpoint():
 def test_offboard_loss_after_com_of_loss_t(action, expected):
     c = make(action)
     t = fly(c)
-    c.update(t + 0.98, on_ground=False)
+    air(c, t + 0.98)
     assert c.nav_state is NavState.OFFBOARD and c.failsafe is None
-    c.update(t + 1.01, on_ground=False)
+    air(c, t + 1.01)
     assert c.nav_state is expected
     # setpoints coming back never re-enter OFFBOARD by themselves
     c.on_setpoint(t + 1.5)
-    c.update(t + 1.6, on_ground=False)
+    air(c, t + 1.6)
     assert c.nav_state is expected
 
 
 def test_failsafe_cleared_by_mode_change_and_disarm_shows_previous_mode():
     c = make("land")
     t = fly(c)
-    c.update(t + 1.2, on_ground=False)
+    air(c, t + 1.2)
     assert c.nav_state is NavState.AUTO_LAND
-    c.update(t + 5.0, on_ground=True)
-    c.update(t + 5.4, on_ground=True)  # land detector
-    assert c.landed and c.armed
-    c.update(t + 7.5, on_ground=True)  # COM_DISARM_LAND = 2 s
+    for k in range(105):  # PX4's Land on the ground: descent commanded, minimum thrust after contact
+        ground(c, t + 5.0 + 0.01 * k, 0.12, auto=True, descend=True)
+    assert c.landed and c.armed  # contact, maybe landed, landed: 3 x 0.33 s
+    for k in range(210):
+        ground(c, t + 6.05 + 0.01 * k, 0.12, auto=True, descend=True)  # COM_DISARM_LAND = 2 s
     assert not c.armed
     assert c.nav_state is NavState.OFFBOARD
 
@@ -84,19 +95,22 @@ def test_nav_land_then_disarm_returns_to_offboard():
     t = fly(c)
     c.land(t)
     assert c.nav_state is NavState.AUTO_LAND and c.control() is Control.LAND
-    c.update(t + 3.0, on_ground=True)
-    c.update(t + 3.4, on_ground=True)
-    c.update(t + 5.5, on_ground=True)
+    for k in range(330):
+        ground(c, t + 3.0 + 0.01 * k, 0.12, auto=True, descend=True)
     assert not c.armed and c.nav_state is NavState.OFFBOARD
 
 
-def test_loiter_becomes_mode_after_disarm():
+def test_hold_on_the_ground_never_lands_and_loiter_is_the_mode_after_disarm():
+    """PX4's Hold commands no descent, so its land detector never sees ground contact: a vehicle put in
+    Hold on the ground while armed stays armed and IN_AIR (what lifted vehicles off on real PX4)."""
     c = make()
     t = fly(c)
     c.set_mode(t, NavState.AUTO_LOITER)
-    c.update(t + 1, on_ground=True)
-    c.update(t + 1.4, on_ground=True)
-    c.update(t + 3.5, on_ground=True)
+    for k in range(1000):
+        ground(c, t + 0.01 * k, 0.3, auto=True)
+    assert c.armed and not c.landed
+    assert c.disarm(t + 10.0, force=False) == TEMPORARILY_REJECTED
+    c.disarm(t + 10.0, force=True)
     assert not c.armed and c.nav_state is NavState.AUTO_LOITER
 
 
@@ -107,10 +121,10 @@ def test_preflight_auto_disarm():
     c.arm(0.0, force=False)
     for k in range(1, 100):
         c.on_setpoint(k * 0.1)
-        c.update(k * 0.1, on_ground=True)
+        ground(c, k * 0.1)
     assert c.armed
     c.on_setpoint(10.0)
-    c.update(10.01, on_ground=True)
+    ground(c, 10.01)
     assert not c.armed
 
 

@@ -1,0 +1,191 @@
+"""Landing under the daemon's own control, sans-I/O (docs/design.md "Landing", docs/flight.md#landing).
+
+Why this exists: PX4's land detector (``MulticopterLandDetector``, v1.16) declares "maybe
+landed" in offboard attitude/rate mode only once the commanded thrust is at most
+``MPC_MANTHR_MIN + 0.01`` (0.09 by default). A companion that holds anything near hover
+thrust on the ground leaves the vehicle armed and IN_AIR forever, and when the companion
+then stops, PX4's offboard-loss Hold lifts it off again. So the landing has to bring the
+thrust down to idle, but only once the ground holds the vehicle: an estimated altitude
+can be wrong by most of a metre (PX4 SIH against its own truth: up to 0.83 m), so
+*nothing here trusts the estimated height for touchdown*. The stages:
+
+1. ``DESCENT`` at ``descent_speed`` to ``crawl_from`` above the estimated ground (the
+   estimator's vertical budget plus a margin, so the true ground is still below);
+2. ``CRAWL``: a constant-speed descent (``crawl_speed`` <= 0.5 m/s is the true touchdown
+   speed whatever the estimate's bias) that continues past the estimated ground down to a
+   floor below every ground the budget allows;
+3. ``SPOOL_DOWN`` once :class:`TouchdownDetector` sees the vehicle's *response* say
+   "supported": a descent is commanded and the thrust is well below hover, yet it does not
+   sink (the thrust/acceleration mismatch) for ``contact_s``. Thrust ramps to
+   ``idle_thrust`` (<= PX4's threshold); sinking faster than ``fall_speed`` means the
+   contact was wrong and the crawl resumes;
+4. ``ON_GROUND``: idle thrust, level, setpoints kept streaming, until PX4 reports ON_GROUND;
+   then disarm, retried until HEARTBEAT confirms it.
+
+If the crawl reaches its floor without contact, or PX4 does not confirm the landing in
+``px4_confirm_s`` after contact, the last resort is PX4's own Land mode, started from a
+braked hover clear of every neighbour by d_eff (the session's job; the beacon is flagged
+non-cooperative from then on).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+PX4_MANTHR_MIN_DEFAULT = 0.08  # PX4 v1.16 MPC_MANTHR_MIN; its land detector needs thrust <= this + 0.01
+
+
+class LandStage(enum.Enum):
+    DESCENT = "descent"
+    CRAWL = "crawl"
+    SPOOL_DOWN = "spool_down"
+    ON_GROUND = "on_ground"
+    HANDOVER = "handover"  # braking to a hover before PX4's Land takes over
+
+
+@dataclass(frozen=True)
+class LandingConfig:
+    descent_speed_mps: float = 0.5  # above the crawl
+    crawl_speed_mps: float = 0.3  # the true touchdown speed, whatever the estimate's vertical bias
+    vertical_budget_m: float = 0.8  # the estimator's vertical error the landing must tolerate
+    crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
+    floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this
+    contact_speed_mps: float = 0.12  # ground contact: |v_down| below this ...
+    contact_thrust_ratio: float = 0.85  # ... with thrust below this fraction of hover ...
+    contact_s: float = 0.3  # ... for this long, while a descent is commanded
+    spool_down_s: float = 0.4  # thrust ramps from its touchdown value to idle over this
+    idle_thrust_norm: float = 0.05  # on the ground; <= MPC_MANTHR_MIN + 0.01 so PX4 can detect the landing
+    fall_speed_mps: float = 0.5  # after contact, sinking faster than this: the contact was wrong
+    px4_confirm_s: float = 6.0  # PX4 must report ON_GROUND this long after contact, else PX4 Land
+    disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
+    handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
+    land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
+
+    def __post_init__(self) -> None:
+        if not 0.05 <= self.crawl_speed_mps <= 0.5:
+            raise ValueError("landing.crawl_speed_mps must be in [0.05, 0.5] m/s (the touchdown speed limit)")
+        if not self.crawl_speed_mps <= self.descent_speed_mps <= 3.0:
+            raise ValueError("landing.descent_speed_mps must be in [crawl_speed_mps, 3] m/s")
+        if not 0.0 <= self.idle_thrust_norm <= PX4_MANTHR_MIN_DEFAULT:
+            raise ValueError(f"landing.idle_thrust_norm must be in [0, {PX4_MANTHR_MIN_DEFAULT}] "
+                             "(PX4's land detector needs thrust <= MPC_MANTHR_MIN + 0.01)")
+        if self.vertical_budget_m < 0 or self.crawl_margin_m <= 0 or self.floor_margin_m <= 0:
+            raise ValueError("landing: vertical_budget_m >= 0, crawl_margin_m > 0 and floor_margin_m > 0")
+        if not 0.0 < self.contact_thrust_ratio < 1.0 or self.contact_s <= 0 or self.contact_speed_mps <= 0:
+            raise ValueError("landing: contact_thrust_ratio in (0, 1), contact_s > 0, contact_speed_mps > 0")
+        if self.fall_speed_mps <= self.contact_speed_mps:
+            raise ValueError("landing.fall_speed_mps must exceed contact_speed_mps")
+        if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
+            raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
+
+    def crawl_from_z(self, ground_z_ned_m: float) -> float:
+        """NED z below which (larger z) the descent is a crawl."""
+        return ground_z_ned_m - self.vertical_budget_m - self.crawl_margin_m
+
+    def floor_z(self, ground_z_ned_m: float) -> float:
+        """NED z the crawl never aims below: under every ground the vertical budget allows."""
+        return ground_z_ned_m + self.vertical_budget_m + self.floor_margin_m
+
+
+class TouchdownDetector:
+    """Ground contact from the vehicle's response, never from its estimated height.
+
+    ``update`` takes the thrust commanded on the previous tick, the estimated downward
+    speed and whether a descent is being commanded. Contact is when, for ``contact_s``
+    without a break, the vehicle is asked to go down, the thrust is below
+    ``contact_thrust_ratio`` x hover (in free air that accelerates it downward at >= 1.5
+    m/s^2, so it would be sinking faster than ``contact_speed`` within a tenth of a second),
+    and yet it does not sink.
+    """
+
+    def __init__(self, cfg: LandingConfig) -> None:
+        self.cfg = cfg
+        self._since_s: float | None = None
+
+    def reset(self) -> None:
+        self._since_s = None
+
+    def update(self, now_s: float, v_down_mps: float, thrust_norm: float, hover_norm: float,
+               descending: bool) -> bool:
+        c = self.cfg
+        supported = (descending and math.isfinite(v_down_mps) and abs(v_down_mps) < c.contact_speed_mps
+                     and thrust_norm <= c.contact_thrust_ratio * hover_norm)
+        if not supported:
+            self._since_s = None
+            return False
+        if self._since_s is None:
+            self._since_s = now_s
+        return now_s - self._since_s >= c.contact_s
+
+
+@dataclass(frozen=True)
+class Crawl:
+    """A vertical constant-speed reference: hold (north, east), go down at ``speed`` to ``floor_z``.
+
+    Duck-types :class:`flight.reference.MinJerk` (``sample``, ``goal_ned_m``, ``end_s``). The
+    vertical speed blends from ``v0_down`` to ``speed`` over ``blend_s`` with the quintic
+    smoothstep, so the acceleration starts and ends at zero.
+    """
+
+    start_s: float
+    p0_ned_m: np.ndarray
+    v0_down_mps: float
+    speed_mps: float
+    floor_z_ned_m: float
+    blend_s: float
+
+    @classmethod
+    def plan(cls, start_s: float, p0_ned_m, v0_down_mps: float, speed_mps: float, floor_z_ned_m: float,
+             a_max_mps2: float = 1.0) -> Crawl:
+        p0 = np.asarray(p0_ned_m, dtype=float).reshape(3)
+        v0 = float(v0_down_mps) if math.isfinite(v0_down_mps) else 0.0
+        blend = max(0.3, 1.875 * abs(speed_mps - v0) / a_max_mps2)
+        return cls(start_s, p0, v0, float(speed_mps), float(floor_z_ned_m), blend)
+
+    @property
+    def goal_ned_m(self) -> np.ndarray:
+        return np.array([self.p0_ned_m[0], self.p0_ned_m[1], self.floor_z_ned_m])
+
+    def _z(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        tb, v0, vc = self.blend_s, self.v0_down_mps, self.speed_mps
+        tau = np.clip(t / tb, 0.0, 1.0)
+        s = tau**3 * (10 - 15 * tau + 6 * tau * tau)
+        big_s = tau**4 * (2.5 - 3 * tau + tau * tau)  # the integral of s over tau
+        ds = 30 * tau * tau * (1 - tau) ** 2
+        in_blend = t < tb
+        z_blend = self.p0_ned_m[2] + v0 * t + (vc - v0) * tb * big_s
+        z_after = self.p0_ned_m[2] + v0 * tb + (vc - v0) * tb * 0.5 + vc * (t - tb)
+        z = np.where(in_blend, z_blend, z_after)
+        v = np.where(in_blend, v0 + (vc - v0) * s, vc)
+        a = np.where(in_blend, (vc - v0) / tb * ds, 0.0)
+        below = z >= self.floor_z_ned_m
+        return np.where(below, self.floor_z_ned_m, z), np.where(below, 0.0, v), np.where(below, 0.0, a)
+
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.maximum(np.atleast_1d(np.asarray(t_s, dtype=float)) - self.start_s, 0.0)
+        z, v, a = self._z(t)
+        n = len(t)
+        p = np.tile(self.p0_ned_m, (n, 1))
+        p[:, 2] = z
+        vel = np.zeros((n, 3))
+        vel[:, 2] = v
+        acc = np.zeros((n, 3))
+        acc[:, 2] = a
+        return p, vel, acc
+
+    def reached_floor(self, now_s: float) -> bool:
+        return bool(self._z(np.array([now_s - self.start_s]))[0][0] >= self.floor_z_ned_m)
+
+    @property
+    def end_s(self) -> float:
+        return math.inf
+
+
+def spool_thrust(t_since_contact_s: float, start_thrust_norm: float, cfg: LandingConfig) -> float:
+    """Thrust during the spool-down: linear from the touchdown value to idle, then idle."""
+    f = min(1.0, max(0.0, t_since_contact_s / cfg.spool_down_s))
+    return float(start_thrust_norm + (min(cfg.idle_thrust_norm, start_thrust_norm) - start_thrust_norm) * f)
