@@ -50,7 +50,7 @@ class LandStage(enum.Enum):
 @dataclass(frozen=True)
 class LandingConfig:
     descent_speed_mps: float = 0.5  # above the crawl
-    crawl_speed_mps: float = 0.3  # the true touchdown speed, whatever the estimate's vertical bias
+    crawl_speed_mps: float = 0.25  # the true touchdown speed (gusts add ~0.15), whatever the estimate's bias
     vertical_budget_m: float = 0.8  # the estimator's vertical error the landing must tolerate
     crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
     floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this

@@ -89,7 +89,7 @@ class FlightLifecycle:
             return [], True
         out: list[bytes] = []
         if self.stopping and (st.armed or not s.link.link_up) and \
-                now_s - self.state.armed_warned_s >= self.warn_every_s:
+                now_s - max(self.state.armed_warned_s, self.state.stop_requested_s) >= self.warn_every_s:
             self.state.armed_warned_s = now_s
             why = "no heartbeat: its state is unknown" if not s.link.link_up else f"phase {s.phase.value}"
             self._event(now_s, f"vehicle not known to be disarmed ({why}) {now_s - self.state.stop_requested_s:.0f} s "

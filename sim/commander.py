@@ -273,7 +273,8 @@ class Commander:
         if not self.armed:
             return
         p = self.params
-        if self.took_off and self.landed and now_s - self._landed_since_s >= float(p.get("COM_DISARM_LAND")):
+        disarm_land_s = float(p.get("COM_DISARM_LAND"))  # < 0 disables it, as in PX4
+        if self.took_off and self.landed and disarm_land_s >= 0 and now_s - self._landed_since_s >= disarm_land_s:
             self.disarm(now_s, force=True, reason="auto-disarm after landing")
             return
         if not self.took_off and self.landed and now_s - self.armed_at_s >= float(p.get("COM_DISARM_PRFLT")):

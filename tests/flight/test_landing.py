@@ -1,0 +1,160 @@
+"""Landing on PX4's rules (flight/landing.py) against the simulator's PX4 v1.16 land detector, in virtual
+time with real MAVLink bytes; and the flight lifecycle that never ends a process with the vehicle armed."""
+
+import numpy as np
+import pytest
+
+from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector
+from flight.lifecycle import FlightLifecycle
+from flight.link import LandedState
+from flight.neighbours import NeighbourMode
+from flight.vehicle import FlightSession, Phase
+from sim.commander import TEMPORARILY_REJECTED, NavState
+from sim.config import load_sim_config
+from sim.flight_harness import LoopbackFlight
+
+PORTS = {"bind_base_port": 33200, "send_base_port": 33250, "feed.base_port": 33300}
+
+
+def harness(realism=True, seed=3):
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": realism, "realism.seed": seed})
+    return LoopbackFlight(cfg)
+
+
+@pytest.fixture(scope="module")
+def nmpc():
+    """One NMPC build shared by the module's flights."""
+    return harness(realism=False).sessions[0].ctrl.nmpc
+
+
+def fly(nmpc, realism=True, seed=3, alt=2.0):
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": realism, "realism.seed": seed})
+    h = LoopbackFlight(cfg, nmpc=nmpc.clone())
+    assert h.takeoff(alt)
+    h.run_for(1.0)
+    return h, h.sessions[0]
+
+
+def run_lifecycle(h, life, seconds):
+    """Step the flight and its lifecycle; every time the lifecycle says 'done' the vehicle is disarmed."""
+    for _ in range(int(seconds / h.tick_s)):
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if done:
+            assert not h.world.commanders[0].armed
+            return True
+    return False
+
+
+@pytest.mark.parametrize("bias_down_m", [0.0, 0.8, -0.8])
+def test_landing_completes_on_px4s_detector_with_the_estimate_biased(nmpc, bias_down_m):
+    """Ctrl-C's path: the vehicle crawls down, the ground is found from its response, thrust goes to idle,
+    PX4's detector (thrust <= MPC_MANTHR_MIN + 0.01) lands it and the disarm is confirmed, with the estimate
+    off by +-0.8 m vertically since take-off; true touchdown <= 0.5 m/s."""
+    h, s = fly(nmpc)
+    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, bias_down_m])
+    h.run_for(1.0)
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    assert run_lifecycle(h, life, 40.0), (s.phase, s.landing_stage)
+    assert s.phase is Phase.LANDED and s.neighbour_mode() is NeighbourMode.DOWN
+    assert h.world.max_touchdown_speed_mps[0] <= 0.5, h.world.max_touchdown_speed_mps
+    texts = [e.text for e in s.take_events()]
+    assert any("ground contact" in t for t in texts)
+    assert not any("PX4's Land" in t for t in texts)  # no handover: our own landing finished it
+    c = h.world.commanders[0]
+    assert c.landed and not c.armed and c.nav_state is NavState.OFFBOARD
+
+
+def test_the_old_landing_never_completes_on_the_px4_detector(nmpc):
+    """The rule this replaced (0.6 x hover thrust below 0.15 m, disarm only on ON_GROUND) leaves the vehicle
+    armed and IN_AIR on the simulator's PX4 land detector, as it did on real PX4 v1.16."""
+
+    class OldLanding(FlightSession):
+        def _fly(self, now_s, swarm_now_s, neighbours, budget_s):
+            st = self.link.state
+            if self.phase is Phase.LANDING and st.pos_ned_m[2] > self._ground_z - 0.15:
+                out = [self.link.attitude_setpoint(now_s, self._level_q(), 0.6 * self.ctrl.hover_norm)]
+                if st.landed is LandedState.ON_GROUND:
+                    out.append(self.link.disarm(now_s))
+                return out
+            return super()._fly(now_s, swarm_now_s, neighbours, budget_s)
+
+    h, s = fly(nmpc, realism=False)
+    s.__class__ = OldLanding
+    s.land(h.now_s)
+    h.run_for(30.0)
+    c = h.world.commanders[0]
+    assert h.world.truth.on_ground[0]
+    assert c.armed and not c.landed and s.state.landed is LandedState.IN_AIR
+
+
+def test_a_vehicle_that_will_not_disarm_keeps_the_process_up_and_beaconing(nmpc):
+    h, s = fly(nmpc, realism=False)
+    c = h.world.commanders[0]
+    h.world.params[0].set("COM_DISARM_LAND", -1.0)  # no auto-disarm, and disarm commands refused
+    c.disarm = lambda now_s, *, force, reason="command": TEMPORARILY_REJECTED
+    life = FlightLifecycle(s, exit_when_landed=True)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    assert not run_lifecycle(h, life, 30.0)
+    assert c.armed and c.landed and s.phase is Phase.LANDING and s.landing_stage is LandStage.ON_GROUND
+    assert s.neighbour_mode() is NeighbourMode.LANDING  # still an obstacle to the others
+    texts = [e.text for e in s.take_events()]
+    assert sum("disarm sent again" in t for t in texts) >= 5
+    assert any("staying up" in t for _, t in life.events)
+
+
+def test_no_contact_down_to_the_floor_hands_over_to_px4_land_from_a_hover(nmpc):
+    """An estimate 2.5 m too low (beyond the budget): the crawl reaches its floor in the air, brakes to a
+    hover and hands over to PX4's Land; PX4 lands and disarms; the beacon is non-cooperative meanwhile."""
+    h, s = fly(nmpc, realism=False, alt=3.0)
+    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, 2.5])
+    h.run_for(1.0)
+    life = FlightLifecycle(s, exit_when_landed=True)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    assert h.run_for(40.0, lambda: s.phase is Phase.EXTERNAL)
+    assert s.px4_landing and s.neighbour_mode() is NeighbourMode.FALLBACK
+    assert np.linalg.norm(s.state.vel_ned_mps) <= 0.25
+    assert run_lifecycle(h, life, 40.0)
+    assert any("last resort" in e.text for e in s.take_events())
+
+
+def test_stop_before_the_link_is_up_ends_at_once(nmpc):
+    h = harness(realism=False)
+    life = FlightLifecycle(h.sessions[0], exit_when_landed=False)
+    life.request_stop(0.0, "test")
+    assert life.step(0.01) == ([], True)
+    assert "before the vehicle's link" in life.state.exit_reason
+
+
+def test_touchdown_detector_needs_descent_low_thrust_and_no_sinking():
+    cfg = LandingConfig()
+    d = TouchdownDetector(cfg)
+    t = 0.0
+    for _ in range(100):  # crawling in free air: sinking at the crawl speed
+        t += 0.01
+        assert not d.update(t, 0.3, 0.47, 0.49, True)
+    for _ in range(100):  # supported, but no descent asked for (a hover over a table is not a landing)
+        t += 0.01
+        assert not d.update(t, 0.0, 0.3, 0.49, False)
+    hits = [d.update(t + 0.01 * k, 0.0, 0.3, 0.49, True) for k in range(1, 40)]
+    assert not any(hits[:29]) and all(hits[30:])  # contact_s = 0.3 s without a break
+
+
+def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
+    c = Crawl.plan(10.0, [1.0, 2.0, -2.0], 0.5, 0.3, floor_z_ned_m=1.5)
+    p, v, a = c.sample(np.array([10.0, 10.0 + c.blend_s, 12.0, 100.0]))
+    assert v[0, 2] == pytest.approx(0.5) and v[1, 2] == pytest.approx(0.3) and v[2, 2] == pytest.approx(0.3)
+    assert np.all(p[:, :2] == [1.0, 2.0]) and p[3, 2] == 1.5 and v[3, 2] == 0.0
+    assert abs(a[0, 2]) < 1e-9 and c.reached_floor(100.0) and not c.reached_floor(11.0)
+
+
+@pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 1.2}])
+def test_landing_config_refuses_unsafe_values(bad):
+    with pytest.raises(ValueError):
+        LandingConfig(**bad)
