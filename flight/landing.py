@@ -1,4 +1,4 @@
-"""Landing under the daemon's own control, sans-I/O (docs/design.md "Landing", docs/flight.md#landing).
+"""Landing under the daemon's own control, sans-I/O (docs/flight.md#landing, docs/px4.md).
 
 Why this exists: PX4's land detector (``MulticopterLandDetector``, v1.16) declares "maybe
 landed" in offboard attitude/rate mode only once the commanded thrust is at most

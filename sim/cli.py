@@ -23,7 +23,8 @@ def _parser() -> argparse.ArgumentParser:
         s.add_argument("--config", help="TOML file with a [sim] table")
         s.add_argument("--vehicles", "-n", type=int, help="number of vehicles (default 4)")
         s.add_argument("--speed", type=float, help="pacing factor, for demos and viewing only (default 1)")
-        s.add_argument("--failsafe", choices=["hold", "land"], help="offboard-loss action (COM_OBL_RC_ACT)")
+        s.add_argument("--failsafe", choices=["px4-default", "hold", "land"],
+                       help="offboard-loss action at start (COM_OBL_RC_ACT; default PX4's 0, which swarmd refuses)")
         s.add_argument("--realism", action=argparse.BooleanOptionalAction, default=None,
                        help="noise, latency, gusts and battery drain (default on)")
         s.add_argument("--wind", type=float, nargs=3, metavar=("N", "E", "D"), help="mean wind, m/s NED")

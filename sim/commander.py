@@ -29,6 +29,7 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+FAILED = mavlink.MAV_RESULT_FAILED
 
 
 
@@ -87,10 +88,10 @@ class Px4Params:
     values: dict[str, tuple[int, float | int]] = field(default_factory=dict)
 
     @classmethod
-    def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float) -> Px4Params:
+    def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float, offboard_loss_s: float = 1.0) -> Px4Params:
         return cls({
             "COM_OBL_RC_ACT": (PARAM_INT32, PX4_ACTIONS[failsafe_action]),
-            "COM_OF_LOSS_T": (PARAM_REAL32, 1.0),
+            "COM_OF_LOSS_T": (PARAM_REAL32, float(offboard_loss_s)),
             "MPC_THR_HOVER": (PARAM_REAL32, round(hover_thrust_norm, 4)),
             "COM_DISARM_LAND": (PARAM_REAL32, 2.0),
             "COM_DISARM_PRFLT": (PARAM_REAL32, 10.0),

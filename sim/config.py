@@ -86,6 +86,7 @@ class SimConfig:
     compile_kernel: bool = True  # build the casadi tick to C once (cached); False: CasADi's interpreter
     # COM_OBL_RC_ACT at start: PX4's default (0, needs RC: swarmd refuses it), or what a swarm sets
     failsafe_action: Literal["px4-default", "hold", "land"] = "px4-default"
+    offboard_loss_timeout_s: float = 1.0  # COM_OF_LOSS_T at start (PX4's default; a swarm sets 0.5)
     speed: float = 1.0  # demos and viewing only; daemons expect real time
     spawn_spacing_m: float = 2.0  # grid layout when spawn_ned_m is empty
     spawn_ne_m: tuple[tuple[float, float], ...] = ()
@@ -112,6 +113,8 @@ class SimConfig:
             raise ValueError("control_hz must be >= 100 and divide physics_hz")
         if not 10 <= self.wake_hz <= self.physics_hz:
             raise ValueError("wake_hz must be in [10, physics_hz]")
+        if not 0.1 <= self.offboard_loss_timeout_s <= 60.0:
+            raise ValueError(f"offboard_loss_timeout_s must be in [0.1, 60] s, got {self.offboard_loss_timeout_s}")
         if not 0.05 <= self.speed <= 20:
             raise ValueError(f"speed must be in [0.05, 20], got {self.speed}")
         if self.spawn_ne_m and len(self.spawn_ne_m) != self.vehicles:

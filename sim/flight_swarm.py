@@ -72,7 +72,7 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
                     "--goto", f"{flight.goals_ne_m[i][0]},{flight.goals_ne_m[i][1]},{flight.alt_m}",
                     "--feed-port", str(cfg.feed.base_port + i), "--land-after", str(flight.hold_s),
                     "--timeout", str(flight.timeout_s), "--rate-hz", str(flight.rate_hz),
-                    "--summary", str(out_dir / f"vehicle{i}.json"), "--quiet"]
+                    "--summary", str(out_dir / f"vehicle{i}.json"), "--quiet", "--set-px4-params", "swarm"]
             if flight.output:
                 args += ["--output", flight.output]
             if flight.nodes:

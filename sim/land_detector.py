@@ -19,9 +19,10 @@ LNDMC_TRIG_TIME / 3 (0.33 s) and turns false at once:
   in a climb-rate mode thrust <= MPC_THR_MIN + 10 % of (hover - MPC_THR_MIN);
 - landed: maybe landed, held.
 
-Disarmed, every stage is true. Not modelled: the distance-sensor "close to ground" check
-(SIH's hysteresis factor with a valid range finder is the plain one modelled here) and the
-8 s no-vertical-estimate path (the simulator always has a vertical velocity estimate).
+Disarmed, every stage is true. Each time is multiplied by ``hysteresis_factor`` (3, as PX4
+does while its range finder is observable but invalid, which is what SIH measured). Not
+modelled: the distance-sensor "close to ground" check and the 8 s no-vertical-estimate path
+(the simulator always has a vertical velocity estimate).
 """
 
 from __future__ import annotations
@@ -40,6 +41,10 @@ class LandDetectorParams:
     manthr_min_norm: float = 0.08  # MPC_MANTHR_MIN
     freefall_acc_mps2: float = 2.0
     freefall_time_s: float = 0.3
+    # PX4 triples the three hysteresis times while a range finder is observable but not valid (SIH's, on the
+    # ground). Measured on PX4 v1.16 SIH with swarmd's landing: 2.4 s from idle thrust to "landed" (1 s x 2
+    # stages plus the telemetry path), so 3 here; 1 is PX4 without a range finder
+    hysteresis_factor: int = 3
 
 
 @dataclass(frozen=True)
@@ -82,7 +87,7 @@ class LandDetector:
     def __init__(self, params: LandDetectorParams = LandDetectorParams(), hover_thrust_norm: float = 0.5) -> None:
         self.p = params
         self.hover = hover_thrust_norm
-        t = params.trig_time_s / 3.0
+        t = params.trig_time_s / 3.0 * params.hysteresis_factor
         self._freefall = _Hysteresis(False, params.freefall_time_s)
         self._contact = _Hysteresis(True, t)
         self._maybe = _Hysteresis(True, t)

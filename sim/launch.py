@@ -26,6 +26,7 @@ import numpy as np
 
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
+from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
 from sim.config import load_sim_config
 
@@ -157,6 +158,8 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     sim_toml = out_dir / "sim.toml"
     sim_toml.write_text("[sim]\n" + f"vehicles = {len(local)}\nbind_base_port = {b}\nsend_base_port = {b + 50}\n"
                         f"first_sysid = {local[0] + 1}\nspawn_ne_m = {json.dumps(spawn[local].round(4).tolist())}\n"
+                        # what a swarm needs from PX4, set on its simulator as a user sets it (docs/px4.md)
+                        f"failsafe_action = \"hold\"\noffboard_loss_timeout_s = {OFFBOARD_LOSS_MAX_S}\n"
                         f"[sim.feed]\nenabled = false\n[sim.realism]\nenabled = {str(cfg.realism).lower()}\n"
                         f"seed = {cfg.seed}\n")
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message

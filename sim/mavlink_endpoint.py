@@ -21,6 +21,7 @@ from sim.commander import (
     ACCEPTED,
     CUSTOM_MODE,
     DENIED,
+    FAILED,
     UNSUPPORTED,
     Commander,
     NavState,
@@ -173,7 +174,7 @@ class VehicleEndpoint:
         iv = self._interval_s.get(msg_id)
         if iv is None:
             return 0
-        return -1 if math.isinf(iv) else int(round(iv * 1e6))
+        return 0 if math.isinf(iv) else int(round(iv * 1e6))  # PX4 v1.16 answers 0 for a stream it does not send
 
     # --- telemetry builders ----------------------------------------------------------
     def _build(self, mid: int, now_s: float) -> bytes:
@@ -352,9 +353,18 @@ class VehicleEndpoint:
         if not self._for_me(msg.target_system, msg.target_component):
             self.bad.add("wrong_target_system", now_s, f"command {msg.command} for {msg.target_system}")
             return
+        try:
+            self._command(msg, src, now_s)
+        except Exception as e:  # a handler error never swallows the ACK (PX4 answers every addressed command)
+            self.bad.add("handler_error", now_s, f"command {msg.command}: {e!r}")
+            self._ack(msg.command, FAILED, src, now_s)
+
+    def _command(self, msg, src: tuple[int, int], now_s: float) -> None:
         cmd = msg.command
         c = self.commander
-        p1, p2, p3 = float(msg.param1), float(msg.param2), float(msg.param3)
+        # NaN means "unset / default" in MAVLink command parameters, as PX4 reads them (stock SDKs send it)
+        p1, p2, p3 = (v if math.isfinite(v) else 0.0 for v in (float(msg.param1), float(msg.param2),
+                                                                 float(msg.param3)))
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             force = int(round(p2)) == FORCE_MAGIC
             if p1 >= 0.5:

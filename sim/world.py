@@ -86,6 +86,7 @@ class SimWorld:
         self.pos_noise_m = rz.pos_noise_m if rz.enabled else 0.0
         self.vel_noise_mps = rz.vel_noise_mps if rz.enabled else 0.0
         self.params = [Px4Params.defaults(failsafe_action=cfg.failsafe_action,
+                                          offboard_loss_s=cfg.offboard_loss_timeout_s,
                                           hover_thrust_norm=airframe.hover_thrust_norm) for _ in range(n)]
         self.commanders = [Commander(p) for p in self.params]
         self.endpoints = [VehicleEndpoint(self, i, self.commanders[i], np.random.default_rng(seeds[i + 1]))

@@ -75,7 +75,8 @@ class _Rig:
         args = [sys.executable, "-m", "agent.daemon", "--id", "1", "--swarm", "t", "--planner", "hungarian",
                 "--connect", f"udpin://127.0.0.1:{self.base + 50}", "--origin", "5,5,0",
                 "--listen", f"tcp/127.0.0.1:{self.zp + 1 + k}", "--peer", f"tcp/127.0.0.1:{self.zp}",
-                "--rate-hz", "25", "--nodes", "10", "--summary", str(self.tmp / f"agent{k}.json"), *extra]
+                "--rate-hz", "25", "--nodes", "10", "--summary", str(self.tmp / f"agent{k}.json"),
+                "--set-px4-params", "swarm", *extra]
         log = open(self.tmp / f"agent{k}.log", "w")
         p = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env or ENV, start_new_session=True)
         self.procs.append(p)

@@ -71,19 +71,21 @@ def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
 
 
 def test_fly_rejects_bad_arguments_without_a_traceback():
-    for args in (["--connect", "tcp://x:1"], ["--goto", "1,a"], ["--alt", "500"], ["--fence", "1,1,0,0"]):
+    for args in (["--connect", "tcp://x:1"], ["--goto", "1,a"], ["--alt", "500"], ["--fence", "1,1,0,0"],
+                 ["--set-px4-params", "COM_OBL_RC_ACT"], ["--set-px4-params", "COM_OF_LOSS_T=nan"]):
         p = subprocess.run([sys.executable, "-m", "flight.cli", *args], capture_output=True, text=True, timeout=60)
         assert p.returncode == 2, args
         assert "error:" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_fly_refuses_an_unsafe_vehicle(sim_factory, tmp_path):
+    """The simulator starts with PX4's defaults (COM_OBL_RC_ACT 0, COM_OF_LOSS_T 1 s): without
+    --set-px4-params, fly refuses with both reasons and never arms."""
     sim = sim_factory(vehicles=1)
-    sim.world.params[0].set("COM_OBL_RC_ACT", 0)
     out = tmp_path / "s.json"
     p = subprocess.run([sys.executable, "-m", "flight.cli", "--connect",
                         f"udpin://127.0.0.1:{sim.server.cfg.send_base_port}", "--summary", str(out), "--quiet"],
                        capture_output=True, text=True, timeout=60)
-    assert p.returncode == 3 and "COM_OBL_RC_ACT" in p.stderr
+    assert p.returncode == 3 and "COM_OBL_RC_ACT = 0" in p.stderr and "COM_OF_LOSS_T = 1 s" in p.stderr
     assert json.loads(out.read_text())["phase"] == "preflight_failed"
     assert not sim.world.commanders[0].armed

@@ -50,7 +50,11 @@ def test_int32_parameters_are_decoded_by_type_and_unsafe_ones_named():
     link.receive(px4_bytes(px4, M.MAVLink_param_value_message(b"COM_OBL_RC_ACT", as_float,
                                                                 M.MAV_PARAM_TYPE_INT32, 3, 0)), 0.0)
     assert link.params["COM_OBL_RC_ACT"] == 4
-    assert unsafe_params({"COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 1.0, "MPC_THR_HOVER": 0.49}) == []
+    assert unsafe_params({"COM_OBL_RC_ACT": 5, "COM_OF_LOSS_T": 0.5, "MPC_THR_HOVER": 0.49}) == []
+    # Land on offboard loss descends onto whatever is below; PX4's default 1 s lets a frozen companion's
+    # last attitude setpoint fly too long (a sinking vehicle): both refused with the fix in the reason
+    probs = unsafe_params({"COM_OBL_RC_ACT": 4, "COM_OF_LOSS_T": 1.0, "MPC_THR_HOVER": 0.49})
+    assert len(probs) == 2 and all("--set-px4-params swarm" in p for p in probs)
     probs = unsafe_params({"COM_OBL_RC_ACT": 0, "COM_OF_LOSS_T": 10.0})
     assert any("COM_OBL_RC_ACT = 0" in p for p in probs) and any("COM_OF_LOSS_T" in p for p in probs)
     assert any("MPC_THR_HOVER unknown" in p for p in probs)
@@ -126,3 +130,86 @@ def test_serial_transport_over_a_pty_carries_mavlink_both_ways():
     assert [m.get_type() for m in parsed] == ["HEARTBEAT"]
     os.close(master)
     os.close(slave)
+
+
+def _px4_param(px4, name: str, value, ptype=M.MAV_PARAM_TYPE_REAL32):
+    wire = struct.unpack("<f", struct.pack("<i", int(value)))[0] if ptype == M.MAV_PARAM_TYPE_INT32 else value
+    return px4_bytes(px4, M.MAVLink_param_value_message(name.encode(), wire, ptype, 3, 0))
+
+
+def _sent(packets, msg_type):
+    from flight.mavlink_io import DatagramParser
+
+    return [m for p in packets for m in DatagramParser().parse(p).messages if m.get_type() == msg_type]
+
+
+def test_set_px4_params_reads_the_type_sets_and_reads_back():
+    """--set-px4-params: read (to learn PX4's type), PARAM_SET with that type, done only once read back."""
+    from flight.link import SWARM_PX4_PARAMS
+
+    link = Px4Link(LinkConfig(sysid=1, set_params=SWARM_PX4_PARAMS))
+    px4 = Encoder(1, 1)
+    link.receive(px4_bytes(px4, M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)), 0.0)
+    link.receive(_px4_param(px4, "COM_OBL_RC_ACT", 0, M.MAV_PARAM_TYPE_INT32), 0.1)
+    for name, v in (("COM_OF_LOSS_T", 1.0), ("MPC_THR_HOVER", 0.5)):
+        link.receive(_px4_param(px4, name, v), 0.1)
+    assert not link.params_ready
+    sets = _sent(link.poll(1.0), "PARAM_SET")
+    by_name = {m.param_id: m for m in sets}
+    assert set(by_name) == {"COM_OBL_RC_ACT", "COM_OF_LOSS_T"}
+    rc = by_name["COM_OBL_RC_ACT"]
+    assert rc.param_type == M.MAV_PARAM_TYPE_INT32 and struct.unpack("<i", struct.pack("<f", rc.param_value))[0] == 5
+    link.receive(_px4_param(px4, "COM_OBL_RC_ACT", 5, M.MAV_PARAM_TYPE_INT32), 1.1)
+    link.receive(_px4_param(px4, "COM_OF_LOSS_T", 0.5), 1.1)
+    assert link.params_ready and not link.param_set_failed
+
+
+def test_a_parameter_px4_will_not_take_is_given_up_on_and_named():
+    link = Px4Link(LinkConfig(sysid=1, set_params=(("COM_OF_LOSS_T", 0.5),)))
+    px4 = Encoder(1, 1)
+    link.receive(px4_bytes(px4, M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)), 0.0)
+    for name, v in (("COM_OBL_RC_ACT", 5), ("COM_OF_LOSS_T", 1.0), ("MPC_THR_HOVER", 0.5)):
+        link.receive(_px4_param(px4, name, v, M.MAV_PARAM_TYPE_INT32 if name == "COM_OBL_RC_ACT" else
+                                M.MAV_PARAM_TYPE_REAL32), 0.1)
+    for k in range(20):  # PX4 keeps answering 1.0
+        link.receive(px4_bytes(px4, M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)), 1.0 + k)
+        link.poll(1.0 + k)
+        link.receive(_px4_param(px4, "COM_OF_LOSS_T", 1.0), 1.05 + k)
+    assert link.param_set_failed == ["COM_OF_LOSS_T"] and link.params_ready
+
+
+@pytest.mark.parametrize("text", ["COM_OBL_RC_ACT", "X=1,=2", "A=nan", "", "BAD-NAME=1"])
+def test_set_px4_params_syntax_errors(text):
+    from flight.link import parse_px4_params
+
+    with pytest.raises(ValueError):
+        parse_px4_params(text)
+
+
+def test_message_interval_zero_means_off_and_ends_the_requests():
+    """PX4 answers interval_us = 0 for a stream it has switched off: the link must accept it, not re-send
+    SET/GET_MESSAGE_INTERVAL for the whole flight."""
+    link = Px4Link(LinkConfig(sysid=1))
+    px4 = Encoder(1, 1)
+    link.receive(px4_bytes(px4, M.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)), 0.0)
+    first = _sent(link.poll(0.0), "COMMAND_LONG")
+    assert first
+    answers = {M.MAVLINK_MSG_ID_ODOMETRY: 10000, M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 200000,
+               M.MAVLINK_MSG_ID_SYS_STATUS: 200000, M.MAVLINK_MSG_ID_ATTITUDE: 0,
+               M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 0, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: -1}
+    for mid, us in answers.items():
+        link.receive(px4_bytes(px4, M.MAVLink_message_interval_message(mid, us)), 0.1)
+    later = [m for t in (1.0, 2.0, 3.0) for m in _sent(link.poll(t), "COMMAND_LONG")
+             if m.command in (M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL)]
+    assert later == [] and link.streams_ready
+
+
+def test_non_finite_state_messages_are_rejected_and_counted():
+    link = Px4Link(LinkConfig(sysid=1))
+    px4 = Encoder(1, 1)
+    nan = float("nan")
+    link.receive(px4_bytes(px4, M.MAVLink_local_position_ned_message(0, nan, 0, 0, 0, 0, 0)), 1.0)
+    link.receive(px4_bytes(px4, M.MAVLink_attitude_quaternion_message(0, 1, 0, 0, 0, nan, 0, 0, [0, 0, 0, 0])), 1.0)
+    link.receive(px4_bytes(px4, M.MAVLink_attitude_quaternion_message(0, 0, 0, 0, 0, 0, 0, 0, [0, 0, 0, 0])), 1.0)
+    assert link.counters["non_finite_state"] == 3
+    assert link.state.stamp_s == -math.inf and np.all(np.isfinite(link.state.q_nb))

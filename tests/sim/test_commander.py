@@ -81,11 +81,11 @@ def test_failsafe_cleared_by_mode_change_and_disarm_shows_previous_mode():
     t = fly(c)
     air(c, t + 1.2)
     assert c.nav_state is NavState.AUTO_LAND
-    for k in range(105):  # PX4's Land on the ground: descent commanded, minimum thrust after contact
+    for k in range(305):  # PX4's Land on the ground: descent commanded, minimum thrust after contact
         ground(c, t + 5.0 + 0.01 * k, 0.12, auto=True, descend=True)
-    assert c.landed and c.armed  # contact, maybe landed, landed: 3 x 0.33 s
+    assert c.landed and c.armed  # contact, maybe landed, landed: 3 x 1 s (SIH's hysteresis)
     for k in range(210):
-        ground(c, t + 6.05 + 0.01 * k, 0.12, auto=True, descend=True)  # COM_DISARM_LAND = 2 s
+        ground(c, t + 8.05 + 0.01 * k, 0.12, auto=True, descend=True)  # COM_DISARM_LAND = 2 s
     assert not c.armed
     assert c.nav_state is NavState.OFFBOARD
 
@@ -95,7 +95,7 @@ def test_nav_land_then_disarm_returns_to_offboard():
     t = fly(c)
     c.land(t)
     assert c.nav_state is NavState.AUTO_LAND and c.control() is Control.LAND
-    for k in range(330):
+    for k in range(520):
         ground(c, t + 3.0 + 0.01 * k, 0.12, auto=True, descend=True)
     assert not c.armed and c.nav_state is NavState.OFFBOARD
 

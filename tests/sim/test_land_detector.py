@@ -2,7 +2,7 @@
 
 import pytest
 
-from sim.land_detector import LandDetector, LandInputs
+from sim.land_detector import LandDetector, LandDetectorParams, LandInputs
 
 HOVER = 0.49
 
@@ -21,7 +21,7 @@ def airborne(det):
 
 def test_offboard_attitude_needs_thrust_at_manthr_min():
     """A vehicle held on the ground at 0.3 thrust (the old landing) is never landed; at 0.09 it is."""
-    det = LandDetector(hover_thrust_norm=HOVER)
+    det = LandDetector(LandDetectorParams(hysteresis_factor=1), hover_thrust_norm=HOVER)
     t = airborne(det)
     assert not det.landed and not det.ground_contact
     t = run(det, t, 20.0, thrust=0.3)
@@ -40,7 +40,12 @@ def test_timings_are_three_hysteresis_stages():
     t_contact = t
     while not det.landed:
         t = run(det, t, 0.01, thrust=0.05)
-    assert t - t_contact == pytest.approx(1.0, abs=0.05)  # LNDMC_TRIG_TIME: 3 x 1/3 s
+    assert t - t_contact == pytest.approx(3.0, abs=0.05)  # LNDMC_TRIG_TIME: 3 stages x 1/3 s x factor 3 (SIH)
+    plain = LandDetector(LandDetectorParams(hysteresis_factor=1), hover_thrust_norm=HOVER)
+    t = t_contact = airborne(plain)
+    while not plain.landed:
+        t = run(plain, t, 0.01, thrust=0.05)
+    assert t - t_contact == pytest.approx(1.0, abs=0.05)  # PX4 without a range finder
 
 
 @pytest.mark.parametrize("vz,rate,force", [(0.3, 0.0, 9.81), (0.0, 0.5, 9.81), (0.0, 0.0, 0.5)])
@@ -53,7 +58,7 @@ def test_motion_rotation_or_free_fall_blocks_landing(vz, rate, force):
 
 def test_climb_rate_modes_need_a_commanded_descent():
     """PX4's Hold (no descent commanded) never finds ground contact; Land at minimum thrust does."""
-    det = LandDetector(hover_thrust_norm=HOVER)
+    det = LandDetector(LandDetectorParams(hysteresis_factor=1), hover_thrust_norm=HOVER)
     t = airborne(det)
     t = run(det, t, 10.0, thrust=0.12, auto=True, descend=False)
     assert not det.ground_contact and not det.landed
@@ -62,7 +67,7 @@ def test_climb_rate_modes_need_a_commanded_descent():
 
 
 def test_landed_turns_false_at_once_and_disarmed_is_landed():
-    det = LandDetector(hover_thrust_norm=HOVER)
+    det = LandDetector(LandDetectorParams(hysteresis_factor=1), hover_thrust_norm=HOVER)
     t = run(det, 0.0, 0.1, thrust=0.0)
     assert det.landed  # PX4 boots landed
     t = run(det, t, 0.02, thrust=0.3)

@@ -413,3 +413,24 @@ def test_bad_input_logging_is_rate_limited(caplog):
     lines = [r.getMessage() for r in caplog.records]
     assert sum("malformed_frame" in m for m in lines) == 2
     assert sum("non_finite_setpoint" in m for m in lines) == 1
+
+
+def test_nan_command_parameters_mean_defaults_as_in_px4(one):
+    """Stock MAVLink SDKs send NaN for unset command parameters; PX4 reads them as defaults. Arming with
+    param2..7 NaN is a normal arm (not a forced one), and every addressed command gets an ACK."""
+    sim, c = one
+    nan = float("nan")
+    c.setpoint = (ATT_MASK, level_q(), (0, 0, 0), 0.0)
+    c.stream_setpoints(50)
+    time.sleep(1.1)
+    assert c.set_offboard() == M.MAV_RESULT_ACCEPTED
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, nan, nan, nan, nan, nan, nan)
+    assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+    assert sim.world.commanders[0].armed
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, nan, nan, nan, nan, nan)
+    assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
+    c.command(M.MAV_CMD_DO_SET_MODE, nan, nan, nan, nan, nan, nan, nan)
+    assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_UNSUPPORTED
+    c.command(31999, nan, nan)
+    assert c.ack(31999) == M.MAV_RESULT_UNSUPPORTED
+    assert sim.world.bad_input_counts().get("handler_error", 0) == 0
