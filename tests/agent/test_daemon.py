@@ -194,8 +194,12 @@ def test_a_daemon_started_beside_a_flying_vehicle_stays_observe_only(rig, tmp_pa
     time.sleep(0.5)
     modes = {decode(pl, expected=Beacon).mode for _k, pl in rig.beacons.drain()}
     assert modes == {int(NeighbourMode.OBSERVE_ONLY)}, modes
+    # SIGTERM with the vehicle armed in PX4's Hold: PX4's Land is commanded and the daemon exits only
+    # once the vehicle is disarmed (flight/lifecycle.py), never leaving it armed
     second.send_signal(signal.SIGTERM)
-    assert second.wait(20) == 0
+    assert second.wait(30) == 0
+    summary = json.loads((tmp_path / "agent1.json").read_text())
+    assert summary["armed_at_exit"] is False and "disarmed" in summary["exit_reason"], summary["exit_reason"]
 
 
 def _free_base() -> int:
