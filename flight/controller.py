@@ -251,7 +251,10 @@ class FlightController:
                 solved = False
         elif can_solve and late:
             self.stats["overruns"] += 1
-        rung = self.ladder.update(now_s, state_age_s=age, solve_ok=solved if can_solve else None)
+        # a tick that sheds its solve while braking attempted nothing: it neither fails nor breaks the run of
+        # good solves that brings the vehicle back (with it counted as a failure, braking could never recover)
+        attempted = can_solve and not (shed and not late)
+        rung = self.ladder.update(now_s, state_age_s=age, solve_ok=solved if attempted else None)
         for ev in self.ladder.take_events():
             self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
         if solved:

@@ -64,7 +64,7 @@ class FailureLadder:
             self._since_s = now_s
 
     def update(self, now_s: float, *, state_age_s: float, solve_ok: bool | None) -> Rung:
-        """One control tick. ``solve_ok`` None: no solve was attempted (state stale)."""
+        """One control tick. ``solve_ok`` None: no solve was attempted (state stale, or shed while braking)."""
         cfg = self.cfg
         if self.rung is Rung.LANDING:
             return self.rung
@@ -87,7 +87,7 @@ class FailureLadder:
                 self._go(now_s, Rung.NOMINAL, "solver recovered")
             elif self.rung is Rung.BRAKING and self.good >= cfg.recover_ticks:
                 self._go(now_s, Rung.NOMINAL, f"{self.good} good solves")
-        else:
+        elif solve_ok is False:  # None: no solve was attempted this tick (load shedding while braking)
             self.good = 0
             self.failures += 1
             if self.rung is Rung.NOMINAL or self.rung is Rung.SHIFTED:

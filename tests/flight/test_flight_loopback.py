@@ -152,10 +152,12 @@ def test_stale_state_estimate_commands_px4_hold_and_does_not_retake_control():
 
 
 def test_unsafe_failsafe_parameter_refuses_to_arm():
-    h = harness(realism=False)
-    h.world.params[0].set("COM_OBL_RC_ACT", 0)
+    """PX4's defaults (the simulator's start) without --set-px4-params: refused, with both reasons."""
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": False})
+    h = LoopbackFlight(cfg, set_params=())
     assert h.wait_phase(Phase.PREFLIGHT_FAILED, 5.0)
     assert "COM_OBL_RC_ACT = 0" in h.sessions[0].preflight_problems[0]
+    assert "COM_OF_LOSS_T = 1 s" in h.sessions[0].preflight_problems[1]
     assert not h.sessions[0].takeoff(h.now_s, 2.0)
     h.run_for(2.0)
     assert not h.world.commanders[0].armed
@@ -186,3 +188,33 @@ def test_rates_output_option_flies_too():
     h.run_for(4.0)
     assert h.sessions[0].last_setpoint.kind == "rates"
     assert h.sessions[0].position_error_m() < 0.2
+
+
+@pytest.mark.parametrize("fault", ["raise", "nan"])
+def test_an_error_inside_a_control_tick_is_a_counted_fault_the_ladder_flies(fault):
+    """DESIGN §9: a controller that raises, or returns a setpoint the link will not encode (NaN thrust), never
+    escapes the tick: it is counted and logged with its cause, the braking fallback flies, the vehicle stays
+    up and the controller takes over again when it recovers."""
+    from dataclasses import replace
+
+    h = harness(realism=False)
+    assert h.takeoff(2.0)
+    s = h.sessions[0]
+    real_tick = s.ctrl.tick
+
+    def broken(*a, **k):
+        if fault == "raise":
+            raise RuntimeError("injected")
+        return replace(real_tick(*a, **k), thrust_norm=float("nan"))
+
+    s.ctrl.tick = broken
+    sent = int(h.world.setpoints_accepted[0])
+    h.run_for(0.5)
+    assert s.fault_ticks >= 45 and ("injected" in s.last_fault if fault == "raise" else "non-finite" in s.last_fault)
+    assert int(h.world.setpoints_accepted[0]) - sent >= 45  # a valid setpoint every tick
+    assert s.last_setpoint.rung is Rung.BRAKING and not s.last_setpoint.solved
+    assert any(e.kind == "fault" for e in s.take_events())
+    s.ctrl.tick = real_tick
+    h.run_for(2.0)
+    assert s.phase is Phase.FLYING and s.last_setpoint.rung is Rung.NOMINAL
+    assert h.world.truth.pos_ned_m[0][2] < -1.5  # never sank
