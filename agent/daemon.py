@@ -333,7 +333,10 @@ class Agent:
                 "mission": (self.report.mission_id or "")[:64], "outcome": self.report.outcome or "",
                 "stage": self.progress.stage if self.progress else -1, "healthy": self.healthy,
                 "planner": self.planner.kind, "rounds": self.planner.stats.rounds, **self.planner.stats.status_info(),
-                "last_command": self.last_command, "refusal": (self.report.refusal or "")[:64]}
+                "last_command": self.last_command, "refusal": (self.report.refusal or "")[:64],
+                # a landing that will not finish shows here (stage on_ground, still armed), and faults with cause
+                "armed": bool(st.armed), "land_stage": s.landing_stage.value if s.landing_stage else "",
+                "faults": s.fault_ticks, "last_fault": s.last_fault[:64]}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))

@@ -65,7 +65,7 @@ class FlightLifecycle:
             self.state.stop_requested_s = now_s
             self.state.stop_reason = reason
             self._event(now_s, f"stop requested ({reason}): landing under control, exiting once disarmed")
-        return self.session.land(now_s) if first or self.session.phase is not Phase.LANDING else []
+        return self.session.land(now_s)  # idempotent: a landing in progress goes on
 
     def step(self, now_s: float) -> tuple[list[bytes], bool]:
         """After each control tick: (packets to send, whether the process may end now)."""
@@ -94,7 +94,7 @@ class FlightLifecycle:
             why = "no heartbeat: its state is unknown" if not s.link.link_up else f"phase {s.phase.value}"
             self._event(now_s, f"vehicle not known to be disarmed ({why}) {now_s - self.state.stop_requested_s:.0f} s "
                                "after the stop request: staying up, streaming and commanding LAND", warn=True)
-            out += s.land(now_s) if s.phase is not Phase.LANDING else []
+            out += s.land(now_s)
         return out, False
 
 

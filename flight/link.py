@@ -19,6 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flight.counting import worth_logging
 from flight.mavlink_io import (
     COMPANION_COMPID,
     PX4_MAIN_AUTO,
@@ -284,7 +285,7 @@ class Px4Link:
 
     def _reject(self, kind: str, what: str) -> None:
         self.counters[kind] = self.counters.get(kind, 0) + 1
-        if self.counters[kind] in (1, 10, 100, 1000):
+        if worth_logging(self.counters[kind]):
             log.warning("vehicle %d: %s rejected (%s, %d so far)", self.cfg.sysid, what, kind, self.counters[kind])
 
     # --- output -----------------------------------------------------------------------
@@ -410,8 +411,9 @@ class Px4Link:
 
     def _setpoint(self, now_s: float, mask: int, q, rates, thrust: float) -> bytes:
         vals = [*map(float, q), *map(float, rates), float(thrust)]
-        if not all(map(math.isfinite, vals)) or not 0.0 <= thrust <= 1.0:
-            raise SetpointError(f"refusing to send a non-finite or out-of-range setpoint: {vals}")
+        if not all(map(math.isfinite, vals)) or not 0.0 <= thrust <= 1.0 or \
+                (mask == ATTITUDE_MASK and not 0.25 < vals[0] ** 2 + vals[1] ** 2 + vals[2] ** 2 + vals[3] ** 2 < 2.25):
+            raise SetpointError(f"refusing to send a non-finite, out-of-range or non-unit setpoint: {vals}")
         self.counters["setpoints"] += 1
         t_ms = int(max(0.0, now_s - (self._t0_s or now_s)) * 1000) & 0xFFFFFFFF
         cls = M.MAVLink_set_attitude_target_message

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight.counting import worth_logging
 from flight.io import LinkUrl, MavTransport
 from flight.neighbours import NeighbourSource, NeighbourState
 from flight.vehicle import FlightSession
@@ -108,7 +109,7 @@ class VehicleRunner:
                         self.on_tick(time.monotonic())
                     except Exception as e:  # the daemon's hook (planner, commands, status): log, keep flying
                         self.stats.hook_errors += 1
-                        if self.stats.hook_errors in (1, 10, 100) or self.stats.hook_errors % 1000 == 0:
+                        if worth_logging(self.stats.hook_errors):
                             log.exception("vehicle %d: tick hook raised (%d so far): %r",
                                           self.session.link.cfg.sysid, self.stats.hook_errors, e)
                 await asyncio.sleep(0)  # let received datagrams in before the next slot
@@ -124,7 +125,7 @@ class VehicleRunner:
             self.stats.faults += 1
             self.stats.fallback += 1
             self.stats.slots += 1
-            if self.stats.faults in (1, 10, 100) or self.stats.faults % 1000 == 0:
+            if worth_logging(self.stats.faults):
                 log.exception("vehicle %d: control tick raised (%d so far): %r", ses.link.cfg.sysid,
                               self.stats.faults, e)
             return

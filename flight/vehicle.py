@@ -19,6 +19,7 @@ import numpy as np
 
 from flight import quaternion as quat
 from flight.controller import FlightController, Setpoint
+from flight.counting import worth_logging
 from flight.ladder import Rung
 from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
 from flight.link import LandedState, Px4Link, mavlink, unsafe_params
@@ -27,18 +28,6 @@ from flight.neighbours import NeighbourMode, NeighbourState
 
 M = mavlink
 log = logging.getLogger("swarmd.vehicle")
-
-
-def sendable_problem(sp: Setpoint) -> str | None:
-    """Why a setpoint must not go to PX4 (None when it may)."""
-    vals = [*np.asarray(sp.q_nb, dtype=float), *np.asarray(sp.rates_frd_radps, dtype=float), float(sp.thrust_norm)]
-    if not all(map(math.isfinite, vals)):
-        return "non-finite"
-    if not 0.0 <= sp.thrust_norm <= 1.0:
-        return f"thrust {sp.thrust_norm:.3g} outside [0, 1]"
-    if sp.kind == "attitude" and not 0.5 < float(np.linalg.norm(sp.q_nb)) < 1.5:
-        return "not a unit quaternion"
-    return None
 
 
 class Phase(enum.Enum):
@@ -76,9 +65,8 @@ class LandingProgress:
     """Where a landing stands (flight.landing's stages), for the session and its status."""
 
     stage: LandStage
-    since_s: float
     crawl: Crawl | None = None
-    contact_s: float | None = None
+    contact_s: float = 0.0
     contact_thrust_norm: float = 0.0
     disarm_sent_s: float = -math.inf
 
@@ -219,10 +207,14 @@ class FlightSession:
         """PX4's own Land mode has been commanded by this session (beacons flag it non-cooperative)."""
         return self._px4_land_sent_s is not None
 
+    def _ground_z_now(self) -> float:
+        """The take-off point's NED z; where no take-off was flown (a taken-over vehicle), the present one."""
+        return self._ground_z if self._ground_z is not None else float(self.link.state.pos_ned_m[2])
+
     def _begin_landing(self, now_s: float, why: str) -> None:
         st = self.link.state
         lc = self.cfg.landing
-        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        ground = self._ground_z_now()
         self._touchdown.reset()
         self.ctrl.descend_speed_mps = lc.crawl_speed_mps  # the ladder's braking descent crawls too
         self._go(now_s, Phase.LANDING, why)
@@ -231,16 +223,16 @@ class FlightSession:
             return
         target = st.pos_ned_m.copy()
         target[2] = lc.crawl_from_z(ground)
-        self._landing = LandingProgress(LandStage.DESCENT, now_s)
+        self._landing = LandingProgress(LandStage.DESCENT)
         self.ctrl.set_subgoal(target, now_s, st.state_vector(), v_max_mps=lc.descent_speed_mps)
 
     def _start_crawl(self, now_s: float) -> None:
         st = self.link.state
         lc = self.cfg.landing
-        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        ground = self._ground_z_now()
         crawl = Crawl.plan(now_s, st.pos_ned_m, float(st.vel_ned_mps[2]), lc.crawl_speed_mps, lc.floor_z(ground))
         self.ctrl.set_reference(crawl)
-        self._landing = LandingProgress(LandStage.CRAWL, now_s, crawl=crawl)
+        self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl)
         self._touchdown.reset()
         self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
                                       "the vehicle (the estimated height is not trusted)")
@@ -356,7 +348,7 @@ class FlightSession:
                 return []
             if L.stage in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
                 return self._on_ground(now_s, L)
-        sp = self._control(now_s, swarm_now_s, neighbours, budget_s)
+        sp, packet = self._control(now_s, swarm_now_s, neighbours, budget_s)
         self.last_setpoint = sp
         if sp.solved:
             self.on_time_ticks += 1
@@ -373,7 +365,7 @@ class FlightSession:
         if sp.rung is Rung.LANDING and self.phase is not Phase.LANDING:
             self._begin_landing(now_s, "failure ladder: landing")
             L = self._landing
-        out = [self._send(now_s, sp)]
+        out = [packet]
         if L is not None:
             out += self._landing_step(now_s, L, sp, neighbours, swarm_now_s)
         elif self.phase is Phase.TAKEOFF and self._target is not None and \
@@ -383,23 +375,22 @@ class FlightSession:
         return out
 
     def _control(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
-                 budget_s: float) -> Setpoint:
-        """The controller's tick; an exception or an unsendable setpoint is a fault (DESIGN §9): counted,
-        logged with its cause, shown in status, and the ladder's fallback flies this tick."""
+                 budget_s: float) -> tuple[Setpoint, bytes]:
+        """The controller's tick and its encoded setpoint. An exception, or a setpoint the link refuses to
+        encode (non-finite, thrust outside [0, 1]), is a fault (DESIGN §9): counted, logged with its cause,
+        shown in status, and the ladder's fallback flies this tick."""
         st = self.link.state
         try:
             sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
-            bad = sendable_problem(sp)
-            if bad is None:
-                return sp
-            why = f"setpoint not sendable: {bad}"
-        except Exception as e:
-            why = f"controller raised {e!r}"
+            return sp, self._send(now_s, sp)
+        except Exception as e:  # SetpointError included: nothing escapes a control tick
+            why = f"controller raised {e!r}"[:200]
         self.fault_ticks += 1
-        self.last_fault = why[:200]
-        if self.fault_ticks in (1, 10, 100) or self.fault_ticks % 1000 == 0:
+        self.last_fault = why
+        if worth_logging(self.fault_ticks):
             self._event(now_s, "fault", f"{why} ({self.fault_ticks} fault ticks): failure ladder")
-        return self.ctrl.fault_setpoint(now_s, st.state_vector())
+        sp = self.ctrl.fault_setpoint(now_s, st.state_vector())  # always sendable
+        return sp, self._send(now_s, sp)
 
     def _send(self, now_s: float, sp: Setpoint) -> bytes:
         if sp.kind == "rates":
@@ -411,7 +402,7 @@ class FlightSession:
         """Descent and crawl, flown by the controller: stage changes and the touchdown detector."""
         st = self.link.state
         lc = self.cfg.landing
-        ground = self._ground_z if self._ground_z is not None else float(st.pos_ned_m[2])
+        ground = self._ground_z_now()
         if L.stage is LandStage.DESCENT and (st.pos_ned_m[2] >= lc.crawl_from_z(ground) - 0.05
                                               or now_s >= self.ctrl.reference.end_s):
             self._start_crawl(now_s)
@@ -419,7 +410,7 @@ class FlightSession:
         if L.stage is LandStage.CRAWL and L.crawl is not None and L.crawl.reached_floor(now_s) and \
                 st.pos_ned_m[2] >= L.crawl.floor_z_ned_m - 0.1:
             # below every ground the budget allows and still not supported: hover, then PX4's Land
-            self._landing = LandingProgress(LandStage.HANDOVER, now_s)
+            self._landing = LandingProgress(LandStage.HANDOVER)
             v = st.vel_ned_mps
             self.ctrl.set_subgoal(st.pos_ned_m + v * np.linalg.norm(v) / (2 * self.ctrl.cfg.brake_mps2), now_s,
                                   st.state_vector())
@@ -432,7 +423,7 @@ class FlightSession:
         descending = float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
         if self._touchdown.update(now_s, float(st.vel_ned_mps[2]), sp.thrust_norm, self.ctrl.hover_norm,
                                   descending):
-            self._landing = LandingProgress(LandStage.SPOOL_DOWN, now_s, contact_s=now_s,
+            self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,
                                             contact_thrust_norm=sp.thrust_norm)
             self._event(now_s, "landing", f"ground contact (v_down {st.vel_ned_mps[2]:+.2f} m/s at thrust "
                                           f"{sp.thrust_norm:.2f}, hover {self.ctrl.hover_norm:.2f}): spooling down")
@@ -460,7 +451,7 @@ class FlightSession:
                                           "ground, crawling again")
             self._start_crawl(now_s)
             return []
-        t = now_s - (L.contact_s if L.contact_s is not None else now_s)
+        t = now_s - L.contact_s
         thrust = spool_thrust(t, L.contact_thrust_norm, lc)
         if L.stage is LandStage.SPOOL_DOWN and t >= lc.spool_down_s:
             L.stage = LandStage.ON_GROUND

@@ -86,6 +86,7 @@ class Px4Params:
     """The PX4 parameters the simulator honours, typed as PX4 types them."""
 
     values: dict[str, tuple[int, float | int]] = field(default_factory=dict)
+    version: int = 0  # bumped by every accepted set (consumers rebuild what they derived from the values)
 
     @classmethod
     def defaults(cls, *, failsafe_action: str, hover_thrust_norm: float, offboard_loss_s: float = 1.0) -> Px4Params:
@@ -123,6 +124,7 @@ class Px4Params:
         elif not math.isfinite(float(value)):
             return False
         self.values[name] = (ptype, value)
+        self.version += 1
         return True
 
     def wire_value(self, name: str) -> tuple[float, int]:
@@ -136,6 +138,7 @@ class Px4Params:
 class Commander:
     def __init__(self, params: Px4Params) -> None:
         self.detector = LandDetector(self._detector_params(params), float(params.get("MPC_THR_HOVER")))
+        self._params_version = params.version
         self.params = params
         self.armed = False
         self.terminated = False
@@ -262,8 +265,9 @@ class Commander:
         """``on_ground``: the physics' contact (for take-off); ``land``: what PX4's land detector sees."""
         self.on_ground = on_ground
         was_landed = self.landed
-        self.detector.p = self._detector_params(self.params)  # parameters may be set in flight
-        self.detector.hover = float(self.params.get("MPC_THR_HOVER"))
+        if self.params.version != self._params_version:  # a PARAM_SET in flight changes the thresholds
+            self._params_version = self.params.version
+            self.detector.configure(self._detector_params(self.params), float(self.params.get("MPC_THR_HOVER")))
         self.landed = self.detector.update(now_s, land)
         if self.landed and not was_landed:
             self._landed_since_s = now_s

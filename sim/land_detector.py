@@ -85,13 +85,20 @@ class _Hysteresis:
 
 class LandDetector:
     def __init__(self, params: LandDetectorParams = LandDetectorParams(), hover_thrust_norm: float = 0.5) -> None:
+        self._freefall = _Hysteresis(False, params.freefall_time_s)
+        self._contact = _Hysteresis(True, 0.0)
+        self._maybe = _Hysteresis(True, 0.0)
+        self._landed = _Hysteresis(True, 0.0)
+        self.configure(params, hover_thrust_norm)
+
+    def configure(self, params: LandDetectorParams, hover_thrust_norm: float) -> None:
+        """New parameters (PARAM_SET in flight), thresholds and hysteresis times both, as PX4 re-reads them."""
         self.p = params
         self.hover = hover_thrust_norm
         t = params.trig_time_s / 3.0 * params.hysteresis_factor
-        self._freefall = _Hysteresis(False, params.freefall_time_s)
-        self._contact = _Hysteresis(True, t)
-        self._maybe = _Hysteresis(True, t)
-        self._landed = _Hysteresis(True, t)
+        self._freefall.delay_s = params.freefall_time_s
+        for h in (self._contact, self._maybe, self._landed):
+            h.delay_s = t
 
     @property
     def ground_contact(self) -> bool:
@@ -104,10 +111,6 @@ class LandDetector:
     @property
     def landed(self) -> bool:
         return self._landed.state
-
-    @property
-    def freefall(self) -> bool:
-        return self._freefall.state
 
     def update(self, now_s: float, x: LandInputs) -> bool:
         """Advance to ``now_s`` (PX4 runs it at 100 Hz); returns ``landed``."""
