@@ -50,7 +50,9 @@ class LandStage(enum.Enum):
 @dataclass(frozen=True)
 class LandingConfig:
     descent_speed_mps: float = 0.5  # above the crawl
-    crawl_speed_mps: float = 0.25  # the true touchdown speed (gusts add ~0.15), whatever the estimate's bias
+    # the touchdown speed, whatever the estimate's height bias. On PX4 SIH the true descent ran up to 0.28 m/s
+    # faster than the estimate said (0.53 m/s true at a 0.25 m/s crawl), and the default gusts add ~0.15
+    crawl_speed_mps: float = 0.2
     vertical_budget_m: float = 0.8  # the estimator's vertical error the landing must tolerate
     crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
     floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this

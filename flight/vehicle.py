@@ -426,7 +426,8 @@ class FlightSession:
             self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,
                                             contact_thrust_norm=sp.thrust_norm)
             self._event(now_s, "landing", f"ground contact (v_down {st.vel_ned_mps[2]:+.2f} m/s at thrust "
-                                          f"{sp.thrust_norm:.2f}, hover {self.ctrl.hover_norm:.2f}): spooling down")
+                                          f"{sp.thrust_norm:.2f}, hover {self.ctrl.hover_norm:.2f}; estimated height "
+                                          f"{ground - st.pos_ned_m[2]:+.2f} m): spooling down")
         return []
 
     def _maybe_hand_over(self, now_s: float, neighbours: dict[int, NeighbourState],

@@ -130,6 +130,9 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
         res["phase"] = summary.get("phase")
         res["armed_at_exit"] = summary.get("armed_at_exit")
         res["events"] = [e["text"] for e in summary.get("events", []) if e["kind"] in ("landing", "lifecycle")]
+        with open(work / "truth.csv", "w") as f:  # SIH ground truth, for a look at the landing
+            f.write("t_s,alt_m,v_down_mps\n")
+            f.writelines(f"{t - t0:.3f},{a:.3f},{v:.3f}\n" for t, a, v in truth.samples)
         flight = [s for s in truth.samples if s[0] <= t_exit]
         after = [s for s in truth.samples if s[0] > t_exit]
         res["max_alt_m"] = round(max((s[1] for s in flight), default=float("nan")), 3)
@@ -138,7 +141,10 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
         peak_i = max(range(len(flight)), key=lambda k: flight[k][1], default=0)
         td = next((s for s in flight[peak_i:] if s[1] <= 0.05), None)
         res["touchdown_mps"] = round(td[2], 3) if td else None
-        res["landing_s"] = None
+        t_phase = {e["text"].split(" (")[0]: e["t_s"] for e in summary.get("events", []) if e["kind"] == "phase"}
+        t_land = next((t for k, t in t_phase.items() if k.endswith("-> landing")), None)
+        t_done = t_phase.get("landing -> landed")
+        res["landing_s"] = round(t_done - t_land, 2) if t_land is not None and t_done is not None else None
         res["pass"] = (res.get("exit_code") == 0 and res["armed_at_exit"] is False and res["px4_armed_after"] is False
                        and res["phase"] == "landed" and res["max_alt_after_exit_m"] < 0.2 and res["max_alt_m"] > 1.5
                        and "error" not in res)
