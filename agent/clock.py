@@ -1,4 +1,4 @@
-"""Swarm-clock offset to each peer from ping/pong over the transport (DESIGN.md §3), sans-I/O.
+"""Swarm-clock offset to each peer from ping/pong over the transport (docs/design.md §3), sans-I/O.
 
 A pings at t1 (its swarm clock); B stamps the arrival t2 and its reply t3 (B's clock);
 A receives the pong at t4. Then offset(B - A) = ((t2 - t1) + (t3 - t4)) / 2 and the round

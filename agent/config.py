@@ -1,4 +1,4 @@
-"""The daemon's config: one TOML file per drone, one frozen typed tree (DESIGN.md §4 defaults).
+"""The daemon's config: one TOML file per drone, one frozen typed tree (docs/design.md §4 defaults).
 
 Unknown keys and bad values are refused with the key path and the reason
 (``agent.configtree``); CLI overrides for the common keys go through the same checks.
@@ -130,7 +130,7 @@ class ControlSection:
 @dataclass(frozen=True)
 class SafetySection:
     battery_land_pct: float = 20.0
-    clock_offset_limit_s: float = 0.020  # DESIGN.md §3: refuse take-off beyond it
+    clock_offset_limit_s: float = 0.020  # docs/design.md §3: refuse take-off beyond it
     min_neighbours: int = 0  # systemd READY waits for this many neighbours
     mission_end: Literal["hold", "land"] = "hold"  # after the mission completes or times out
 

@@ -1,4 +1,4 @@
-"""``swarmd agent``: one asyncio daemon per drone (DESIGN.md §1, §9).
+"""``swarmd agent``: one asyncio daemon per drone (docs/design.md §1, §9).
 
 Composition: the PX4 link and the ECBF-NMPC loop (``flight``, driven by VehicleRunner at
 ``control.rate_hz``), pose beacons and liveliness, the planner (GATP rounds or the
@@ -191,7 +191,7 @@ class Agent:
         out, self._pending = self._pending, []
         if now_s >= self._next["beacon"]:
             self._next["beacon"] = now_s + 1.0 / self.cfg.transport.beacon_hz
-            # DESIGN §9: a vehicle that may be in the air beacons in every state, with its mode flag; a stale
+            # docs/design.md §9: a vehicle that may be in the air beacons in every state, with its mode flag; a stale
             # estimate goes out stamped with its own age, so the neighbours' margins grow with it
             age_s = now_s - st.stamp_s
             if math.isfinite(age_s) and (s.state_fresh(now_s) or st.armed):
@@ -289,7 +289,7 @@ class Agent:
             self._maybe_plan(now, self.clock())
 
     def _plan_and_fly(self, now_s: float, t_sw: float) -> None:
-        """Plan in every phase once a mission is known (DESIGN.md §9: an observe-only or climbing
+        """Plan in every phase once a mission is known (docs/design.md §9: an observe-only or climbing
         daemon still takes part in the rounds its neighbours wait for); fly the subgoal only when
         flying the mission, and count mission progress from the moment this vehicle is flying."""
         peers = self.peers_ne(t_sw)
@@ -494,7 +494,7 @@ def main(argv: list[str] | None = None) -> int:
     from flight.runner import parse_point
 
     p = argparse.ArgumentParser(prog="swarmd agent", description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", help="the drone's TOML file (every key optional; defaults from DESIGN.md §4)")
+    p.add_argument("--config", help="the drone's TOML file (every key optional; defaults from docs/design.md §4)")
     p.add_argument("--id", type=int, help="vehicle id (agent.id)")
     p.add_argument("--swarm", help="swarm name: the Zenoh namespace")
     p.add_argument("--connect", help="PX4 link URL (link.connect): udpin://host:port, udpout://..., serial://dev:baud")

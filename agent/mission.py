@@ -1,6 +1,6 @@
 """Tasks as data (paper §VI-B): circle formation, zone coverage, a sequence of shapes, goals
 from a file. Sans-I/O: a task spec becomes goal points in the swarm frame's (north, east)
-plane, checked for spacing (DESIGN.md §5: points closer than d_eff + 2c cannot all be covered
+plane, checked for spacing (docs/design.md §5: points closer than d_eff + 2c cannot all be covered
 at once), and a :class:`MissionPlan` of stages that every daemon advances the same way.
 
 A mission travels on Zenoh as one ``transport.wire.Mission`` record: the goals of every
@@ -19,7 +19,7 @@ import numpy as np
 from flight.safety import design
 from transport.wire import Mission
 
-COVERAGE_M = 0.2  # c, DESIGN.md §4
+COVERAGE_M = 0.2  # c, docs/design.md §4
 D_EFF_M = design().d_eff_m  # the flight stack's inflated radius (docs/flight.md#safety)
 MIN_GOAL_SPACING_M = D_EFF_M + 2 * COVERAGE_M
 
@@ -73,7 +73,7 @@ class MissionPlan:
 
 # --- shapes ----------------------------------------------------------------------------------
 def default_circle_radius_m(n: int) -> float:
-    """DESIGN.md §5 asks max(4 m, N (d_eff + 2c) / (2 pi)): that spaces the goals by d_eff + 2c along
+    """docs/design.md §5 asks max(4 m, N (d_eff + 2c) / (2 pi)): that spaces the goals by d_eff + 2c along
     the arc, but the chord between neighbours is shorter, so the rule is applied to the chord."""
     if n < 2:
         return 4.0

@@ -1,4 +1,4 @@
-"""Planner observations and the communication graph (DESIGN.md §5), sans-I/O.
+"""Planner observations and the communication graph (docs/design.md §5), sans-I/O.
 
 o_i = [p_i / D_w,
        (g_j - p_i) / (2 D_w) for the P_g nearest goals,   then their P_g mask bits,
@@ -80,7 +80,7 @@ def neighbour_graph(robots_ne_m: np.ndarray, m: int) -> tuple[np.ndarray, np.nda
 
 
 def subgoal_from_output(own_ne_m, s_tilde, spatial_horizon_m: float) -> np.ndarray:
-    """s = p + S_p * s~ * min(1, 1 / ||s~||) (DESIGN.md §5), for any S_p at test time."""
+    """s = p + S_p * s~ * min(1, 1 / ||s~||) (docs/design.md §5), for any S_p at test time."""
     s = np.asarray(s_tilde, dtype=float)
     n = np.linalg.norm(s, axis=-1, keepdims=True)
     return np.asarray(own_ne_m, dtype=float) + spatial_horizon_m * s * np.minimum(1.0, 1.0 / np.maximum(n, 1e-12))

@@ -1,6 +1,6 @@
 """Everything that flies one vehicle: airframe, frames, MAVLink helpers, neighbour states.
 
-May import numpy, casadi and pymavlink only (DESIGN.md §2); never agent/, sim/ or learn/.
+May import numpy, casadi and pymavlink only (docs/design.md §2); never agent/, sim/ or learn/.
 """
 
 # the NMPC's QP paths (flight.nmpc.NmpcConfig.qp_interface; docs/flight.md#solver): swarmd's own

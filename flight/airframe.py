@@ -1,6 +1,6 @@
 """The one airframe definition shared by the simulator and (later) the NMPC.
 
-Defaults are PX4 v1.16 SIH quadx (DESIGN.md §4). Motor order and signs are PX4's
+Defaults are PX4 v1.16 SIH quadx (docs/design.md §4). Motor order and signs are PX4's
 quad-x: motor k's normalized command u_k in [0, 1] produces thrust T_max * u_k along
 body -z and the torques of ``mixer_matrix``.
 """
@@ -14,7 +14,7 @@ import numpy as np
 
 GRAVITY_MPS2 = 9.80665  # PX4 CONSTANTS_ONE_G
 
-# Per-motor torque signs (PX4 quad-x, DESIGN.md §4).
+# Per-motor torque signs (PX4 quad-x, docs/design.md §4).
 ROLL_SIGNS = (-1.0, 1.0, 1.0, -1.0)
 PITCH_SIGNS = (1.0, -1.0, 1.0, -1.0)
 YAW_SIGNS = (1.0, 1.0, -1.0, -1.0)

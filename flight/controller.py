@@ -280,7 +280,7 @@ class FlightController:
         return sp
 
     def fault_setpoint(self, now_s: float, state_vec: np.ndarray) -> Setpoint:
-        """An internal error in this tick (DESIGN §9): a failed solve for the ladder, and its braking fallback
+        """An internal error in this tick (docs/design.md §9): a failed solve for the ladder, and its braking fallback
         against the last neighbours seen; if even that is not finite, level at hover thrust (what PX4 would
         hold), which can always be sent."""
         self.stats["faults"] += 1

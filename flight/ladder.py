@@ -1,4 +1,4 @@
-"""The failure ladder, sans-I/O (DESIGN.md §9, docs/flight.md#ladder).
+"""The failure ladder, sans-I/O (docs/design.md §9, docs/flight.md#ladder).
 
 Solver failure or overrun -> the shifted previous solution for at most ``shifted_max``
 ticks -> a braking fallback that still respects the neighbours -> land after

@@ -1,4 +1,4 @@
-"""The one flight lifecycle that ``swarmd fly`` and ``swarmd agent`` both run (DESIGN.md §9).
+"""The one flight lifecycle that ``swarmd fly`` and ``swarmd agent`` both run (docs/design.md §9).
 
 :class:`FlightLifecycle` is the sans-I/O core: it owns the answer to "may this process end
 now?" and what a stop request does. A stop lands the vehicle under the session's control

@@ -6,7 +6,7 @@ returns the datagrams due now (heartbeat as onboard controller, stream-rate requ
 parameter reads and command retries until acknowledged). Setpoints and commands are
 encoded on demand. Everything is converted to SI units and to the swarm frame here, once:
 PX4 reports LOCAL_POSITION_NED/ODOMETRY relative to its own EKF origin, and the
-configured origin offset places that origin in the swarm frame (DESIGN.md §3).
+configured origin offset places that origin in the swarm frame (docs/design.md §3).
 """
 
 from __future__ import annotations
@@ -425,7 +425,7 @@ class Px4Link:
 
 
 def unsafe_params(params: dict[str, float | int]) -> list[str]:
-    """Reasons the vehicle is unsafe to arm for a swarm without RC (DESIGN.md §9, docs/px4.md)."""
+    """Reasons the vehicle is unsafe to arm for a swarm without RC (docs/design.md §9, docs/px4.md)."""
     out = []
     act = params.get("COM_OBL_RC_ACT")
     if act is None:

@@ -1,6 +1,6 @@
 """pymavlink glue shared by the flight link and the built-in simulator.
 
-MAVLink 2 needs ``MAVLINK20=1`` before pymavlink is imported (DESIGN.md §7), so every
+MAVLink 2 needs ``MAVLINK20=1`` before pymavlink is imported (docs/design.md §7), so every
 module gets the dialect from here. Parsing works on whole datagrams: a frame cut at the
 end of a datagram is counted and dropped, never glued to the next datagram.
 """

@@ -2,7 +2,7 @@
 
 State x = [p_ned (3), v_ned (3), q_nb (4, [w,x,y,z]), w_frd (3)], input u = motor thrusts
 T_k in newtons (PX4 quad-x order), parameters from the one :class:`~flight.airframe.Airframe`
-the simulator also flies (DESIGN.md §3, §4):
+the simulator also flies (docs/design.md §3, §4):
 
     p' = v
     v' = g e3 - (sum T / m) R(q) e3 - (k_dv / m) v + d

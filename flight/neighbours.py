@@ -25,7 +25,7 @@ MAX_FEED_VEHICLES = 1024
 
 
 class NeighbourMode(enum.IntEnum):
-    """Mode flag carried with a neighbour state (DESIGN.md §9)."""
+    """Mode flag carried with a neighbour state (docs/design.md §9)."""
 
     UNKNOWN = 0
     MISSION = 1

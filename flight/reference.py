@@ -4,7 +4,7 @@ Sans-I/O: a :class:`MinJerk` is planned from (p0, v0, a0) at a start time and sa
 at any time; the controller re-plans it from its current state whenever a new subgoal
 arrives. Each axis is the quintic that meets position, velocity and acceleration at
 both ends; the duration is the smallest T >= T_min whose peak speed stays within
-max(v_max, ||v0||) and whose peak acceleration stays within a_ref (DESIGN.md §4).
+max(v_max, ||v0||) and whose peak acceleration stays within a_ref (docs/design.md §4).
 Rest to rest without the acceleration limit that is T = 1.875 d / v_max.
 """
 

@@ -3,7 +3,7 @@
 Received bytes are fed to the session from the transport callback; a control task wakes
 on a fixed 100 Hz grid of slots (local monotonic clock) and sends what the session's tick
 returns. A tick is *on time* only when its setpoint comes from a solve completed inside
-its own slot (DESIGN.md §6); ticks served by the failure ladder are counted separately,
+its own slot (docs/design.md §6); ticks served by the failure ladder are counted separately,
 and slots the loop slept through count as missed.
 """
 
@@ -28,7 +28,7 @@ log = logging.getLogger("swarmd.runner")
 
 @dataclass
 class TickStats:
-    """DESIGN.md §6: a flying tick is *missed* unless it sent a fresh, successful NMPC setpoint on time, so
+    """docs/design.md §6: a flying tick is *missed* unless it sent a fresh, successful NMPC setpoint on time, so
     ``missed`` = late + fallback (+ faults); the parts are reported beside it."""
 
     slots: int = 0
@@ -121,7 +121,7 @@ class VehicleRunner:
         before = ses.on_time_ticks + ses.fallback_ticks
         try:
             out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
-        except Exception as e:  # DESIGN §9: nothing escapes a control tick (the session's own guard failed)
+        except Exception as e:  # docs/design.md §9: nothing escapes a control tick (the session's own guard failed)
             self.stats.faults += 1
             self.stats.fallback += 1
             self.stats.slots += 1

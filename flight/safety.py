@@ -35,7 +35,7 @@ class SafetyConfig:
 
     d_safe_m: float = 0.5
     attitude_lag_s: float = 0.29  # time to reach a commanded tilt through PX4's loops (sim-step bench: 0.25 s)
-    clock_offset_bound_s: float = 0.020  # DESIGN.md §3 takeoff limit
+    clock_offset_bound_s: float = 0.020  # docs/design.md §3 takeoff limit
     tracking_margin_m: float = 0.05  # inner-loop tracking error bound (docs/flight.md#tracking)
     discretization_margin_m: float = 0.05  # 100 Hz solves, 0.1 s prediction stages
     estimate_margin_m: float = 0.05  # position estimate error (2 sigma of the realism profile's 0.02 m)
@@ -115,7 +115,7 @@ def design(cfg: SafetyConfig = SafetyConfig(), *, v_max_mps: float = 2.0, horizo
 
 
 def safety_set(own_pos_ned_m: np.ndarray, others_pos_ned_m: np.ndarray, radius_m: float, limit: int) -> np.ndarray:
-    """Indices of the robots within ``radius_m``, nearest first, at most ``limit`` (DESIGN.md §5)."""
+    """Indices of the robots within ``radius_m``, nearest first, at most ``limit`` (docs/design.md §5)."""
     if len(others_pos_ned_m) == 0:
         return np.zeros(0, dtype=int)
     dist = np.linalg.norm(np.asarray(others_pos_ned_m) - own_pos_ned_m, axis=1)

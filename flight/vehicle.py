@@ -377,7 +377,7 @@ class FlightSession:
     def _control(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
                  budget_s: float) -> tuple[Setpoint, bytes]:
         """The controller's tick and its encoded setpoint. An exception, or a setpoint the link refuses to
-        encode (non-finite, thrust outside [0, 1]), is a fault (DESIGN §9): counted, logged with its cause,
+        encode (non-finite, thrust outside [0, 1]), is a fault (docs/design.md §9): counted, logged with its cause,
         shown in status, and the ladder's fallback flies this tick."""
         st = self.link.state
         try:

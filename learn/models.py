@@ -4,7 +4,7 @@ Every stage is written for a batch of robots so the same code serves training (a
 robots of all graphs at once), the per-robot ONNX graphs and the batched swarm graph:
     encode(o) -> h0;  layer(l, h0, h, h_nbrs (B, M, F), mask (B, M)) -> h';  decode(h) -> s~
 Masked neighbours are excluded from the softmax; a robot with no neighbour gets
-h_hat = 0 exactly (DESIGN.md §5), in training and in the exported graphs alike.
+h_hat = 0 exactly (docs/design.md §5), in training and in the exported graphs alike.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ class ModelSpec:
     # 0.005, which an MLP at standard initialization cannot resolve from the other inputs, and
     # the learned policy then settles metres from its goals. The model scales those offsets by
     # this factor before its encoder (a fixed input normalization, part of every exported graph;
-    # the observation itself stays DESIGN.md's). docs/planner.md#input-scale has the experiment.
+    # the observation itself stays docs/design.md's). docs/planner.md#input-scale has the experiment.
     relative_scale: float = 20.0
 
     def __post_init__(self) -> None:
@@ -93,7 +93,7 @@ class Planner(nn.Module):
         if spec.obs_dim != 26 and spec.relative_scale != 1.0:
             raise ValueError("relative_scale assumes the 26-float observation (P_g = 5, P_r = 3)")
         scale = torch.ones(spec.obs_dim)
-        scale[2:12] = spec.relative_scale  # P_g = 5 goal offsets (DESIGN.md §5 layout)
+        scale[2:12] = spec.relative_scale  # P_g = 5 goal offsets (docs/design.md §5 layout)
         scale[17:23] = spec.relative_scale  # P_r = 3 robot offsets
         self.register_buffer("input_scale", scale, persistent=False)
         self.encoder = mlp(spec.obs_dim, f, f)

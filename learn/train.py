@@ -1,4 +1,4 @@
-"""Imitation learning of GATP from the Hungarian expert (paper §V-A, DESIGN.md §5).
+"""Imitation learning of GATP from the Hungarian expert (paper §V-A, docs/design.md §5).
 
 Rollouts with scheduled sampling: at each step every robot moves to its own predicted
 subgoal with probability beta, else to the expert's; beta steps 0.5 -> 0.667 -> 0.833 ->

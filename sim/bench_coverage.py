@@ -1,4 +1,4 @@
-"""``swarmd bench coverage``: planner coverage exactly as DESIGN.md §6 defines it.
+"""``swarmd bench coverage``: planner coverage exactly as docs/design.md §6 defines it.
 
 Point robots in the 20 x 20 m area, N random starts and goals (evaluation seeds,
 disjoint from training), 10 Hz point-mass steps toward subgoals held between 2 Hz
@@ -117,7 +117,7 @@ def main(argv: list[str]) -> int:
     from sim.bench import write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench coverage", description=__doc__)
-    p.add_argument("--scenarios", type=int, help="scenarios per N (default 200, as DESIGN.md §6; --quick: 10)")
+    p.add_argument("--scenarios", type=int, help="scenarios per N (default 200, as docs/design.md §6; --quick: 10)")
     p.add_argument("--sizes", type=int, nargs="+", default=TEAM_SIZES)
     p.add_argument("--bundle", action="append", default=[], metavar="NAME=DIR",
                    help="evaluate this bundle (repeatable); default: the shipped bundles")

@@ -2,12 +2,12 @@
 
 For each task (circle formation, zone coverage) ``--runs`` seeded launches of ``--agents``
 daemons against the simulator in real time, realism on: ground-truth separation at every
-physics step, coverage time (DESIGN.md §6: from all vehicles at altitude to every goal
+physics step, coverage time (docs/design.md §6: from all vehicles at altitude to every goal
 covered at once, c = 0.2 m), goals left uncovered, missed NMPC ticks and CPU (the agents in
 flight, the simulator and the launcher, as a share of the machine's cores).
 
 Beside each run, the same planner on the same spawn layout and goals in the planning
-benchmark's point-mass world (DESIGN.md §6 dynamics: 2 m/s, subgoals at 2 Hz): the planner's
+benchmark's point-mass world (docs/design.md §6 dynamics: 2 m/s, subgoals at 2 Hz): the planner's
 own coverage time, without the flight stack; and the planner with the flight stack's
 minimum-jerk reference tracked ideally (re-planned from the reference's state at every
 planner tick, no NMPC, no barrier), so a slow run can be traced to the planner, the
@@ -35,9 +35,9 @@ DEFAULT_DEADLINE_S = 0.1
 
 
 def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[float, float]:
-    """(one-way delay per message, layer deadline) for a total comm delay D = L d (DESIGN.md §6):
+    """(one-way delay per message, layer deadline) for a total comm delay D = L d (docs/design.md §6):
     each of the L exchanges of a round is delayed d = D / L, and a layer waits d plus the default
-    deadline as margin: the paper's "wait, then use outdated information" (DESIGN.md §5)."""
+    deadline as margin: the paper's "wait, then use outdated information" (docs/design.md §5)."""
     d = total_delay_s / layers
     return d, d + DEFAULT_DEADLINE_S
 
@@ -66,7 +66,7 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s
             **{k: s.get(k) for k in TABLE_I}}
 
 
-# the paper's Table I (DESIGN.md §6) as the daemons measured it in each run
+# the paper's Table I (docs/design.md §6) as the daemons measured it in each run
 TABLE_I = ("planner_inference_ms_median", "planner_comm_delay_ms_median", "planner_comm_delay_ms_p99_max",
            "planner_round_ms_median", "planner_round_ms_p99_max", "planner_layers_full_fraction_min",
            "nmpc_solve_ms_median", "nmpc_solve_ms_p99_max", "missed_ticks_pct_max")
@@ -138,7 +138,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--qp-interface", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES,
                    help="the daemons' NMPC QP path (docs/flight.md#solver)")
     p.add_argument("--delays", default="", metavar="D,D,...",
-                   help="the delay study (DESIGN.md §6): total comm delay per round D in seconds, e.g. "
+                   help="the delay study (docs/design.md §6): total comm delay per round D in seconds, e.g. "
                         "0,0.1,0.2,0.4,0.6; each exchange delayed D/2, layer deadline D/2 + 0.1 s")
     p.add_argument("--no-delay-from", default="", metavar="SWARM_JSON",
                    help="with --delays: take the D = 0 runs from this earlier bench swarm result (same settings)")
@@ -402,7 +402,7 @@ def _pm_summary(rows: list[dict]) -> dict:
 
 def _point_mass_table(tasks: list[str], args) -> int:
     rows = [_point_mass(task, seed, args) for task in tasks for seed in range(args.runs)]
-    lines = [f"The planner alone on `swarmd launch`'s layouts, point-mass world (DESIGN.md §6), {args.agents} "
+    lines = [f"The planner alone on `swarmd launch`'s layouts, point-mass world (docs/design.md §6), {args.agents} "
              f"robots, planner: {rows[0]['planner']}", "",
              "| task | world | runs | all covered within the limit | coverage time mean / median (s) | per seed (s) |",
              "|---|---|---|---|---|---|"]

@@ -108,7 +108,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--agents", type=int, default=10)
     p.add_argument("--rounds", type=int, default=60, help="rounds per bridge (2 per second)")
     p.add_argument("--period", type=float, default=0.5, help="planning period T_plan, s")
-    p.add_argument("--deadline", type=float, default=0.1, help="layer deadline, s (DESIGN.md §5 default)")
+    p.add_argument("--deadline", type=float, default=0.1, help="layer deadline, s (docs/design.md §5 default)")
     p.add_argument("--bridges", default="poll,callback")
     p.add_argument("--beacon-rates", default="10,20,50", help="Hz, comma separated")
     p.add_argument("--beacon-duration", type=float, default=15.0, help="measurement window per rate, s")

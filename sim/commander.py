@@ -1,6 +1,6 @@
 """One vehicle's PX4 commander: arming, modes, failsafes, land detection (sans-I/O).
 
-Semantics follow PX4 v1.16 (DESIGN.md §7): mode changes are always allowed while
+Semantics follow PX4 v1.16 (docs/design.md §7): mode changes are always allowed while
 disarmed; in the air OFFBOARD needs a setpoint younger than COM_OF_LOSS_T; a failsafe is
 an overlay on the user's intended mode, cleared by a mode change or by disarming; modes
 that prevent arming (Land) do not become the mode shown after disarming, so after an

@@ -38,7 +38,7 @@ M = mavlink
 MAX_DATAGRAM = 1200
 PX4_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0 official
 
-# Default onboard-link streams (DESIGN.md §7), message id -> rate in Hz.
+# Default onboard-link streams (docs/design.md §7), message id -> rate in Hz.
 DEFAULT_STREAMS_HZ = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,

@@ -1,6 +1,6 @@
 """Rigid-body quadrotor physics, sans-I/O and vectorized over N vehicles.
 
-NED world, FRD body (DESIGN.md §3), PX4 SIH quad-x motor and drag model (§4):
+NED world, FRD body (docs/design.md §3), PX4 SIH quad-x motor and drag model (§4):
     p' = v
     v' = g e3 - (T/m) R(q) e3 - (k_dv/m) (v - wind)
     q' = 1/2 q (x) [0, w]

@@ -1,6 +1,6 @@
 """Point-mass planning environment, Hungarian expert and greedy baseline (sans-I/O).
 
-The benchmark dynamics of DESIGN.md §6: point robots in the D_w x D_w planning area
+The benchmark dynamics of docs/design.md §6: point robots in the D_w x D_w planning area
 (north, east), each dt every robot moves at most v_max dt toward its current subgoal;
 subgoals are held between planner ticks (2 Hz, the first at t = 0). Training uses the
 coarser p(t+1) = s(t) step of §5 (one step = T_p) through the same expert.
@@ -55,7 +55,7 @@ def random_scenario(n_robots: int, rng: np.random.Generator, params: PlanningPar
 
 
 def expert_subgoals(pos: np.ndarray, goals: np.ndarray, spatial_horizon_m: float) -> np.ndarray:
-    """Hungarian expert, recomputed from the current positions (DESIGN.md §5)."""
+    """Hungarian expert, recomputed from the current positions (docs/design.md §5)."""
     return pos + clamp_norm(hungarian_targets(pos, goals) - pos, spatial_horizon_m)
 
 
@@ -79,7 +79,7 @@ def covered_fraction(pos: np.ndarray, goals: np.ndarray, coverage_m: float) -> f
 
 def rollout_coverage(policy, starts: np.ndarray, goals: np.ndarray, t_final_s: list[float],
                      params: PlanningParams = PlanningParams()) -> list[float]:
-    """Coverage at each T_f (DESIGN.md §6). ``policy(pos, goals) -> subgoals`` (n, 2)."""
+    """Coverage at each T_f (docs/design.md §6). ``policy(pos, goals) -> subgoals`` (n, 2)."""
     steps_per_plan = int(round(1.0 / (params.plan_hz * params.dt_s)))
     want = {int(round(t / params.dt_s)): t for t in t_final_s}
     last = max(want)
@@ -99,7 +99,7 @@ def rollout_coverage(policy, starts: np.ndarray, goals: np.ndarray, t_final_s: l
 
 def time_to_cover_all(policy, starts: np.ndarray, goals: np.ndarray, params: PlanningParams = PlanningParams(),
                       t_max_s: float = 60.0) -> float | None:
-    """The first instant every goal has a robot within c at once (DESIGN.md §6's coverage time) under the
+    """The first instant every goal has a robot within c at once (docs/design.md §6's coverage time) under the
     planning benchmark's point-mass dynamics, or None within ``t_max_s``: the planner alone, no flight stack."""
     steps_per_plan = int(round(1.0 / (params.plan_hz * params.dt_s)))
     pos = starts.copy()

@@ -1,4 +1,4 @@
-"""Import direction of DESIGN.md §2, checked on the source with the ast module."""
+"""Import direction of docs/design.md §2, checked on the source with the ast module."""
 
 import ast
 from pathlib import Path

@@ -8,7 +8,7 @@ and it only connects sessions of one process.
 
 zenoh-python has no asyncio API and runs callbacks on its own threads; every subscription
 here is a bounded ring buffer the event loop *drains* (``drain()``), so a slow consumer
-drops the oldest messages instead of blocking anyone (DESIGN.md §8 measured this as the
+drops the oldest messages instead of blocking anyone (docs/design.md §8 measured this as the
 cheaper bridge with ten daemons on two cores).
 """
 

@@ -26,7 +26,7 @@ def _min_dist(g):
 def test_circle_default_radius_follows_the_spacing_rule():
     assert default_circle_radius_m(10) == 4.0
     r = default_circle_radius_m(60)
-    assert r >= 60 * MIN_GOAL_SPACING_M / (2 * np.pi)  # DESIGN.md's arc rule, applied to the chord
+    assert r >= 60 * MIN_GOAL_SPACING_M / (2 * np.pi)  # docs/design.md's arc rule, applied to the chord
     g = circle(60, (10, 10))
     assert _min_dist(g) >= MIN_GOAL_SPACING_M - 1e-9
     assert np.allclose(np.linalg.norm(g - 10.0, axis=1), r)

@@ -192,7 +192,7 @@ def test_rates_output_option_flies_too():
 
 @pytest.mark.parametrize("fault", ["raise", "nan"])
 def test_an_error_inside_a_control_tick_is_a_counted_fault_the_ladder_flies(fault):
-    """DESIGN §9: a controller that raises, or returns a setpoint the link will not encode (NaN thrust), never
+    """docs/design.md §9: a controller that raises, or returns a setpoint the link will not encode (NaN thrust), never
     escapes the tick: it is counted and logged with its cause, the braking fallback flies, the vehicle stays
     up and the controller takes over again when it recovers."""
     from dataclasses import replace

@@ -1,4 +1,4 @@
-"""Conformance of the built-in simulator to PX4's MAVLink behaviour (DESIGN.md §7),
+"""Conformance of the built-in simulator to PX4's MAVLink behaviour (docs/design.md §7),
 over real UDP datagrams on 127.0.0.1 from a companion that speaks pymavlink bytes."""
 
 import math

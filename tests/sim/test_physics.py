@@ -92,7 +92,7 @@ def test_motor_lag_first_order():
 
 
 def test_roll_torque_sign_matches_px4_quad_x():
-    # motors 1 and 2 (PX4 quad-x: front-left... per DESIGN.md §4 signs) spin up -> positive roll torque
+    # motors 1 and 2 (PX4 quad-x: front-left... per docs/design.md §4 signs) spin up -> positive roll torque
     p = airborne(drag=False)
     h = SIH_QUADX.hover_thrust_norm
     p.state.motor_norm[:] = [h - 0.05, h + 0.05, h + 0.05, h - 0.05]
