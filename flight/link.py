@@ -73,6 +73,12 @@ _INT32 = struct.Struct("<i")
 _F32 = struct.Struct("<f")
 
 
+def _attitude(q: np.ndarray, rates: np.ndarray) -> np.ndarray | None:
+    """The unit quaternion of an attitude report, or None when it (or its rates) is not usable."""
+    n = float(np.linalg.norm(q))
+    return q / n if math.isfinite(n) and n > 0.5 and np.all(np.isfinite(rates)) else None
+
+
 class SetpointError(ValueError):
     """A setpoint that must not reach PX4 (non-finite, thrust out of range): a fault for the ladder."""
 
@@ -220,10 +226,9 @@ class Px4Link:
             rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
             if m.child_frame_id == M.MAV_FRAME_BODY_FRD:  # velocity in body axes: rotate to NED
                 vel = rotate(q, vel)
-            qn = float(np.linalg.norm(q))
-            if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(rates)) \
-                    and math.isfinite(qn) and qn > 0.5:
-                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q / qn,
+            q = _attitude(q, rates)
+            if q is not None and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q,
                                      rates_frd_radps=rates, stamp_s=now_s)
             else:
                 self._reject("non_finite_state", t)
@@ -235,11 +240,10 @@ class Px4Link:
             else:
                 self._reject("non_finite_state", t)
         elif t == "ATTITUDE_QUATERNION":
-            q = np.array([m.q1, m.q2, m.q3, m.q4])
             rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed])
-            qn = float(np.linalg.norm(q))
-            if np.all(np.isfinite(rates)) and math.isfinite(qn) and qn > 0.5:
-                self.state = replace(st, q_nb=q / qn, rates_frd_radps=rates)
+            q = _attitude(np.array([m.q1, m.q2, m.q3, m.q4]), rates)
+            if q is not None:
+                self.state = replace(st, q_nb=q, rates_frd_radps=rates)
             else:
                 self._reject("non_finite_state", t)
         elif t == "HEARTBEAT":
