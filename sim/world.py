@@ -197,15 +197,13 @@ class SimWorld:
         s = self.physics.state
         af = self.airframe
         force = s.motor_norm.sum(axis=1) * af.motor_thrust_max_n / af.mass_kg
+        rate_xy = np.hypot(s.rate_frd_radps[:, 0], s.rate_frd_radps[:, 1])
         for i, c in enumerate(self.commanders):
             v = s.vel_ned_mps[i]
-            mode = self._control[i]
             land = LandInputs(armed=c.armed, thrust_norm=float(self.thrust_flown[i]),
-                              vel_ned_mps=(float(v[0]), float(v[1]), float(v[2])),
-                              rate_xy_radps=float(np.hypot(s.rate_frd_radps[i, 0], s.rate_frd_radps[i, 1])),
+                              vel_ned_mps=(float(v[0]), float(v[1]), float(v[2])), rate_xy_radps=float(rate_xy[i]),
                               specific_force_mps2=af.gravity_mps2 if on_ground[i] else float(force[i]),
-                              climb_rate_control=mode in (Control.HOLD, Control.LAND),
-                              descent_commanded=mode is Control.LAND)
+                              climb_rate_control=c.climb_rate_control(), descent_commanded=c.control() is Control.LAND)
             c.update(self.now_s, bool(on_ground[i]), land)
             if c.events:
                 self.events.extend((t, i, text) for t, text in c.events)
