@@ -34,6 +34,7 @@ from flight.controller import ControllerConfig, FlightController
 from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
 from flight.link import LinkConfig, Px4Link
+from flight.neighbours import NeighbourMode
 from flight.nmpc import NmpcConfig
 from flight.runner import VehicleRunner
 from flight.vehicle import FlightSession, Phase
@@ -136,8 +137,13 @@ class Agent:
             except ValueError:
                 continue
             if vid != self.cfg.id and kind == b"delete":
-                self.neighbours.forget(vid)
-                self._event(now_s, "neighbour", f"vehicle {vid} left (liveliness)")
+                # docs/design.md §9: a vehicle whose daemon is gone may still be in the air (PX4 holding it):
+                # its last beacon stays an obstacle (predicted braking, growing radius) unless it said "down"
+                last = self.neighbours.latest().get(vid)
+                down = last is not None and last.mode is NeighbourMode.DOWN
+                self._event(now_s, "neighbour", f"vehicle {vid} left (liveliness): "
+                            + ("it was down; kept as a ground obstacle" if down else
+                               "kept as an obstacle until it is known to be down"))
         while self._pongs:
             self.offsets.on_pong(*self._pongs.popleft())
         self._clock_bound = self.offsets.bound_s(now_s=self.clock())

@@ -40,7 +40,9 @@ class ControllerConfig:
     fence_lo_ned_m: tuple[float, float, float] = (-1e3, -1e3, -120.0)
     fence_hi_ned_m: tuple[float, float, float] = (1e3, 1e3, 1e3)
     future_stamp_tolerance_s: float = 0.05  # a neighbour stamped further ahead than this is rejected
-    neighbour_max_age_s: float = 1.0
+    # a neighbour state older than this is *lost*: kept as an obstacle with full responsibility, predicted as
+    # PX4's offboard-loss Hold flies it, with a radius growing with its age (capped), never dropped for its age
+    neighbour_stale_s: float = 0.3
     symmetry_clear_m: float = 2.0  # encounters predicted closer than this are resolved to the right
     symmetry_horizon_s: float = 3.0
     symmetry_gain_m: float = 1.5
@@ -186,29 +188,40 @@ class FlightController:
     # --- neighbours -------------------------------------------------------------------
     def neighbour_slots(self, own: np.ndarray, neighbours: dict[int, NeighbourState], swarm_now_s: float,
                         now_s: float) -> tuple[list, np.ndarray, np.ndarray]:
-        cfg = self.cfg
-        valid = []  # (state, age, position predicted to now), in id order so distance ties go by id
+        """The NMPC's neighbour slots (pos, vel, age, share, d_eff), nearest first, and the predicted positions
+        and velocities. docs/design.md §9: a neighbour that is not running its ECBF (fallback, landing,
+        observe-only, lost) gets full responsibility; one whose state is older than ``neighbour_stale_s`` is
+        predicted braking to a stop (PX4's Hold on offboard loss) with a growing, capped radius, unless its
+        last word was "down" (disarmed): then it is a static obstacle where it stopped."""
+        cfg, sc = self.cfg, self.cfg.safety
+        valid = []  # (state, age, position and velocity predicted to now, share, d_eff), in id order
         for nb in sorted(neighbours.values(), key=lambda n: n.vehicle_id):
             age = swarm_now_s - nb.stamp_s
-            if age < -cfg.future_stamp_tolerance_s or age > cfg.neighbour_max_age_s:
+            if age < -cfg.future_stamp_tolerance_s:
                 self.stats["neighbours_rejected"] += 1
                 self._event(now_s, "neighbour_rejected",
-                            f"vehicle {nb.vehicle_id}: state {'from the future' if age < 0 else 'too old'} "
-                            f"(age {age * 1e3:.0f} ms)")
+                            f"vehicle {nb.vehicle_id}: state from the future (age {age * 1e3:.0f} ms)")
                 continue
             age = max(0.0, age)
-            valid.append((nb, age, np.asarray(nb.pos_ned_m) + np.asarray(nb.vel_ned_mps) * age))
+            p, v = np.asarray(nb.pos_ned_m, dtype=float), np.asarray(nb.vel_ned_mps, dtype=float)
+            if nb.mode is NeighbourMode.DOWN and age > cfg.neighbour_stale_s:
+                valid.append((p, np.zeros(3), 0.0, 1.0, self.ecbf.d_eff_m))  # disarmed, silent: on the ground
+            elif age > cfg.neighbour_stale_s:
+                speed = float(np.linalg.norm(v))
+                t = min(age, speed / sc.lost_brake_mps2)
+                v_hat = v / speed if speed > 1e-9 else np.zeros(3)
+                p_now = p + v * t - 0.5 * sc.lost_brake_mps2 * t * t * v_hat
+                v_now = v - sc.lost_brake_mps2 * t * v_hat
+                valid.append((p_now, v_now, 0.0, 1.0, self.ecbf.lost_radius_m(age, sc, cfg.v_max_mps)))
+            else:
+                share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
+                valid.append((p, v, age, share, self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)))
         if not valid:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
-        pred = np.array([v[2] for v in valid])
+        pred = np.array([s[0] + s[1] * s[2] for s in valid])
         chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
-        slots = []
-        for k in chosen:
-            nb, age, _ = valid[k]
-            share = cfg.safety.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
-            deff = self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, cfg.safety)
-            slots.append((np.asarray(nb.pos_ned_m), np.asarray(nb.vel_ned_mps), age, share, deff))
-        vel = np.array([valid[k][0].vel_ned_mps for k in chosen]).reshape(-1, 3)
+        slots = [valid[k] for k in chosen]
+        vel = np.array([valid[k][1] for k in chosen]).reshape(-1, 3)
         return slots, pred[chosen].reshape(-1, 3), vel
 
     # --- the control tick ---------------------------------------------------------------

@@ -42,6 +42,8 @@ class SafetyConfig:
     neighbour_accel_mps2: float = 5.0  # bound on a neighbour's acceleration, for the age margin
     gain_fraction: float = 0.8  # p1 at this fraction of the largest feasible value
     share: float = 0.5  # reciprocal responsibility; 1.0 toward a neighbour not running its ECBF
+    # a lost neighbour (beacons stopped) is predicted as PX4's offboard-loss Hold flies it: braking to a stop
+    lost_brake_mps2: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("d_safe_m", "attitude_lag_s"):
@@ -74,6 +76,13 @@ class EcbfDesign:
         """Constant-velocity prediction error over a neighbour state's age, plus the clock bound."""
         age = max(0.0, age_s) + cfg.clock_offset_bound_s
         return 0.5 * cfg.neighbour_accel_mps2 * age * age
+
+    def lost_radius_m(self, age_s: float, cfg: SafetyConfig, v_max_mps: float) -> float:
+        """Radius around a lost neighbour's predicted stop: it grows with the age like a fresh one's margin,
+        but is capped at d_safe + its stopping envelope (from v_max) + the estimate budget, so the others'
+        barriers stay satisfiable however long it has been silent (docs/design.md §9)."""
+        cap = cfg.d_safe_m + v_max_mps * v_max_mps / (2.0 * cfg.lost_brake_mps2) + cfg.estimate_margin_m
+        return max(self.d_eff_m, min(self.d_eff_m + self.age_margin_m(age_s, cfg), cap))
 
     def as_dict(self) -> dict:
         return {k: round(v, 4) for k, v in self.__dict__.items()} | {"k0": round(self.k0, 4),

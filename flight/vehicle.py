@@ -129,10 +129,10 @@ class FlightSession:
         return now_s - self.link.state.stamp_s <= self.cfg.state_fresh_s
 
     def neighbour_mode(self) -> NeighbourMode:
+        if self.link.link_up and not self.link.state.armed:
+            return NeighbourMode.DOWN  # PX4 says disarmed: on the ground (or falling with motors off, estop)
         if self.phase is Phase.OBSERVE_ONLY:
             return NeighbourMode.OBSERVE_ONLY
-        if not self.link.state.armed and self.phase in (Phase.LANDED, Phase.EXTERNAL, Phase.ESTOP):
-            return NeighbourMode.DOWN
         if self.phase is Phase.LANDING:
             return NeighbourMode.LANDING
         if self.phase in (Phase.TAKEOFF, Phase.FLYING):

@@ -48,6 +48,16 @@ class LoopbackFlight:
             self.sessions.append(FlightSession(link, FlightController(ctrl_cfg, self.world.airframe, nmpc=nm)))
         self.trace = Trace()
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
+        # a frozen vehicle's daemon neither receives nor ticks, and its neighbours keep only the state it last
+        # published (what a SIGSTOPped daemon leaves behind): vehicle index -> that state
+        self.frozen: dict[int, NeighbourState] = {}
+
+    def freeze(self, i: int) -> None:
+        """Stop vehicle i's daemon (faults: a hung or SIGSTOPped companion); PX4 is left to its failsafe."""
+        self.frozen[i] = self._neighbours((i + 1) % len(self.sessions))[i]
+
+    def resume(self, i: int) -> None:
+        self.frozen.pop(i, None)
 
     def _neighbours(self, i: int) -> dict[int, NeighbourState]:
         t_obs = self.now_s - self.neighbour_age_s
@@ -55,7 +65,7 @@ class LoopbackFlight:
         if not hist:
             return {}
         t, pos, vel = hist[-1]
-        return {j: NeighbourState(j, tuple(pos[j]), tuple(vel[j]), t, NeighbourMode.GROUND_TRUTH)
+        return {j: self.frozen.get(j) or NeighbourState(j, tuple(pos[j]), tuple(vel[j]), t, NeighbourMode.GROUND_TRUTH)
                 for j in range(len(pos)) if j != i}
 
     def step(self) -> None:
@@ -67,8 +77,11 @@ class LoopbackFlight:
         if len(self._history) > 200:
             del self._history[:100]
         for i, data in w.poll(self.now_s):
-            self.sessions[i].receive(data, self.now_s)
+            if i not in self.frozen:
+                self.sessions[i].receive(data, self.now_s)
         for i, ses in enumerate(self.sessions):
+            if i in self.frozen:
+                continue
             for data in ses.tick(self.now_s, self.now_s, self._neighbours(i)):
                 w.receive(i, data, self.now_s)
         self.trace.t_s.append(self.now_s)

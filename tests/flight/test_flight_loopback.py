@@ -92,7 +92,7 @@ def test_bad_subgoals_are_rejected_or_clipped_and_flight_continues():
     assert s.phase is Phase.FLYING
 
 
-def test_neighbour_from_the_future_or_too_old_is_rejected_with_an_event():
+def test_neighbour_from_the_future_is_rejected_and_a_lost_one_stays_an_obstacle():
     h = harness(realism=False)
     assert h.takeoff(2.0)
     c = h.sessions[0].ctrl
@@ -102,9 +102,15 @@ def test_neighbour_from_the_future_or_too_old_is_rejected_with_an_event():
            6: NeighbourState(6, (0.0, 1.0, -2.0), (0.0, 0.0, 0.0), now - 5.0, NeighbourMode.MISSION),
            7: NeighbourState(7, (0.0, -1.5, -2.0), (0.0, 0.0, 0.0), now - 0.02, NeighbourMode.FALLBACK)}
     slots, pos, _ = c.neighbour_slots(own, nbs, now, now)
-    assert len(slots) == 1 and slots[0][3] == 1.0  # only 7, with full responsibility (it runs no ECBF)
+    # 5 refused; 6, silent for 5 s and not known to be down, stays an obstacle (docs/design.md §9); 7 runs no
+    # ECBF: both with full responsibility
+    assert len(slots) == 2 and all(sl[3] == 1.0 for sl in slots)
+    lost = next(sl for sl in slots if np.allclose(sl[0], (0.0, 1.0, -2.0)))
+    sc = c.cfg.safety
+    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.estimate_margin_m
+    assert lost[4] == pytest.approx(cap) and lost[4] > c.ecbf.d_eff_m  # grown with its age, capped
     texts = " ".join(e.text for e in c.events if e.kind == "neighbour_rejected")
-    assert "vehicle 5" in texts and "future" in texts and "vehicle 6" in texts
+    assert "vehicle 5" in texts and "future" in texts and "vehicle 6" not in texts
     with pytest.raises(ValueError):
         NeighbourState(8, (math.nan, 0.0, 0.0), (0.0, 0.0, 0.0), now)
 

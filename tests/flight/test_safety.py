@@ -107,3 +107,33 @@ def test_tilt_bound_matches_the_quaternion_row():
 
     q = quat.from_euler(math.radians(45.0), 0.0, 0.7)
     assert q[1] ** 2 + q[2] ** 2 == pytest.approx((1 - math.cos(math.radians(45.0))) / 2, rel=1e-9)
+
+
+def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
+    """docs/design.md §9: beacons stopped -> predicted as PX4's Hold flies it (braking to a stop), full
+    responsibility, radius growing with age but never above d_safe + stopping envelope + estimate budget;
+    a neighbour known to be down is a static obstacle."""
+    from flight.controller import ControllerConfig, FlightController
+    from flight.neighbours import NeighbourState
+
+    c = FlightController(ControllerConfig(), nmpc=object())  # neighbour_slots needs no solver
+    own = np.zeros(13)
+    own[6] = 1.0
+    sc = c.cfg.safety
+    radii = []
+    for age in (0.1, 0.4, 0.8, 3.0, 60.0):
+        nb = {2: NeighbourState(2, (2.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
+        slots, pred, vel = c.neighbour_slots(own, nb, 100.0, 0.0)
+        assert len(slots) == 1
+        radii.append(slots[0][4])
+        if age > c.cfg.neighbour_stale_s:
+            stop_e = 1.5 * min(age, 0.5) - 0.5 * sc.lost_brake_mps2 * min(age, 0.5) ** 2
+            assert slots[0][3] == 1.0 and pred[0][1] == pytest.approx(stop_e)
+            assert vel[0][1] == pytest.approx(max(0.0, 1.5 - sc.lost_brake_mps2 * age))
+        else:
+            assert slots[0][3] == sc.share
+    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.estimate_margin_m
+    assert radii == sorted(radii) and radii[-1] == pytest.approx(cap) and radii[-2] == pytest.approx(cap)
+    down = {3: NeighbourState(3, (1.0, 1.0, 0.0), (0.5, 0.0, 0.0), 40.0, NeighbourMode.DOWN)}
+    slots, pred, vel = c.neighbour_slots(own, down, 100.0, 0.0)
+    assert slots[0][3] == 1.0 and slots[0][4] == c.ecbf.d_eff_m and np.all(vel == 0) and pred[0][0] == 1.0

@@ -1,0 +1,40 @@
+"""Fault scenarios on the flight stack in virtual time against the simulator (docs/faults scenarios 2 and 1
+in their flight-stack form): a neighbour's daemon frozen or dead in flight."""
+
+import numpy as np
+
+from flight.vehicle import Phase
+from sim.commander import NavState
+from sim.config import load_sim_config
+from sim.flight_harness import LoopbackFlight
+
+PORTS = {"bind_base_port": 33400, "send_base_port": 33450, "feed.base_port": 33500}
+
+
+def test_a_frozen_neighbour_is_avoided_as_an_obstacle_and_its_vehicle_holds_without_falling():
+    """Vehicle 1's daemon freezes for 5 s while hovering in vehicle 0's path. PX4 (COM_OF_LOSS_T 0.5 s, Hold)
+    holds it; vehicle 0 keeps it as a lost obstacle (last state, full responsibility, growing capped radius)
+    and goes around; ground-truth separation stays above d_safe at every physics step; vehicle 1 loses
+    little height and never touches the ground; on resume its daemon does not take the vehicle back."""
+    cfg = load_sim_config(vehicles=2, **PORTS, spawn_ne_m=((0.0, 0.0), (4.0, 0.0)),
+                          **{"realism.enabled": True, "realism.seed": 5})
+    h = LoopbackFlight(cfg)
+    assert h.takeoff(2.0)
+    h.run_for(1.0)
+    alt1 = -h.world.truth.pos_ned_m[1][2]
+    h.freeze(1)
+    s0 = h.sessions[0]
+    s0.goto(h.now_s, np.array([8.0, 0.0, s0.ground_z_ned_m - 2.0]))
+    low = alt1
+    for _ in range(500):  # 5 s
+        h.step()
+        low = min(low, -h.world.truth.pos_ned_m[1][2])
+    assert h.world.commanders[1].nav_state is NavState.AUTO_LOITER  # PX4's offboard-loss Hold
+    assert alt1 - low < 0.5 and not h.world.truth.on_ground[1]
+    h.resume(1)
+    h.run_for(6.0)
+    sep = h.world.separation
+    assert sep.violation_steps == 0 and sep.min_distance_m >= 0.5, sep.as_dict()
+    assert h.world.truth.pos_ned_m[0][0] > 6.0  # it went past the held vehicle
+    s1 = h.sessions[1]
+    assert s1.phase is Phase.EXTERNAL and h.world.commanders[1].nav_state is NavState.AUTO_LOITER
