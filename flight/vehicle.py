@@ -53,6 +53,8 @@ class SessionConfig:
     takeoff_tolerance_m: float = 0.2
     takeoff_settle_mps: float = 0.3  # and slower than this: a re-plan from a fast climb overshoots the altitude
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
+    fence_tolerance_m: float = 0.3  # further outside the geofence than this is a breach: hold, then land
+    fence_hold_s: float = 2.0  # how long the breach hold lasts before the landing
     landing: LandingConfig = LandingConfig()
 
     def __post_init__(self) -> None:
@@ -91,6 +93,7 @@ class FlightSession:
         self._takeoff_alt_m = 0.0
         self._target: np.ndarray | None = None
         self._landing: LandingProgress | None = None
+        self._fence_breach_s: float | None = None
         self._touchdown = TouchdownDetector(cfg.landing)
         self._px4_land_sent_s: float | None = None  # NAV_LAND handed to PX4 (last resort, or PX4 in charge)
         self._need_arm = False
@@ -165,6 +168,8 @@ class FlightSession:
         if self.phase not in (Phase.TAKEOFF, Phase.FLYING):
             self._event(now_s, "refused", f"goto refused in phase {self.phase.value}")
             return False
+        if self._fence_breach_s is not None:
+            return False  # the geofence failsafe holds, then lands: no new subgoals
         ok = self.ctrl.set_subgoal(target_ned_m, now_s, self.link.state.state_vector())
         if ok:
             self._target = np.clip(np.asarray(target_ned_m, dtype=float), self.ctrl.fence_lo, self.ctrl.fence_hi)
@@ -366,6 +371,8 @@ class FlightSession:
             self._begin_landing(now_s, "failure ladder: landing")
             L = self._landing
         out = [packet]
+        if L is None:
+            self._check_fence(now_s)
         if L is not None:
             out += self._landing_step(now_s, L, sp, neighbours, swarm_now_s)
         elif self.phase is Phase.TAKEOFF and self._target is not None and \
@@ -373,6 +380,22 @@ class FlightSession:
                 np.linalg.norm(st.vel_ned_mps) <= self.cfg.takeoff_settle_mps:
             self._go(now_s, Phase.FLYING, f"at {-st.pos_ned_m[2] + (self._ground_z or 0.0):.2f} m")
         return out
+
+    def _check_fence(self, now_s: float) -> None:
+        """docs/design.md §9: outside the geofence (beyond the tolerance) is a failsafe: hold, then land."""
+        p = self.link.state.pos_ned_m
+        tol = self.cfg.fence_tolerance_m
+        outside = bool(np.any(p < self.ctrl.fence_lo - tol) or np.any(p > self.ctrl.fence_hi + tol))
+        if self._fence_breach_s is None:
+            if outside:
+                self._fence_breach_s = now_s
+                self._event(now_s, "geofence", f"outside the geofence at {np.round(p, 2).tolist()}: holding "
+                                               f"{self.cfg.fence_hold_s:g} s, then landing")
+                v = self.link.state.vel_ned_mps
+                stop = p + v * np.linalg.norm(v) / (2 * self.ctrl.cfg.brake_mps2)
+                self.ctrl.set_subgoal(stop, now_s, self.link.state.state_vector())  # clipped into the fence
+        elif now_s - self._fence_breach_s >= self.cfg.fence_hold_s:
+            self._begin_landing(now_s, "geofence breach")
 
     def _control(self, now_s: float, swarm_now_s: float, neighbours: dict[int, NeighbourState],
                  budget_s: float) -> tuple[Setpoint, bytes]:

@@ -38,3 +38,20 @@ def test_a_frozen_neighbour_is_avoided_as_an_obstacle_and_its_vehicle_holds_with
     assert h.world.truth.pos_ned_m[0][0] > 6.0  # it went past the held vehicle
     s1 = h.sessions[1]
     assert s1.phase is Phase.EXTERNAL and h.world.commanders[1].nav_state is NavState.AUTO_LOITER
+
+
+def test_leaving_the_geofence_holds_then_lands():
+    """docs/design.md §9: a vehicle found outside its geofence (here the fence moves away from it, as an
+    estimate jump or a gust would leave it outside) holds for fence_hold_s, refusing new subgoals, then lands
+    under control and disarms."""
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": False})
+    h = LoopbackFlight(cfg)
+    assert h.takeoff(2.0)
+    s = h.sessions[0]
+    s.ctrl.set_fence((2.0, -5.0, -120.0), (6.0, 5.0, 1e3))
+    h.run_for(0.5)
+    assert any(e.kind == "geofence" for e in s.take_events())
+    assert not s.goto(h.now_s, np.array([3.0, 0.0, -2.0])) and s.phase is Phase.FLYING
+    assert h.run_for(3.0, lambda: s.phase is Phase.LANDING)
+    assert h.run_for(30.0, lambda: s.phase is Phase.LANDED)
+    assert not h.world.commanders[0].armed
