@@ -309,6 +309,9 @@ class VehicleEndpoint:
                     self._send_param(name, idx, now_s)
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
             self._on_param_set(msg, now_s)
+        elif mid == M.MAVLINK_MSG_ID_PING:
+            if msg.target_system == 0 and msg.target_component == 0:  # a request: PX4 answers it to the sender
+                self._emit(now_s, M.MAVLink_ping_message(msg.time_usec, msg.seq, src[0], src[1]))
         else:
             self.bad.add("unsupported_message", now_s, msg.get_type())
 
