@@ -22,6 +22,7 @@ from typing import Any, Literal
 from agent.configtree import ConfigError, build, load_toml
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import parse_px4_params
+from flight.safety import SafetyConfig
 
 
 @dataclass(frozen=True)
@@ -133,8 +134,13 @@ class SafetySection:
     clock_offset_limit_s: float = 0.020  # docs/design.md §3: refuse take-off beyond it
     min_neighbours: int = 0  # systemd READY waits for this many neighbours
     mission_end: Literal["hold", "land"] = "hold"  # after the mission completes or times out
+    # the estimator the swarm flies on, and the barrier's budget for its error (each vehicle's and each
+    # neighbour's): 0 = that estimator's measured p99 (flight.safety.ESTIMATE_P99_M), the smallest allowed
+    estimator: Literal["mocap", "px4-sih"] = "mocap"
+    estimate_error_m: float = 0.0
 
     def __post_init__(self) -> None:
+        SafetyConfig.for_estimator(self.estimator, self.estimate_error_m)  # a budget below the floor: refused
         if not 0 <= self.battery_land_pct < 100:
             raise ValueError("battery_land_pct must be in [0, 100)")
         if not 0.001 <= self.clock_offset_limit_s <= 1.0:

@@ -37,6 +37,7 @@ from flight.link import LinkConfig, Px4Link
 from flight.neighbours import NeighbourMode
 from flight.nmpc import NmpcConfig
 from flight.runner import VehicleRunner
+from flight.safety import SafetyConfig
 from flight.vehicle import FlightSession, Phase
 from transport import keys
 from transport.wire import Command, Mission, Ping, Pong, Status, WireError, decode, encode
@@ -413,6 +414,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     # without this, systemd's TimeoutStartSec would kill the build, and every restart would start it again
     notify.send("EXTEND_TIMEOUT_USEC=900000000", "STATUS=building the NMPC (compiled once, then cached)")
     ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
+                                             safety=SafetyConfig.for_estimator(cfg.safety.estimator,
+                                                                               cfg.safety.estimate_error_m),
                                              nmpc=NmpcConfig(nodes=cfg.control.nodes,
                                                              qp_interface=cfg.control.qp_interface),
                                              fence_lo_ned_m=lo, fence_hi_ned_m=hi))

@@ -72,16 +72,17 @@ class MissionPlan:
 
 
 # --- shapes ----------------------------------------------------------------------------------
-def default_circle_radius_m(n: int) -> float:
+def default_circle_radius_m(n: int, spacing_m: float = MIN_GOAL_SPACING_M) -> float:
     """docs/design.md §5 asks max(4 m, N (d_eff + 2c) / (2 pi)): that spaces the goals by d_eff + 2c along
     the arc, but the chord between neighbours is shorter, so the rule is applied to the chord."""
     if n < 2:
         return 4.0
-    return max(4.0, MIN_GOAL_SPACING_M / (2 * math.sin(math.pi / n)))
+    return max(4.0, spacing_m / (2 * math.sin(math.pi / n)))
 
 
-def circle(n: int, center_ne_m=(10.0, 10.0), radius_m: float | None = None, phase_rad: float = 0.0) -> np.ndarray:
-    r = default_circle_radius_m(n) if radius_m is None else float(radius_m)
+def circle(n: int, center_ne_m=(10.0, 10.0), radius_m: float | None = None, phase_rad: float = 0.0,
+           spacing_m: float = MIN_GOAL_SPACING_M) -> np.ndarray:
+    r = default_circle_radius_m(n, spacing_m) if radius_m is None else float(radius_m)
     a = phase_rad + 2 * math.pi * np.arange(n) / n
     return np.column_stack([center_ne_m[0] + r * np.cos(a), center_ne_m[1] + r * np.sin(a)])
 
@@ -133,13 +134,14 @@ def check_spacing(goals_ne_m: np.ndarray, what: str, min_m: float = MIN_GOAL_SPA
     if len(g) > 1:
         d = np.linalg.norm(g[:, None] - g[None], axis=-1) + np.eye(len(g)) * 1e9
         i, j = np.unravel_index(np.argmin(d), d.shape)
-        if d[i, j] < min_m:
+        if d[i, j] < min_m - 1e-6:  # a circle built at exactly this chord must pass
             raise MissionError(f"{what}: goals {i} and {j} are {d[i, j]:.2f} m apart; points closer than "
                                f"d_eff + 2c = {min_m:.2f} m cannot all be covered at once")
 
 
-def stage_from_spec(spec: dict, n_agents: int, where: str) -> Stage:
-    """One shape from a mapping: ``{task = "circle" | "zone" | "file", ...}``."""
+def stage_from_spec(spec: dict, n_agents: int, where: str, spacing_m: float = MIN_GOAL_SPACING_M) -> Stage:
+    """One shape from a mapping: ``{task = "circle" | "zone" | "file", ...}``; ``spacing_m``: d_eff + 2c of the
+    swarm's flight stack (larger with a less accurate estimator)."""
     task = spec.get("task")
     n = int(spec.get("goals", n_agents))
     limit = float(spec.get("time_limit_s", 60.0))
@@ -148,7 +150,7 @@ def stage_from_spec(spec: dict, n_agents: int, where: str) -> Stage:
     if n < 1:
         raise MissionError(f"{where}.goals: need at least one goal")
     if task == "circle":
-        g = circle(n, tuple(spec.get("center_ne_m", (10.0, 10.0))), spec.get("radius_m"))
+        g = circle(n, tuple(spec.get("center_ne_m", (10.0, 10.0))), spec.get("radius_m"), spacing_m=spacing_m)
     elif task == "zone":
         if "polygon_ne_m" in spec:
             poly = spec["polygon_ne_m"]
@@ -162,7 +164,7 @@ def stage_from_spec(spec: dict, n_agents: int, where: str) -> Stage:
         g = goals_from_file(spec.get("path", ""))
     else:
         raise MissionError(f"{where}.task: must be circle, zone or file, got {task!r}")
-    check_spacing(g, where)
+    check_spacing(g, where, spacing_m)
     return Stage(task, np.asarray(g, dtype=float), limit)
 
 
@@ -187,17 +189,18 @@ def goals_from_file(path: str | Path) -> np.ndarray:
 
 
 def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_limit_s: float = 60.0,
-                   mission_id: str = "m1", stages: list[dict] | None = None, **spec) -> MissionPlan:
+                   mission_id: str = "m1", stages: list[dict] | None = None, spacing_m: float = MIN_GOAL_SPACING_M,
+                   **spec) -> MissionPlan:
     """``task``: circle, zone, file, or sequence (``stages``: a list of shape specs)."""
     if not 0.5 <= altitude_m <= 120.0:
         raise MissionError(f"mission altitude {altitude_m} m outside [0.5, 120] m")
     if task == "sequence":
         if not stages:
             raise MissionError("sequence: needs a non-empty list of stages")
-        st = tuple(stage_from_spec({"time_limit_s": time_limit_s, **s}, n_agents, f"stages[{k}]")
+        st = tuple(stage_from_spec({"time_limit_s": time_limit_s, **s}, n_agents, f"stages[{k}]", spacing_m)
                    for k, s in enumerate(stages))
     else:
-        st = (stage_from_spec({"task": task, "time_limit_s": time_limit_s, **spec}, n_agents, task),)
+        st = (stage_from_spec({"task": task, "time_limit_s": time_limit_s, **spec}, n_agents, task, spacing_m),)
     return MissionPlan(mission_id, st, float(altitude_m))
 
 

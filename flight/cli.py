@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
+from flight.safety import ESTIMATE_P99_M
 
 log = logging.getLogger("swarmd.fly")
 
@@ -48,6 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set-px4-params", default=None, metavar="swarm|NAME=VALUE,...",
                    help="PARAM_SET these on the vehicle and read them back before arming; 'swarm' = "
                         "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5, what a swarm without RC needs (docs/px4.md)")
+    p.add_argument("--estimator", default="mocap", choices=sorted(ESTIMATE_P99_M),
+                   help="the position estimate's error the barrier budgets (docs/flight.md#estimation): mocap "
+                        "(a few cm) or px4-sih (PX4 EKF2 on GPS, 0.85 m p99)")
     p.add_argument("--summary", default=None, help="write a JSON report here at exit")
     p.add_argument("--quiet", action="store_true", help="no live display")
     return p
@@ -101,9 +105,11 @@ async def _fly(args, url, origin, goto, fence) -> int:
     from flight.neighbours import TruthFeedReceiver
     from flight.nmpc import NmpcConfig
     from flight.runner import VehicleRunner
+    from flight.safety import SafetyConfig
     from flight.vehicle import FlightSession, Phase
 
-    kw = {"yaw_rad": math.radians(args.yaw_deg), "rate_hz": args.rate_hz}
+    kw = {"yaw_rad": math.radians(args.yaw_deg), "rate_hz": args.rate_hz,
+          "safety": SafetyConfig.for_estimator(args.estimator)}
     kw["nmpc"] = NmpcConfig(nodes=args.nodes or NmpcConfig.nodes, qp_interface=args.qp_interface)
     if args.output:
         kw["output"] = args.output

@@ -127,6 +127,7 @@ class FlightController:
         self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
         self._descend_int = 0.0
         self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
+        self.own_pos_std_m = math.nan  # the estimator's own reported 1-sigma (set per tick by the session)
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
@@ -194,6 +195,8 @@ class FlightController:
         predicted braking to a stop (PX4's Hold on offboard loss) with a growing, capped radius, unless its
         last word was "down" (disarmed): then it is a static obstacle where it stopped."""
         cfg, sc = self.cfg, self.cfg.safety
+        # the estimator's reported error may only enlarge the budget (PX4 reported 0.17 m where truth was 0.64 m)
+        extra = max(0.0, 2.58 * self.own_pos_std_m - sc.estimate_error_self_m) if self.own_pos_std_m > 0 else 0.0
         valid = []  # (state, age, position and velocity predicted to now, share, d_eff), in id order
         for nb in sorted(neighbours.values(), key=lambda n: n.vehicle_id):
             age = swarm_now_s - nb.stamp_s
@@ -220,7 +223,7 @@ class FlightController:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
         pred = np.array([s[0] + s[1] * s[2] for s in valid])
         chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
-        slots = [valid[k] for k in chosen]
+        slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra) for k in chosen]
         vel = np.array([valid[k][1] for k in chosen]).reshape(-1, 3)
         return slots, pred[chosen].reshape(-1, 3), vel
 

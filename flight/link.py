@@ -135,6 +135,7 @@ class VehicleState:
     heartbeat_s: float = -math.inf
     battery_remaining_pct: float = math.nan
     battery_voltage_v: float = math.nan
+    pos_std_m: float = math.nan  # the estimator's own 1-sigma position error (ODOMETRY's covariance), NaN if unknown
 
     @property
     def offboard(self) -> bool:
@@ -228,8 +229,10 @@ class Px4Link:
                 vel = rotate(q, vel)
             q = _attitude(q, rates)
             if q is not None and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
-                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q,
-                                     rates_frd_radps=rates, stamp_s=now_s)
+                cov = m.pose_covariance
+                var = max(cov[0], cov[6], cov[11]) if len(cov) >= 12 else math.nan  # x, y, z (NaN: unknown)
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q, rates_frd_radps=rates,
+                                     stamp_s=now_s, pos_std_m=math.sqrt(var) if var >= 0 else math.nan)
             else:
                 self._reject("non_finite_state", t)
         elif t == "LOCAL_POSITION_NED":

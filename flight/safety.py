@@ -27,6 +27,11 @@ import numpy as np
 
 from flight.airframe import GRAVITY_MPS2
 
+# p99 of the 3-D position-estimate error against truth, per estimator: "mocap" (2-cm white noise, the paper's
+# motion capture); "px4-sih": PX4 v1.16 EKF2 on SIH's simulated GPS/baro (docs/px4.md; the simulator's
+# "px4-sih" profile reproduces it: horizontal median 0.24 m, p95 0.50 m; 3-D p99 0.85 m).
+ESTIMATE_P99_M = {"mocap": 0.025, "px4-sih": 0.85}
+
 
 @dataclass(frozen=True)
 class SafetyConfig:
@@ -38,7 +43,12 @@ class SafetyConfig:
     clock_offset_bound_s: float = 0.020  # docs/design.md §3 takeoff limit
     tracking_margin_m: float = 0.05  # inner-loop tracking error bound (docs/flight.md#tracking)
     discretization_margin_m: float = 0.05  # 100 Hz solves, 0.1 s prediction stages
-    estimate_margin_m: float = 0.05  # position estimate error (2 sigma of the realism profile's 0.02 m)
+    # The position estimate's error against truth, budgeted for this vehicle and for a neighbour (the barrier
+    # sees both estimates). Each must be at least the p99 3-D error measured for the estimator the swarm flies
+    # on (ESTIMATE_P99_M, docs/flight.md#estimation); the estimate's own reported covariance may only enlarge it.
+    estimator: str = "mocap"
+    estimate_error_self_m: float = 0.025
+    estimate_error_neighbour_m: float = 0.025
     neighbour_accel_mps2: float = 5.0  # bound on a neighbour's acceleration, for the age margin
     gain_fraction: float = 0.8  # p1 at this fraction of the largest feasible value
     share: float = 0.5  # reciprocal responsibility; 1.0 toward a neighbour not running its ECBF
@@ -51,6 +61,23 @@ class SafetyConfig:
                 raise ValueError(f"safety.{name} must be > 0")
         if not 0.0 < self.gain_fraction <= 1.0 or not 0.0 < self.share <= 1.0:
             raise ValueError("safety.gain_fraction and safety.share must be in (0, 1]")
+        floor = ESTIMATE_P99_M.get(self.estimator)
+        if floor is None:
+            raise ValueError(f"safety.estimator must be one of {sorted(ESTIMATE_P99_M)}, got {self.estimator!r}")
+        for name in ("estimate_error_self_m", "estimate_error_neighbour_m"):
+            if getattr(self, name) < floor:
+                raise ValueError(f"safety.{name} = {getattr(self, name):g} m is below the {self.estimator!r} "
+                                 f"estimator's measured p99 error of {floor:g} m (docs/flight.md#estimation)")
+
+    @classmethod
+    def for_estimator(cls, estimator: str, error_m: float = 0.0, **kw) -> SafetyConfig:
+        """Both budgets at ``error_m`` (0: the estimator's measured p99, the smallest allowed)."""
+        e = error_m or ESTIMATE_P99_M.get(estimator, 0.0)
+        return cls(estimator=estimator, estimate_error_self_m=e, estimate_error_neighbour_m=e, **kw)
+
+    @property
+    def estimate_margin_m(self) -> float:
+        return self.estimate_error_self_m + self.estimate_error_neighbour_m
 
 
 @dataclass(frozen=True)

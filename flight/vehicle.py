@@ -404,6 +404,7 @@ class FlightSession:
         shown in status, and the ladder's fallback flies this tick."""
         st = self.link.state
         try:
+            self.ctrl.own_pos_std_m = st.pos_std_m
             sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick

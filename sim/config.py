@@ -26,6 +26,9 @@ class RealismConfig:
     battery_capacity_mah: float = 5000.0
     battery_cells: int = 4
     battery_drain_scale: float = 1.0  # > 1 drains faster (for tests of low-battery behaviour)
+    # the position estimate's error against truth (sim/realism.py): "mocap" = the white noise above only;
+    # "px4-sih" = PX4 v1.16 SIH's EKF2, a slowly wandering bias of ~0.2 m horizontally and ~0.3 m vertically
+    estimator: Literal["mocap", "px4-sih"] = "mocap"
     seed: int = 0
 
     def __post_init__(self) -> None:

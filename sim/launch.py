@@ -28,6 +28,7 @@ from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
+from flight.safety import ESTIMATE_P99_M, SafetyConfig, design
 from sim.config import load_sim_config
 
 
@@ -50,6 +51,8 @@ class LaunchConfig:
     layer_deadline_s: float = 0.1
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
     qp_interface: str = DEFAULT_QP_INTERFACE  # control.qp_interface of every daemon (docs/flight.md#solver)
+    # the simulator's estimator-error profile and the daemons' barrier budget for it (docs/flight.md#estimation)
+    estimator: str = "mocap"
     clock_offset_s: tuple[float, ...] = ()  # per agent (tests of the clock check)
     host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
     peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
@@ -62,6 +65,10 @@ class LaunchConfig:
             raise ValueError("--planner must be auto, gatp or hungarian")
         if self.planner_wake not in ("arrival", "tick"):
             raise ValueError("--planner-wake must be arrival or tick")
+        if self.estimator not in ESTIMATE_P99_M:
+            raise ValueError(f"--estimator must be one of {', '.join(sorted(ESTIMATE_P99_M))}")
+        if self.estimator != "mocap" and not self.realism:
+            raise ValueError("--estimator needs the realism profile (drop --no-realism)")
         if self.qp_interface not in QP_INTERFACES:
             raise ValueError(f"--qp-interface must be one of {', '.join(QP_INTERFACES)}")
         if not 0 <= self.emb_delay_s <= 5 or not 0 < self.layer_deadline_s <= 10:
@@ -145,14 +152,15 @@ def _resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
 def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None) -> dict:
     from transport import keys
     from transport.backend import SessionConfig, open_backend
-    from transport.wire import Command, Status, WireError, decode, encode
+    from transport.wire import Beacon, Command, Status, WireError, decode, encode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = _plan(cfg)
     planner, bundle, planner_text = _resolve_planner(cfg)
     n = cfg.agents
     local = cfg.local
-    spawn = spawn_points(n, cfg.seed)  # the whole swarm's layout, the same on every host
+    # the whole swarm's layout, the same on every host; no two vehicles start inside each other's barrier
+    spawn = spawn_points(n, cfg.seed, min_m=max(1.6, _d_eff_m(cfg) + 0.2))
     b = cfg.base_port
     zp = b + 150
     sim_toml = out_dir / "sim.toml"
@@ -161,6 +169,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                         # what a swarm needs from PX4, set on its simulator as a user sets it (docs/px4.md)
                         f"failsafe_action = \"hold\"\noffboard_loss_timeout_s = {OFFBOARD_LOSS_MAX_S}\n"
                         f"[sim.feed]\nenabled = false\n[sim.realism]\nenabled = {str(cfg.realism).lower()}\n"
+                        f"estimator = \"{cfg.estimator}\"\n"
                         f"seed = {cfg.seed}\n")
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
@@ -178,6 +187,10 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
+    # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know (each
+    # vehicle's own estimate, from its beacons), and the true distance is reported beside it
+    on_estimate = cfg.estimator != "mocap"
+    beacon_sub = bus.subscribe(keys.all_of(cfg.swarm, "beacon"), capacity=4096) if on_estimate else None
     agents = _Agents()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # the simulator is a process of its own: nothing the launcher does can stall its physics
@@ -187,13 +200,14 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                             "--truth-swarm", cfg.swarm, "--truth-id", str(local[0])],
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     pos = spawn_ne_to_ned(spawn)
+    est = pos.copy()  # each vehicle's estimate (on_estimate only)
     live_min = [math.inf]
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
     c_start = time.process_time()
     statuses: dict[int, dict] = {}
     truth_t, truth_p = [], []
-    cov = {"active_at": None, "covered_at": None, "end_reason": None}
+    cov = {"active_at": None, "covered_at": None, "end_reason": None, "truth_goal_distance_max_m": None}
     interrupted = False
     try:
         for k, i in enumerate(local):
@@ -250,6 +264,14 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 if n > 1:
                     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(n) * 1e9
                     live_min[0] = min(live_min[0], float(d.min()))
+            if beacon_sub is not None:
+                for key, payload in beacon_sub.drain():
+                    try:
+                        bcn = decode(payload, expected=Beacon, key_id=keys.parse(key)[2])
+                    except (WireError, ValueError):
+                        continue
+                    if 1 <= bcn.vehicle_id <= n:
+                        est[bcn.vehicle_id - 1] = bcn.pos_ned_m
             if sim.poll() is not None:
                 cov["end_reason"] = f"the simulator exited (code {sim.returncode}); see {out_dir / 'sim.log'}"
                 break
@@ -263,12 +285,17 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 cov["active_at"] = now - t0
                 cpu_marks["active"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
             if cov["active_at"] is not None and cov["covered_at"] is None and landing_since is None:
-                d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
-                if (d < COVERAGE_M).all():
+                judged = est if on_estimate else pos
+                d = np.linalg.norm(goals3[stage][:, None, :] - judged[None], axis=-1)
+                if (d.min(axis=1) < COVERAGE_M).all():
                     if stage + 1 < len(goals3):
                         stage += 1
                     else:
                         cov["covered_at"] = now - t0
+                        # the true distance from each goal to the vehicle that covers it on the estimate
+                        who = d.argmin(axis=1)
+                        true_d = np.linalg.norm(goals3[stage] - pos[who], axis=1)
+                        cov["truth_goal_distance_max_m"] = round(float(true_d.max()), 3)
             done_agents = [s for s in statuses.values() if s.get("outcome")]
             refusing = len(statuses) == n and all(s.get("refusal") and s.get("phase") == "ready"
                                                   for s in statuses.values())
@@ -380,7 +407,13 @@ def _plan(cfg: LaunchConfig) -> MissionPlan:
     if cfg.task == "sequence":
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
     # the same id on every host: a daemon takes the first copy and ignores the others
-    return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}", **kw)
+    return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}",
+                          spacing_m=_d_eff_m(cfg) + 2 * COVERAGE_M, **kw)
+
+
+def _d_eff_m(cfg: LaunchConfig) -> float:
+    """The daemons' barrier radius: larger with a less accurate estimator (docs/flight.md#estimation)."""
+    return design(SafetyConfig.for_estimator(cfg.estimator)).d_eff_m
 
 
 def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
@@ -397,6 +430,8 @@ def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | No
                   'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
     if cfg.qp_interface != DEFAULT_QP_INTERFACE:
         lines += ["[control]", f'qp_interface = "{cfg.qp_interface}"']
+    if cfg.estimator != "mocap":
+        lines += ["[safety]", f'estimator = "{cfg.estimator}"']
     if not lines:
         return None
     p = out_dir / f"agent{vid}.toml"
@@ -439,7 +474,9 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
                                              "goals": [len(s.goals_ne_m) for s in plan.stages],
                                              "altitude_m": plan.altitude_m, "time_limit_s": plan.time_limit_s},
         "end_reason": cov["end_reason"], "mission_active_s": cov["active_at"], "coverage_time_s": ct,
-        "all_covered": ct is not None, "uncovered_at_end": uncovered,
+        "all_covered": ct is not None, "uncovered_at_end": uncovered, "estimator": cfg.estimator,
+        "coverage_judged_on": "estimate" if cfg.estimator != "mocap" else "truth",
+        "truth_goal_distance_max_m": cov["truth_goal_distance_max_m"],
         "min_separation_m": sep.get("min_distance_m"), "min_pair": sep.get("min_pair"),
         "violation_steps": sep.get("violation_steps"), "physics_steps": sep.get("steps"),
         "motor_saturation_max": max(sim_summary.get("motor_saturation_fraction", [0.0]) or [0.0]),
@@ -537,6 +574,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--qp-interface", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES,
                    help="the daemons' NMPC QP path: riccati (swarmd's own IPM, default), direct (hpipm) or "
                         "casadi (CasADi's conic) (docs/flight.md#solver)")
+    p.add_argument("--estimator", default="mocap", choices=sorted(ESTIMATE_P99_M),
+                   help="position-estimate error: mocap (a few cm, the paper's) or px4-sih (PX4 EKF2 on SIH: "
+                        "~0.25 m wandering bias), in the simulator and in the daemons' barrier budget")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
@@ -548,7 +588,7 @@ def main(argv: list[str]) -> int:
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
                            emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,
-                           planner_wake=a.planner_wake, qp_interface=a.qp_interface,
+                           planner_wake=a.planner_wake, qp_interface=a.qp_interface, estimator=a.estimator,
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset)
         _plan(cfg)

@@ -228,10 +228,11 @@ class VehicleEndpoint:
         raise KeyError(mid)
 
     def _estimate(self) -> tuple[np.ndarray, np.ndarray]:
-        """Position (relative to spawn) and velocity with the realism profile's white noise."""
+        """Position (relative to spawn) and velocity as the estimator reports them: the estimator profile's
+        wandering bias and its derivative (sim/realism.py), a test's fixed offset, the white noise."""
         w, i = self.world, self.index
-        p = w.local_pos_ned(i) + self.est_bias_ned_m
-        v = w.vel_ned(i)
+        p = w.local_pos_ned(i) + w.est_drift.bias[i] + self.est_bias_ned_m
+        v = w.vel_ned(i) + w.est_drift.velocity_error[i]
         if w.pos_noise_m > 0 or w.vel_noise_mps > 0:
             if self._noise_k >= NOISE_BLOCK:
                 self._noise = self._rng.standard_normal((NOISE_BLOCK, 6))

@@ -4,6 +4,7 @@ and a draining battery (sans-I/O, seeded, vectorized)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,6 +34,55 @@ class Wind:
             a = math.exp(-dt_s / self.tau)
             self.gust = a * self.gust + self.sigma * math.sqrt(1.0 - a * a) * self._rng.standard_normal(self.gust.shape)
         return self.mean + self.gust
+
+
+@dataclass(frozen=True)
+class EstimatorProfile:
+    """The error of the position estimate against truth: a second-order Gauss-Markov bias per vehicle and axis,
+    so that the reported position and velocity errors agree (the velocity error is the bias's rate)."""
+
+    bias_sigma_ne_m: float  # stationary std of each horizontal axis's bias
+    bias_sigma_d_m: float  # and of the vertical one
+    bias_tau_s: float  # correlation time of the bias
+    rate_tau_s: float  # correlation time of its rate
+
+
+# "mocap": only the white noise of RealismConfig (a motion-capture-like estimate, the paper's flights).
+# "px4-sih": fitted to PX4 v1.16 SIH's EKF2 against SIH ground truth (docs/px4.md, tools/px4_conformance.py).
+ESTIMATOR_PROFILES = {
+    "mocap": EstimatorProfile(0.0, 0.0, 1.0, 1.0),
+    "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.30, bias_tau_s=4.0, rate_tau_s=1.5),
+}
+
+
+class EstimatorDrift:
+    """b' = r - b / tau_b with r an OU process (tau_r): Var(b) = sigma_r^2 tau_b^2 tau_r / (tau_b + tau_r), so
+    sigma_r is chosen for the profile's stationary bias std; both start from their stationary distribution
+    (PX4's estimate is already off on the ground)."""
+
+    def __init__(self, profile: EstimatorProfile, n: int, rng: np.random.Generator) -> None:
+        self.p = profile
+        self._rng = rng
+        sig_b = np.array([profile.bias_sigma_ne_m, profile.bias_sigma_ne_m, profile.bias_sigma_d_m])
+        tb, tr = profile.bias_tau_s, profile.rate_tau_s
+        self.sigma_rate = sig_b / (tb * math.sqrt(tr / (tb + tr)))
+        self.enabled = bool(np.any(sig_b > 0))
+        self.bias = rng.standard_normal((n, 3)) * sig_b if self.enabled else np.zeros((n, 3))
+        # the rate's stationary std given the bias: start it from its own marginal
+        self.rate = rng.standard_normal((n, 3)) * self.sigma_rate if self.enabled else np.zeros((n, 3))
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        """d(bias)/dt: what the estimate's velocity is off by, consistent with its position error."""
+        return self.rate - self.bias / self.p.bias_tau_s
+
+    def step(self, dt_s: float) -> None:
+        if not self.enabled or dt_s <= 0:
+            return
+        a = math.exp(-dt_s / self.p.rate_tau_s)
+        noise = self._rng.standard_normal(self.rate.shape)
+        self.rate = a * self.rate + self.sigma_rate * math.sqrt(1.0 - a * a) * noise
+        self.bias = self.bias + self.velocity_error * dt_s
 
 
 class Battery:

@@ -21,7 +21,7 @@ from sim.land_detector import LandInputs
 from sim.mavlink_endpoint import VehicleEndpoint
 from sim.physics import QuadPhysics
 from sim.px4_control import Allocator, PositionController, Px4Gains, RateController, attitude_control
-from sim.realism import Battery, Wind
+from sim.realism import ESTIMATOR_PROFILES, Battery, EstimatorDrift, Wind
 
 EARTH_RADIUS_M = 6371000.0
 HOLD_BRAKE_MPS2 = 3.0  # Hold: stop point assumes this deceleration
@@ -82,6 +82,8 @@ class SimWorld:
         seeds = root.spawn(n + 1)
         self.wind = Wind(rz, n, np.random.default_rng(seeds[0]))
         self.battery = Battery(rz, n)
+        self.est_drift = EstimatorDrift(ESTIMATOR_PROFILES[rz.estimator if rz.enabled else "mocap"], n,
+                                        np.random.default_rng(seeds[0].spawn(1)[0]))
         self.telemetry_latency_s = rz.telemetry_latency_s if rz.enabled else 0.0
         self.pos_noise_m = rz.pos_noise_m if rz.enabled else 0.0
         self.vel_noise_mps = rz.vel_noise_mps if rz.enabled else 0.0
@@ -213,7 +215,7 @@ class SimWorld:
                 if mode is Control.HOLD or mode is Control.LAND:
                     v = s.vel_ned_mps[i]
                     stop = v * np.linalg.norm(v) / (2.0 * HOLD_BRAKE_MPS2)
-                    self.hold_pos[i] = s.pos_ned_m[i] + stop
+                    self.hold_pos[i] = s.pos_ned_m[i] + self.est_drift.bias[i] + stop  # in the estimate
                     self.hold_yaw[i] = quat.to_euler(s.q_nb[i])[2]
                 self._control[i] = mode
         self._codes = np.array([_CODE[m] for m in self._control], dtype=np.int8)
@@ -226,6 +228,7 @@ class SimWorld:
         q_sp, thrust = self._attitude_setpoints()
         dt_ctrl = self.dt_s * self._ctrl_every
         self._wind_now = self.wind.step(dt_ctrl)
+        self.est_drift.step(dt_ctrl)
         self.battery.step(s.motor_norm.sum(axis=1) * self.airframe.motor_thrust_max_n, powered, dt_ctrl)
         if self._kernel is not None:
             self._tick_kernel(q_sp, thrust)
@@ -241,7 +244,10 @@ class SimWorld:
         if np.any(auto):
             land = codes == _CODE[Control.LAND]
             vz = np.where(land, self.gains.land_speed_mps, np.nan)
-            q_auto, thr_auto = self.pos_ctrl.update(s.pos_ned_m, s.vel_ned_mps, self.hold_pos,
+            # PX4's Hold and Land fly its *estimate*: with a wandering bias, a vehicle held on the ground in Hold
+            # can lift off (as seen on PX4 SIH)
+            est_pos, est_vel = s.pos_ned_m + self.est_drift.bias, s.vel_ned_mps + self.est_drift.velocity_error
+            q_auto, thr_auto = self.pos_ctrl.update(est_pos, est_vel, self.hold_pos,
                                                     np.zeros((self.n, 3)), vz, self.hold_yaw)
             # PX4's position controller on ground contact (or before take-off) flies an empty setpoint with
             # a large downward acceleration: level, minimum thrust (what lets its land detector finish)

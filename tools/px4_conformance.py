@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import signal
@@ -28,6 +29,53 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 TRUTH_PORT = 19410
+EARTH_R_M = 6371000.0
+
+
+class Estimate:
+    """PX4's own estimate (LOCAL_POSITION_NED at 20 Hz on the GCS link, 14550), to compare with SIH's truth."""
+
+    def __init__(self) -> None:
+        self.c = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=250)
+        self.samples: list[tuple[float, float, float, float]] = []
+        self._asked = False
+
+    def poll(self) -> None:
+        while True:
+            m = self.c.recv_match(blocking=False)
+            if m is None:
+                return
+            if m.get_srcSystem() != 1:
+                continue
+            if not self._asked:
+                self._asked = True
+                self.c.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                             mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50000, 0, 0, 0, 0, 0)
+            if m.get_type() == "LOCAL_POSITION_NED":
+                self.samples.append((time.monotonic(), m.x, m.y, m.z))
+
+    def close(self) -> None:
+        self.c.close()
+
+
+def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> dict:
+    """PX4's estimate against SIH truth (both relative to their first sample on the ground), in flight."""
+    import numpy as np
+
+    tr = np.array(truth.ned)
+    es = np.array([s for s in est.samples if t_from <= s[0] <= t_to])
+    if len(tr) < 10 or len(es) < 10:
+        return {}
+    k = np.searchsorted(tr[:, 0], es[:, 0]).clip(1, len(tr) - 1)
+    err = es[:, 1:] - tr[k, 1:]
+    h, v = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2])
+
+    def q(x, p):
+        return round(float(np.percentile(x, p)), 3)
+
+    return {"samples": len(es), "horizontal_m": {"median": q(h, 50), "p95": q(h, 95), "p99": q(h, 99),
+                                                  "max": q(h, 100)},
+            "vertical_m": {"median": q(v, 50), "p95": q(v, 95), "p99": q(v, 99), "max": q(v, 100)}}
 
 
 class Truth:
@@ -39,7 +87,9 @@ class Truth:
         self.sock.setblocking(False)
         self.mav = mavutil.mavlink.MAVLink(None)
         self.samples: list[tuple[float, float, float]] = []  # (t, alt_m, v_down_mps)
+        self.ned: list[tuple[float, float, float, float]] = []  # (t, north_m, east_m, down_m) from the first fix
         self.alt0: float | None = None
+        self._ll0: tuple[float, float] | None = None
 
     def poll(self) -> None:
         while True:
@@ -53,10 +103,15 @@ class Truth:
                 continue
             for m in msgs:
                 if m.get_type() == "HIL_STATE_QUATERNION":
+                    t = time.monotonic()
                     alt = m.alt / 1000.0
+                    lat, lon = m.lat * 1e-7, m.lon * 1e-7
                     if self.alt0 is None:
-                        self.alt0 = alt
-                    self.samples.append((time.monotonic(), alt - self.alt0, m.vz / 100.0))
+                        self.alt0, self._ll0 = alt, (lat, lon)
+                    self.samples.append((t, alt - self.alt0, m.vz / 100.0))
+                    r = math.radians
+                    self.ned.append((t, r(lat - self._ll0[0]) * EARTH_R_M,
+                                     r(lon - self._ll0[1]) * EARTH_R_M * math.cos(r(self._ll0[0])), self.alt0 - alt))
 
     def close(self) -> None:
         self.sock.close()
@@ -99,6 +154,7 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
     work.mkdir(parents=True, exist_ok=True)
     truth = Truth()
     px4 = start_px4(build, work)
+    est = Estimate()
     res: dict = {"path": path}
     try:
         time.sleep(8.0)  # PX4 boots, the EKF converges
@@ -113,6 +169,7 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
         sent = False
         while fly.poll() is None and time.monotonic() < deadline:
             truth.poll()
+            est.poll()
             if path != "land-after" and not sent and time.monotonic() - t0 > 25.0:
                 fly.send_signal(signal.SIGINT if path == "ctrl-c" else signal.SIGTERM)
                 sent = True
@@ -125,6 +182,8 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
         while time.monotonic() - t_exit < 30.0:  # no re-take-off after the exit
             truth.poll()
             time.sleep(0.05)
+        est.close()
+        res["estimate_error"] = estimate_error(truth, est, t0 + 8.0, t_exit - 8.0)  # in the air
         res["px4_armed_after"] = px4_armed()
         summary = json.loads((work / "fly.json").read_text()) if (work / "fly.json").exists() else {}
         res["phase"] = summary.get("phase")
@@ -151,6 +210,7 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
     finally:
         stop(px4)
         truth.close()
+        est.close()
     return res
 
 

@@ -34,6 +34,8 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
     ("[transport]\nbeacon_hz = 10", "needs listen or connect endpoints"),
     ('area_ne_m = [0, 0, -1, 5]', "area_ne_m must be"),
     ("[safety]\nbattery_land_pct = 120", "battery_land_pct must be in [0, 100)"),
+    ('[safety]\nestimator = "px4-sih"\nestimate_error_m = 0.2', "below the 'px4-sih' estimator's measured p99"),
+    ('[link]\nset_px4_params = "COM_OBL_RC_ACT"', "is not NAME=VALUE"),
 ])
 def test_a_bad_config_file_gives_one_clear_error_line(tmp_path, capsys, text, message):
     f = tmp_path / "drone.toml"

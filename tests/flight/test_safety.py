@@ -137,3 +137,36 @@ def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
     down = {3: NeighbourState(3, (1.0, 1.0, 0.0), (0.5, 0.0, 0.0), 40.0, NeighbourMode.DOWN)}
     slots, pred, vel = c.neighbour_slots(own, down, 100.0, 0.0)
     assert slots[0][3] == 1.0 and slots[0][4] == c.ecbf.d_eff_m and np.all(vel == 0) and pred[0][0] == 1.0
+
+
+def test_estimate_error_budget_has_the_estimators_p99_as_its_floor():
+    """docs/flight.md#estimation: each of e_self and e_neighbour >= the estimator's measured p99 error; a
+    configured budget below it is refused with the reason; PX4 SIH's estimate makes the barrier much wider."""
+    from flight.safety import ESTIMATE_P99_M
+
+    assert design(SafetyConfig()).d_eff_m == pytest.approx(0.69)  # mocap: as before
+    px4 = SafetyConfig.for_estimator("px4-sih")
+    assert px4.estimate_error_self_m == px4.estimate_error_neighbour_m == ESTIMATE_P99_M["px4-sih"]
+    assert design(px4).d_eff_m == pytest.approx(0.69 - 0.05 + 2 * ESTIMATE_P99_M["px4-sih"])
+    with pytest.raises(ValueError, match="below the 'px4-sih' estimator's measured p99"):
+        SafetyConfig.for_estimator("px4-sih", 0.3)
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        SafetyConfig(estimator="gps")
+    assert SafetyConfig.for_estimator("px4-sih", 1.2).estimate_margin_m == pytest.approx(2.4)
+
+
+def test_the_estimators_reported_error_only_enlarges_the_radius():
+    import numpy as np
+
+    from flight.controller import ControllerConfig, FlightController
+    from flight.neighbours import NeighbourState
+
+    c = FlightController(ControllerConfig(), nmpc=object())
+    own = np.zeros(13)
+    own[6] = 1.0
+    nb = {2: NeighbourState(2, (2.0, 0.0, 0.0), (0.0, 0.0, 0.0), 10.0, NeighbourMode.MISSION)}
+    base = c.neighbour_slots(own, nb, 10.0, 0.0)[0][0][4]
+    c.own_pos_std_m = 0.005  # says it is better than the budget: ignored
+    assert c.neighbour_slots(own, nb, 10.0, 0.0)[0][0][4] == base
+    c.own_pos_std_m = 0.2  # says 0.2 m (1 sigma): 2.58 sigma beyond the budget is added
+    assert c.neighbour_slots(own, nb, 10.0, 0.0)[0][0][4] == pytest.approx(base + 2.58 * 0.2 - 0.025)

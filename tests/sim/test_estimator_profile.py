@@ -1,0 +1,72 @@
+"""The simulator's estimator-error profiles (sim/realism.py): the px4-sih bias has the statistics measured on
+PX4 SIH, the reported velocity error is the bias's rate, and PX4's Hold flies the estimate, so a vehicle put
+in Hold on the ground while armed lifts off when the estimate drifts (as it did on PX4 v1.16)."""
+
+import numpy as np
+import pytest
+
+from sim.commander import NavState
+from sim.config import load_sim_config
+from sim.realism import ESTIMATOR_PROFILES, EstimatorDrift
+from sim.world import SimWorld
+
+
+def test_px4_sih_profile_statistics_match_the_measurements():
+    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 3000, np.random.default_rng(4))
+    h, v = [], []
+    for k in range(2000):
+        d.step(0.01)
+        if k % 100 == 0:
+            h.append(np.hypot(d.bias[:, 0], d.bias[:, 1]))
+            v.append(np.abs(d.bias[:, 2]))
+    h, v = np.concatenate(h), np.concatenate(v)
+    assert 0.20 <= np.median(h) <= 0.28 and np.percentile(h, 95) <= 0.62  # PX4 SIH: 0.22-0.27, <= 0.62
+    assert 0.6 <= np.percentile(v, 99) <= 0.9  # PX4 SIH: up to 0.83 m
+
+
+def test_mocap_profile_adds_no_bias():
+    d = EstimatorDrift(ESTIMATOR_PROFILES["mocap"], 4, np.random.default_rng(0))
+    d.step(1.0)
+    assert not d.enabled and np.all(d.bias == 0) and np.all(d.rate == 0)
+
+
+def test_reported_position_and_velocity_errors_are_consistent():
+    """The reported velocity's error is the position error's derivative: integrating it gives the position
+    error's change (PX4's estimate is one consistent state, not two independent noises)."""
+    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 200, np.random.default_rng(1))
+    b0, integ = d.bias.copy(), np.zeros((200, 3))
+    for _ in range(100):
+        d.step(0.01)
+        integ += d.velocity_error * 0.01
+    change = d.bias - b0
+    assert np.percentile(np.abs(change - integ), 95) < 0.2 * np.percentile(np.abs(change), 95)
+
+
+def test_hold_entered_on_the_ground_while_armed_lifts_off_when_the_estimate_drifts():
+    cfg = load_sim_config(vehicles=1, failsafe_action="hold", offboard_loss_timeout_s=0.5,
+                          **{"realism.enabled": True, "realism.estimator": "px4-sih", "realism.gust_sigma_mps": 0.0})
+    w = SimWorld(cfg)
+    c = w.commanders[0]
+    t = 0.0
+    for _ in range(150):  # OFFBOARD on the ground at 0.3 thrust: armed, never landed (PX4's detector)
+        t += 0.01
+        w.set_offboard_setpoint(0, t, np.array([1.0, 0, 0, 0]), np.zeros(3), 0.3)
+        if abs(t - 0.5) < 1e-6:
+            c.set_mode(t, NavState.OFFBOARD)
+            assert c.arm(t, force=False) == 0
+            w.on_armed(0)
+        w.advance(t)
+    assert c.armed and not c.landed and w.truth.on_ground[0]
+    for _ in range(100):  # the companion stops: offboard loss -> Hold, on the ground
+        t += 0.01
+        w.advance(t)
+    assert c.nav_state is NavState.AUTO_LOITER and c.armed
+    d = w.est_drift
+    d.enabled = False  # freeze the random drift (no velocity error), then move the estimate 0.6 m down
+    d.bias[0, 2] += 0.6
+    d.rate[:] = d.bias / d.p.bias_tau_s
+    for _ in range(800):
+        t += 0.01
+        w.advance(t)
+    assert -w.truth.pos_ned_m[0][2] == pytest.approx(0.6, abs=0.15)  # lifted to hold the drifted estimate
+    assert c.armed and not c.landed
