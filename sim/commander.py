@@ -30,6 +30,9 @@ TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 FAILED = mavlink.MAV_RESULT_FAILED
+# PX4 v1.16 SIH switched to Hold 0.58 s after a companion froze at COM_OF_LOSS_T = 0.2 s and 0.66 s at 0.5 s
+# (tools/px4_freeze.py, HEARTBEAT at 50 Hz): its failsafe takes this much beyond the timeout (0.16-0.38 s)
+OFFBOARD_FAILOVER_DELAY_S = 0.25
 
 
 
@@ -285,7 +288,8 @@ class Commander:
         if not self.took_off and self.landed and now_s - self.armed_at_s >= float(p.get("COM_DISARM_PRFLT")):
             self.disarm(now_s, force=True, reason="auto-disarm, no takeoff")
             return
-        if self.user_mode is NavState.OFFBOARD and self.failsafe is None and not self.setpoint_fresh(now_s):
+        if self.user_mode is NavState.OFFBOARD and self.failsafe is None and \
+                now_s - self.last_setpoint_s >= float(p.get("COM_OF_LOSS_T")) + OFFBOARD_FAILOVER_DELAY_S:
             self._offboard_lost(now_s)
 
     def _offboard_lost(self, now_s: float) -> None:

@@ -4,6 +4,7 @@ import pytest
 
 from sim.commander import (
     ACCEPTED,
+    OFFBOARD_FAILOVER_DELAY_S,
     TEMPORARILY_REJECTED,
     Commander,
     Control,
@@ -66,9 +67,9 @@ def test_offboard_in_air_needs_fresh_setpoint():
 def test_offboard_loss_after_com_of_loss_t(action, expected):
     c = make(action)
     t = fly(c)
-    air(c, t + 0.98)
+    air(c, t + 1.0 + OFFBOARD_FAILOVER_DELAY_S - 0.02)  # COM_OF_LOSS_T plus PX4's failover delay
     assert c.nav_state is NavState.OFFBOARD and c.failsafe is None
-    air(c, t + 1.01)
+    air(c, t + 1.0 + OFFBOARD_FAILOVER_DELAY_S + 0.01)
     assert c.nav_state is expected
     # setpoints coming back never re-enter OFFBOARD by themselves
     c.on_setpoint(t + 1.5)
@@ -79,7 +80,7 @@ def test_offboard_loss_after_com_of_loss_t(action, expected):
 def test_failsafe_cleared_by_mode_change_and_disarm_shows_previous_mode():
     c = make("land")
     t = fly(c)
-    air(c, t + 1.2)
+    air(c, t + 1.3)
     assert c.nav_state is NavState.AUTO_LAND
     for k in range(305):  # PX4's Land on the ground: descent commanded, minimum thrust after contact
         ground(c, t + 5.0 + 0.01 * k, 0.12, auto=True, descend=True)

@@ -11,6 +11,7 @@ import pytest
 
 from flight import quaternion as quat
 from flight.mavlink_io import mavlink as M
+from sim.commander import OFFBOARD_FAILOVER_DELAY_S
 from tests.mavclient import ATT_MASK, RATE_MASK, MavClient, custom_main, custom_sub, level_q
 
 OFFBOARD = 6
@@ -188,7 +189,8 @@ def test_offboard_loss_failsafe_visible_in_heartbeat(sim_factory, action, main, 
         hb = c.wait_type("HEARTBEAT", 3.0, lambda m: custom_main(m) == main and custom_sub(m) == sub)
         dt = time.monotonic() - t_last
         assert hb is not None
-        assert 1.0 <= dt <= 2.05, dt
+        # COM_OF_LOSS_T 1 s + PX4's failover delay, seen through a 1 Hz HEARTBEAT
+        assert 1.0 + OFFBOARD_FAILOVER_DELAY_S - 0.02 <= dt <= 2.05 + OFFBOARD_FAILOVER_DELAY_S, dt
         assert hb.system_status == M.MAV_STATE_CRITICAL
         # the vehicle keeps flying safely: hold stays airborne, land descends
         time.sleep(1.0)
