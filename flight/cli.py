@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5, what a swarm without RC needs (docs/px4.md)")
     p.add_argument("--estimator", default="mocap", choices=sorted(ESTIMATE_P99_M),
                    help="the position estimate's error the barrier budgets (docs/flight.md#estimation): mocap "
-                        "(a few cm) or px4-sih (PX4 EKF2 on GPS, 0.85 m p99)")
+                        "(a few cm) or px4-sih (PX4 EKF2 on GPS, 1.0 m p99)")
     p.add_argument("--summary", default=None, help="write a JSON report here at exit")
     p.add_argument("--quiet", action="store_true", help="no live display")
     return p

@@ -27,10 +27,11 @@ import numpy as np
 
 from flight.airframe import GRAVITY_MPS2
 
-# p99 of the 3-D position-estimate error against truth, per estimator: "mocap" (2-cm white noise, the paper's
-# motion capture); "px4-sih": PX4 v1.16 EKF2 on SIH's simulated GPS/baro (docs/px4.md; the simulator's
-# "px4-sih" profile reproduces it: horizontal median 0.24 m, p95 0.50 m; 3-D p99 0.85 m).
-ESTIMATE_P99_M = {"mocap": 0.025, "px4-sih": 0.85}
+# The p99 3-D position-estimate error against truth, per estimator, rounded up: "mocap" (2-cm white noise, the
+# paper's motion capture); "px4-sih": PX4 v1.16 EKF2 on SIH's simulated GPS/baro, measured against SIH's truth
+# (docs/px4.md: per-flight 3-D p99 0.33-0.80 m, components up to 0.66 m horizontal and 0.85 m vertical; the
+# simulator's px4-sih profile has a 3-D p99 of 0.85 m).
+ESTIMATE_P99_M = {"mocap": 0.025, "px4-sih": 1.0}
 
 
 @dataclass(frozen=True)

@@ -68,14 +68,15 @@ def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> d
         return {}
     k = np.searchsorted(tr[:, 0], es[:, 0]).clip(1, len(tr) - 1)
     err = es[:, 1:] - tr[k, 1:]
-    h, v = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2])
+    h, v, e3 = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2]), np.linalg.norm(err, axis=1)
 
     def q(x, p):
         return round(float(np.percentile(x, p)), 3)
 
     return {"samples": len(es), "horizontal_m": {"median": q(h, 50), "p95": q(h, 95), "p99": q(h, 99),
                                                   "max": q(h, 100)},
-            "vertical_m": {"median": q(v, 50), "p95": q(v, 95), "p99": q(v, 99), "max": q(v, 100)}}
+            "vertical_m": {"median": q(v, 50), "p95": q(v, 95), "p99": q(v, 99), "max": q(v, 100)},
+            "3d_m": {"median": q(e3, 50), "p95": q(e3, 95), "p99": q(e3, 99), "max": q(e3, 100)}}
 
 
 class Truth:
