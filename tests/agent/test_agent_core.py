@@ -134,8 +134,10 @@ def test_a_robot_lost_mid_mission_leaves_its_goal_uncovered_and_the_rest_fly_on(
     assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
     lp.alive[1] = False  # the daemon dies: no more ticks, beacons or token
     lp.agents[1].close()
-    assert lp.run(5.0, until=lambda: 2 not in lp.agents[0].neighbours.latest())
-    assert any("vehicle 2 left" in t for t in lp.events(0, "neighbour"))
+    assert lp.run(5.0, until=lambda: any("vehicle 2 left" in t for t in lp.events(0, "neighbour")))
+    # docs/design.md §9: its vehicle may still be in the air (PX4 holds it): it stays an obstacle
+    assert 2 in lp.agents[0].neighbours.latest()
+    assert any("kept as an obstacle" in t for t in lp.events(0, "neighbour"))
     assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
     a = lp.agents[0]
     assert a.report.outcome == "timeout" and a.report.stages[0]["uncovered_goals"] == [1]
