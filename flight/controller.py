@@ -15,6 +15,7 @@ import numpy as np
 
 from flight import quaternion as quat
 from flight.airframe import SIH_QUADX, Airframe
+from flight.braking import min_max_closing_accel
 from flight.ladder import FailureLadder, LadderConfig, Rung
 from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
@@ -48,6 +49,7 @@ class ControllerConfig:
     symmetry_gain_m: float = 1.5
     symmetry_filter_s: float = 0.5
     brake_mps2: float = 3.0
+    brake_horizon_s: float = 0.2  # the braking fallback minimises the closing speeds this far ahead
     brake_solve_every: int = 5  # while braking, attempt a solve every this many ticks
     land_speed_mps: float = 0.5
     nmpc: NmpcConfig = field(default_factory=NmpcConfig)
@@ -61,6 +63,8 @@ class ControllerConfig:
             raise ValueError("controller.output must be 'attitude' or 'rates'")
         if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:
             raise ValueError("controller.lookahead_s must be in [0, horizon/2]")
+        if not 0.01 <= self.brake_horizon_s <= 2.0:
+            raise ValueError("controller.brake_horizon_s must be in [0.01, 2]")
         if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
             raise ValueError("controller fence: every lower bound must be below its upper bound")
 
@@ -381,17 +385,9 @@ class FlightController:
             a[2] = 2.0 * err + 6.0 * self._descend_int
         else:
             self._descend_int = 0.0
-        k0, k1, d = self.ecbf.k0, self.ecbf.k1, self.ecbf.d_eff_m
-        for pj, vj in zip(nb_pos, nb_vel):  # one closed-form ECBF projection per neighbour, nearest first
-            pr, vr = p - pj, v - vj
-            h = pr @ pr - d * d
-            need = -(2 * vr @ vr + k1 * 2 * pr @ vr + k0 * h)  # 2 pr . a >= need
-            if 2 * pr @ a < need:
-                a = a + (need - 2 * pr @ a) / max(4 * pr @ pr, 1e-6) * 2 * pr
+        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
         a_max = af.gravity_mps2 * math.tan(math.radians(cfg.nmpc.tilt_max_deg))
-        a_h = a[:2]
-        if np.linalg.norm(a_h) > a_max:
-            a[:2] = a_h / np.linalg.norm(a_h) * a_max
+        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
         # m a = m g e3 - T R(q) e3 - k_dv v, so the thrust vector T R(q) e3 is f below
         f = af.mass_kg * (np.array([0.0, 0.0, af.gravity_mps2]) - a) - af.drag_linear_n_per_mps * v
         thrust_n = float(np.linalg.norm(f))

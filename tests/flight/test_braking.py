@@ -1,0 +1,101 @@
+"""The braking fallback (flight/braking.py): never a larger closing speed than plain braking, within the tilt limit."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from flight.braking import closing_speeds_mps, min_max_closing_accel
+
+A_MAX = 9.81 * math.tan(math.radians(45.0))
+H = 0.2
+
+coord = st.floats(-6.0, 6.0, allow_nan=False)
+speed = st.floats(-3.0, 3.0, allow_nan=False)
+vec3 = st.tuples(coord, coord, st.floats(-1.0, 1.0, allow_nan=False))
+vel3 = st.tuples(speed, speed, st.floats(-1.0, 1.0, allow_nan=False))
+
+
+def worst_closing(p, v, a, nb_pos, nb_vel):
+    """The largest closing speed after H with acceleration a (zero when nobody closes)."""
+    c = closing_speeds_mps(p, np.asarray(v) + H * np.asarray(a), nb_pos, np.asarray(nb_vel))
+    # the neighbours' positions are held: the closing speed is the rate at the current geometry
+    return max(0.0, float(np.max(c)))
+
+
+def clamp(a):
+    a = np.array(a, float)
+    n = np.linalg.norm(a[:2])
+    if n > A_MAX:
+        a[:2] *= A_MAX / n
+    return a
+
+
+encounter = st.tuples(
+    vel3,  # own velocity
+    vel3,  # braking acceleration (any direction, beyond the tilt limit too)
+    st.lists(st.tuples(vec3, vel3), min_size=1, max_size=6),
+).filter(lambda e: all(math.dist((0, 0, 0), q) > 0.3 for q, _ in e[2]))
+
+
+@settings(max_examples=400, deadline=None, derandomize=True)
+@given(encounter)
+def test_never_worse_than_plain_braking_and_within_tilt(e):
+    v, a_brake, nbs = e
+    p = np.zeros(3)
+    a_brake = np.array(a_brake) * 4.0  # up to 12 m/s^2, so the clamp matters
+    nb_pos = np.array([q for q, _ in nbs])
+    nb_vel = np.array([w for _, w in nbs])
+    a = min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H)
+    assert np.all(np.isfinite(a))
+    assert np.linalg.norm(a[:2]) <= A_MAX * (1 + 1e-9)
+    assert a[2] == a_brake[2]  # the vertical part is the caller's
+    ours = worst_closing(p, v, a, nb_pos, nb_vel)
+    assert ours <= worst_closing(p, v, clamp(a_brake), nb_pos, nb_vel) + 1e-6
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(encounter)
+def test_is_the_minimum_over_the_tilt_disc(e):
+    """Against a dense polar grid of the allowed accelerations: the enumeration finds the true minimum."""
+    v, a_brake, nbs = e
+    p = np.zeros(3)
+    nb_pos = np.array([q for q, _ in nbs])
+    nb_vel = np.array([w for _, w in nbs])
+    a = min_max_closing_accel(p, v, nb_pos, nb_vel, np.array(a_brake), A_MAX, H)
+    r, th = np.meshgrid(np.linspace(0.0, A_MAX, 60), np.linspace(0.0, 2 * np.pi, 240, endpoint=False))
+    a_grid = np.stack([(r * np.cos(th)).ravel(), (r * np.sin(th)).ravel(), np.full(r.size, a_brake[2])], 1)
+    pr = p - nb_pos
+    n = pr / np.linalg.norm(pr, axis=1)[:, None]
+    vr = (np.asarray(v) + H * a_grid)[:, None, :] - nb_vel[None]  # (grid, neighbour, 3)
+    grid = float(np.maximum(0.0, (-np.einsum("gjk,jk->gj", vr, n)).max(axis=1)).min())
+    assert worst_closing(p, v, a, nb_pos, nb_vel) <= grid + 1e-6
+
+
+def test_nobody_closing_means_plain_braking():
+    a_brake = np.array([-2.0, 1.0, 0.3])
+    a = min_max_closing_accel(np.zeros(3), np.zeros(3), np.array([[3.0, 0, 0]]), np.array([[1.0, 0, 0]]),
+                              a_brake, A_MAX, H)
+    assert np.array_equal(a, a_brake)
+
+
+def test_head_on_escapes_sideways_or_back_at_full_tilt():
+    """A neighbour 1 m ahead closing at 2 m/s: plain braking (toward it, to a hold point beyond) is replaced
+    by the acceleration that opens the distance fastest, at the tilt limit."""
+    a = min_max_closing_accel(np.zeros(3), np.zeros(3), np.array([[1.0, 0, 0]]), np.array([[-2.0, 0, 0]]),
+                              np.array([1.0, 0.0, 0.0]), A_MAX, H)
+    assert np.linalg.norm(a[:2]) == pytest.approx(A_MAX, rel=1e-6)
+    assert a[0] == pytest.approx(-A_MAX, rel=1e-6)
+
+
+def test_squeeze_between_two_neighbours_beats_plain_braking():
+    """Moving toward one neighbour while another comes in from the side: braking alone keeps closing on
+    both for a while; the chosen acceleration cuts the worst closing speed by more than 0.5 m/s."""
+    p, v = np.zeros(3), np.array([0.0, 1.5, 0.0])
+    nb_pos = np.array([[0.0, 1.2, 0.0], [1.0, 0.6, 0.0]])
+    nb_vel = np.array([[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0]])
+    a_brake = np.array([0.0, -3.0, 0.0])
+    ours = worst_closing(p, v, min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H), nb_pos, nb_vel)
+    assert ours < worst_closing(p, v, clamp(a_brake), nb_pos, nb_vel) - 0.5
