@@ -49,6 +49,10 @@ class ControllerConfig:
     symmetry_gain_m: float = 1.5
     symmetry_filter_s: float = 0.5
     brake_mps2: float = 3.0
+    # the largest net downward acceleration a setpoint may command (except in the landing's crawl and
+    # touchdown): a frozen companion leaves PX4 on its last setpoint for COM_OF_LOSS_T plus PX4's failover delay
+    # (0.66 s measured at 0.5 s), and this bounds the height lost meanwhile (docs/flight.md#frozen-companion)
+    sink_max_mps2: float = 1.2
     brake_horizon_s: float = 0.2  # the braking fallback minimises the closing speeds this far ahead
     brake_solve_every: int = 5  # while braking, attempt a solve every this many ticks
     land_speed_mps: float = 0.5
@@ -63,6 +67,8 @@ class ControllerConfig:
             raise ValueError("controller.output must be 'attitude' or 'rates'")
         if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:
             raise ValueError("controller.lookahead_s must be in [0, horizon/2]")
+        if not 0.3 <= self.sink_max_mps2 <= 9.81:
+            raise ValueError("controller.sink_max_mps2 must be in [0.3, 9.81]")
         if not 0.01 <= self.brake_horizon_s <= 2.0:
             raise ValueError("controller.brake_horizon_s must be in [0.01, 2]")
         if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
@@ -135,7 +141,8 @@ class FlightController:
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
-                      "faults": 0}
+                      "faults": 0, "sink_limited": 0}
+        self.sink_limit_on = True  # the session turns it off in the landing's crawl and touchdown
         self.failed_by_status: dict[str, int] = {}  # why solves failed (MAX_ITER, RESIDUAL, ...): for the report
 
     # --- commands ---------------------------------------------------------------------
@@ -294,6 +301,7 @@ class FlightController:
             sp = self._level(rung, solve_s, x)  # not sent: the session commands PX4 Hold
         else:
             sp = self._brake(x, nb_pos, nb_vel, rung, solve_s, descend=rung is Rung.LANDING)
+        sp = self.limit_sink(sp, x)
         if not sp.solved:
             self.stats["fallback_ticks"] += 1
         self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
@@ -311,7 +319,7 @@ class FlightController:
                 self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
             rung = Rung.BRAKING if rung in (Rung.NOMINAL, Rung.SHIFTED) else rung
             x = np.array(state_vec, dtype=float)
-            sp = self._brake(x, *self._last_neighbours, rung, 0.0, descend=rung is Rung.LANDING)
+            sp = self.limit_sink(self._brake(x, *self._last_neighbours, rung, 0.0, descend=rung is Rung.LANDING), x)
             vals = [*sp.q_nb, float(sp.thrust_norm)]
             if all(map(math.isfinite, vals)) and 0.0 <= sp.thrust_norm <= 1.0:
                 self._last_thrust_n = sp.thrust_norm / self.hover_norm * self.af.mass_kg * self.af.gravity_mps2
@@ -326,6 +334,22 @@ class FlightController:
             pass
         return Setpoint("attitude", quat.from_euler(0.0, 0.0, yaw), np.zeros(3), self.hover_norm, Rung.BRAKING,
                         False, 0.0)
+
+    def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
+        """Raise the thrust so that the setpoint, held as it is, sinks the vehicle at most sink_max_mps2
+        (vertical thrust >= m (g - sink_max)); off while ``sink_limit_on`` is False (the landing's crawl and
+        touchdown, where thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4
+        holding body rates keeps rotating, which no thrust bound can make safe (attitude is the default)."""
+        if not self.sink_limit_on:
+            return sp
+        q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
+        cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
+        need = (1.0 - self.cfg.sink_max_mps2 / self.af.gravity_mps2) * self.hover_norm
+        if not (sp.thrust_norm * cos_tilt < need):
+            return sp
+        self.stats["sink_limited"] += 1
+        thrust = 1.0 if cos_tilt <= need else min(1.0, need / cos_tilt)
+        return Setpoint(sp.kind, sp.q_nb, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
 
     def _solve(self, now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed) -> NmpcResult:
         cfg, nm = self.cfg, self.nmpc

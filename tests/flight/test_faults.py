@@ -1,8 +1,14 @@
 """Fault scenarios on the flight stack in virtual time against the simulator (docs/faults scenarios 2 and 1
 in their flight-stack form): a neighbour's daemon frozen or dead in flight."""
 
-import numpy as np
+import math
 
+import numpy as np
+import pytest
+
+from flight import quaternion as quat
+from flight.controller import Setpoint
+from flight.ladder import Rung
 from flight.vehicle import Phase
 from sim.commander import NavState
 from sim.config import load_sim_config
@@ -55,3 +61,30 @@ def test_leaving_the_geofence_holds_then_lands():
     assert h.run_for(3.0, lambda: s.phase is Phase.LANDING)
     assert h.run_for(30.0, lambda: s.phase is Phase.LANDED)
     assert not h.world.commanders[0].armed
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 45.0])
+def test_the_worst_last_setpoint_a_frozen_daemon_can_leave_loses_under_half_a_metre(tilt_deg):
+    """docs/design.md §9: a companion frozen right after sending the worst setpoint the controller can send
+    (thrust cut to zero, level or at the 45 deg tilt limit, raised by the controller's sink limit) leaves
+    PX4 holding it for COM_OF_LOSS_T (0.5 s) plus the failover delay; Hold then stops the sink. The vehicle
+    loses less than 0.5 m and never touches the ground."""
+    cfg = load_sim_config(vehicles=2, **PORTS, spawn_ne_m=((0.0, 0.0), (12.0, 0.0)), **{"realism.enabled": False})
+    h = LoopbackFlight(cfg)
+    assert h.takeoff(2.0)
+    h.run_for(1.0)
+    s = h.sessions[0]
+    raw = Setpoint("attitude", quat.from_euler(math.radians(tilt_deg), 0.0, 0.0), np.zeros(3), 0.0,
+                   Rung.NOMINAL, True, 0.0)
+    sp = s.ctrl.limit_sink(raw, s.state.state_vector())
+    assert sp.thrust_norm > 0.0 and s.ctrl.stats["sink_limited"] >= 1
+    alt0 = -h.world.truth.pos_ned_m[0][2]
+    h.freeze(0)
+    h.world.receive(0, s.link.attitude_setpoint(h.now_s, sp.q_nb, sp.thrust_norm), h.now_s)
+    low = alt0
+    for _ in range(400):
+        h.step()
+        low = min(low, -h.world.truth.pos_ned_m[0][2])
+    assert h.world.commanders[0].nav_state is NavState.AUTO_LOITER
+    print(f"tilt {tilt_deg:g} deg: thrust {sp.thrust_norm:.3f}, height lost {alt0 - low:.3f} m")
+    assert alt0 - low < 0.5 and not h.world.truth.on_ground[0]
