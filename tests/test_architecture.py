@@ -6,14 +6,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["agent", "transport", "flight", "sim", "learn"]
-# package -> project packages it must never import
+PACKAGES = ["agent", "transport", "flight", "sim", "swarm", "stress", "bench", "learn"]
+# package -> project packages it must never import (docs/design.md §2; nothing imports bench/)
 FORBIDDEN = {
-    "transport": {"agent", "flight", "sim", "learn"},
-    "flight": {"agent", "transport", "sim", "learn"},
-    "agent": {"sim", "learn"},
-    "sim": {"learn"},
-    "learn": set(),
+    "transport": {"agent", "flight", "sim", "swarm", "stress", "bench", "learn"},
+    "flight": {"agent", "transport", "sim", "swarm", "stress", "bench", "learn"},
+    "agent": {"sim", "swarm", "stress", "bench", "learn"},
+    "sim": {"swarm", "stress", "bench", "learn"},
+    "swarm": {"stress", "bench", "learn"},
+    "stress": {"bench", "learn"},
+    "bench": set(),
+    "learn": {"flight", "transport", "swarm", "stress", "bench"},
 }
 # third-party imports allowed in the low layers
 THIRD_PARTY = {
@@ -54,7 +57,7 @@ def test_low_layers_third_party(pkg):
     assert not bad, f"{pkg} imports outside its allowed set: {bad}"
 
 
-@pytest.mark.parametrize("pkg", ["agent", "transport", "flight", "sim"])
+@pytest.mark.parametrize("pkg", ["agent", "transport", "flight", "sim", "swarm", "stress", "bench"])
 def test_heavy_dependencies_are_lazy(pkg):
     bad = [(p.relative_to(ROOT), m) for p in sources(pkg) for m in imports(p, module_level_only=True)
            if m in HEAVY]
@@ -63,4 +66,26 @@ def test_heavy_dependencies_are_lazy(pkg):
 
 def test_dispatcher_never_imports_sim_or_learn_statically():
     mods = set(imports(ROOT / "agent" / "cli.py"))
-    assert not mods & {"sim", "learn"}
+    assert not mods & {"sim", "swarm", "stress", "bench", "learn"}
+
+
+def private_imports(path: Path):
+    """(module, name) for every ``from X import _name`` where X is a project package other than path's own."""
+    own = path.relative_to(ROOT).parts[0]
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            top = node.module.split(".")[0]
+            if top in PACKAGES and top != own:
+                yield from ((node.module, a.name) for a in node.names if a.name.startswith("_"))
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_no_package_imports_another_packages_private_names(pkg):
+    bad = [(p.relative_to(ROOT), m) for p in sources(pkg) for m in private_imports(p)]
+    assert not bad, f"private names imported across packages (make them public in their owner): {bad}"
+
+
+def test_the_simulator_package_is_the_simulator_only():
+    """docs/design.md §2: launcher, benchmarks and harnesses live in swarm/, bench/ and stress/."""
+    names = {p.stem for p in (ROOT / "sim").glob("*.py")}
+    assert not {n for n in names if n.startswith(("bench", "launch")) or "harness" in n or "sweep" in n}, names

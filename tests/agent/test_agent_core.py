@@ -1,5 +1,5 @@
 """The daemon's decisions (agent.daemon.Agent) on a virtual clock: the in-process simulator and flight
-sessions (sim.flight_harness), the in-memory transport backend, the assignment planner."""
+sessions (stress.flight_lockstep), the in-memory transport backend, the assignment planner."""
 
 import itertools
 
@@ -14,7 +14,7 @@ from flight.controller import ControllerConfig
 from flight.nmpc import NmpcConfig
 from flight.vehicle import Phase
 from sim.config import load_sim_config
-from sim.flight_harness import LoopbackFlight
+from stress.flight_lockstep import LoopbackFlight
 from transport import keys
 from transport.backend import MemoryBackend
 from transport.wire import Command, Status, decode, encode

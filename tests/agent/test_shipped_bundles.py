@@ -4,7 +4,7 @@ were trained, and plan far better than the nearest-goal baseline on evaluation s
 import pytest
 
 from agent.gatp import GatpRuntime, shipped_bundle
-from sim.bench_coverage import ARCHS, _gatp_policy, evaluate
+from bench.coverage import ARCHS, evaluate, gatp_policy
 from sim.planning import PlanningParams, greedy_subgoals
 
 
@@ -25,7 +25,7 @@ def test_shipped_gatp_f1_beats_the_greedy_baseline():
     params = PlanningParams()
     rt = GatpRuntime.load(shipped_bundle("gatp-f1"))
     s_p = params.spatial_horizon_m  # as the benchmark plans
-    gatp = evaluate(_gatp_policy(rt, s_p), 10, 10, params)[:, -1].mean()
+    gatp = evaluate(gatp_policy(rt, s_p), 10, 10, params)[:, -1].mean()
     greedy = evaluate(lambda pos, g: greedy_subgoals(pos, g, s_p), 10, 10, params)[:, -1].mean()
     # docs/planner.md: 95.1 % against 60.3 % over 200 scenarios; 10 scenarios leave a wide margin
     assert gatp >= 0.85 and gatp >= greedy + 0.2, (gatp, greedy)

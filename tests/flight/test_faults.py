@@ -12,7 +12,7 @@ from flight.ladder import Rung
 from flight.vehicle import Phase
 from sim.commander import NavState
 from sim.config import load_sim_config
-from sim.flight_harness import LoopbackFlight
+from stress.flight_lockstep import LoopbackFlight
 
 PORTS = {"bind_base_port": 33400, "send_base_port": 33450, "feed.base_port": 33500}
 

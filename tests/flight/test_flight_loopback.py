@@ -10,7 +10,7 @@ from flight.ladder import LadderConfig, Rung
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.vehicle import Phase
 from sim.config import load_sim_config
-from sim.flight_harness import LoopbackFlight
+from stress.flight_lockstep import LoopbackFlight
 
 PORTS = {"bind_base_port": 33000, "send_base_port": 33050, "feed.base_port": 33100}
 

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from sim.flight_swarm import SwarmFlight, antipodal, fly_swarm
+from bench.flight_swarm import SwarmFlight, antipodal, fly_swarm
 
 pytestmark = pytest.mark.slow
 

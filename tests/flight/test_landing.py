@@ -11,7 +11,7 @@ from flight.neighbours import NeighbourMode
 from flight.vehicle import FlightSession, Phase
 from sim.commander import TEMPORARILY_REJECTED, NavState
 from sim.config import load_sim_config
-from sim.flight_harness import LoopbackFlight
+from stress.flight_lockstep import LoopbackFlight
 
 PORTS = {"bind_base_port": 33200, "send_base_port": 33250, "feed.base_port": 33300}
 

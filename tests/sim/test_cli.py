@@ -94,23 +94,3 @@ def test_sigint_stops_cleanly_and_writes_summary(tmp_path, ports):
     assert "Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sim_time_s"] > 0.5
-
-
-def test_launch_with_the_px4_estimator_widens_the_mission_and_spawn_spacing():
-    """The px4-sih estimator's budget widens the barrier (d_eff 2.64 m): the launcher's circle and spawn layout
-    keep goals d_eff + 2c apart and vehicles clear of each other's barrier; no realism with it is refused."""
-    import numpy as np
-    import pytest
-
-    from sim.launch import LaunchConfig, _d_eff_m, _plan, spawn_points
-
-    cfg = LaunchConfig(agents=10, task="circle", estimator="px4-sih")
-    g = _plan(cfg).stages[0].goals_ne_m
-    d = np.linalg.norm(g[:, None] - g[None], axis=-1) + np.eye(10) * 1e9
-    assert _d_eff_m(cfg) == pytest.approx(2.64) and d.min() >= _d_eff_m(cfg) + 0.4 - 1e-9
-    assert np.linalg.norm(g[0] - g.mean(axis=0)) > 4.0  # a wider circle than the default 4 m
-    s = spawn_points(10, 0, min_m=_d_eff_m(cfg) + 0.2)
-    ds = np.linalg.norm(s[:, None] - s[None], axis=-1) + np.eye(10) * 1e9
-    assert ds.min() >= _d_eff_m(cfg)
-    with pytest.raises(ValueError, match="needs the realism profile"):
-        LaunchConfig(agents=2, estimator="px4-sih", realism=False)

@@ -80,7 +80,7 @@ def test_time_to_cover_all_is_the_first_instant_every_goal_is_covered():
 
 
 def test_min_jerk_cover_time_is_slower_than_the_point_mass_and_bounded_by_the_rest_to_rest_plan():
-    from sim.bench_swarm import _min_jerk_cover_time
+    from bench.swarm import _min_jerk_cover_time
     from sim.planning import PlanningParams, time_to_cover_all
 
     start, goal = np.zeros((1, 2)), np.array([[3.0, 0.0]])

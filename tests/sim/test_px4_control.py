@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
+from bench.sim_step import step_metrics, step_response
 from flight.airframe import SIH_QUADX
-from sim.bench_step import step_metrics, step_response
 from sim.px4_control import Allocator, normalized_allocation
 
 

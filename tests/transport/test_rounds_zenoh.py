@@ -5,8 +5,8 @@ import os
 import numpy as np
 import pytest
 
-from agent import round_node
 from agent.gatp import GatpRuntime
+from bench import round_node
 from tests.bundles import random_bundle
 
 

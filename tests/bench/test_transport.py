@@ -3,7 +3,7 @@
 import json
 import os
 
-from sim.bench_transport import main
+from bench.transport import main
 
 
 def test_quick_transport_benchmark_measures_both_bridges_and_beacons(tmp_path, capsys):

@@ -43,7 +43,7 @@ def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[
 
 
 def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s: float = 0.0) -> dict:
-    from sim.launch import LaunchConfig, run_launch
+    from swarm.launch import LaunchConfig, run_launch
 
     d, deadline = delay_settings(total_delay_s)
     cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, rate_hz=args.rate_hz, nodes=args.nodes,
@@ -74,20 +74,20 @@ TABLE_I = ("planner_inference_ms_median", "planner_comm_delay_ms_median", "plann
 
 def _point_mass(task: str, seed: int, args) -> dict:
     from agent.gatp import GatpRuntime
-    from sim.bench_coverage import _gatp_policy
-    from sim.launch import LaunchConfig, _plan, _resolve_planner, spawn_points
+    from bench.coverage import gatp_policy
     from sim.planning import PlanningParams, expert_subgoals, time_to_cover_all
+    from swarm.launch import LaunchConfig, plan_mission, resolve_planner, spawn_points
 
     cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, planner=args.planner, bundle=args.bundle,
                        time_limit_s=args.time_limit)
-    kind, bundle, text = _resolve_planner(cfg)
+    kind, bundle, text = resolve_planner(cfg)
     if kind == "gatp":
         rt = _RUNTIMES.get(bundle) or _RUNTIMES.setdefault(bundle, GatpRuntime.load(bundle))
-        policy, s_p = _gatp_policy(rt, rt.info.spatial_horizon_m), rt.info.spatial_horizon_m
+        policy, s_p = gatp_policy(rt, rt.info.spatial_horizon_m), rt.info.spatial_horizon_m
     else:  # every daemon's assignment from a full view of the swarm
         s_p = PlanningParams().spatial_horizon_m
         policy = lambda pos, goals: expert_subgoals(pos, goals, s_p)  # noqa: E731
-    goals = _plan(cfg).stages[0].goals_ne_m
+    goals = plan_mission(cfg).stages[0].goals_ne_m
     starts = spawn_points(args.agents, seed)
     params = PlanningParams(spatial_horizon_m=s_p)
     return {"task": task, "seed": seed, "planner": text,
@@ -123,7 +123,7 @@ _RUNTIMES: dict = {}
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench swarm", description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=10)
@@ -237,7 +237,7 @@ PAPER_DELAY_PCT = {("circle", 0.2): 3.8, ("zone", 0.2): 5.5, ("circle", 0.6): 31
 
 def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None) -> int:
     """Coverage time against the total comm delay D (paper Fig. 5): every (task, D) on the same seeds."""
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     rows = _no_delay_rows(args.no_delay_from, tasks, args) if args.no_delay_from else []
     reused = {(r["task"], r["seed"]) for r in rows}
@@ -316,9 +316,9 @@ def _bundle_sha(cfg) -> str | None:
     """The GATP bundle's manifest checksum (it holds the graphs' checksums): which model flew."""
     import hashlib
 
-    from sim.launch import _resolve_planner
+    from swarm.launch import resolve_planner
 
-    kind, bundle, _ = _resolve_planner(cfg)
+    kind, bundle, _ = resolve_planner(cfg)
     if kind != "gatp":
         return None
     return hashlib.sha256((Path(bundle) / "manifest.json").read_bytes()).hexdigest()[:16]
@@ -339,10 +339,10 @@ def _no_delay_rows(path: str, tasks: list[str], args) -> list[dict]:
     if diff:
         raise SystemExit(f"swarmd bench swarm: --no-delay-from {path} was run with other settings: {', '.join(diff)}")
     rows = [dict(r, total_delay_s=0.0) for r in runs if r["task"] in tasks and r["seed"] < args.runs]
-    from sim.launch import LaunchConfig, _resolve_planner
+    from swarm.launch import LaunchConfig, resolve_planner
 
     cfg = LaunchConfig(planner=args.planner, bundle=args.bundle)
-    text, sha = _resolve_planner(cfg)[2], _bundle_sha(cfg)
+    text, sha = resolve_planner(cfg)[2], _bundle_sha(cfg)
     for r in rows:
         if r["planner"] != text or r.get("planner_bundle_sha256", sha) != sha:
             raise SystemExit(f"swarmd bench swarm: --no-delay-from {path} flew another model ({r['planner']})")
@@ -415,7 +415,7 @@ def _point_mass_table(tasks: list[str], args) -> int:
                          f"{m[f'{name}_median_s']} | {per} |")
     table = "\n".join(lines)
     print(table)
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     out = write_results(args.out, "swarm_point_mass", {"runs": rows, "settings": vars(args)}, table)
     print(f"[bench swarm] results in {out}/swarm_point_mass.json")

@@ -2,9 +2,9 @@ import json
 
 import torch
 
+from bench.coverage import main
 from learn.export import export_bundle
 from learn.models import ModelSpec, Planner
-from sim.bench_coverage import main
 
 
 def test_quick_coverage_benchmark_writes_json_table_and_plots(tmp_path, capsys):

@@ -2,7 +2,7 @@
 
 import json
 
-from sim.bench_swarm import main
+from bench.swarm import main
 
 
 def test_point_mass_only_writes_both_worlds_per_seed(tmp_path, capsys):
@@ -19,7 +19,7 @@ def test_point_mass_only_writes_both_worlds_per_seed(tmp_path, capsys):
 
 
 def test_delay_study_settings_split_the_total_delay_over_the_two_exchanges():
-    from sim.bench_swarm import delay_settings
+    from bench.swarm import delay_settings
 
     assert delay_settings(0.0) == (0.0, 0.1)
     d, deadline = delay_settings(0.6)
@@ -38,7 +38,7 @@ def test_delay_study_bad_delays_are_a_usage_error(capsys):
 
 def test_delay_study_tables_each_delay_against_no_delay(tmp_path, monkeypatch):
     """The aggregation and the outputs, on stand-in launch results (a real launch is the e2e tests' job)."""
-    import sim.bench_swarm as bs
+    import bench.swarm as bs
 
     calls = []
 
@@ -70,7 +70,7 @@ def test_delay_study_tables_each_delay_against_no_delay(tmp_path, monkeypatch):
 def test_delay_study_reuses_matching_no_delay_runs_and_refuses_others(tmp_path, monkeypatch):
     import pytest
 
-    import sim.bench_swarm as bs
+    import bench.swarm as bs
 
     calls = []
 

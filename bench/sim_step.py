@@ -54,7 +54,7 @@ def step_metrics(t: np.ndarray, y: np.ndarray, target: float) -> dict:
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench sim-step", description=__doc__)
     p.add_argument("--out", default="bench_results")

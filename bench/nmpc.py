@@ -80,7 +80,7 @@ def _closed_loop(nodes: int, neighbours: int, steps: int, paced_hz: float | None
 
 
 def _swarm(rate_hz: float, nodes: int, base_port: int, qp: str = "direct") -> dict:
-    from sim.flight_swarm import antipodal, fly_swarm
+    from bench.flight_swarm import antipodal, fly_swarm
 
     fl = dataclasses.replace(antipodal(10), rate_hz=rate_hz, nodes=nodes, hold_s=5.0, qp_interface=qp)
     ports = {"bind_base_port": base_port, "send_base_port": base_port + 20, "feed.base_port": base_port + 40}
@@ -101,7 +101,7 @@ def _swarm(rate_hz: float, nodes: int, base_port: int, qp: str = "direct") -> di
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import machine, write_results
+    from bench.cli import machine, write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench nmpc", description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=1500)

@@ -15,8 +15,8 @@ import numpy as np
 
 def main(argv: list[str]) -> int:
     from agent.gatp import GatpRuntime
-    from sim.bench import write_results
-    from sim.bench_coverage import ARCHS, shipped_bundle
+    from bench.cli import write_results
+    from bench.coverage import ARCHS, shipped_bundle
 
     p = argparse.ArgumentParser(prog="swarmd bench gatp", description=__doc__)
     p.add_argument("--bundle", help="bundle folder (default: the shipped GATP-f1)")

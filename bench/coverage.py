@@ -36,7 +36,7 @@ PAPER = {
 ARCHS = ["gatp-f1", "gcn-f1", "gatp-f2"]
 
 
-def _gatp_policy(runtime, s_p: float):
+def gatp_policy(runtime, s_p: float):
     from agent.observation import subgoal_from_output
 
     def policy(pos, goals):
@@ -114,7 +114,7 @@ def _table(results: dict, sizes: list[int]) -> str:
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench coverage", description=__doc__)
     p.add_argument("--scenarios", type=int, help="scenarios per N (default 200, as docs/design.md §6; --quick: 10)")
@@ -138,7 +138,7 @@ def main(argv: list[str]) -> int:
 
     for name, d in bundles.items():
         rt = GatpRuntime.load(d)
-        planners[name] = (_gatp_policy(rt, s_p), rt.info.architecture)
+        planners[name] = (gatp_policy(rt, s_p), rt.info.architecture)
     planners["expert (Hungarian)"] = (lambda pos, g: expert_subgoals(pos, g, s_p), "")
     planners["greedy (nearest goal)"] = (lambda pos, g: greedy_subgoals(pos, g, s_p), "")
     results: dict = {}

@@ -1,8 +1,8 @@
 """Virtual-time antipodal swaps: separation, saturation and failed QPs per seed, for comparing controls.
 
-``python -m sim.swap_sweep --qp riccati --vehicles 10 --seeds 1,2,3 [--rate 100 --nodes 15]``
+``python -m bench.swap_sweep --qp riccati --vehicles 10 --seeds 1,2,3 [--rate 100 --nodes 15]``
 flies the built-in simulator and N flight sessions on one virtual clock
-(:class:`sim.flight_harness.LoopbackFlight`, realism on): take-off to 2 m, every vehicle to
+(:class:`stress.flight_lockstep.LoopbackFlight`, realism on): take-off to 2 m, every vehicle to
 the antipodal point of a 4 m circle, 15 s. One JSON line per seed: ground-truth minimum
 separation (every physics step), the largest motor-saturation fraction, failed QPs by status,
 vehicles no longer flying (the failure ladder landed them) and the largest distance to goal at
@@ -25,12 +25,12 @@ PORTS = {"bind_base_port": 33000, "send_base_port": 33050, "feed.base_port": 331
 
 
 def fly(qp: str, vehicles: int, seed: int, rate_hz: float, nodes: int, duration_s: float = 15.0) -> dict:
+    from bench.flight_swarm import antipodal
     from flight.controller import ControllerConfig
     from flight.nmpc import NmpcConfig
     from flight.vehicle import Phase
     from sim.config import load_sim_config
-    from sim.flight_harness import LoopbackFlight
-    from sim.flight_swarm import antipodal
+    from stress.flight_lockstep import LoopbackFlight
 
     swap = antipodal(vehicles)
     cfg = load_sim_config(vehicles=vehicles, spawn_ne_m=swap.spawn_ne_m, **PORTS,
@@ -62,7 +62,7 @@ def fly(qp: str, vehicles: int, seed: int, rate_hz: float, nodes: int, duration_
 def main(argv: list[str] | None = None) -> int:
     from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 
-    p = argparse.ArgumentParser(prog="python -m sim.swap_sweep", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m bench.swap_sweep", description=__doc__.split("\n\n")[0])
     p.add_argument("--qp", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES)
     p.add_argument("--vehicles", type=int, default=10)
     p.add_argument("--seeds", default="1,2,3", help="realism seeds, comma separated")

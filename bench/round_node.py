@@ -10,7 +10,7 @@ its control tick) drains ring buffers every ``poll_s``; ``callback`` has Zenoh's
 queue each embedding and wake the loop with ``call_soon_threadsafe``, and the loop
 otherwise sleeps until the next beacon, layer deadline or round boundary. The daemon
 (agent/daemon.py) drives the same RoundEngine from its control tick; this node, as
-``python -m agent.round_node``, serves the multi-process transport tests and the
+``python -m bench.round_node``, serves the multi-process transport tests and the
 benchmark (``--beacons-only`` measures the beacon stream alone).
 """
 
@@ -191,7 +191,7 @@ async def beacons_only(backend, swarm: str, vehicle_id: int, hz: float, start_at
 
 def run_nodes(workdir, bundle, robots, goals, port: int, *, rounds: int = 2, extra=None, crashed=(),
               timeout_s: float = 120.0, startup_s: float | None = None) -> tuple[list[dict], list[int]]:
-    """Run one ``python -m agent.round_node`` process per robot over Zenoh on 127.0.0.1 (node 0 listens
+    """Run one ``python -m bench.round_node`` process per robot over Zenoh on 127.0.0.1 (node 0 listens
     on ``port``, the others connect to it), all starting on the same round boundary once every process
     is up. ``extra(i, start_at) -> [args]`` adds per-node arguments. Returns the outputs of the nodes
     not in ``crashed`` and every return code; a node that fails raises with its stderr."""
@@ -207,7 +207,7 @@ def run_nodes(workdir, bundle, robots, goals, port: int, *, rounds: int = 2, ext
     try:
         for i in range(n):
             ep = ["--listen", f"tcp/127.0.0.1:{port}"] if i == 0 else ["--connect", f"tcp/127.0.0.1:{port}"]
-            cmd = [sys.executable, "-m", "agent.round_node", "--id", str(i), "--bundle", str(bundle), "--scenario",
+            cmd = [sys.executable, "-m", "bench.round_node", "--id", str(i), "--bundle", str(bundle), "--scenario",
                    str(scen), "--rounds", str(rounds), "--out", str(work / f"node{i}.json"), *ep,
                    "--start-at", str(start_at), *(extra(i, start_at) if extra else [])]
             procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     from agent.gatp import GatpRuntime
     from transport.backend import SessionConfig, open_backend
 
-    p = argparse.ArgumentParser(prog="python -m agent.round_node")
+    p = argparse.ArgumentParser(prog="python -m bench.round_node")
     p.add_argument("--id", type=int, required=True)
     p.add_argument("--bundle", required=True)
     p.add_argument("--scenario", required=True, help="JSON file: robots (N x 2), goals (G x 2)")

@@ -2,7 +2,7 @@
 
 import pytest
 
-from sim import swap_sweep
+from bench import swap_sweep
 
 
 def test_a_head_on_pair_reports_what_the_tables_need():

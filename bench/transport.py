@@ -1,9 +1,9 @@
 """``swarmd bench transport``: decentralized GATP rounds and pose beacons between daemons on one machine.
 
 Part 1, the paper's Table I for the communication side: ``--agents`` processes
-(``python -m agent.round_node``, one Zenoh session each, 127.0.0.1) run ``--rounds`` GATP
+(``python -m bench.round_node``, one Zenoh session each, 127.0.0.1) run ``--rounds`` GATP
 rounds at 2 Hz with the shipped GATP-f1, once per bridge from Zenoh's threads to the
-asyncio loop (``poll`` and ``callback``, agent/round_node.py). Reported, pooled over every
+asyncio loop (``poll`` and ``callback``, bench/round_node.py). Reported, pooled over every
 robot: comm delay per layer (publishing our h^l to aggregating the neighbours' — what the
 paper's 26.04 ms is), one-way message latency (receiver's arrival minus sender's stamp,
 same clock), GATP inference per round, total round time, layer deadline misses, CPU per
@@ -31,7 +31,7 @@ def _q(values, p):
 
 
 def _rounds(bridge: str, args, bundle: str, port: int) -> dict:
-    from agent.round_node import run_nodes
+    from bench.round_node import run_nodes
 
     rng = np.random.default_rng(args.seed)
     robots, goals = rng.uniform(0, 20, (args.agents, 2)), rng.uniform(0, 20, (args.agents, 2))
@@ -61,7 +61,7 @@ def _rounds(bridge: str, args, bundle: str, port: int) -> dict:
 
 
 def _beacons(hz: float, args, bundle: str, port: int) -> dict:
-    from agent.round_node import run_nodes
+    from bench.round_node import run_nodes
 
     robots = np.zeros((args.agents, 2))
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,7 +101,7 @@ def _table(rounds: list[dict], beacons: list[dict]) -> str:
 
 def main(argv: list[str]) -> int:
     from agent.gatp import shipped_bundle
-    from sim.bench import machine, write_results
+    from bench.cli import machine, write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench transport", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -30,6 +30,7 @@ from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
 from flight.safety import ESTIMATE_P99_M, SafetyConfig, design
 from sim.config import load_sim_config
+from swarm.monitor import MissionMonitor
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,7 @@ class _Agents:
         return False
 
 
-def _resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
+def resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
     from agent.gatp import shipped_bundle
 
     bundle = cfg.bundle or (str(shipped_bundle()) if shipped_bundle() else "")
@@ -155,12 +156,12 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     from transport.wire import Beacon, Command, Status, WireError, decode, encode
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    plan = _plan(cfg)
-    planner, bundle, planner_text = _resolve_planner(cfg)
+    plan = plan_mission(cfg)
+    planner, bundle, planner_text = resolve_planner(cfg)
     n = cfg.agents
     local = cfg.local
     # the whole swarm's layout, the same on every host; no two vehicles start inside each other's barrier
-    spawn = spawn_points(n, cfg.seed, min_m=max(1.6, _d_eff_m(cfg) + 0.2))
+    spawn = spawn_points(n, cfg.seed, min_m=max(1.6, d_eff_m(cfg) + 0.2))
     b = cfg.base_port
     zp = b + 150
     sim_toml = out_dir / "sim.toml"
@@ -199,15 +200,11 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                             str(out_dir / "sim"), "--quiet", "--truth-connect", f"tcp/127.0.0.1:{zp}",
                             "--truth-swarm", cfg.swarm, "--truth-id", str(local[0])],
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
-    pos = spawn_ne_to_ned(spawn)
-    est = pos.copy()  # each vehicle's estimate (on_estimate only)
-    live_min = [math.inf]
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
     c_start = time.process_time()
-    statuses: dict[int, dict] = {}
     truth_t, truth_p = [], []
-    cov = {"active_at": None, "covered_at": None, "end_reason": None, "truth_goal_distance_max_m": None}
+    mon = MissionMonitor(plan, n, local, spawn_ne_to_ned(spawn), t0, judge_on_estimate=on_estimate)
     interrupted = False
     try:
         for k, i in enumerate(local):
@@ -227,117 +224,63 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                                  preexec_fn=_die_with_parent))
         mission_rec = plan.to_wire(1, time.time())
-        goals3 = [np.column_stack([s.goals_ne_m, np.full(len(s.goals_ne_m), -plan.altitude_m)]) for s in plan.stages]
-        stage = 0
         next_pub, next_print, next_sample = 0.0, 0.0, 0.0
-        deadline = time.monotonic() + 60.0 + plan.time_limit_s + 30.0
-        landing_since = None
-        next_land = 0.0
-        reached_alt = np.zeros(n, dtype=bool)
-        refusing_since = None
         while True:
             now = time.monotonic()
             if stop_flag is not None and stop_flag():
                 interrupted = True
-                cov["end_reason"] = "interrupted"
+                mon.interrupt()
                 break
             if now >= next_pub:  # until every daemon has it (they gossip it on, too)
                 next_pub = now + 1.0
-                if not all(s.get("mission") == plan.mission_id for s in statuses.values()) or len(statuses) < n:
+                if not mon.mission_everywhere:
                     bus.publish(keys.key(cfg.swarm, "mission", 0), encode(mission_rec))
             for key, payload in status_sub.drain():
                 try:
                     st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
                 except (WireError, ValueError):
                     continue
-                statuses[st.vehicle_id] = {"state": st.state, **st.info}
+                mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
             for _key, payload in truth_sub.drain():
                 try:
                     _, states = decode_truth_feed(payload)
                 except FeedError:
                     continue
                 # every host's simulator publishes its share; the swarm is the union (by vehicle index)
-                pos = pos.copy()
-                for st in states:
-                    if 0 <= st.vehicle_id < n:
-                        pos[st.vehicle_id] = st.pos_ned_m
-                if n > 1:
-                    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(n) * 1e9
-                    live_min[0] = min(live_min[0], float(d.min()))
+                mon.on_truth([(st.vehicle_id, st.pos_ned_m) for st in states])
             if beacon_sub is not None:
                 for key, payload in beacon_sub.drain():
                     try:
                         bcn = decode(payload, expected=Beacon, key_id=keys.parse(key)[2])
                     except (WireError, ValueError):
                         continue
-                    if 1 <= bcn.vehicle_id <= n:
-                        est[bcn.vehicle_id - 1] = bcn.pos_ned_m
+                    mon.on_estimate(bcn.vehicle_id, bcn.pos_ned_m)
             if sim.poll() is not None:
-                cov["end_reason"] = f"the simulator exited (code {sim.returncode}); see {out_dir / 'sim.log'}"
+                mon.end_reason = f"the simulator exited (code {sim.returncode}); see {out_dir / 'sim.log'}"
                 break
             if now >= next_sample:
                 next_sample = now + 0.05
                 truth_t.append(now - t0)
-                truth_p.append(pos.copy())
-            # the mission is active once every vehicle has reached its altitude (each the first time)
-            reached_alt |= np.abs(pos[:, 2] + plan.altitude_m) < 0.3
-            if cov["active_at"] is None and reached_alt.all():
-                cov["active_at"] = now - t0
+                truth_p.append(mon.pos.copy())
+            was_active = mon.active_at is not None
+            step = mon.step(now, agents_exited=sum(p.poll() is not None for p in agents.procs))
+            if not was_active and mon.active_at is not None:
                 cpu_marks["active"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
-            if cov["active_at"] is not None and cov["covered_at"] is None and landing_since is None:
-                judged = est if on_estimate else pos
-                d = np.linalg.norm(goals3[stage][:, None, :] - judged[None], axis=-1)
-                if (d.min(axis=1) < COVERAGE_M).all():
-                    if stage + 1 < len(goals3):
-                        stage += 1
-                    else:
-                        cov["covered_at"] = now - t0
-                        # the true distance from each goal to the vehicle that covers it on the estimate
-                        who = d.argmin(axis=1)
-                        true_d = np.linalg.norm(goals3[stage] - pos[who], axis=1)
-                        cov["truth_goal_distance_max_m"] = round(float(true_d.max()), 3)
-            done_agents = [s for s in statuses.values() if s.get("outcome")]
-            refusing = len(statuses) == n and all(s.get("refusal") and s.get("phase") == "ready"
-                                                  for s in statuses.values())
-            refusing_since = (refusing_since or now) if refusing else None
-            exited = [p for p in agents.procs if p.poll() is not None]
-            if landing_since is None:
-                reason = None
-                if cov["covered_at"] is not None and now - t0 - cov["covered_at"] > 2.0:
-                    reason = "covered"
-                elif len(done_agents) == n:
-                    reason = "agents report the mission " + ",".join(sorted({s["outcome"] for s in done_agents}))
-                elif cov["active_at"] is not None and now - t0 - cov["active_at"] > plan.time_limit_s + 5.0:
-                    reason = "time limit"
-                elif refusing_since is not None and now - refusing_since > 5.0:
-                    why = next(iter(s.get("refusal") for s in statuses.values()))
-                    reason = f"every agent refuses takeoff ({why})"
-                elif now > deadline:
-                    reason = "launcher deadline (agents never all reached altitude)"
-                elif len(exited) == len(local):
-                    reason = "all agents exited"
-                if reason:
-                    cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
-                    cov["end_reason"] = reason
-                    cov["pos_at_end"] = pos.copy()
-                    landing_since = now
-                    _land(bus, keys, cfg.swarm, local, host, encode, Command)
-                    print(f"\n[launch] {reason}: landing every vehicle of this host", file=progress, flush=True)
-            else:
-                if now >= next_land:  # repeated: a command is idempotent, and one may be lost
-                    next_land = now + 2.0
-                    _land(bus, keys, cfg.swarm, local, host, encode, Command)
-                down = [j for j, s in statuses.items() if j - 1 in local and s.get("phase") in (
-                    "landed", "ready", "preflight_failed", "estop", "observe_only")]
-                if len(down) == len(local) or len(exited) == len(local) or now - landing_since > 40.0:
-                    break
+            if step.ended:
+                cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
+                print(f"\n[launch] {step.ended}: landing every vehicle of this host", file=progress, flush=True)
+            if step.send_land:
+                _land(bus, keys, cfg.swarm, local, host, encode, Command)
+            if step.stop:
+                break
             if now >= next_print:
                 next_print = now + 0.5
-                _print_progress(progress, now - t0, plan, stage, goals3, pos, live_min[0], statuses, n)
+                _print_progress(progress, now - t0, plan, mon.stage, mon.goals3, mon.pos, mon.live_min_m,
+                                mon.statuses, n)
             time.sleep(0.05)
     except KeyboardInterrupt:
         interrupted = True
-        cov["end_reason"] = "interrupted"
+        mon.interrupt()
     finally:
         if interrupted:
             print("\n[launch] interrupted: every vehicle lands under control, then the daemons stop", file=progress,
@@ -365,10 +308,11 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     for i in local:
         f = out_dir / f"agent{i + 1}.json"
         reports[i + 1] = json.loads(f.read_text()) if f.exists() else None
-    summary = _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agents, clean, t0)
+    summary = _summary(cfg, plan, planner_text, sim_summary, reports, mon.coverage(), mon.statuses, agents, clean,
+                       t0)
     # across hosts only the 20 Hz ground truth on Zenoh is shared; each simulator checks its own
     # vehicles at every physics step (min_separation_m above)
-    summary["min_separation_all_hosts_20hz_m"] = round(live_min[0], 3) if math.isfinite(live_min[0]) else None
+    summary["min_separation_all_hosts_20hz_m"] = round(mon.live_min_m, 3) if math.isfinite(mon.live_min_m) else None
     summary["host_vehicles"] = [i + 1 for i in local]
     # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
     if "active" in cpu_marks and "end" in cpu_marks:
@@ -384,7 +328,7 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     tp = np.array(truth_p)
     np.savez_compressed(out_dir / "truth.npz", t_s=np.array(truth_t), pos_ned_m=tp)
     try:
-        from sim.launch_report import plot_trajectories, write_mcap
+        from swarm.report import plot_trajectories, write_mcap
 
         plot_trajectories(out_dir / "trajectories.png", tp, plan, summary)
         write_mcap(out_dir / "run.mcap", out_dir)
@@ -400,7 +344,7 @@ def _land(bus, keys, swarm: str, local: list[int], host: str, encode, Command) -
         bus.publish(keys.key(swarm, "cmd", 0), encode(Command(i + 1, seq, time.time(), "land", host)), realtime=True)
 
 
-def _plan(cfg: LaunchConfig) -> MissionPlan:
+def plan_mission(cfg: LaunchConfig) -> MissionPlan:
     kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
     if cfg.task == "file":
         kw["path"] = cfg.goals_file
@@ -408,10 +352,10 @@ def _plan(cfg: LaunchConfig) -> MissionPlan:
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
     # the same id on every host: a daemon takes the first copy and ignores the others
     return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}",
-                          spacing_m=_d_eff_m(cfg) + 2 * COVERAGE_M, **kw)
+                          spacing_m=d_eff_m(cfg) + 2 * COVERAGE_M, **kw)
 
 
-def _d_eff_m(cfg: LaunchConfig) -> float:
+def d_eff_m(cfg: LaunchConfig) -> float:
     """The daemons' barrier radius: larger with a less accurate estimator (docs/flight.md#estimation)."""
     return design(SafetyConfig.for_estimator(cfg.estimator)).d_eff_m
 
@@ -591,8 +535,8 @@ def main(argv: list[str]) -> int:
                            planner_wake=a.planner_wake, qp_interface=a.qp_interface, estimator=a.estimator,
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset)
-        _plan(cfg)
-        _resolve_planner(cfg)
+        plan_mission(cfg)
+        resolve_planner(cfg)
     except (ValueError, MissionError) as e:
         print(f"swarmd launch: {e}", file=sys.stderr)
         return 2

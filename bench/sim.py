@@ -148,7 +148,7 @@ def run_one(n: int, window_s: float, bases: tuple[int, int, int], setpoint_hz: f
 
 
 def main(argv: list[str]) -> int:
-    from sim.bench import write_results
+    from bench.cli import write_results
 
     p = argparse.ArgumentParser(prog="swarmd bench sim", description=__doc__)
     p.add_argument("--vehicles", type=int, nargs="+", default=[1, 10, 50])

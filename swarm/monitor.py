@@ -1,0 +1,167 @@
+"""The launcher's mission monitor, sans-I/O: statuses, positions and ``now_s`` in, an end reason out.
+
+It decides what ``swarmd launch`` reports and when it ends a run (docs/design.md §6 and §9):
+
+- the mission is *active* once every vehicle has reached the mission altitude (each the first time);
+- a stage is covered when every goal has a vehicle within c, judged on ground truth, or on each vehicle's own
+  estimate (its beacons) when an estimator-error profile is on; a sequence moves to its next stage then, and
+  the run's coverage time is the last stage's;
+- the run ends (every vehicle of this host is told to land) when the mission was covered 2 s ago, every
+  agent reports an outcome, the time limit passed, every agent refuses take-off for 5 s, the launcher's own
+  deadline passed before the mission became active, or every local agent exited;
+- after that it stops once every local vehicle is down (or its daemon exited), or 40 s after the end.
+
+The launcher (swarm/launch.py) feeds it from Zenoh and its child processes; tests feed it directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agent.mission import COVERAGE_M, MissionPlan
+
+DOWN_PHASES = ("landed", "ready", "preflight_failed", "estop", "observe_only")
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    altitude_tolerance_m: float = 0.3  # "at altitude" for the mission's start
+    covered_hold_s: float = 2.0  # the run ends this long after coverage (the formation is shown holding)
+    time_limit_grace_s: float = 5.0
+    refusal_s: float = 5.0  # every agent refusing take-off this long ends the run
+    startup_s: float = 60.0  # the launcher's deadline: start-up plus the time limit plus a margin
+    margin_s: float = 30.0
+    land_repeat_s: float = 2.0  # land commands are idempotent; one may be lost
+    landing_timeout_s: float = 40.0
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"monitor.{name} must be a positive number")
+
+
+@dataclass(frozen=True)
+class MonitorStep:
+    ended: str | None = None  # the end reason, on the step the run ends
+    send_land: bool = False  # tell every local vehicle to land now
+    stop: bool = False  # the run is over: stop the daemons and the simulator
+
+
+class MissionMonitor:
+    def __init__(self, plan: MissionPlan, n: int, local: list[int], spawn_pos_ned_m: np.ndarray, t0_s: float, *,
+                 judge_on_estimate: bool = False, cfg: MonitorConfig = MonitorConfig()) -> None:
+        self.plan, self.n, self.local, self.cfg, self.t0_s = plan, n, list(local), cfg, t0_s
+        self.judge_on_estimate = judge_on_estimate
+        self.pos = np.array(spawn_pos_ned_m, dtype=float)  # ground truth, the swarm's (every host's share)
+        self.est = self.pos.copy()  # each vehicle's own estimate (judge_on_estimate only)
+        self.goals3 = [np.column_stack([s.goals_ne_m, np.full(len(s.goals_ne_m), -plan.altitude_m)])
+                       for s in plan.stages]
+        self.stage = 0
+        self.statuses: dict[int, dict] = {}
+        self.live_min_m = math.inf  # min separation over the truth fed in (20 Hz across hosts)
+        self.active_at: float | None = None  # seconds after t0
+        self.covered_at: float | None = None
+        self.end_reason: str | None = None
+        self.truth_goal_distance_max_m: float | None = None
+        self.pos_at_end: np.ndarray | None = None
+        self._reached_alt = np.zeros(n, dtype=bool)
+        self._refusing_since: float | None = None
+        self._landing_since: float | None = None
+        self._next_land = -math.inf
+        self._deadline = t0_s + cfg.startup_s + plan.time_limit_s + cfg.margin_s
+
+    # --- inputs -----------------------------------------------------------------------------------
+    def on_status(self, vehicle_id: int, info: dict) -> None:
+        self.statuses[vehicle_id] = info
+
+    def on_truth(self, states: list[tuple[int, np.ndarray]]) -> None:
+        """(vehicle index, NED position) for the vehicles one simulator reports."""
+        pos = self.pos.copy()
+        for i, p in states:
+            if 0 <= i < self.n:
+                pos[i] = p
+        self.pos = pos
+        if self.n > 1:
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1) + np.eye(self.n) * 1e9
+            self.live_min_m = min(self.live_min_m, float(d.min()))
+
+    def on_estimate(self, vehicle_id: int, pos_ned_m) -> None:
+        if 1 <= vehicle_id <= self.n:
+            self.est[vehicle_id - 1] = pos_ned_m
+
+    @property
+    def mission_everywhere(self) -> bool:
+        """Every daemon reports the mission (the launcher re-publishes it until then)."""
+        return len(self.statuses) >= self.n and all(s.get("mission") == self.plan.mission_id
+                                                    for s in self.statuses.values())
+
+    def interrupt(self) -> None:
+        self.end_reason = "interrupted"
+
+    # --- the step ---------------------------------------------------------------------------------
+    def step(self, now_s: float, agents_exited: int) -> MonitorStep:
+        cfg, plan = self.cfg, self.plan
+        t = now_s - self.t0_s
+        self._reached_alt |= np.abs(self.pos[:, 2] + plan.altitude_m) < cfg.altitude_tolerance_m
+        if self.active_at is None and self._reached_alt.all():
+            self.active_at = t
+        if self.active_at is not None and self.covered_at is None and self._landing_since is None:
+            self._judge_coverage(t)
+        if self._landing_since is None:
+            reason = self._end_reason(now_s, t, agents_exited)
+            if reason is None:
+                return MonitorStep()
+            self.end_reason = reason
+            self.pos_at_end = self.pos.copy()
+            self._landing_since = now_s
+            self._next_land = now_s + cfg.land_repeat_s
+            return MonitorStep(ended=reason, send_land=True)
+        land = now_s >= self._next_land
+        if land:
+            self._next_land = now_s + cfg.land_repeat_s
+        down = [j for j, s in self.statuses.items() if j - 1 in self.local and s.get("phase") in DOWN_PHASES]
+        stop = (len(down) == len(self.local) or agents_exited == len(self.local)
+                or now_s - self._landing_since > cfg.landing_timeout_s)
+        return MonitorStep(send_land=land, stop=stop)
+
+    def _judge_coverage(self, t: float) -> None:
+        judged = self.est if self.judge_on_estimate else self.pos
+        d = np.linalg.norm(self.goals3[self.stage][:, None, :] - judged[None], axis=-1)
+        if not (d.min(axis=1) < COVERAGE_M).all():
+            return
+        if self.stage + 1 < len(self.goals3):
+            self.stage += 1
+            return
+        self.covered_at = t
+        # the true distance from each goal to the vehicle that covers it on the estimate
+        who = d.argmin(axis=1)
+        true_d = np.linalg.norm(self.goals3[self.stage] - self.pos[who], axis=1)
+        self.truth_goal_distance_max_m = round(float(true_d.max()), 3)
+
+    def _end_reason(self, now_s: float, t: float, agents_exited: int) -> str | None:
+        cfg, st = self.cfg, self.statuses
+        done = [s for s in st.values() if s.get("outcome")]
+        refusing = len(st) == self.n and all(s.get("refusal") and s.get("phase") == "ready" for s in st.values())
+        self._refusing_since = (self._refusing_since or now_s) if refusing else None
+        if self.covered_at is not None and t - self.covered_at > cfg.covered_hold_s:
+            return "covered"
+        if len(done) == self.n:
+            return "agents report the mission " + ",".join(sorted({s["outcome"] for s in done}))
+        if self.active_at is not None and t - self.active_at > self.plan.time_limit_s + cfg.time_limit_grace_s:
+            return "time limit"
+        if self._refusing_since is not None and now_s - self._refusing_since > cfg.refusal_s:
+            why = next(iter(s.get("refusal") for s in st.values()))
+            return f"every agent refuses takeoff ({why})"
+        if now_s > self._deadline:
+            return "launcher deadline (agents never all reached altitude)"
+        if agents_exited == len(self.local):
+            return "all agents exited"
+        return None
+
+    def coverage(self) -> dict:
+        """What the run's summary reports about the mission."""
+        return {"active_at": self.active_at, "covered_at": self.covered_at, "end_reason": self.end_reason,
+                "truth_goal_distance_max_m": self.truth_goal_distance_max_m, "pos_at_end": self.pos_at_end}

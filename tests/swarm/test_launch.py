@@ -1,0 +1,172 @@
+"""``swarmd launch`` (swarm/launch.py): simulated swarms of real daemons on one or two hosts, end to end."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from transport import keys
+from transport.backend import SessionConfig, open_backend
+from transport.wire import Status, decode
+
+ENV = dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+def _free_base() -> int:
+    return 20000 + (os.getpid() % 97) * 200
+
+
+@pytest.mark.slow
+def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
+    from mcap.reader import make_reader
+
+    from swarm.launch import LaunchConfig, run_launch
+
+    s = run_launch(LaunchConfig(agents=4, task="circle", time_limit_s=40, base_port=_free_base()), tmp_path,
+                   progress=open(os.devnull, "w"))
+    assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s  # ground truth, every physics step
+    assert s["physics_steps"] > 5000
+    assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == []
+    assert s["clean_shutdown"] and set(s["agent_phases_at_end"].values()) == {"landed"}
+    assert s["missed_ticks_pct_max"] < 5.0
+    # the GATP rounds' Table I, as the daemons measured it
+    assert s["planner"].startswith("GATP") and s["planner_rounds_median"] > 0
+    assert 0 < s["planner_inference_ms_median"] < 100 and 0 < s["planner_comm_delay_ms_median"] < 150
+    assert 0 < s["planner_layers_full_fraction_min"] <= 1.0
+    for f in ("summary.json", "trajectories.png", "run.mcap", "sim/summary.json", "agent1.log"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    with open(tmp_path / "run.mcap", "rb") as fh:
+        topics = {ch.topic for ch in make_reader(fh).get_summary().channels.values()}
+    assert {"/vehicle1/pose", "/vehicle4/pose", "/agent1/events"} <= topics
+
+
+@pytest.mark.slow
+def test_launch_embedding_delay_reaches_the_rounds_of_the_daemons(tmp_path):
+    """The delay study's impairment acts on the daemons' rounds (the callback bridge must not bypass
+    it): 0.15 s on each embedding shows as >= 150 ms per layer, and the swarm still flies safely."""
+    from swarm.launch import LaunchConfig, run_launch
+
+    # the daemons also fly the second NMPC QP path here (CasADi's conic), through their TOML
+    s = run_launch(LaunchConfig(agents=3, task="circle", time_limit_s=30, base_port=_free_base() + 100,
+                                emb_delay_s=0.15, layer_deadline_s=0.25, qp_interface="casadi"), tmp_path,
+                   progress=open(os.devnull, "w"))
+    assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s
+    assert s["planner_rounds_median"] > 0
+    assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
+    assert 'qp_interface = "casadi"' in (tmp_path / "agent1.toml").read_text()
+    with pytest.raises(ValueError, match="qp-interface"):
+        LaunchConfig(qp_interface="fast")
+
+
+@pytest.mark.slow
+def test_clock_offsets_are_measured_and_a_large_one_blocks_takeoff(tmp_path):
+    from swarm.launch import LaunchConfig, run_launch
+
+    base = _free_base()
+    s = run_launch(LaunchConfig(agents=2, task="circle", time_limit_s=30, base_port=base, clock_offset_s=(0.0, 0.010)),
+                   tmp_path / "small", progress=open(os.devnull, "w"))
+    r1 = json.loads((tmp_path / "small" / "agent1.json").read_text())
+    r2 = json.loads((tmp_path / "small" / "agent2.json").read_text())
+    assert abs(r1["clock_offsets_ms"]["2"] - 10.0) <= 5.0 and abs(r2["clock_offsets_ms"]["1"] + 10.0) <= 5.0
+    assert s["all_covered"] and s["violation_steps"] == 0
+    s = run_launch(LaunchConfig(agents=2, task="circle", time_limit_s=30, base_port=base, clock_offset_s=(0.0, 0.050)),
+                   tmp_path / "large", progress=open(os.devnull, "w"))
+    assert s["end_reason"].startswith("every agent refuses takeoff") and "swarm-clock offset" in s["end_reason"]
+    assert set(s["refusals"]) == {"1", "2"} and all("exceeds 20 ms" in w for w in s["refusals"].values())
+    assert set(s["agent_phases_at_end"].values()) == {"ready"}
+    assert np.isfinite(s["wall_s"])
+
+
+@pytest.mark.slow
+def test_ctrl_c_lands_every_vehicle_then_stops_daemons_and_simulator_without_orphans(tmp_path):
+    base = _free_base() + 100
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "launch", "--agents", "3", "--task", "zone",
+                          "--time-limit", "60", "--base-port", str(base), "--out", str(tmp_path)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV, start_new_session=True)
+    bus = open_backend(SessionConfig(connect=(f"tcp/127.0.0.1:{base + 150}",), lease_ms=1000))
+    sub = bus.subscribe(keys.all_of("launch", "status"), capacity=1024)
+    flying: set[int] = set()
+    end = time.monotonic() + 90
+    while time.monotonic() < end and len(flying) < 3:
+        for _key, payload in sub.drain():
+            st = decode(payload, expected=Status)
+            if st.info.get("phase") == "flying":
+                flying.add(st.vehicle_id)
+        time.sleep(0.1)
+    sub.close()
+    bus.close()
+    assert flying == {1, 2, 3}
+    children = subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split()
+    assert len(children) == 4  # three daemons and the simulator
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=120)
+    assert "interrupted: every vehicle lands under control" in out
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["end_reason"] == "interrupted" and s["violation_steps"] == 0
+    assert set(s["agent_phases_at_end"].values()) == {"landed"}, s["agent_phases_at_end"]
+    final = json.loads((tmp_path / "sim" / "summary.json").read_text())["final_state"]
+    assert all(v["landed"] and not v["armed"] for v in final)
+    time.sleep(0.5)
+    alive = [c for c in children if subprocess.run(["kill", "-0", c], capture_output=True).returncode == 0]
+    assert alive == []  # every daemon and the simulator are gone
+
+
+def _two_hosts(tmp_path, offset_s: float, base: int) -> tuple[dict, dict]:
+    common = [sys.executable, "-m", "agent.cli", "launch", "--agents", "4", "--task", "circle", "--time-limit", "40"]
+    a = subprocess.Popen([*common, "--host-vehicles", "1-2", "--base-port", str(base), "--out", str(tmp_path / "a")],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+    b = subprocess.Popen([*common, "--host-vehicles", "3-4", "--base-port", str(base + 200), "--peer",
+                          f"tcp/127.0.0.1:{base + 150}", "--clock-offset", str(offset_s), "--out", str(tmp_path / "b")],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
+    try:
+        a.wait(240)
+        b.wait(60)
+    finally:
+        for p in (a, b):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                p.wait(120)
+    return (json.loads((tmp_path / "a" / "summary.json").read_text()),
+            json.loads((tmp_path / "b" / "summary.json").read_text()))
+
+
+@pytest.mark.slow
+def test_two_launch_hosts_fly_one_mission_and_bound_their_clocks(tmp_path):
+    base = _free_base() + 2000
+    sa, sb = _two_hosts(tmp_path / "ten", 0.010, base)
+    for s in (sa, sb):
+        assert s["violation_steps"] == 0 and s["min_separation_all_hosts_20hz_m"] >= 0.5, s
+        assert s["all_covered"], s["end_reason"]  # coverage from the union of both hosts' ground truth
+    assert sa["host_vehicles"] == [1, 2] and sb["host_vehicles"] == [3, 4]
+    r1 = json.loads((tmp_path / "ten" / "a" / "agent1.json").read_text())
+    r3 = json.loads((tmp_path / "ten" / "b" / "agent3.json").read_text())
+    assert abs(r1["clock_offsets_ms"]["3"] - 10.0) <= 5.0 and abs(r1["clock_offsets_ms"]["4"] - 10.0) <= 5.0
+    assert abs(r3["clock_offsets_ms"]["1"] + 10.0) <= 5.0
+    sa, sb = _two_hosts(tmp_path / "fifty", 0.050, base)
+    assert set(sb["refusals"]) == {"3", "4"} and all("exceeds 20 ms" in w for w in sb["refusals"].values())
+    assert set(sb["agent_phases_at_end"].values()) == {"ready"} and sa["violation_steps"] == 0
+
+
+def test_launch_with_the_px4_estimator_widens_the_mission_and_spawn_spacing():
+    """The px4-sih estimator's budget widens the barrier (d_eff 2.64 m): the launcher's circle and spawn layout
+    keep goals d_eff + 2c apart and vehicles clear of each other's barrier; no realism with it is refused."""
+    import numpy as np
+    import pytest
+
+    from swarm.launch import LaunchConfig, d_eff_m, plan_mission, spawn_points
+
+    cfg = LaunchConfig(agents=10, task="circle", estimator="px4-sih")
+    g = plan_mission(cfg).stages[0].goals_ne_m
+    d = np.linalg.norm(g[:, None] - g[None], axis=-1) + np.eye(10) * 1e9
+    assert d_eff_m(cfg) == pytest.approx(2.64) and d.min() >= d_eff_m(cfg) + 0.4 - 1e-9
+    assert np.linalg.norm(g[0] - g.mean(axis=0)) > 4.0  # a wider circle than the default 4 m
+    s = spawn_points(10, 0, min_m=d_eff_m(cfg) + 0.2)
+    ds = np.linalg.norm(s[:, None] - s[None], axis=-1) + np.eye(10) * 1e9
+    assert ds.min() >= d_eff_m(cfg)
+    with pytest.raises(ValueError, match="needs the realism profile"):
+        LaunchConfig(agents=2, estimator="px4-sih", realism=False)
