@@ -53,6 +53,7 @@ class ControllerConfig:
     # touchdown): a frozen companion leaves PX4 on its last setpoint for COM_OF_LOSS_T plus PX4's failover delay
     # (0.66 s measured at 0.5 s), and this bounds the height lost meanwhile (docs/flight.md#frozen-companion)
     sink_max_mps2: float = 1.2
+    sink_hold_s: float = 0.75  # how long PX4 may hold it: COM_OF_LOSS_T 0.5 s + failover (0.16 s measured)
     brake_horizon_s: float = 0.2  # the braking fallback minimises the closing speeds this far ahead
     brake_solve_every: int = 5  # while braking, attempt a solve every this many ticks
     land_speed_mps: float = 0.5
@@ -69,6 +70,8 @@ class ControllerConfig:
             raise ValueError("controller.lookahead_s must be in [0, horizon/2]")
         if not 0.3 <= self.sink_max_mps2 <= 9.81:
             raise ValueError("controller.sink_max_mps2 must be in [0.3, 9.81]")
+        if not 0.1 <= self.sink_hold_s <= 5.0:
+            raise ValueError("controller.sink_hold_s must be in [0.1, 5] s")
         if not 0.01 <= self.brake_horizon_s <= 2.0:
             raise ValueError("controller.brake_horizon_s must be in [0.01, 2]")
         if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
@@ -337,14 +340,21 @@ class FlightController:
 
     def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
         """Raise the thrust so that the setpoint, held as it is, sinks the vehicle at most sink_max_mps2
-        (vertical thrust >= m (g - sink_max)); off while ``sink_limit_on`` is False (the landing's crawl and
-        touchdown, where thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4
-        holding body rates keeps rotating, which no thrust bound can make safe (attitude is the default)."""
+        (vertical thrust >= m (g + d_z - sink_max), d_z the observed vertical disturbance; more sink while
+        climbing, as much as stops the climb within sink_hold_s); off while ``sink_limit_on`` is False (the
+        landing's crawl and touchdown, where thrust must fall to idle). Rates setpoints are judged at the
+        present attitude: PX4 holding body rates keeps rotating, which no thrust bound can make safe (attitude
+        is the default)."""
         if not self.sink_limit_on:
             return sp
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
-        need = (1.0 - self.cfg.sink_max_mps2 / self.af.gravity_mps2) * self.hover_norm
+        # the held setpoint also meets the disturbance the observer sees (lift or weight the model lacks, a
+        # hover thrust that is not the configured one), so the floor is judged with it, as the NMPC's hover is
+        g = self.af.gravity_mps2
+        # a climb may be braked harder: stopping it within the hold time leaves no more sink than from a hover
+        sink_ok = self.cfg.sink_max_mps2 + max(0.0, -float(x[VEL][2])) / self.cfg.sink_hold_s
+        need = max(0.0, g + float(self.observer.d_hat[2]) - sink_ok) / g * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1
