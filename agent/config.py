@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from agent.configtree import ConfigError, build, load_toml
+from agent.rounds import DEFAULT_DEADLINE_S
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import parse_px4_params
 from flight.safety import SafetyConfig
@@ -99,7 +100,7 @@ class PlannerSection:
     kind: Literal["gatp", "hungarian"] = "gatp"
     bundle: str = ""  # a model bundle folder; empty: the shipped GATP-f1
     period_s: float = 0.5
-    layer_deadline_s: float = 0.1
+    layer_deadline_s: float = DEFAULT_DEADLINE_S
     spatial_horizon_m: float = 4.0  # S_p = v_max T_p
     wake: Literal["arrival", "tick"] = "arrival"  # compute a layer when its embeddings arrive, or at the next tick
 

@@ -384,12 +384,34 @@ def open_transport(cfg: AgentConfig):
     backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
                                          multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
                                          hub=cfg.swarm))
-    if t.impair.active:
-        from transport.impair import Impaired, LinkImpairment
+    return impaired(cfg, backend, time.monotonic)
 
-        rule = LinkImpairment(t.impair.delay_s, t.impair.jitter_s, t.impair.loss)
-        backend = Impaired(backend, cfg.id, {s: rule for s in t.impair.streams}, time.monotonic, seed=t.impair.seed)
-    return backend
+
+def impaired(cfg: AgentConfig, backend, clock):
+    """``backend`` behind the config's receive-side impairment (if any), timed by ``clock`` (the daemon's
+    monotonic clock; simulated time in the lockstep harness)."""
+    t = cfg.transport
+    if not t.impair.active:
+        return backend
+    from transport.impair import Impaired, LinkImpairment
+
+    rule = LinkImpairment(t.impair.delay_s, t.impair.jitter_s, t.impair.loss)
+    return Impaired(backend, cfg.id, {s: rule for s in t.impair.streams}, clock, seed=t.impair.seed)
+
+
+def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:
+    """The daemon's vehicle: controller (NMPC, safety budget, geofence from the mission area) and PX4 link, as
+    the config says. ``nmpc``: a built solver to share (the lockstep harness clones one for every drone)."""
+    lo, hi = _area_fence(cfg)
+    ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
+                                             safety=SafetyConfig.for_estimator(cfg.safety.estimator,
+                                                                               cfg.safety.estimate_error_m),
+                                             nmpc=NmpcConfig(nodes=cfg.control.nodes,
+                                                             qp_interface=cfg.control.qp_interface),
+                                             fence_lo_ned_m=lo, fence_hi_ned_m=hi), nmpc=nmpc)
+    link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
+                              signing_key_hex=cfg.link.signing_key_hex, set_params=cfg.link.px4_params))
+    return FlightSession(link, ctrl)
 
 
 def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
@@ -408,22 +430,13 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         backend.close()
         print(f"swarmd agent: config error: {e}", file=sys.stderr)
         return 2
-    lo, hi = _area_fence(cfg)
     notify = Notifier()
     # the first start on a clean machine compiles the NMPC (a minute here, longer on a flight computer):
     # without this, systemd's TimeoutStartSec would kill the build, and every restart would start it again
     notify.send("EXTEND_TIMEOUT_USEC=900000000", "STATUS=building the NMPC (compiled once, then cached)")
-    ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
-                                             safety=SafetyConfig.for_estimator(cfg.safety.estimator,
-                                                                               cfg.safety.estimate_error_m),
-                                             nmpc=NmpcConfig(nodes=cfg.control.nodes,
-                                                             qp_interface=cfg.control.qp_interface),
-                                             fence_lo_ned_m=lo, fence_hi_ned_m=hi))
+    session = flight_session(cfg)
     # back to the unit's own start budget, counted from now (systemd never shortens the original one)
-    notify.send("EXTEND_TIMEOUT_USEC=120000000", f"STATUS=NMPC ready ({ctrl.nmpc.how}); connecting")
-    link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
-                              signing_key_hex=cfg.link.signing_key_hex, set_params=cfg.link.px4_params))
-    session = FlightSession(link, ctrl)
+    notify.send("EXTEND_TIMEOUT_USEC=120000000", f"STATUS=NMPC ready ({session.ctrl.nmpc.how}); connecting")
     offset = cfg.clock_offset_s
     clock = (lambda: time.time() + offset) if offset else time.time
     agent = Agent(cfg, backend, session, planner, swarm_clock=clock)

@@ -18,11 +18,22 @@ import numpy as np
 
 from transport.wire import Embedding
 
+DEFAULT_DEADLINE_S = 0.1  # how long a layer waits for its neighbours (docs/design.md §5)
+GATP_EXCHANGES = 2  # h0 and h1 cross the network each round (L = 2 layers)
+
+
+def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[float, float]:
+    """(one-way delay per message, layer deadline) for a total comm delay D = L d (docs/design.md §6):
+    each of the L exchanges of a round is delayed d = D / L, and a layer waits d plus the default
+    deadline as margin: the paper's "wait, then use outdated information" (docs/design.md §5)."""
+    d = total_delay_s / layers
+    return d, d + DEFAULT_DEADLINE_S
+
 
 @dataclass(frozen=True)
 class RoundConfig:
     period_s: float = 0.5
-    layer_deadline_s: float = 0.1
+    layer_deadline_s: float = DEFAULT_DEADLINE_S
     max_future_rounds: int = 4  # messages for rounds we have not started yet are kept this far ahead
 
     def __post_init__(self) -> None:

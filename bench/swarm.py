@@ -25,21 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.rounds import DEFAULT_DEADLINE_S, GATP_EXCHANGES, delay_settings
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
-
-PAPER_S = {"circle": 11.6, "zone": 15.6}  # implied by the paper's delay-robustness figures (D = 0)
-
-
-GATP_EXCHANGES = 2  # h0 and h1 cross the network each round (K = 2 layers)
-DEFAULT_DEADLINE_S = 0.1
-
-
-def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[float, float]:
-    """(one-way delay per message, layer deadline) for a total comm delay D = L d (docs/design.md §6):
-    each of the L exchanges of a round is delayed d = D / L, and a layer waits d plus the default
-    deadline as margin: the paper's "wait, then use outdated information" (docs/design.md §5)."""
-    d = total_delay_s / layers
-    return d, d + DEFAULT_DEADLINE_S
+from swarm.paper import PAPER_COVERAGE_S as PAPER_S
+from swarm.paper import PAPER_DELAY_PCT
 
 
 def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s: float = 0.0) -> dict:
@@ -232,7 +221,6 @@ def main(argv: list[str]) -> int:
     return 0
 
 
-PAPER_DELAY_PCT = {("circle", 0.2): 3.8, ("zone", 0.2): 5.5, ("circle", 0.6): 31.8, ("zone", 0.6): 39.2}
 
 
 def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None) -> int:

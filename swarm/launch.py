@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
+from agent.rounds import DEFAULT_DEADLINE_S
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
@@ -49,7 +50,7 @@ class LaunchConfig:
     swarm: str = "launch"
     base_port: int = 15000  # MAVLink, feed and Zenoh ports are allocated from here
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
-    layer_deadline_s: float = 0.1
+    layer_deadline_s: float = DEFAULT_DEADLINE_S
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
     qp_interface: str = DEFAULT_QP_INTERFACE  # control.qp_interface of every daemon (docs/flight.md#solver)
     # the simulator's estimator-error profile and the daemons' barrier budget for it (docs/flight.md#estimation)
@@ -160,18 +161,13 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     planner, bundle, planner_text = resolve_planner(cfg)
     n = cfg.agents
     local = cfg.local
-    # the whole swarm's layout, the same on every host; no two vehicles start inside each other's barrier
-    spawn = spawn_points(n, cfg.seed, min_m=max(1.6, d_eff_m(cfg) + 0.2))
+    spawn = spawn_layout(cfg)
     b = cfg.base_port
     zp = b + 150
     sim_toml = out_dir / "sim.toml"
-    sim_toml.write_text("[sim]\n" + f"vehicles = {len(local)}\nbind_base_port = {b}\nsend_base_port = {b + 50}\n"
-                        f"first_sysid = {local[0] + 1}\nspawn_ne_m = {json.dumps(spawn[local].round(4).tolist())}\n"
-                        # what a swarm needs from PX4, set on its simulator as a user sets it (docs/px4.md)
-                        f"failsafe_action = \"hold\"\noffboard_loss_timeout_s = {OFFBOARD_LOSS_MAX_S}\n"
-                        f"[sim.feed]\nenabled = false\n[sim.realism]\nenabled = {str(cfg.realism).lower()}\n"
-                        f"estimator = \"{cfg.estimator}\"\n"
-                        f"seed = {cfg.seed}\n")
+    import tomli_w
+
+    sim_toml.write_text(tomli_w.dumps({"sim": sim_tree(cfg, spawn)}))
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
@@ -360,27 +356,49 @@ def d_eff_m(cfg: LaunchConfig) -> float:
     return design(SafetyConfig.for_estimator(cfg.estimator)).d_eff_m
 
 
-def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
-    lines = []
+def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
+    """What vehicle ``vid`` (index ``i``) needs beyond the daemon's defaults, as an agent config tree."""
+    tree: dict = {}
     offset = cfg.host_clock_offset_s + (cfg.clock_offset_s[i] if i < len(cfg.clock_offset_s) else 0.0)
     if offset:
-        lines.append(f"clock_offset_s = {offset}")
-    if cfg.emb_delay_s or cfg.layer_deadline_s != 0.1 or cfg.planner_wake != "arrival":
-        lines.append("[planner]")
-        lines.append(f"layer_deadline_s = {cfg.layer_deadline_s}")
-        lines.append(f'wake = "{cfg.planner_wake}"')
+        tree["clock_offset_s"] = offset
+    if cfg.emb_delay_s or cfg.layer_deadline_s != DEFAULT_DEADLINE_S or cfg.planner_wake != "arrival":
+        tree["planner"] = {"layer_deadline_s": cfg.layer_deadline_s, "wake": cfg.planner_wake}
     if cfg.emb_delay_s:
-        lines += ["[transport]", "multicast_scouting = false", "[transport.impair]", f"delay_s = {cfg.emb_delay_s}",
-                  'streams = ["emb"]', f"seed = {cfg.seed * 100 + vid}"]
+        tree["transport"] = {"multicast_scouting": False, "impair": {"delay_s": cfg.emb_delay_s, "streams": ["emb"],
+                                                                     "seed": cfg.seed * 100 + vid}}
     if cfg.qp_interface != DEFAULT_QP_INTERFACE:
-        lines += ["[control]", f'qp_interface = "{cfg.qp_interface}"']
+        tree["control"] = {"qp_interface": cfg.qp_interface}
     if cfg.estimator != "mocap":
-        lines += ["[safety]", f'estimator = "{cfg.estimator}"']
-    if not lines:
+        tree["safety"] = {"estimator": cfg.estimator}
+    return tree
+
+
+def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
+    import tomli_w
+
+    tree = agent_tree(cfg, vid, i)
+    if not tree:
         return None
     p = out_dir / f"agent{vid}.toml"
-    p.write_text("\n".join(lines) + "\n")
+    p.write_text(tomli_w.dumps(tree))
     return p
+
+
+def sim_tree(cfg: LaunchConfig, spawn: np.ndarray) -> dict:
+    """This host's simulator, as a ``[sim]`` config tree: its share of the spawn layout, and what a swarm
+    needs from PX4 set as a user sets it (docs/px4.md)."""
+    local = cfg.local
+    b = cfg.base_port
+    return {"vehicles": len(local), "bind_base_port": b, "send_base_port": b + 50, "first_sysid": local[0] + 1,
+            "spawn_ne_m": spawn[local].round(4).tolist(), "failsafe_action": "hold",
+            "offboard_loss_timeout_s": OFFBOARD_LOSS_MAX_S, "feed": {"enabled": False},
+            "realism": {"enabled": cfg.realism, "estimator": cfg.estimator, "seed": cfg.seed}}
+
+
+def spawn_layout(cfg: LaunchConfig) -> np.ndarray:
+    """The whole swarm's spawn points, the same on every host: no two start inside each other's barrier."""
+    return spawn_points(cfg.agents, cfg.seed, min_m=max(1.6, d_eff_m(cfg) + 0.2))
 
 
 def _print_progress(out, t: float, plan, stage: int, goals3, pos, live_min: float, statuses: dict, n: int) -> None:
@@ -511,7 +529,7 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-realism", action="store_true")
     p.add_argument("--base-port", type=int, default=15000)
     p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
-    p.add_argument("--layer-deadline", type=float, default=0.1,
+    p.add_argument("--layer-deadline", type=float, default=DEFAULT_DEADLINE_S,
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
     p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")

@@ -19,7 +19,7 @@ def test_point_mass_only_writes_both_worlds_per_seed(tmp_path, capsys):
 
 
 def test_delay_study_settings_split_the_total_delay_over_the_two_exchanges():
-    from bench.swarm import delay_settings
+    from agent.rounds import delay_settings
 
     assert delay_settings(0.0) == (0.0, 0.1)
     d, deadline = delay_settings(0.6)

@@ -1,0 +1,229 @@
+"""``swarmd stress``: seeded stress scenarios in the lockstep harness, with tables a person can judge.
+
+    swarmd stress smoke                      # a shipped scenario (stress/scenarios/*.toml)
+    swarmd stress fig5 --seeds 40 --jobs 2   # the paper's Fig. 5 cells, both cores
+    swarmd stress my.toml --set agents=6 --set 'delays_total_s=[0, 0.2]'
+
+Each run's result is written as it finishes (``<out>/runs/<task>-D<delay>-s<seed>.json``); a rerun with the
+same ``--out`` skips the runs already there, so a suite runs in pieces and Ctrl-C loses nothing finished.
+The summary (``summary.json``, ``summary.md``, ``fig5.png`` when there are several delays) gives per cell
+the completion rate, coverage time (mean, median, 95 % bootstrap CI; a run that never covers enters as
+the time limit), the increase over the same task's D = 0 cell paired by seed with its CI, ground-truth
+minimum separation and violations, fallback ticks and planner rounds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from agent.configtree import ConfigError
+
+
+def _run_name(task: str, delay: float, seed: int) -> str:
+    return f"{task}-D{delay:g}-s{seed}"
+
+
+def _worker(args) -> tuple[str, dict]:
+    sc, task, delay, seed = args
+    from stress.harness import run_one
+
+    return _run_name(task, delay, seed), run_one(sc, task, delay, seed)
+
+
+def _summary(sc, results: dict[str, dict]) -> dict:
+    from stress.stats import paired_relative_increase, summarize
+
+    cells = []
+    base: dict[str, dict[int, float]] = {}
+    for task, delay in sc.cells():
+        rows = [r for r in results.values() if r["task"] == task and r["delay_total_s"] == delay]
+        if not rows:
+            continue
+        entered = {r["seed"]: r["coverage_time_entered_s"] for r in rows}
+        if delay == 0.0:
+            base[task] = entered
+        cells.append({
+            "task": task, "delay_total_s": delay, "runs": len(rows),
+            "completion_rate": sum(r["all_covered"] for r in rows) / len(rows),
+            "coverage_time_s": summarize(list(entered.values())),
+            "min_separation_m": min(r["min_separation_m"] for r in rows if r["min_separation_m"] is not None)
+            if any(r["min_separation_m"] is not None for r in rows) else None,
+            "violation_steps": sum(r["violation_steps"] or 0 for r in rows),
+            "fallback_ticks_pct_max": max(r["fallback_ticks_pct"] for r in rows),
+            "faults": sum(r["faults"] for r in rows),
+            "planner_rounds_median": summarize([r["planner_rounds_median"] or 0 for r in rows])["median"],
+            "speed_x_real_time_median": summarize([r["speed_x_real_time"] for r in rows])["median"],
+            "_entered": entered,
+        })
+    for c in cells:
+        b = base.get(c["task"])
+        c["increase_over_d0"] = paired_relative_increase(b, c.pop("_entered")) if b and c["delay_total_s"] else None
+    return {"scenario": sc.name, "compute": sc.compute, "agents": sc.agents, "rate_hz": sc.control.rate_hz,
+            "time_limit_s": sc.time_limit_s, "cells": cells}
+
+
+def _table(s: dict) -> str:
+    from swarm.paper import PAPER_DELAY_PCT
+
+    def f(x, nd=2):
+        return "" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{nd}f}"
+
+    lines = ["| task | D (s) | runs | completed | coverage time mean [95 % CI] (s) | median (s) | "
+             "increase over D = 0 [95 % CI], paired | paper | min separation (m) | violations | "
+             "fallback ticks max (%) |", "|" + "---|" * 11]
+    for c in s["cells"]:
+        ct = c["coverage_time_s"]
+        inc = c["increase_over_d0"]
+        inc_text = "" if not inc or inc["pct"] is None else \
+            f"{inc['pct']:+.1f} % [{inc['ci95'][0]:+.1f}, {inc['ci95'][1]:+.1f}]"
+        paper = PAPER_DELAY_PCT.get((c["task"], c["delay_total_s"]))
+        lines.append(f"| {c['task']} | {c['delay_total_s']:g} | {c['runs']} | {100 * c['completion_rate']:.0f} % | "
+                     f"{f(ct['mean'])} [{f(ct['ci95'][0])}, {f(ct['ci95'][1])}] | {f(ct['median'])} | {inc_text} | "
+                     f"{'' if paper is None else f'+{paper} %'} | {f(c['min_separation_m'])} | "
+                     f"{c['violation_steps']} | {f(c['fallback_ticks_pct_max'])} |")
+    note = (f"\n\n{s['agents']} drones, control {s['rate_hz']:g} Hz, time limit {s['time_limit_s']:g} s; a run that "
+            "never covers enters as the time limit. Lockstep harness, compute = "
+            f"{s['compute']!r}")
+    if s["compute"] == "zero":
+        note += " (computation takes no simulated time: a debugging figure, not a reported one)"
+    return "\n".join(lines) + note + "."
+
+
+def _plot(s: dict, path: Path) -> bool:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from swarm.paper import PAPER_COVERAGE_S, PAPER_DELAY_PCT
+
+    tasks = sorted({c["task"] for c in s["cells"]})
+    if len({c["delay_total_s"] for c in s["cells"]}) < 2:
+        return False
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for task in tasks:
+        cs = sorted((c for c in s["cells"] if c["task"] == task), key=lambda c: c["delay_total_s"])
+        d = [c["delay_total_s"] for c in cs]
+        m = [c["coverage_time_s"]["mean"] for c in cs]
+        err = [[mm - c["coverage_time_s"]["ci95"][0] for mm, c in zip(m, cs)],
+               [c["coverage_time_s"]["ci95"][1] - mm for mm, c in zip(m, cs)]]
+        (line,) = ax.plot(d, m, marker="o", label=f"{task} (harness)")
+        ax.errorbar(d, m, yerr=err, fmt="none", color=line.get_color(), capsize=3)
+        if task in PAPER_COVERAGE_S:
+            pd = [0.0] + sorted(dd for (t, dd) in PAPER_DELAY_PCT if t == task)
+            ax.plot(pd, [PAPER_COVERAGE_S[task] * (1 + PAPER_DELAY_PCT.get((task, x), 0.0) / 100) for x in pd],
+                    "x--", color=line.get_color(), label=f"{task} (paper)")
+    ax.set_xlabel("total comm delay D (s)")
+    ax.set_ylabel("coverage time (s), mean with 95 % CI")
+    ax.set_title(f"Coverage time vs delay, {s['agents']} drones ({s['scenario']})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="swarmd stress", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
+    p.add_argument("scenario", nargs="?", help="a shipped scenario's name (see --list) or a TOML file")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
+    p.add_argument("--seeds", type=int, help="seeds per cell (the scenario's `seeds`)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: every core)")
+    p.add_argument("--out", help="run folder (default ./runs/stress-<scenario>-<timestamp>); reused: resumes")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    a = p.parse_args(argv)
+    from stress.scenario import SCENARIO_DIR, load_scenario
+
+    if a.list:
+        for q in sorted(SCENARIO_DIR.glob("*.toml")):
+            print(q.stem)
+        return 0
+    if not a.scenario:
+        p.error("give a scenario (a shipped name, see --list, or a TOML file)")
+    try:
+        sc = load_scenario(a.scenario, [*a.set, *([f"seeds={a.seeds}"] if a.seeds else [])])
+    except ConfigError as e:
+        print(f"swarmd stress: {e}", file=sys.stderr)
+        return 2
+    if a.jobs < 1:
+        print("swarmd stress: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    out = Path(a.out) if a.out else Path("runs") / f"stress-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    (out / "scenario.json").write_text(json.dumps(_as_dict(sc), indent=1) + "\n")
+    results: dict[str, dict] = {}
+    todo = []
+    for task, delay in sc.cells():
+        for seed in sc.seed_list:
+            name = _run_name(task, delay, seed)
+            f = runs / f"{name}.json"
+            if f.exists():
+                results[name] = json.loads(f.read_text())
+            else:
+                todo.append((sc, task, delay, seed))
+    total = len(todo) + len(results)
+    print(f"[stress] {sc.name}: {len(sc.cells())} cells x {len(sc.seed_list)} seeds = {total} runs "
+          f"({len(results)} already done), {a.jobs} worker(s), run folder {out}", flush=True)
+    t0 = time.monotonic()
+    interrupted = False
+    try:
+        for k, (name, r) in enumerate(_results(todo, a.jobs), 1):
+            (runs / f"{name}.json").write_text(json.dumps(r, indent=1) + "\n")
+            results[name] = r
+            el = time.monotonic() - t0
+            eta = el / k * (len(todo) - k)
+            flag = "" if r["violation_steps"] == 0 else f"  VIOLATIONS {r['violation_steps']}"
+            covered = f"covered in {r['coverage_time_s']:.2f} s" if r["all_covered"] else "not covered"
+            print(f"[stress] {len(results)}/{total} {name}: {covered}, "
+                  f"min sep {r['min_separation_m']:.2f} m, {r['speed_x_real_time']:.1f}x real time  "
+                  f"(elapsed {el:.0f} s, ETA {eta:.0f} s){flag}", flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+        print(f"\n[stress] interrupted: {len(results)}/{total} runs on disk; rerun with --out {out} to go on",
+              flush=True)
+    s = _summary(sc, results)
+    (out / "summary.json").write_text(json.dumps(s, indent=1) + "\n")
+    table = _table(s)
+    (out / "summary.md").write_text(table + "\n")
+    plotted = _plot(s, out / "fig5.png") if results else False
+    print(table)
+    print(f"[stress] results in {out}/summary.json, summary.md" + (", fig5.png" if plotted else ""))
+    if interrupted:
+        return 130
+    return 0 if all(r["violation_steps"] == 0 for r in results.values()) else 1
+
+
+def _results(todo: list, jobs: int):
+    """(name, result) as runs finish: in this process for one job, else a pool of fresh processes."""
+    if jobs == 1 or len(todo) <= 1:
+        for item in todo:
+            yield _worker(item)
+        return
+    import concurrent.futures as cf
+    import multiprocessing
+
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as ex:
+        futs = [ex.submit(_worker, item) for item in todo]
+        try:
+            for f in cf.as_completed(futs):
+                yield f.result()
+        except BaseException:
+            for f in futs:
+                f.cancel()
+            raise
+
+
+def _as_dict(sc) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(sc)

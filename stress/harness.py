@@ -1,0 +1,208 @@
+"""The lockstep harness: N drones in simulated time, through the daemon's own cores, on one core.
+
+Every drone is what ``swarmd agent`` builds (``agent.daemon.flight_session`` and ``Agent``): the PX4 link,
+controller, NMPC and failure ladder, beacons, liveliness, clock offsets, the GATP rounds and the mission.
+They fly the simulator's world (physics, PX4-like inner loops, commander, land detector, realism) over the
+in-memory transport, whose receive side goes through the daemon's impairment wrapper
+(``transport.impair``) timed by simulated time. The launcher's mission monitor (``swarm.monitor``) decides
+coverage and the end of the run, exactly as in ``swarmd launch``. One control slot, in the order the
+daemon's runner uses: physics to now, MAVLink in, each session's control tick (neighbours from beacons),
+then each agent's tick (beacons, rounds, status, commands).
+
+What it does not model yet (docs/stress.md): computation takes no simulated time (``compute = "zero"``),
+so deadline effects of slow inference or solves are absent; the GATP layers are computed at control ticks
+(the daemon's ``planner.wake = "tick"``), not the instant their embeddings arrive.
+
+Deterministic: no wall clock enters a decision, every random stream is seeded from the run's seed, and the
+in-memory hub is private to the run. ``trajectory_sha256`` hashes the ground truth at every control tick.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import os
+import time
+
+import numpy as np
+
+from agent.config import AgentConfig
+from agent.configtree import build
+from agent.daemon import Agent, flight_session, make_planner
+from agent.rounds import delay_settings
+from flight.nmpc import EcbfNmpc, NmpcConfig
+from sim.config import SimConfig
+from sim.world import SimWorld
+from stress.scenario import Scenario
+from swarm.launch import LaunchConfig, agent_tree, plan_mission, sim_tree, spawn_layout
+from swarm.monitor import MissionMonitor
+from transport import keys
+from transport.backend import MemoryBackend
+from transport.impair import Impaired, LinkImpairment
+from transport.wire import Beacon, Command, Status, WireError, decode, encode
+
+SWARM = "stress"
+_runs = itertools.count()
+_NMPC: dict[tuple, EcbfNmpc] = {}  # one build per process and solver shape; every drone flies a clone
+
+
+def _nmpc(sc: Scenario, airframe) -> EcbfNmpc:
+    key = (sc.control.nodes, sc.control.qp_interface)
+    if key not in _NMPC:
+        _NMPC[key] = EcbfNmpc(airframe, NmpcConfig(nodes=sc.control.nodes, qp_interface=sc.control.qp_interface))
+    return _NMPC[key].clone()
+
+
+def launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int) -> LaunchConfig:
+    """The ``swarmd launch`` run this cell and seed stand for: the same mission, spawn layout and settings."""
+    d, deadline = delay_settings(delay_total_s)
+    return LaunchConfig(agents=sc.agents, task=task, seed=seed, rate_hz=sc.control.rate_hz, nodes=sc.control.nodes,
+                        planner=sc.planner, bundle=sc.bundle, time_limit_s=sc.time_limit_s, altitude_m=sc.altitude_m,
+                        realism=sc.realism, emb_delay_s=d, layer_deadline_s=deadline, planner_wake="tick",
+                        qp_interface=sc.control.qp_interface, estimator=sc.estimator)
+
+
+def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:
+    net = sc.network
+    rules = {}
+    for s in set(net.streams) | ({"emb"} if emb_delay_s else set()):
+        extra = net.delay_s if s in net.streams else 0.0
+        jitter, loss = (net.jitter_s, net.loss) if s in net.streams else (0.0, 0.0)
+        rules[s] = LinkImpairment(delay_s=extra + (emb_delay_s if s == "emb" else 0.0), jitter_s=jitter, loss=loss)
+    return {s: r for s, r in rules.items() if r.delay_s or r.jitter_s or r.loss}
+
+
+class LockstepSwarm:
+    def __init__(self, sc: Scenario, task: str, delay_total_s: float, seed: int) -> None:
+        self.sc, self.task, self.delay_total_s, self.seed = sc, task, delay_total_s, seed
+        lc = launch_config(sc, task, delay_total_s, seed)
+        self.plan = plan_mission(lc)
+        spawn = spawn_layout(lc)
+        n = sc.agents
+        self.world = SimWorld(build(SimConfig, sim_tree(lc, spawn), "sim"))  # no sockets: bytes in and out
+        self.now_s = 0.0
+        self.dt_s = 1.0 / sc.control.rate_hz
+        hub = f"stress-{os.getpid()}-{next(_runs)}"
+        self.bus = MemoryBackend(hub)
+        self.status_sub = self.bus.subscribe(keys.all_of(SWARM, "status"), capacity=4096)
+        on_estimate = sc.estimator != "mocap"
+        self.beacon_sub = self.bus.subscribe(keys.all_of(SWARM, "beacon"), capacity=4096) if on_estimate else None
+        kind = "gatp" if sc.planner == "gatp" else "hungarian"
+        d, _ = delay_settings(delay_total_s)
+        rules = _rules(sc, d)
+        self.sessions, self.agents = [], []
+        for i in range(n):
+            vid = i + 1
+            tree = agent_tree(lc, vid, i)
+            tree.pop("transport", None)  # the harness's own network below
+            tree = {**tree, "id": vid, "swarm": SWARM,
+                    "link": {"origin_ned_m": [float(spawn[i][0]), float(spawn[i][1]), 0.0]},
+                    "transport": {"backend": "memory"},
+                    "control": {**tree.get("control", {}), "rate_hz": sc.control.rate_hz, "nodes": sc.control.nodes},
+                    "planner": {**tree.get("planner", {}), "kind": kind, "bundle": sc.bundle, "wake": "tick"}}
+            cfg = build(AgentConfig, tree, "agent")
+            be = MemoryBackend(hub)
+            if rules:
+                be = Impaired(be, vid, rules, lambda: self.now_s, seed=seed * 100 + vid)
+            session = flight_session(cfg, nmpc=_nmpc(sc, self.world.airframe))
+            self.sessions.append(session)
+            self.agents.append(Agent(cfg, be, session, make_planner(cfg, be), swarm_clock=lambda: self.now_s))
+        self.monitor = MissionMonitor(self.plan, n, list(range(n)), self.world.truth.pos_ned_m.copy(), 0.0,
+                                      judge_on_estimate=on_estimate)
+        self._mission = self.plan.to_wire(1, 0.0)
+        self._next_pub = 0.0
+        self._cmd_seq = 0
+        self._hash = hashlib.sha256()
+        self.ended: str | None = None
+
+    # --- one control slot ------------------------------------------------------------------------
+    def step(self) -> bool:
+        """Advance one control period; False once the run is over."""
+        self.now_s = round(self.now_s + self.dt_s, 9)
+        now, w = self.now_s, self.world
+        w.advance(now)
+        for i, data in w.poll(now):
+            self.sessions[i].receive(data, now)
+        for i, (s, a) in enumerate(zip(self.sessions, self.agents)):
+            for data in s.tick(now, now, a.neighbours.latest()):
+                w.receive(i, data, now)
+        for i, a in enumerate(self.agents):
+            for data in a.tick(now):
+                w.receive(i, data, now)
+            for _ in a.session.take_events():
+                pass  # the live daemon logs them; here the report counts what matters
+        self._hash.update(np.ascontiguousarray(w.truth.pos_ned_m).tobytes())
+        return self._monitor(now)
+
+    def _monitor(self, now: float) -> bool:
+        mon = self.monitor
+        if now >= self._next_pub:
+            self._next_pub = now + 1.0
+            if not mon.mission_everywhere:
+                self.bus.publish(keys.key(SWARM, "mission", 0), encode(self._mission))
+        for key, payload in self.status_sub.drain():
+            try:
+                st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
+            except (WireError, ValueError):
+                continue
+            mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
+        if self.beacon_sub is not None:
+            for key, payload in self.beacon_sub.drain():
+                try:
+                    b = decode(payload, expected=Beacon, key_id=keys.parse(key)[2])
+                except (WireError, ValueError):
+                    continue
+                mon.on_estimate(b.vehicle_id, b.pos_ned_m)
+        mon.on_truth(list(enumerate(self.world.truth.pos_ned_m)))
+        step = mon.step(now, agents_exited=0)
+        if step.ended:
+            self.ended = step.ended
+        if step.send_land:
+            self._cmd_seq += 1
+            for i in range(self.sc.agents):
+                self.bus.publish(keys.key(SWARM, "cmd", 0),
+                                 encode(Command(i + 1, self._cmd_seq, now, "land", "stress")))
+        return not step.stop
+
+    def run(self, progress=None) -> dict:
+        t0 = time.perf_counter()
+        hard_stop = 60.0 + self.plan.time_limit_s + 30.0 + 45.0  # the monitor's deadline, then its landing
+        next_progress = 5.0
+        while self.now_s < hard_stop and self.step():
+            if progress is not None and self.now_s >= next_progress:
+                next_progress += 5.0
+                progress(self.now_s)
+        return self.result(time.perf_counter() - t0)
+
+    def result(self, wall_s: float) -> dict:
+        mon, sc = self.monitor, self.sc
+        cov = mon.coverage()
+        ct = None
+        if cov["covered_at"] is not None and cov["active_at"] is not None:
+            ct = round(cov["covered_at"] - cov["active_at"], 3)
+        sep = self.world.summary()["separation"]
+        ctrl = [s.ctrl.stats for s in self.sessions]
+        ticks = sum(c["ticks"] for c in ctrl)
+        plans = [a.planner.stats for a in self.agents]
+        return {
+            "task": self.task, "delay_total_s": self.delay_total_s, "seed": self.seed, "agents": sc.agents,
+            "coverage_time_s": ct, "all_covered": ct is not None,
+            # docs/design.md §6: a run that never covers enters means as the time limit
+            "coverage_time_entered_s": ct if ct is not None else sc.time_limit_s,
+            "end_reason": cov["end_reason"] or "harness stop", "mission_active_s": cov["active_at"],
+            "truth_goal_distance_max_m": cov["truth_goal_distance_max_m"],
+            "min_separation_m": sep.get("min_distance_m"), "violation_steps": sep.get("violation_steps"),
+            "physics_steps": sep.get("steps"),
+            "fallback_ticks_pct": round(100.0 * sum(c["fallback_ticks"] for c in ctrl) / max(ticks, 1), 3),
+            "faults": sum(c["faults"] for c in ctrl),
+            "planner_rounds_median": float(np.median([p.rounds for p in plans])) if plans else None,
+            "phases_at_end": [s.phase.value for s in self.sessions],
+            "sim_time_s": round(self.now_s, 3), "wall_s": round(wall_s, 2),
+            "speed_x_real_time": round(self.now_s / wall_s, 2) if wall_s > 0 else math.inf,
+            "compute": sc.compute, "trajectory_sha256": self._hash.hexdigest(),
+        }
+
+
+def run_one(sc: Scenario, task: str, delay_total_s: float, seed: int, progress=None) -> dict:
+    return LockstepSwarm(sc, task, delay_total_s, seed).run(progress)

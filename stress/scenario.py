@@ -1,0 +1,152 @@
+"""Stress scenarios as data: a frozen, validated tree loaded from TOML (``[scenario]``), with dotted overrides.
+
+    name = "fig5"
+    tasks = ["circle", "zone"]          # one cell per task and per total delay
+    delays_total_s = [0.0, 0.1, 0.2, 0.4, 0.6]
+    agents = 10
+    seeds = 20                          # seeds first_seed .. first_seed + seeds - 1 (the test set by default)
+    [control]  rate_hz = 20, nodes = 10
+    [network]  jitter_s = 0, loss = 0, streams = ["emb"]
+    [timeline] ...                      # fault events (not yet: the fault scenarios plug in here)
+
+A wrong key or value is one line naming the key path (agent.configtree).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from agent.configtree import ConfigError, build, load_toml
+
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
+STREAMS = ("emb", "beacon", "status", "mission", "cmd")
+# seed sets (docs/design.md §6): choices are made on validation seeds, figures are reported on test seeds
+SEED_SETS = {"validation": 1000, "test": 2000}
+
+
+@dataclass(frozen=True)
+class ControlSection:
+    rate_hz: float = 20.0  # the lockstep harness runs any rate; 20 Hz is what 10 live daemons fit on 2 cores
+    nodes: int = 10
+    qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
+
+    def __post_init__(self) -> None:
+        if not 20.0 <= self.rate_hz <= 250.0:
+            raise ValueError("rate_hz must be in [20, 250]")
+        if not 5 <= self.nodes <= 40:
+            raise ValueError("nodes must be in [5, 40]")
+
+
+@dataclass(frozen=True)
+class NetworkSection:
+    """Receive-side impairment in simulated time (transport.impair, the daemon's own wrapper). The total comm
+    delay D of a cell (``delays_total_s``) adds D/2 to the ``emb`` stream, as the paper defines D."""
+
+    delay_s: float = 0.0  # on ``streams``, beside the cell's D
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    streams: tuple[str, ...] = ("emb",)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.delay_s <= 10.0 and 0.0 <= self.jitter_s <= 10.0 and 0.0 <= self.loss < 1.0):
+            raise ValueError("delay_s and jitter_s must be in [0, 10] s and loss in [0, 1)")
+        bad = [s for s in self.streams if s not in STREAMS]
+        if bad:
+            raise ValueError(f"streams: unknown stream {bad[0]!r} (known: {', '.join(STREAMS)})")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "scenario"
+    tasks: tuple[str, ...] = ("circle",)
+    delays_total_s: tuple[float, ...] = (0.0,)
+    agents: int = 10
+    seeds: int = 10
+    seed_set: Literal["validation", "test"] = "test"
+    first_seed: int = -1  # -1: the seed set's first seed
+    time_limit_s: float = 60.0
+    altitude_m: float = 2.0
+    planner: Literal["gatp", "hungarian"] = "gatp"
+    bundle: str = ""  # a GATP bundle folder; empty: the shipped GATP-f1
+    realism: bool = True
+    estimator: Literal["mocap", "px4-sih"] = "mocap"
+    # "zero": every computation takes no simulated time. Debugging only: a figure made this way is marked so
+    compute: Literal["zero"] = "zero"
+    control: ControlSection = field(default_factory=ControlSection)
+    network: NetworkSection = field(default_factory=NetworkSection)
+
+    def __post_init__(self) -> None:
+        if not self.tasks or any(t not in ("circle", "zone") for t in self.tasks):
+            raise ValueError("tasks must be a non-empty list of 'circle' and 'zone'")
+        if not self.delays_total_s or any(not (math.isfinite(d) and 0.0 <= d <= 5.0) for d in self.delays_total_s):
+            raise ValueError("delays_total_s must be a non-empty list of delays in [0, 5] s")
+        if not 1 <= self.agents <= 100:
+            raise ValueError("agents must be in [1, 100]")
+        if not 1 <= self.seeds <= 10000:
+            raise ValueError("seeds must be in [1, 10000]")
+        if not 5.0 <= self.time_limit_s <= 3600.0:
+            raise ValueError("time_limit_s must be in [5, 3600] s")
+        if not 0.5 <= self.altitude_m <= 120.0:
+            raise ValueError("altitude_m must be in [0.5, 120] m")
+        if self.estimator != "mocap" and not self.realism:
+            raise ValueError("estimator 'px4-sih' needs realism = true")
+
+    @property
+    def seed_list(self) -> list[int]:
+        first = SEED_SETS[self.seed_set] if self.first_seed < 0 else self.first_seed
+        return list(range(first, first + self.seeds))
+
+    def cells(self) -> list[tuple[str, float]]:
+        return [(t, d) for t in self.tasks for d in self.delays_total_s]
+
+
+def _set(tree: dict, dotted: str, value: Any) -> None:
+    node = tree
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"scenario.{dotted}: {p} is not a table")
+    node[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``key=value`` with a TOML value (``agents=3``, ``tasks=["zone"]``, ``control.rate_hz=100``)."""
+    import tomllib
+
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set {text!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # a bare word is a string
+    return key.strip(), value
+
+
+def find_scenario(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.exists():
+            raise ConfigError(f"{name_or_path}: no such scenario file")
+        return p
+    shipped = SCENARIO_DIR / f"{name_or_path}.toml"
+    if not shipped.exists():
+        known = ", ".join(sorted(q.stem for q in SCENARIO_DIR.glob("*.toml")))
+        raise ConfigError(f"no shipped scenario {name_or_path!r} (shipped: {known}; or give a .toml file)")
+    return shipped
+
+
+def load_scenario(name_or_path: str | None, overrides: list[str] = ()) -> Scenario:
+    data: dict = {}
+    if name_or_path:
+        raw = load_toml(find_scenario(name_or_path))
+        data = dict(raw["scenario"]) if set(raw) == {"scenario"} else dict(raw)
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for text in overrides:
+        k, v = parse_override(text)
+        _set(data, k, v)
+    return build(Scenario, data, "scenario")
