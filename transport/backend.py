@@ -15,6 +15,7 @@ cheaper bridge with ten daemons on two cores).
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import threading
 from collections import deque
@@ -63,6 +64,7 @@ def open_backend(cfg: SessionConfig) -> Backend:
 
 
 # --- key matching (the subset of Zenoh's key-expression language swarmd uses) ----------
+@functools.lru_cache(maxsize=65536)  # a swarm has few distinct (expression, key) pairs; every publish asks
 def key_matches(expr: str, key: str) -> bool:
     e, k = expr.split("/"), key.split("/")
 
