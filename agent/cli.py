@@ -11,6 +11,9 @@ import sys
 from importlib.metadata import entry_points
 
 GROUP = "swarmd.commands"
+# third-party modules that come with an optional extra (pyproject.toml): a command that needs one says how to
+# install it instead of raising ModuleNotFoundError
+EXTRAS = {"torch": "train", "onnx": "train", "onnxscript": "train", "hypothesis": "dev", "mavsdk": "dev"}
 
 
 def _commands() -> dict:
@@ -32,7 +35,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarmd: unknown command {name!r} (known: {', '.join(sorted(cmds)) or 'none installed'})",
               file=sys.stderr)
         return 2
-    return int(ep.load()(rest) or 0)
+    try:
+        fn = ep.load()
+    except ModuleNotFoundError as e:
+        extra = EXTRAS.get((e.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"swarmd {name}: needs the '{extra}' extra ({e.name} is not installed): "
+              f"pip install 'swarmd[{extra}]' (from a checkout: pip install -e '.[{extra}]')", file=sys.stderr)
+        return 2
+    return int(fn(rest) or 0)
 
 
 if __name__ == "__main__":

@@ -94,3 +94,24 @@ def test_sigint_stops_cleanly_and_writes_summary(tmp_path, ports):
     assert "Traceback" not in stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sim_time_s"] > 0.5
+
+
+def test_a_command_whose_extra_is_missing_says_how_to_install_it(monkeypatch, capsys):
+    """``swarmd train`` without the ``train`` extra: one line naming the extra, exit 2, no traceback."""
+    import builtins
+
+    from agent import cli
+
+    real_import = builtins.__import__
+
+    def no_torch(name, *args, **kwargs):
+        if name == "torch" or name.startswith("torch."):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.delitem(sys.modules, "learn.train", raising=False)
+    monkeypatch.delitem(sys.modules, "torch", raising=False)
+    monkeypatch.setattr(builtins, "__import__", no_torch)
+    assert cli.main(["train", "--help"]) == 2
+    err = capsys.readouterr().err
+    assert "needs the 'train' extra" in err and "pip install" in err and err.count("\n") == 1
