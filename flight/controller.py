@@ -49,11 +49,12 @@ class ControllerConfig:
     symmetry_gain_m: float = 1.5
     symmetry_filter_s: float = 0.5
     brake_mps2: float = 3.0
-    # the largest net downward acceleration a setpoint may command (except in the landing's crawl and
-    # touchdown): a frozen companion leaves PX4 on its last setpoint for COM_OF_LOSS_T plus PX4's failover delay
-    # (0.66 s measured at 0.5 s), and this bounds the height lost meanwhile (docs/flight.md#frozen-companion)
-    sink_max_mps2: float = 1.2
+    # a frozen companion leaves PX4 on its last setpoint for COM_OF_LOSS_T plus PX4's failover delay (0.66 s
+    # measured at 0.5 s), then PX4's Hold stops the vertical motion: outside a landing no setpoint may let the
+    # vehicle lose more than sink_budget_m that way (docs/flight.md#frozen-companion)
+    sink_budget_m: float = 0.4
     sink_hold_s: float = 0.75  # how long PX4 may hold it: COM_OF_LOSS_T 0.5 s + failover (0.16 s measured)
+    hold_brake_mps2: float = 1.0  # how hard PX4's Hold stops a descent (the simulator's Hold: ~1.2 m/s^2)
     brake_horizon_s: float = 0.2  # the braking fallback minimises the closing speeds this far ahead
     brake_solve_every: int = 5  # while braking, attempt a solve every this many ticks
     land_speed_mps: float = 0.5
@@ -68,8 +69,10 @@ class ControllerConfig:
             raise ValueError("controller.output must be 'attitude' or 'rates'")
         if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:
             raise ValueError("controller.lookahead_s must be in [0, horizon/2]")
-        if not 0.3 <= self.sink_max_mps2 <= 9.81:
-            raise ValueError("controller.sink_max_mps2 must be in [0.3, 9.81]")
+        if not 0.1 <= self.sink_budget_m <= 5.0:
+            raise ValueError("controller.sink_budget_m must be in [0.1, 5] m")
+        if not 0.2 <= self.hold_brake_mps2 <= 9.81:
+            raise ValueError("controller.hold_brake_mps2 must be in [0.2, 9.81]")
         if not 0.1 <= self.sink_hold_s <= 5.0:
             raise ValueError("controller.sink_hold_s must be in [0.1, 5] s")
         if not 0.01 <= self.brake_horizon_s <= 2.0:
@@ -146,6 +149,9 @@ class FlightController:
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
                       "faults": 0, "sink_limited": 0}
         self.sink_limit_on = True  # the session turns it off in the landing's crawl and touchdown
+        # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
+        # (stress/compute.py), so that overruns follow simulated time, not the host's load
+        self.solve_time_model = None
         self.failed_by_status: dict[str, int] = {}  # why solves failed (MAX_ITER, RESIDUAL, ...): for the report
 
     # --- commands ---------------------------------------------------------------------
@@ -271,7 +277,7 @@ class FlightController:
         shed = self.ladder.rung is Rung.BRAKING and self.stats["ticks"] % cfg.brake_solve_every != 0
         if can_solve and not late and not shed:
             result = self._solve(now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed)
-            solve_s = result.solve_s
+            solve_s = result.solve_s if self.solve_time_model is None else float(self.solve_time_model(result))
             solved = result.ok and self.inject_failures <= 0
             if self.inject_failures > 0:
                 self.inject_failures -= 1
@@ -338,23 +344,28 @@ class FlightController:
         return Setpoint("attitude", quat.from_euler(0.0, 0.0, yaw), np.zeros(3), self.hover_norm, Rung.BRAKING,
                         False, 0.0)
 
+    def sink_allowed_mps2(self, v_down_mps: float) -> float:
+        """The largest net downward acceleration a setpoint may produce, held for sink_hold_s, with the vehicle
+        now sinking at ``v_down_mps``, so that it loses at most sink_budget_m before PX4's Hold has stopped it:
+        with v1 = v0 + a T the loss is (v0 + v1) T / 2 + v1^2 / (2 b). Negative: the descent must slow."""
+        T, H, b = self.cfg.sink_hold_s, self.cfg.sink_budget_m, self.cfg.hold_brake_mps2
+        c = H - 0.5 * v_down_mps * T
+        v1 = b * (-T / 2 + math.sqrt(T * T / 4 + 2 * c / b)) if c > 0 else 0.0
+        return (v1 - v_down_mps) / T
+
     def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
-        """Raise the thrust so that the setpoint, held as it is, sinks the vehicle at most sink_max_mps2
-        (vertical thrust >= m (g + d_z - sink_max), d_z the observed vertical disturbance; more sink while
-        climbing, as much as stops the climb within sink_hold_s); off while ``sink_limit_on`` is False (the
-        landing's crawl and touchdown, where thrust must fall to idle). Rates setpoints are judged at the
-        present attitude: PX4 holding body rates keeps rotating, which no thrust bound can make safe (attitude
-        is the default)."""
+        """Raise the thrust so that the setpoint, held as it is, loses at most sink_budget_m of height before
+        PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the vertical disturbance the
+        observer sees, as the NMPC's hover thrust is. Off while ``sink_limit_on`` is False (landing, where
+        thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4 holding body rates
+        keeps rotating, which no thrust bound can make safe (attitude is the default)."""
         if not self.sink_limit_on:
             return sp
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
-        # the held setpoint also meets the disturbance the observer sees (lift or weight the model lacks, a
-        # hover thrust that is not the configured one), so the floor is judged with it, as the NMPC's hover is
         g = self.af.gravity_mps2
-        # a climb may be braked harder: stopping it within the hold time leaves no more sink than from a hover
-        sink_ok = self.cfg.sink_max_mps2 + max(0.0, -float(x[VEL][2])) / self.cfg.sink_hold_s
-        need = max(0.0, g + float(self.observer.d_hat[2]) - sink_ok) / g * self.hover_norm
+        need = max(0.0, g + float(self.observer.d_hat[2]) - self.sink_allowed_mps2(float(x[VEL][2]))) / g \
+            * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1

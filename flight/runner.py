@@ -26,6 +26,9 @@ from flight.vehicle import FlightSession
 log = logging.getLogger("swarmd.runner")
 
 
+QUANTILES_PCT = (1, 5, 10, 25, 50, 75, 90, 95, 99, 99.9)
+
+
 @dataclass
 class TickStats:
     """docs/design.md §6: a flying tick is *missed* unless it sent a fresh, successful NMPC setpoint on time, so
@@ -40,6 +43,7 @@ class TickStats:
     idle: int = 0  # ticks outside flight (no solve expected)
     solve_s: list = field(default_factory=list)
     tick_s: list = field(default_factory=list)
+    solved_tick_s: list = field(default_factory=list)  # start to send of ticks flown by a fresh solve
 
     @property
     def missed(self) -> int:
@@ -54,7 +58,10 @@ class TickStats:
                 "fallback": self.fallback, "faults": self.faults, "hook_errors": self.hook_errors,
                 "idle": self.idle, "missed_pct": round(100.0 * self.missed / flying, 3) if flying else 0.0,
                 "solve_ms_median": q(self.solve_s, 50), "solve_ms_p99": q(self.solve_s, 99),
-                "tick_ms_median": q(self.tick_s, 50), "tick_ms_p99": q(self.tick_s, 99)}
+                "tick_ms_median": q(self.tick_s, 50), "tick_ms_p99": q(self.tick_s, 99),
+                # the distribution the lockstep harness draws its compute time from (stress/compute.py)
+                "solved_tick_ms_quantiles": {str(p): q(self.solved_tick_s, p) for p in QUANTILES_PCT}
+                if self.solved_tick_s else {}}
 
 
 class NoNeighbours:
@@ -139,6 +146,8 @@ class VehicleRunner:
             return
         sp = ses.last_setpoint
         st.solve_s.append(sp.solve_s)
+        if sp.solved:
+            st.solved_tick_s.append(done - now)
         if not sp.solved:
             st.fallback += 1
         elif done <= slot_end:
@@ -148,6 +157,8 @@ class VehicleRunner:
         if len(st.tick_s) > 200_000:  # bounded memory on long flights
             del st.tick_s[:100_000]
             del st.solve_s[:100_000]
+        if len(st.solved_tick_s) > 200_000:
+            del st.solved_tick_s[:100_000]
 
 
 def parse_point(text: str, *, n: int = 3, name: str = "point") -> tuple[float, ...]:

@@ -405,9 +405,8 @@ class FlightSession:
         st = self.link.state
         try:
             self.ctrl.own_pos_std_m = st.pos_std_m
-            # thrust may fall toward idle only where the ground is near: the landing's crawl and touchdown
-            self.ctrl.sink_limit_on = self.landing_stage not in (LandStage.CRAWL, LandStage.SPOOL_DOWN,
-                                                                 LandStage.ON_GROUND)
+            # a landing descends on purpose (and its thrust must fall to idle at touchdown): no sink limit there
+            self.ctrl.sink_limit_on = self.phase is not Phase.LANDING
             sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick

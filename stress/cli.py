@@ -59,13 +59,19 @@ def _summary(sc, results: dict[str, dict]) -> dict:
             "faults": sum(r["faults"] for r in rows),
             "planner_rounds_median": summarize([r["planner_rounds_median"] or 0 for r in rows])["median"],
             "speed_x_real_time_median": summarize([r["speed_x_real_time"] for r in rows])["median"],
+            "overruns": sum(r.get("overruns", 0) for r in rows),
+            "late_slots": sum(r.get("late_slots", 0) for r in rows),
+            # the fault timeline: the height the faulted vehicles lost, and how many fell to the ground
+            "fault_height_loss_max_m": max((v for r in rows for v in r.get("fault_height_loss_m", {}).values()),
+                                           default=None),
+            "fault_touched_ground": sum(len(r.get("fault_touched_ground", [])) for r in rows),
             "_entered": entered,
         })
     for c in cells:
         b = base.get(c["task"])
         c["increase_over_d0"] = paired_relative_increase(b, c.pop("_entered")) if b and c["delay_total_s"] else None
     return {"scenario": sc.name, "compute": sc.compute, "agents": sc.agents, "rate_hz": sc.control.rate_hz,
-            "time_limit_s": sc.time_limit_s, "cells": cells}
+            "time_limit_s": sc.time_limit_s, "timeline": [e.__dict__ for e in sc.timeline], "cells": cells}
 
 
 def _table(s: dict) -> str:
@@ -87,6 +93,14 @@ def _table(s: dict) -> str:
                      f"{f(ct['mean'])} [{f(ct['ci95'][0])}, {f(ct['ci95'][1])}] | {f(ct['median'])} | {inc_text} | "
                      f"{'' if paper is None else f'+{paper} %'} | {f(c['min_separation_m'])} | "
                      f"{c['violation_steps']} | {f(c['fallback_ticks_pct_max'])} |")
+    if s.get("timeline"):
+        lines += ["", "| task | D (s) | faults | faulted vehicles' largest height loss (m) | faulted vehicles that "
+                  "touched the ground while their daemon was down |", "|---|---|---|---|---|"]
+        what = "; ".join(f"{e['event']} vehicle {e['vehicle']} at +{e['after_active_s']:g} s"
+                         + (f" for {e['duration_s']:g} s" if e["event"] == "freeze" else "") for e in s["timeline"])
+        for c in s["cells"]:
+            lines.append(f"| {c['task']} | {c['delay_total_s']:g} | {what} | {f(c['fault_height_loss_max_m'])} | "
+                         f"{c['fault_touched_ground']} |")
     note = (f"\n\n{s['agents']} drones, control {s['rate_hz']:g} Hz, time limit {s['time_limit_s']:g} s; a run that "
             "never covers enters as the time limit. Lockstep harness, compute = "
             f"{s['compute']!r}")
@@ -140,7 +154,21 @@ def main(argv: list[str]) -> int:
     p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: every core)")
     p.add_argument("--out", help="run folder (default ./runs/stress-<scenario>-<timestamp>); reused: resumes")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    p.add_argument("--fit-compute", metavar="LAUNCH_RUN", help="fit a compute profile from a swarmd launch run "
+                   "folder (its agents' solved-tick quantiles) into stress/compute/<--name>.json, and exit")
+    p.add_argument("--name", default="live-2core", help="the profile's name for --fit-compute")
     a = p.parse_args(argv)
+    if a.fit_compute:
+        from stress.compute import fit_from_launch, save_profile
+
+        try:
+            prof = fit_from_launch(Path(a.fit_compute), a.name)
+        except ValueError as e:
+            print(f"swarmd stress: {e}", file=sys.stderr)
+            return 2
+        print(f"[stress] compute profile {prof.name}: " + ", ".join(
+            f"p{q:g} {v:.2f} ms" for q, v in zip(prof.pct, prof.tick_ms)) + f" -> {save_profile(prof)}")
+        return 0
     from stress.scenario import SCENARIO_DIR, load_scenario
 
     if a.list:

@@ -20,6 +20,7 @@ in-memory hub is private to the run. ``trajectory_sha256`` hashes the ground tru
 from __future__ import annotations
 
 import hashlib
+import heapq
 import itertools
 import math
 import os
@@ -34,6 +35,7 @@ from agent.rounds import delay_settings
 from flight.nmpc import EcbfNmpc, NmpcConfig
 from sim.config import SimConfig
 from sim.world import SimWorld
+from stress.compute import ComputeProfile, load_profile
 from stress.scenario import Scenario
 from swarm.launch import LaunchConfig, agent_tree, plan_mission, sim_tree, spawn_layout
 from swarm.monitor import MissionMonitor
@@ -74,7 +76,9 @@ def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:
 
 
 class LockstepSwarm:
-    def __init__(self, sc: Scenario, task: str, delay_total_s: float, seed: int) -> None:
+    def __init__(self, sc: Scenario, task: str, delay_total_s: float, seed: int, *,
+                 profile: ComputeProfile | None = None) -> None:
+        """``profile``: a compute profile object in place of the scenario's named one (tests)."""
         self.sc, self.task, self.delay_total_s, self.seed = sc, task, delay_total_s, seed
         lc = launch_config(sc, task, delay_total_s, seed)
         self.plan = plan_mission(lc)
@@ -108,6 +112,27 @@ class LockstepSwarm:
             session = flight_session(cfg, nmpc=_nmpc(sc, self.world.airframe))
             self.sessions.append(session)
             self.agents.append(Agent(cfg, be, session, make_planner(cfg, be), swarm_clock=lambda: self.now_s))
+        # computation in simulated time (stress/compute.py): each solved tick takes a drawn duration; the
+        # drone's loop is busy meanwhile (slots it cannot start are late, as in the runner) and its output
+        # reaches the vehicle at the end of the tick
+        self.profile = profile or (None if sc.compute == "zero" else load_profile(sc.compute))
+        self._rng_c = [np.random.default_rng([seed, vid, 11]) for vid in range(1, n + 1)]
+        if self.profile is not None:
+            for i, s in enumerate(self.sessions):
+                s.ctrl.solve_time_model = (lambda _r, i=i: self.profile.draw_s(self._rng_c[i]))
+        self._busy_until = [0.0] * n
+        self._late_slots = [0] * n
+        self._outbox: list = []  # heap of (deliver at, seq, vehicle index, bytes)
+        # the fault timeline (docs/stress.md): a killed daemon never runs again and its liveliness token goes
+        # when its session's lease would run out; a frozen one neither receives nor runs until it resumes
+        self._down: set[int] = set()  # indices of daemons not running now
+        self._killed: set[int] = set()
+        self._pending_events = sorted(sc.timeline, key=lambda e: e.after_active_s)
+        self._resume_at: dict[int, float] = {}
+        self._lease_end: dict[int, float] = {}
+        self.fault_log: list[dict] = []
+        self._fault_alt: dict[int, dict] = {}
+        self._seq = itertools.count()
         self.monitor = MissionMonitor(self.plan, n, list(range(n)), self.world.truth.pos_ned_m.copy(), 0.0,
                                       judge_on_estimate=on_estimate)
         self._mission = self.plan.to_wire(1, 0.0)
@@ -119,21 +144,76 @@ class LockstepSwarm:
     # --- one control slot ------------------------------------------------------------------------
     def step(self) -> bool:
         """Advance one control period; False once the run is over."""
-        self.now_s = round(self.now_s + self.dt_s, 9)
+        prev, self.now_s = self.now_s, round(self.now_s + self.dt_s, 9)
         now, w = self.now_s, self.world
+        while self._outbox and self._outbox[0][0] <= now:  # what ticks sent, at the instant it was sent
+            t, _, i, data = heapq.heappop(self._outbox)
+            w.advance(max(t, prev))
+            w.receive(i, data, max(t, prev))
         w.advance(now)
+        self._faults(now)
         for i, data in w.poll(now):
-            self.sessions[i].receive(data, now)
+            if i not in self._down:  # a stopped process reads nothing (a frozen one loses what it would read)
+                self.sessions[i].receive(data, now)
+        budget = self.dt_s if self.profile is not None else math.inf
+        done_at = [now] * len(self.sessions)
         for i, (s, a) in enumerate(zip(self.sessions, self.agents)):
-            for data in s.tick(now, now, a.neighbours.latest()):
-                w.receive(i, data, now)
+            if i in self._down:
+                continue
+            if now < self._busy_until[i] - 1e-9:
+                self._late_slots[i] += 1
+                continue
+            before = s.on_time_ticks + s.fallback_ticks
+            out = s.tick(now, now, a.neighbours.latest(), budget_s=budget)
+            if s.on_time_ticks + s.fallback_ticks != before and s.last_setpoint is not None:
+                done_at[i] = now + (s.last_setpoint.solve_s if self.profile is not None else 0.0)
+            self._send(i, out, done_at[i])
         for i, a in enumerate(self.agents):
-            for data in a.tick(now):
-                w.receive(i, data, now)
+            if i in self._down or now < self._busy_until[i] - 1e-9:
+                continue
+            self._send(i, a.tick(now), done_at[i])
             for _ in a.session.take_events():
                 pass  # the live daemon logs them; here the report counts what matters
+            self._busy_until[i] = done_at[i]
         self._hash.update(np.ascontiguousarray(w.truth.pos_ned_m).tobytes())
         return self._monitor(now)
+
+    def _faults(self, now: float) -> None:
+        active = self.monitor.active_at
+        while self._pending_events and active is not None and now >= active + self._pending_events[0].after_active_s:
+            e = self._pending_events.pop(0)
+            i = e.vehicle - 1
+            self._down.add(i)
+            alt = -float(self.world.truth.pos_ned_m[i][2])
+            self._fault_alt[i] = {"start_alt_m": alt, "min_alt_m": alt, "touched_ground": False}
+            self.fault_log.append({"t_s": round(now, 3), "event": e.event, "vehicle": e.vehicle,
+                                   "duration_s": e.duration_s})
+            if e.event == "kill":
+                self._killed.add(i)
+                self._lease_end[i] = now + self.agents[i].cfg.transport.lease_ms / 1000.0
+            else:
+                self._resume_at[i] = now + e.duration_s
+        for i, t in list(self._lease_end.items()):
+            if now >= t:
+                self.agents[i].close()  # its session's lease ran out: liveliness lost, subscriptions gone
+                del self._lease_end[i]
+        for i, t in list(self._resume_at.items()):
+            if now >= t:
+                self._down.discard(i)
+                del self._resume_at[i]
+                self.fault_log.append({"t_s": round(now, 3), "event": "resume", "vehicle": i + 1})
+        for i, d in self._fault_alt.items():
+            if i in self._down:  # what the vehicle does while its daemon is not running
+                d["min_alt_m"] = min(d["min_alt_m"], -float(self.world.truth.pos_ned_m[i][2]))
+                d["touched_ground"] |= bool(self.world.truth.on_ground[i])
+
+    def _send(self, i: int, packets: list[bytes], at_s: float) -> None:
+        if at_s <= self.now_s:
+            for data in packets:
+                self.world.receive(i, data, self.now_s)
+            return
+        for data in packets:
+            heapq.heappush(self._outbox, (at_s, next(self._seq), i, data))
 
     def _monitor(self, now: float) -> bool:
         mon = self.monitor
@@ -155,7 +235,7 @@ class LockstepSwarm:
                     continue
                 mon.on_estimate(b.vehicle_id, b.pos_ned_m)
         mon.on_truth(list(enumerate(self.world.truth.pos_ned_m)))
-        step = mon.step(now, agents_exited=0)
+        step = mon.step(now, agents_exited=len(self._killed))
         if step.ended:
             self.ended = step.ended
         if step.send_land:
@@ -192,15 +272,22 @@ class LockstepSwarm:
             "coverage_time_entered_s": ct if ct is not None else sc.time_limit_s,
             "end_reason": cov["end_reason"] or "harness stop", "mission_active_s": cov["active_at"],
             "truth_goal_distance_max_m": cov["truth_goal_distance_max_m"],
+            "uncovered_at_end": cov["uncovered_at_end"],
             "min_separation_m": sep.get("min_distance_m"), "violation_steps": sep.get("violation_steps"),
             "physics_steps": sep.get("steps"),
             "fallback_ticks_pct": round(100.0 * sum(c["fallback_ticks"] for c in ctrl) / max(ticks, 1), 3),
+            "overruns": sum(c["overruns"] for c in ctrl), "late_slots": sum(self._late_slots),
             "faults": sum(c["faults"] for c in ctrl),
             "planner_rounds_median": float(np.median([p.rounds for p in plans])) if plans else None,
             "phases_at_end": [s.phase.value for s in self.sessions],
             "sim_time_s": round(self.now_s, 3), "wall_s": round(wall_s, 2),
             "speed_x_real_time": round(self.now_s / wall_s, 2) if wall_s > 0 else math.inf,
-            "compute": sc.compute, "trajectory_sha256": self._hash.hexdigest(),
+            "faults_injected": self.fault_log,
+            "fault_height_loss_m": {str(i + 1): round(d["start_alt_m"] - d["min_alt_m"], 3)
+                                    for i, d in self._fault_alt.items()},
+            "fault_touched_ground": [i + 1 for i, d in self._fault_alt.items() if d["touched_ground"]],
+            "compute": self.profile.name if self.profile is not None else "zero",
+            "trajectory_sha256": self._hash.hexdigest(),
         }
 
 

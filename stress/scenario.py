@@ -7,7 +7,7 @@
     seeds = 20                          # seeds first_seed .. first_seed + seeds - 1 (the test set by default)
     [control]  rate_hz = 20, nodes = 10
     [network]  jitter_s = 0, loss = 0, streams = ["emb"]
-    [timeline] ...                      # fault events (not yet: the fault scenarios plug in here)
+    [[timeline]] after_active_s = 3, event = "freeze", vehicle = 3, duration_s = 5
 
 A wrong key or value is one line naming the key path (agent.configtree).
 """
@@ -59,6 +59,22 @@ class NetworkSection:
 
 
 @dataclass(frozen=True)
+class EventSection:
+    """A fault on the timeline, counted from the instant the mission becomes active (all at altitude)."""
+
+    after_active_s: float
+    event: Literal["kill", "freeze"]  # kill: the daemon dies (SIGKILL); freeze: it stops for duration_s
+    vehicle: int  # the vehicle id (1..agents)
+    duration_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.after_active_s <= 3600.0:
+            raise ValueError("after_active_s must be in [0, 3600] s")
+        if self.event == "freeze" and not 0.0 < self.duration_s <= 600.0:
+            raise ValueError("a freeze needs duration_s in (0, 600] s")
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str = "scenario"
     tasks: tuple[str, ...] = ("circle",)
@@ -73,10 +89,12 @@ class Scenario:
     bundle: str = ""  # a GATP bundle folder; empty: the shipped GATP-f1
     realism: bool = True
     estimator: Literal["mocap", "px4-sih"] = "mocap"
-    # "zero": every computation takes no simulated time. Debugging only: a figure made this way is marked so
-    compute: Literal["zero"] = "zero"
+    # how long computation takes in simulated time: a profile measured in live daemons (stress/compute.py), or
+    # "zero" (instant; debugging only: a figure made this way is marked so)
+    compute: str = "live-2core"
     control: ControlSection = field(default_factory=ControlSection)
     network: NetworkSection = field(default_factory=NetworkSection)
+    timeline: tuple[EventSection, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.tasks or any(t not in ("circle", "zone") for t in self.tasks):
@@ -93,6 +111,13 @@ class Scenario:
             raise ValueError("altitude_m must be in [0.5, 120] m")
         if self.estimator != "mocap" and not self.realism:
             raise ValueError("estimator 'px4-sih' needs realism = true")
+        bad = [e.vehicle for e in self.timeline if not 1 <= e.vehicle <= self.agents]
+        if bad:
+            raise ValueError(f"timeline: vehicle {bad[0]} is not one of 1..{self.agents}")
+        if self.compute != "zero":
+            from stress.compute import load_profile
+
+            load_profile(self.compute)  # an unknown profile: refused with the shipped names
 
     @property
     def seed_list(self) -> list[int]:

@@ -421,14 +421,7 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
     ct = None
     if cov["covered_at"] is not None and cov["active_at"] is not None:
         ct = round(cov["covered_at"] - cov["active_at"], 3)
-    last = plan.stages[-1]
-    uncovered = []
-    if ct is None and cov.get("pos_at_end") is not None:  # where everyone was when the mission ended
-        pos = cov["pos_at_end"]
-        d = np.linalg.norm(np.column_stack([last.goals_ne_m, np.full(len(last.goals_ne_m), -plan.altitude_m)])[:, None]
-                           - pos[None], axis=-1).min(axis=1)
-        uncovered = [{"goal": k, "ne_m": last.goals_ne_m[k].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
-                     for k in np.flatnonzero(d >= COVERAGE_M)]
+    uncovered = cov["uncovered_at_end"]
     med = lambda xs: round(float(np.median(xs)), 3) if xs else None
     return {
         "machine": _machine(), "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},

@@ -161,7 +161,18 @@ class MissionMonitor:
             return "all agents exited"
         return None
 
+    def uncovered_at_end(self) -> list[dict]:
+        """The last stage's goals without a vehicle within c when the run ended (docs/design.md §9: a robot
+        lost mid-mission leaves goals uncovered, and the report names them), with the nearest one's distance."""
+        if self.covered_at is not None or self.pos_at_end is None:
+            return []
+        goals = self.goals3[-1]
+        d = np.linalg.norm(goals[:, None] - self.pos_at_end[None], axis=-1).min(axis=1)
+        return [{"goal": int(k), "ne_m": goals[k, :2].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
+                for k in np.flatnonzero(d >= COVERAGE_M)]
+
     def coverage(self) -> dict:
         """What the run's summary reports about the mission."""
         return {"active_at": self.active_at, "covered_at": self.covered_at, "end_reason": self.end_reason,
-                "truth_goal_distance_max_m": self.truth_goal_distance_max_m, "pos_at_end": self.pos_at_end}
+                "truth_goal_distance_max_m": self.truth_goal_distance_max_m, "pos_at_end": self.pos_at_end,
+                "uncovered_at_end": self.uncovered_at_end()}

@@ -16,7 +16,7 @@ def test_smoke_writes_runs_and_summary_and_resumes(tmp_path, capsys):
     lo, hi = cell["coverage_time_s"]["ci95"]
     assert lo <= cell["coverage_time_s"]["mean"] <= hi
     md = (out / "summary.md").read_text()
-    assert "| circle | 0 | 2 | 100 % |" in md and "debugging figure" in md
+    assert "| circle | 0 | 2 | 100 % |" in md and "compute = 'live-2core'" in md
     capsys.readouterr()
     # a second call with the same folder runs nothing again
     assert main(["smoke", "--jobs", "1", "--out", str(out), "--set", "seeds=2"]) == 0

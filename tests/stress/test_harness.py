@@ -26,7 +26,7 @@ def test_smoke_covers_the_circle_safely_and_lands_everyone(first_run):
     assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5
     assert r["phases_at_end"] == ["landed"] * 3 and r["faults"] == 0
     assert r["planner_rounds_median"] > 5  # the GATP rounds ran over the simulated network
-    assert r["compute"] == "zero"
+    assert r["compute"] == "live-2core"  # the shipped profile measured on live daemons
 
 
 def test_the_same_seed_is_bit_identical_even_under_a_cpu_hog(smoke, first_run):

@@ -33,7 +33,7 @@ def test_seed_sets_are_disjoint_and_test_is_the_default():
     (["agents=0"], "agents must be"),
     (["control.rate_hz=5"], "rate_hz must be in [20, 250]"),
     (["estimator=px4-sih", "realism=false"], "needs realism"),
-    (["compute=measured"], "scenario.compute"),
+    (["compute=measured"], "no compute profile 'measured'"),
     (["noequals"], "expected KEY=VALUE"),
 ])
 def test_mistakes_are_one_line_naming_the_key(overrides, message):
