@@ -23,6 +23,8 @@ from flight.nmpc import EcbfNmpc, NmpcConfig, NmpcResult
 from flight.reference import MinJerk
 from flight.safety import SafetyConfig, design, right_hand_offset, safety_set
 
+DISTURBANCE_SLOW_S = 1.0  # the low-pass that separates a persistent disturbance from the observer's transients
+
 
 @dataclass(frozen=True)
 class ControllerConfig:
@@ -148,7 +150,8 @@ class FlightController:
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
                       "faults": 0, "sink_limited": 0}
-        self.sink_limit_on = True  # the session turns it off in the landing's crawl and touchdown
+        self.sink_limit_on = True  # the session turns it off while landing
+        self.d_slow = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
         # (stress/compute.py), so that overruns follow simulated time, not the host's load
         self.solve_time_model = None
@@ -264,6 +267,9 @@ class FlightController:
         a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - self._last_thrust_n / af.mass_kg * quat.body_z_ned(
             x[QUAT]) - af.drag_linear_n_per_mps / af.mass_kg * x[VEL]
         d_hat = self.observer.update(x[VEL], a_model, elapsed)
+        # the persistent part of the disturbance (a hover thrust that is not the configured one, steady lift):
+        # what a held setpoint keeps meeting, unlike the observer's transients (docs/flight.md#frozen-companion)
+        self.d_slow += (d_hat - self.d_slow) * min(1.0, max(elapsed, 0.0) / DISTURBANCE_SLOW_S)
         if cfg.filter_velocity and self.observer.v_hat is not None:
             x[VEL] = self.observer.v_hat  # the observer's velocity: the model-based filter of a noisy estimate
         if self.reference is None:
@@ -355,8 +361,9 @@ class FlightController:
 
     def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
         """Raise the thrust so that the setpoint, held as it is, loses at most sink_budget_m of height before
-        PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the vertical disturbance the
-        observer sees, as the NMPC's hover thrust is. Off while ``sink_limit_on`` is False (landing, where
+        PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the persistent part of the
+        vertical disturbance (the observer's estimate low-passed over DISTURBANCE_SLOW_S): its transients
+        do not last while a setpoint is held. Off while ``sink_limit_on`` is False (landing, where
         thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4 holding body rates
         keeps rotating, which no thrust bound can make safe (attitude is the default)."""
         if not self.sink_limit_on:
@@ -364,8 +371,7 @@ class FlightController:
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
         g = self.af.gravity_mps2
-        need = max(0.0, g + float(self.observer.d_hat[2]) - self.sink_allowed_mps2(float(x[VEL][2]))) / g \
-            * self.hover_norm
+        need = max(0.0, g + float(self.d_slow[2]) - self.sink_allowed_mps2(float(x[VEL][2]))) / g * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1

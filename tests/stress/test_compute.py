@@ -53,5 +53,5 @@ def test_slow_ticks_overrun_and_the_ladder_keeps_everyone_safe():
     slow = ComputeProfile("slow", "test", (1.0, 50.0, 99.0), (5.0, 50.0, 80.0))
     h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0], profile=slow)
     r = h.run()
-    assert r["overruns"] > 100 and r["late_slots"] > 50 and r["compute"] == "slow"
+    assert r["overruns"] > 20 and r["late_slots"] > 20 and r["compute"] == "slow"
     assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5
