@@ -233,10 +233,13 @@ class FlightController:
             if nb.mode is NeighbourMode.DOWN and age > cfg.neighbour_stale_s:
                 valid.append((p, np.zeros(3), 0.0, 1.0, self.ecbf.d_eff_m))  # disarmed, silent: on the ground
             elif age > cfg.neighbour_stale_s:
+                # PX4 flies its last setpoint until the offboard-loss failover (coasting, as far as we know), then
+                # its Hold brakes (a freeze found the stop 1.27 m beyond a braking-only prediction)
                 speed = float(np.linalg.norm(v))
-                t = min(age, speed / sc.lost_brake_mps2)
+                coast = min(age, sc.lost_hold_s)
+                t = min(age - coast, speed / sc.lost_brake_mps2)
                 v_hat = v / speed if speed > 1e-9 else np.zeros(3)
-                p_now = p + v * t - 0.5 * sc.lost_brake_mps2 * t * t * v_hat
+                p_now = p + v * (coast + t) - 0.5 * sc.lost_brake_mps2 * t * t * v_hat
                 v_now = v - sc.lost_brake_mps2 * t * v_hat
                 valid.append((p_now, v_now, 0.0, 1.0, self.ecbf.lost_radius_m(age, sc, cfg.v_max_mps)))
             else:

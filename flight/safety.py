@@ -53,13 +53,18 @@ class SafetyConfig:
     neighbour_accel_mps2: float = 5.0  # bound on a neighbour's acceleration, for the age margin
     gain_fraction: float = 0.8  # p1 at this fraction of the largest feasible value
     share: float = 0.5  # reciprocal responsibility; 1.0 toward a neighbour not running its ECBF
-    # a lost neighbour (beacons stopped) is predicted as PX4's offboard-loss Hold flies it: braking to a stop
+    # a lost neighbour (beacons stopped) is predicted as PX4 flies it on offboard loss: its last setpoint for
+    # COM_OF_LOSS_T plus the failover delay (0.66 s measured on PX4 SIH at 0.5 s; the simulator 0.75 s), coasting
+    # at its last velocity, then Hold braking it to a stop
+    lost_hold_s: float = 0.75
     lost_brake_mps2: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("d_safe_m", "attitude_lag_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name} must be > 0")
+        if not (0.0 <= self.lost_hold_s <= 5.0 and self.lost_brake_mps2 > 0):
+            raise ValueError("safety.lost_hold_s must be in [0, 5] s and safety.lost_brake_mps2 > 0")
         if not 0.0 < self.gain_fraction <= 1.0 or not 0.0 < self.share <= 1.0:
             raise ValueError("safety.gain_fraction and safety.share must be in (0, 1]")
         floor = ESTIMATE_P99_M.get(self.estimator)

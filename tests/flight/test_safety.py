@@ -110,9 +110,10 @@ def test_tilt_bound_matches_the_quaternion_row():
 
 
 def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
-    """docs/design.md §9: beacons stopped -> predicted as PX4's Hold flies it (braking to a stop), full
-    responsibility, radius growing with age but never above d_safe + stopping envelope + estimate budget;
-    a neighbour known to be down is a static obstacle."""
+    """docs/design.md §9: beacons stopped -> predicted as PX4 flies it (its last setpoint until the
+    offboard-loss failover, coasting, then Hold braking to a stop), full responsibility, radius growing
+    with age but never above d_safe + stopping envelope + estimate budget; a neighbour known to be down is
+    a static obstacle."""
     from flight.controller import ControllerConfig, FlightController
     from flight.neighbours import NeighbourState
 
@@ -127,9 +128,11 @@ def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
         assert len(slots) == 1
         radii.append(slots[0][4])
         if age > c.cfg.neighbour_stale_s:
-            stop_e = 1.5 * min(age, 0.5) - 0.5 * sc.lost_brake_mps2 * min(age, 0.5) ** 2
+            coast = min(age, sc.lost_hold_s)
+            brake = min(age - coast, 0.5)  # 1.5 m/s stops in 0.5 s at 3 m/s^2
+            stop_e = 1.5 * (coast + brake) - 0.5 * sc.lost_brake_mps2 * brake ** 2
             assert slots[0][3] == 1.0 and pred[0][1] == pytest.approx(stop_e)
-            assert vel[0][1] == pytest.approx(max(0.0, 1.5 - sc.lost_brake_mps2 * age))
+            assert vel[0][1] == pytest.approx(1.5 - sc.lost_brake_mps2 * brake)
         else:
             assert slots[0][3] == sc.share
     cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.estimate_margin_m
