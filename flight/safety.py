@@ -58,13 +58,17 @@ class SafetyConfig:
     # at its last velocity, then Hold braking it to a stop
     lost_hold_s: float = 0.75
     lost_brake_mps2: float = 3.0
+    # how far a lost vehicle may be from that prediction once stopped: the prediction knows only its last
+    # velocity (0.65 m off seen), and Hold wanders in gusts (0.7 m seen in the simulator's realism profile)
+    lost_wander_m: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("d_safe_m", "attitude_lag_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"safety.{name} must be > 0")
-        if not (0.0 <= self.lost_hold_s <= 5.0 and self.lost_brake_mps2 > 0):
-            raise ValueError("safety.lost_hold_s must be in [0, 5] s and safety.lost_brake_mps2 > 0")
+        if not (0.0 <= self.lost_hold_s <= 5.0 and self.lost_brake_mps2 > 0 and 0.0 <= self.lost_wander_m <= 10.0):
+            raise ValueError("safety.lost_hold_s must be in [0, 5] s, safety.lost_brake_mps2 > 0 and "
+                             "safety.lost_wander_m in [0, 10] m")
         if not 0.0 < self.gain_fraction <= 1.0 or not 0.0 < self.share <= 1.0:
             raise ValueError("safety.gain_fraction and safety.share must be in (0, 1]")
         floor = ESTIMATE_P99_M.get(self.estimator)
@@ -112,9 +116,10 @@ class EcbfDesign:
 
     def lost_radius_m(self, age_s: float, cfg: SafetyConfig, v_max_mps: float) -> float:
         """Radius around a lost neighbour's predicted stop: it grows with the age like a fresh one's margin,
-        but is capped at d_safe + its stopping envelope (from v_max) + the estimate budget, so the others'
+        but is capped at d_safe + its stopping envelope (from v_max) + its wander + the estimate budget, so the others'
         barriers stay satisfiable however long it has been silent (docs/design.md §9)."""
-        cap = cfg.d_safe_m + v_max_mps * v_max_mps / (2.0 * cfg.lost_brake_mps2) + cfg.estimate_margin_m
+        cap = cfg.d_safe_m + v_max_mps * v_max_mps / (2.0 * cfg.lost_brake_mps2) + cfg.lost_wander_m \
+            + cfg.estimate_margin_m
         return max(self.d_eff_m, min(self.d_eff_m + self.age_margin_m(age_s, cfg), cap))
 
     def as_dict(self) -> dict:

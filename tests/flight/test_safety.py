@@ -135,7 +135,7 @@ def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
             assert vel[0][1] == pytest.approx(1.5 - sc.lost_brake_mps2 * brake)
         else:
             assert slots[0][3] == sc.share
-    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.estimate_margin_m
+    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.lost_wander_m + sc.estimate_margin_m
     assert radii == sorted(radii) and radii[-1] == pytest.approx(cap) and radii[-2] == pytest.approx(cap)
     down = {3: NeighbourState(3, (1.0, 1.0, 0.0), (0.5, 0.0, 0.0), 40.0, NeighbourMode.DOWN)}
     slots, pred, vel = c.neighbour_slots(own, down, 100.0, 0.0)
