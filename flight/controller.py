@@ -364,17 +364,21 @@ class FlightController:
 
     def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
         """Raise the thrust so that the setpoint, held as it is, loses at most sink_budget_m of height before
-        PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the persistent part of the
-        vertical disturbance (the observer's estimate low-passed over DISTURBANCE_SLOW_S): its transients
-        do not last while a setpoint is held. Off while ``sink_limit_on`` is False (landing, where
-        thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4 holding body rates
-        keeps rotating, which no thrust bound can make safe (attitude is the default)."""
+        PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the observer's vertical
+        disturbance, or at low control rates, where the observer's transients are noise that a held setpoint
+        does not meet, with its part low-passed over DISTURBANCE_SLOW_S. Off while ``sink_limit_on`` is False
+        (landing, where thrust must fall to idle). Rates setpoints are judged at the present attitude: PX4
+        holding body rates keeps rotating, which no thrust bound can make safe (attitude is the default)."""
         if not self.sink_limit_on:
             return sp
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
         g = self.af.gravity_mps2
-        need = max(0.0, g + float(self.d_slow[2]) - self.sink_allowed_mps2(float(x[VEL][2]))) / g * self.hover_norm
+        # the observer's estimate where its discrete gain is sane (2 w dt <= 0.5: 100 Hz), else its slow part
+        # (at 20 Hz the gain is 1.4 and the estimate swings +-3 m/s^2, which a held setpoint does not meet)
+        sane = 2.0 * self.cfg.observer_bandwidth_radps / self.cfg.rate_hz <= 0.5
+        d_z = float(self.observer.d_hat[2] if sane else self.d_slow[2])
+        need = max(0.0, g + d_z - self.sink_allowed_mps2(float(x[VEL][2]))) / g * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1

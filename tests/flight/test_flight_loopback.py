@@ -107,7 +107,7 @@ def test_neighbour_from_the_future_is_rejected_and_a_lost_one_stays_an_obstacle(
     assert len(slots) == 2 and all(sl[3] == 1.0 for sl in slots)
     lost = next(sl for sl in slots if np.allclose(sl[0], (0.0, 1.0, -2.0)))
     sc = c.cfg.safety
-    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.estimate_margin_m
+    cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.lost_wander_m + sc.estimate_margin_m
     assert lost[4] == pytest.approx(cap) and lost[4] > c.ecbf.d_eff_m  # grown with its age, capped
     texts = " ".join(e.text for e in c.events if e.kind == "neighbour_rejected")
     assert "vehicle 5" in texts and "future" in texts and "vehicle 6" not in texts
