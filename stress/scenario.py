@@ -34,10 +34,10 @@ class ControlSection:
     qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
 
     def __post_init__(self) -> None:
-        if not 20.0 <= self.rate_hz <= 250.0:
-            raise ValueError("rate_hz must be in [20, 250]")
-        if not 5 <= self.nodes <= 40:
-            raise ValueError("nodes must be in [5, 40]")
+        from agent.config import ControlSection as AgentControl
+
+        # the daemon's own ranges: every drone in the harness is built from an agent config
+        AgentControl(rate_hz=self.rate_hz, nodes=self.nodes, qp_interface=self.qp_interface)
 
 
 @dataclass(frozen=True)
