@@ -21,7 +21,7 @@ from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.nmpc import EcbfNmpc, NmpcConfig, NmpcResult
 from flight.reference import MinJerk
-from flight.safety import SafetyConfig, design, right_hand_offset, safety_set
+from flight.safety import SafetyConfig, design, keep_out, right_hand_offset, safety_set
 
 DISTURBANCE_SLOW_S = 1.0  # the low-pass that separates a persistent disturbance from the observer's transients
 
@@ -50,6 +50,9 @@ class ControllerConfig:
     symmetry_horizon_s: float = 3.0
     symmetry_gain_m: float = 1.5
     symmetry_filter_s: float = 0.5
+    # the reference is kept this far outside a static obstacle's radius (a lost neighbour stopped in Hold, a
+    # landed one): a goal it sits on would otherwise pull against the barrier (docs/flight.md#lost-neighbours)
+    keep_out_margin_m: float = 0.2
     brake_mps2: float = 3.0
     # a frozen companion leaves PX4 on its last setpoint for COM_OF_LOSS_T plus PX4's failover delay (0.66 s
     # measured at 0.5 s), then PX4's Hold stops the vertical motion: outside a landing no setpoint may let the
@@ -77,6 +80,8 @@ class ControllerConfig:
             raise ValueError("controller.hold_brake_mps2 must be in [0.2, 9.81]")
         if not 0.1 <= self.sink_hold_s <= 5.0:
             raise ValueError("controller.sink_hold_s must be in [0.1, 5] s")
+        if not 0.0 <= self.keep_out_margin_m <= 2.0:
+            raise ValueError("controller.keep_out_margin_m must be in [0, 2] m")
         if not 0.01 <= self.brake_horizon_s <= 2.0:
             raise ValueError("controller.brake_horizon_s must be in [0.01, 2]")
         if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
@@ -145,11 +150,12 @@ class FlightController:
         self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
         self._descend_int = 0.0
         self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
+        self._static = (np.zeros((0, 3)), np.zeros(0))  # static obstacles' centres and radii (keep_out)
         self.own_pos_std_m = math.nan  # the estimator's own reported 1-sigma (set per tick by the session)
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
-                      "faults": 0, "sink_limited": 0}
+                      "faults": 0, "sink_limited": 0, "reference_kept_out": 0}
         self.sink_limit_on = True  # the session turns it off while landing
         self.d_slow = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
@@ -221,6 +227,7 @@ class FlightController:
         # the estimator's reported error may only enlarge the budget (PX4 reported 0.17 m where truth was 0.64 m)
         extra = max(0.0, 2.58 * self.own_pos_std_m - sc.estimate_error_self_m) if self.own_pos_std_m > 0 else 0.0
         valid = []  # (state, age, position and velocity predicted to now, share, d_eff), in id order
+        at_rest = []  # per entry of valid: a static obstacle (lost and stopped, or down)
         for nb in sorted(neighbours.values(), key=lambda n: n.vehicle_id):
             age = swarm_now_s - nb.stamp_s
             if age < -cfg.future_stamp_tolerance_s:
@@ -232,6 +239,7 @@ class FlightController:
             p, v = np.asarray(nb.pos_ned_m, dtype=float), np.asarray(nb.vel_ned_mps, dtype=float)
             if nb.mode is NeighbourMode.DOWN and age > cfg.neighbour_stale_s:
                 valid.append((p, np.zeros(3), 0.0, 1.0, self.ecbf.d_eff_m))  # disarmed, silent: on the ground
+                at_rest.append(True)
             elif age > cfg.neighbour_stale_s:
                 # PX4 flies its last setpoint until the offboard-loss failover (coasting, as far as we know), then
                 # its Hold brakes (a freeze found the stop 1.27 m beyond a braking-only prediction)
@@ -242,15 +250,23 @@ class FlightController:
                 p_now = p + v * (coast + t) - 0.5 * sc.lost_brake_mps2 * t * t * v_hat
                 v_now = v - sc.lost_brake_mps2 * t * v_hat
                 valid.append((p_now, v_now, 0.0, 1.0, self.ecbf.lost_radius_m(age, sc, cfg.v_max_mps)))
+                at_rest.append(age - coast >= speed / sc.lost_brake_mps2)  # its predicted Hold has stopped it
             else:
                 share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
                 valid.append((p, v, age, share, self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)))
+                at_rest.append(False)
+        self._static = (np.zeros((0, 3)), np.zeros(0))
         if not valid:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
         pred = np.array([s[0] + s[1] * s[2] for s in valid])
         chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
         slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra) for k in chosen]
         vel = np.array([valid[k][1] for k in chosen]).reshape(-1, 3)
+        # lost and stopped by its predicted Hold, or down: the reference stays out of it (keep_out)
+        static = [j for j, k in enumerate(chosen) if at_rest[k]]
+        if static:
+            self._static = (np.array([slots[j][0] for j in static]),
+                            np.array([slots[j][4] + cfg.keep_out_margin_m for j in static]))
         return slots, pred[chosen].reshape(-1, 3), vel
 
     # --- the control tick ---------------------------------------------------------------
@@ -396,6 +412,9 @@ class FlightController:
         # low-pass: the offset must not jump when an encounter starts or ends
         self._offset += (target - self._offset) * min(1.0, elapsed / cfg.symmetry_filter_s)
         p_ref = p_ref + self._offset
+        if len(self._static[1]):
+            p_ref, v_ref, moved = keep_out(p_ref, v_ref, x[POS], *self._static)
+            self.stats["reference_kept_out"] += moved
         n = nm.cfg.nodes
         x_ref = np.zeros((n + 1, 13))
         x_ref[:, POS] = p_ref

@@ -199,3 +199,34 @@ def right_hand_offset(own_pos_ned_m: np.ndarray, own_vel_ned_mps: np.ndarray, ot
     if norm > gain_m:
         out *= gain_m / norm
     return out
+
+
+def keep_out(p_ref_ned_m: np.ndarray, v_ref_ned_mps: np.ndarray, own_pos_ned_m: np.ndarray,
+             centres_ned_m: np.ndarray, radii_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Move reference samples out of static obstacles (a lost neighbour stopped in Hold, a landed one) in the
+    north-east plane, at their own height, and drop the velocity's part into the obstacle.
+
+    The barrier is soft (an exact-penalty slack when no safe plan exists): a reference parked inside an
+    obstacle, such as the goal a lost vehicle hovers on, pulls against it for as long as the goal stands, and
+    the kill scenario saw that pull win. A reference outside every static obstacle leaves the barrier nothing
+    to trade. Returns the new positions and velocities, and whether any sample moved."""
+    p = np.array(p_ref_ned_m, dtype=float)
+    v = np.array(v_ref_ned_mps, dtype=float)
+    moved = False
+    for c, r in zip(np.asarray(centres_ned_m, dtype=float).reshape(-1, 3), np.asarray(radii_m, dtype=float)):
+        dz = p[:, 2] - c[2]
+        reach = np.sqrt(np.maximum(r * r - dz * dz, 0.0))  # the obstacle's horizontal radius at each height
+        off = p[:, :2] - c[:2]
+        dist = np.hypot(off[:, 0], off[:, 1])
+        inside = dist < reach
+        if not inside.any():
+            continue
+        moved = True
+        away = own_pos_ned_m[:2] - c[:2]  # a sample on the centre goes out on our side
+        if math.hypot(*away) < 1e-6:
+            away = np.array([1.0, 0.0])
+        u = np.where(dist[:, None] > 1e-6, off / np.maximum(dist, 1e-12)[:, None], away / math.hypot(*away))
+        p[inside, :2] = c[:2] + u[inside] * reach[inside, None]
+        inward = np.minimum(np.sum(v[:, :2] * u, axis=1), 0.0)
+        v[inside, :2] -= inward[inside, None] * u[inside]
+    return p, v, moved

@@ -274,6 +274,9 @@ class LockstepSwarm:
             "truth_goal_distance_max_m": cov["truth_goal_distance_max_m"],
             "uncovered_at_end": cov["uncovered_at_end"],
             "min_separation_m": sep.get("min_distance_m"), "violation_steps": sep.get("violation_steps"),
+            # which pair came closest and when (simulated seconds from the start), to find the encounter
+            "min_separation_vehicles": [i + 1 for i in sep.get("min_pair", [])] if sep.get("min_distance_m") else None,
+            "min_separation_t_s": sep.get("min_time_s"),
             "physics_steps": sep.get("steps"),
             "fallback_ticks_pct": round(100.0 * sum(c["fallback_ticks"] for c in ctrl) / max(ticks, 1), 3),
             "overruns": sum(c["overruns"] for c in ctrl), "late_slots": sum(self._late_slots),

@@ -88,3 +88,30 @@ def test_the_worst_last_setpoint_a_frozen_daemon_can_leave_loses_under_half_a_me
     assert h.world.commanders[0].nav_state is NavState.AUTO_LOITER
     print(f"tilt {tilt_deg:g} deg: thrust {sp.thrust_norm:.3f}, height lost {alt0 - low:.3f} m")
     assert alt0 - low < 0.5 and not h.world.truth.on_ground[0]
+
+
+@pytest.mark.parametrize("rate_hz", [20.0, 100.0])
+def test_a_goal_a_lost_neighbour_sits_on_is_approached_only_to_its_edge(rate_hz):
+    """The kill scenario's failure (zone, seed 2008): a killed vehicle holds on its goal, the planner gives that
+    goal to another, and its reference pulled it through the lost neighbour's barrier (the barrier is soft:
+    an exact-penalty slack) to 0.20 m of it. The reference is now kept outside every static obstacle, so the
+    vehicle waits at the obstacle's edge and ground truth never comes within d_safe."""
+    from flight.controller import ControllerConfig
+
+    cfg = load_sim_config(vehicles=2, **PORTS, spawn_ne_m=((0.0, 0.0), (5.0, 0.0)),
+                          **{"realism.enabled": True, "realism.seed": 3})
+    h = LoopbackFlight(cfg, ControllerConfig(rate_hz=rate_hz), tick_hz=rate_hz)
+    assert h.takeoff(2.0)
+    h.run_for(1.0)
+    h.freeze(1)
+    h.run_for(2.0)  # stale: vehicle 0 now predicts it lost and stopped
+    s0 = h.sessions[0]
+    held = h.world.truth.pos_ned_m[1].copy()
+    assert s0.goto(h.now_s, np.array([held[0], held[1], s0.ground_z_ned_m - 2.0]))  # the goal it sits on
+    h.run_for(10.0)
+    sep = h.world.separation
+    assert sep.violation_steps == 0 and sep.min_distance_m >= 0.5, sep.as_dict()
+    gap = float(np.linalg.norm(h.world.truth.pos_ned_m[0] - h.world.truth.pos_ned_m[1]))
+    radius = s0.ctrl.ecbf.lost_radius_m(60.0, s0.ctrl.cfg.safety, s0.ctrl.cfg.v_max_mps)
+    assert radius - 0.6 < gap < radius + s0.ctrl.cfg.keep_out_margin_m + 0.6  # waiting at the edge, not away
+    assert s0.ctrl.stats["reference_kept_out"] > 0

@@ -173,3 +173,49 @@ def test_the_estimators_reported_error_only_enlarges_the_radius():
     assert c.neighbour_slots(own, nb, 10.0, 0.0)[0][0][4] == base
     c.own_pos_std_m = 0.2  # says 0.2 m (1 sigma): 2.58 sigma beyond the budget is added
     assert c.neighbour_slots(own, nb, 10.0, 0.0)[0][0][4] == pytest.approx(base + 2.58 * 0.2 - 0.025)
+
+
+def test_keep_out_moves_reference_samples_to_the_obstacle_edge_at_their_height():
+    from flight.safety import keep_out
+
+    rng = np.random.default_rng(4)
+    centres = np.array([[0.0, 0.0, -2.0], [5.0, 0.0, -2.0]])
+    radii = np.array([2.0, 1.0])
+    p = rng.uniform([-3, -3, -4], [7, 3, 0], size=(400, 3))
+    v = rng.normal(size=(400, 3))
+    own = np.array([-4.0, 0.5, -2.0])
+    q, w, moved = keep_out(p, v, own, centres, radii)
+    assert moved
+    assert np.all(q[:, 2] == p[:, 2])  # heights untouched: never pushed toward the ground
+    for c, r in zip(centres, radii):
+        reach = np.sqrt(np.maximum(r * r - (q[:, 2] - c[2]) ** 2, 0.0))
+        assert np.all(np.hypot(*(q[:, :2] - c[:2]).T) >= reach - 1e-9)
+    untouched = np.all(np.hypot(*(p[:, None, :2] - centres[None, :, :2]).transpose(2, 0, 1))
+                       >= np.sqrt(np.maximum(radii ** 2 - (p[:, None, 2] - centres[None, :, 2]) ** 2, 0)), axis=1)
+    assert np.array_equal(q[untouched], p[untouched]) and np.array_equal(w[untouched], v[untouched])
+    # a sample on the centre goes out toward us; a moved sample's velocity has no part into the obstacle
+    q1, w1, _ = keep_out(np.array([[0.0, 0.0, -2.0]]), np.array([[1.0, 0.0, 0.0]]), own, centres[:1], radii[:1])
+    assert q1[0, :2] == pytest.approx(2.0 * (own[:2] / np.linalg.norm(own[:2])))
+    u = q1[0, :2] / np.linalg.norm(q1[0, :2])
+    assert float(w1[0, :2] @ u) >= -1e-12
+    q2, w2, moved2 = keep_out(p, v, own, np.zeros((0, 3)), np.zeros(0))
+    assert not moved2 and np.array_equal(q2, p)
+
+
+def test_a_lost_neighbour_is_a_static_obstacle_once_its_predicted_hold_has_stopped_it():
+    from flight.controller import ControllerConfig, FlightController
+    from flight.neighbours import NeighbourState
+
+    c = FlightController(ControllerConfig(), nmpc=object())
+    own = np.zeros(13)
+    own[6] = 1.0
+    sc = c.cfg.safety
+    stop_age = sc.lost_hold_s + 1.5 / sc.lost_brake_mps2
+    for age, static in ((0.1, False), (stop_age - 0.1, False), (stop_age + 0.1, True)):
+        nb = {2: NeighbourState(2, (2.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
+        slots, _, _ = c.neighbour_slots(own, nb, 100.0, 0.0)
+        centres, radii = c._static
+        assert len(radii) == (1 if static else 0)
+        if static:
+            assert radii[0] == pytest.approx(slots[0][4] + c.cfg.keep_out_margin_m)
+            assert centres[0] == pytest.approx(slots[0][0])
