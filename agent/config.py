@@ -9,7 +9,7 @@ Unknown keys and bad values are refused with the key path and the reason
     [transport]   listen = ["tcp/0.0.0.0:7447"], connect = [...], multicast_scouting = false
     [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1
     [control]     rate_hz = 100, nodes = 15, qp_interface = "riccati"
-    [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0
+    [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0, join_timeout_s = 30
 """
 
 from __future__ import annotations
@@ -129,12 +129,18 @@ class ControlSection:
             raise ValueError("fence_margin_m must be in [0.5, 100] m")
 
 
+JOIN_TIMEOUT_S = 30.0  # the daemon's and the launcher's (swarmd launch --join-timeout) default
+
+
 @dataclass(frozen=True)
 class SafetySection:
     battery_land_pct: float = 20.0
     clock_offset_limit_s: float = 0.020  # docs/design.md §3: refuse take-off beyond it
     min_neighbours: int = 0  # systemd READY waits for this many neighbours
     mission_end: Literal["hold", "land"] = "hold"  # after the mission completes or times out
+    # a mission that names its vehicles: one never heard this long after take-off makes this vehicle land (it
+    # would fly blind of a swarm member: no beacon, so no barrier against it)
+    join_timeout_s: float = JOIN_TIMEOUT_S
     # the estimator the swarm flies on, and the barrier's budget for its error (each vehicle's and each
     # neighbour's): 0 = that estimator's measured p99 (flight.safety.ESTIMATE_P99_M), the smallest allowed
     estimator: Literal["mocap", "px4-sih"] = "mocap"
@@ -148,6 +154,8 @@ class SafetySection:
             raise ValueError("clock_offset_limit_s must be in [0.001, 1] s")
         if self.min_neighbours < 0:
             raise ValueError("min_neighbours must be >= 0")
+        if not 1.0 <= self.join_timeout_s <= 600.0:
+            raise ValueError("join_timeout_s must be in [1, 600] s")
 
 
 @dataclass(frozen=True)

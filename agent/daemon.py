@@ -91,6 +91,7 @@ class Agent:
         self.progress: MissionProgress | None = None
         self.mission_done = False
         self.held_by_command = False
+        self.join_failed: list[int] = []  # the mission's vehicles never heard when the join timeout landed us
         self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0, "telemetry": TELEMETRY_LOG_S}
         self._seq = {"status": 0, "mission": 0}
         self._last_refusal: str | None = None
@@ -219,6 +220,7 @@ class Agent:
                         f"{self.cfg.safety.battery_land_pct:g} %: leaving the mission to land")
             self.held_by_command = True
             out += s.land(now_s)
+        out += self._check_join(now_s)
         self.healthy = self._healthy(now_s)
         if now_s >= self._next["status"]:
             self._next["status"] = now_s + 1.0 / self.cfg.transport.status_hz
@@ -228,6 +230,29 @@ class Agent:
             if self.planner.stats.rounds:
                 log.info("agent %d: planner: %s", self.cfg.id, self.planner.stats.log_line())
         return out
+
+    def missing_vehicles(self) -> list[int]:
+        """The mission's vehicles this daemon has never heard a beacon from."""
+        if self.plan is None or not self.plan.vehicles:
+            return []
+        heard = set(self.neighbours.latest()) | {self.cfg.id}
+        return [v for v in self.plan.vehicles if v not in heard]
+
+    def _check_join(self, now_s: float) -> list[bytes]:
+        """docs/agent.md#join-timeout: airborne join_timeout_s without ever hearing a vehicle the mission names,
+        this one lands: it cannot keep clear of a vehicle it has no beacon from."""
+        t_off = self.report.takeoff_s
+        if (self.join_failed or t_off is None or not self.session.flying or self.held_by_command
+                or now_s - t_off < self.cfg.safety.join_timeout_s):
+            return []
+        missing = self.missing_vehicles()
+        if not missing:
+            return []
+        self.join_failed = missing
+        self._event(now_s, "join", f"vehicles {','.join(map(str, missing))} of mission {self.plan.mission_id!r} "
+                    f"never heard {self.cfg.safety.join_timeout_s:g} s after take-off: landing")
+        self.held_by_command = True
+        return self.session.land(now_s)
 
     def _healthy(self, now_s: float) -> bool:
         """The watchdog's question: is the control loop doing its job?"""
@@ -343,7 +368,8 @@ class Agent:
                 "last_command": self.last_command, "refusal": (self.report.refusal or "")[:64],
                 # a landing that will not finish shows here (stage on_ground, still armed), and faults with cause
                 "armed": bool(st.armed), "land_stage": s.landing_stage.value if s.landing_stage else "",
-                "faults": s.fault_ticks, "last_fault": s.last_fault[:64]}
+                "faults": s.fault_ticks, "last_fault": s.last_fault[:64],
+                "missing": ",".join(map(str, self.missing_vehicles()))[:64]}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))
@@ -486,6 +512,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         rep = agent.report
         out = {"id": cfg.id, "events": rep.events, "refusal": rep.refusal,
                "mission": rep.mission_id, "outcome": rep.outcome, "stages": rep.stages,
+               "missing_vehicles": agent.missing_vehicles(), "join_timeout_landed": bool(agent.join_failed),
                **flight_report(runner, life), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
                "clock_bound_ms": round(1e3 * agent._clock_bound, 3),
                "clock_offsets_ms": {str(j): round(1e3 * o.offset_s, 3)

@@ -40,6 +40,9 @@ class MissionPlan:
     mission_id: str
     stages: tuple[Stage, ...]
     altitude_m: float
+    # the vehicle ids that fly it, when the sender knows them (the launcher does): a daemon airborne without
+    # ever hearing one of them lands after safety.join_timeout_s (it would fly blind of a swarm member)
+    vehicles: tuple[int, ...] = ()
 
     @property
     def time_limit_s(self) -> float:
@@ -50,6 +53,8 @@ class MissionPlan:
         params = {"stage_sizes": ",".join(str(len(s.goals_ne_m)) for s in self.stages),
                   "stage_limits": ",".join(f"{s.time_limit_s:g}" for s in self.stages),
                   "stage_tasks": ",".join(s.task for s in self.stages)}
+        if self.vehicles:
+            params["vehicles"] = ",".join(str(v) for v in self.vehicles)
         return Mission(self.mission_id, seq, stamp_s, "sequence" if len(self.stages) > 1 else self.stages[0].task,
                        goals, self.altitude_m, self.time_limit_s, params)
 
@@ -68,7 +73,23 @@ class MissionPlan:
             raise MissionError(f"mission {m.mission_id!r}: stage time limits must be > 0")
         cuts = np.cumsum([0] + sizes)
         stages = tuple(Stage(t, goals[a:b], lim) for t, a, b, lim in zip(tasks, cuts[:-1], cuts[1:], limits))
-        return cls(m.mission_id, stages, m.altitude_m)
+        return cls(m.mission_id, stages, m.altitude_m, parse_vehicles(str(m.params.get("vehicles", "")),
+                                                                      f"mission {m.mission_id!r}: vehicles"))
+
+
+def parse_vehicles(text: str, what: str = "vehicles") -> tuple[int, ...]:
+    """``"1-4"``, ``"1,3,5"`` or a mix (``"1-3,7"``) into sorted unique ids in [1, 65535]; "" is none."""
+    ids: set[int] = set()
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        a, sep, b = part.partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            raise MissionError(f"{what}: {part!r} is not an id or a FIRST-LAST range") from None
+        if not 1 <= lo <= hi <= 65535:
+            raise MissionError(f"{what}: {part!r} must be ids in 1..65535, first <= last")
+        ids.update(range(lo, hi + 1))
+    return tuple(sorted(ids))
 
 
 # --- shapes ----------------------------------------------------------------------------------
@@ -190,7 +211,7 @@ def goals_from_file(path: str | Path) -> np.ndarray:
 
 def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_limit_s: float = 60.0,
                    mission_id: str = "m1", stages: list[dict] | None = None, spacing_m: float = MIN_GOAL_SPACING_M,
-                   **spec) -> MissionPlan:
+                   vehicles: tuple[int, ...] = (), **spec) -> MissionPlan:
     """``task``: circle, zone, file, or sequence (``stages``: a list of shape specs)."""
     if not 0.5 <= altitude_m <= 120.0:
         raise MissionError(f"mission altitude {altitude_m} m outside [0.5, 120] m")
@@ -201,7 +222,7 @@ def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_li
                    for k, s in enumerate(stages))
     else:
         st = (stage_from_spec({"task": task, "time_limit_s": time_limit_s, **spec}, n_agents, task, spacing_m),)
-    return MissionPlan(mission_id, st, float(altitude_m))
+    return MissionPlan(mission_id, st, float(altitude_m), tuple(vehicles))
 
 
 # --- progress, the same rule in every daemon ------------------------------------------------------

@@ -4,7 +4,9 @@
 mission once a second until every expected daemon's status shows it (the daemons re-publish
 it, so one that joins later gets it too). ``swarmd command land [--target ID]`` sends
 ``hold``, ``land`` or ``estop`` (to every vehicle by default) and waits for the
-acknowledgements in the daemons' status.
+acknowledgements in the daemons' status. ``swarmd status`` listens for a few seconds and prints one line
+per daemon heard (phase, neighbours, clock bound, mission, the mission's vehicles it has not heard), then
+the vehicles of ``--expect`` that nobody heard: the check that a multi-host swarm has joined.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ def _statuses(sub) -> dict[int, dict]:
 
 
 def mission_main(argv: list[str]) -> int:
-    from agent.mission import MissionError, plan_from_task
+    from agent.mission import MissionError, parse_vehicles, plan_from_task
     from transport import keys
     from transport.wire import encode
 
@@ -57,12 +59,16 @@ def mission_main(argv: list[str]) -> int:
     p.add_argument("--time-limit", type=float, default=60.0)
     p.add_argument("--altitude", type=float, default=2.0)
     p.add_argument("--id", default="", help="mission id (default: m-<unix time>)")
+    p.add_argument("--vehicles", default="", metavar="IDS",
+                   help="the vehicle ids that fly it, e.g. 1-10 or 1,2,5: a daemon airborne that never hears one "
+                        "of them lands after its join timeout (default: membership not checked)")
     _common(p)
     args = p.parse_args(argv)
     kw = {"path": args.goals_file} if args.task == "file" else {}
     try:
         plan = plan_from_task(args.task, args.agents, altitude_m=args.altitude, time_limit_s=args.time_limit,
-                              mission_id=args.id or f"m-{int(time.time())}", **kw)
+                              mission_id=args.id or f"m-{int(time.time())}",
+                              vehicles=parse_vehicles(args.vehicles, "--vehicles"), **kw)
         bus = _session(args)
     except (MissionError, ValueError, OSError) as e:
         print(f"swarmd mission: {e}", file=sys.stderr)
@@ -127,3 +133,42 @@ def command_main(argv: list[str]) -> int:
         bus.close()
     print(f"swarmd command: {args.command} acknowledged by {sorted(acked) or 'nobody'}")
     return 0 if acked else 1
+
+
+def status_main(argv: list[str]) -> int:
+    from agent.mission import MissionError, parse_vehicles
+    from transport import keys
+
+    p = argparse.ArgumentParser(prog="swarmd status", description="the daemons of a running swarm, one line each")
+    p.add_argument("--expect", default="", metavar="IDS", help="vehicle ids that should answer, e.g. 1-10")
+    _common(p)
+    p.set_defaults(wait=3.0)  # statuses come at 2 Hz: a few seconds hears every daemon
+    args = p.parse_args(argv)
+    try:
+        expect = parse_vehicles(args.expect, "--expect")
+        bus = _session(args)
+    except (MissionError, ValueError, OSError) as e:
+        print(f"swarmd status: {e}", file=sys.stderr)
+        return 2
+    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
+    seen: dict[int, dict] = {}
+    end = time.monotonic() + args.wait
+    try:
+        while time.monotonic() < end:
+            seen.update(_statuses(sub))
+            time.sleep(0.05)
+    finally:
+        sub.close()
+        bus.close()
+    for vid in sorted(seen):
+        s = seen[vid]
+        print(f"vehicle {vid}: {s.get('phase', '?')}, {s.get('neighbours', '?')} neighbours, clock bound "
+              f"{s.get('clock_bound_ms', '?')} ms, mission {s.get('mission') or '-'}"
+              + (f", not heard: {s['missing']}" if s.get("missing") else "")
+              + (f", refused: {s['refusal']}" if s.get("refusal") else ""))
+    silent = [v for v in expect if v not in seen]
+    if silent:
+        print(f"swarmd status: no status from vehicles {','.join(map(str, silent))} in {args.wait:g} s")
+    if not seen:
+        print(f"swarmd status: no daemon of swarm {args.swarm!r} answered in {args.wait:g} s", file=sys.stderr)
+    return 0 if seen and not silent else 1

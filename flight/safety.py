@@ -58,9 +58,12 @@ class SafetyConfig:
     # at its last velocity, then Hold braking it to a stop
     lost_hold_s: float = 0.75
     lost_brake_mps2: float = 3.0
-    # how far a lost vehicle may be from that prediction once stopped: the prediction knows only its last
-    # velocity (0.65 m off seen), and Hold wanders in gusts (0.7 m seen in the simulator's realism profile)
-    lost_wander_m: float = 1.0
+    # how far a lost vehicle may be from that prediction: the prediction knows only its last velocity, while
+    # PX4 keeps flying its last setpoint until the failover (a held tilt and thrust: up to 3 m/s faster and
+    # 1.2 m higher at the failover), and Hold wanders in gusts (±1 m in the simulator's realism profile).
+    # Measured in the lockstep kill scenario on 40 validation runs: horizontal error median 1.8 m, p90 2.8 m,
+    # max 3.13 m; 2.8 m here with the stopping envelope gives a cap of 4.02 m, 3.47 m beyond d_safe + budget
+    lost_wander_m: float = 2.8
 
     def __post_init__(self) -> None:
         for name in ("d_safe_m", "attitude_lag_s"):

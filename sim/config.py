@@ -80,6 +80,9 @@ class GeoOrigin:
 class SimConfig:
     vehicles: int = 4
     host: str = "127.0.0.1"
+    # where vehicle i's companion is, when not on ``host`` (one address per vehicle: swarmd launch --netns puts
+    # each daemon in its own network namespace)
+    vehicle_hosts: tuple[str, ...] = ()
     bind_base_port: int = 14580  # vehicle i listens on bind_base_port + i
     send_base_port: int = 14540  # and sends to send_base_port + i (PX4 SITL defaults)
     physics_hz: float = 500.0
@@ -120,6 +123,8 @@ class SimConfig:
             raise ValueError(f"offboard_loss_timeout_s must be in [0.1, 60] s, got {self.offboard_loss_timeout_s}")
         if not 0.05 <= self.speed <= 20:
             raise ValueError(f"speed must be in [0.05, 20], got {self.speed}")
+        if self.vehicle_hosts and len(self.vehicle_hosts) != self.vehicles:
+            raise ValueError(f"vehicle_hosts has {len(self.vehicle_hosts)} addresses for {self.vehicles} vehicles")
         if self.spawn_ne_m and len(self.spawn_ne_m) != self.vehicles:
             raise ValueError(f"spawn_ne_m has {len(self.spawn_ne_m)} points for {self.vehicles} vehicles")
         if self.spawn_spacing_m <= 0 or self.min_spawn_spacing_m < 0 or self.separation_threshold_m < 0:

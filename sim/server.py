@@ -122,7 +122,8 @@ class SimServer:
         self.lock = threading.Lock()  # for readers on other threads (tests)
         self.log = TrajectoryLog(Path(log_dir), self.world) if log_dir else None
         self._socks: VehicleSockets | None = None
-        self._remotes = [(cfg.host, cfg.send_base_port + i) for i in range(cfg.vehicles)]
+        self._remotes = [(cfg.vehicle_hosts[i] if cfg.vehicle_hosts else cfg.host, cfg.send_base_port + i)
+                         for i in range(cfg.vehicles)]
         self._feed_sock: socket.socket | None = None
         self._feed_queue: deque[tuple[float, bytes]] = deque()
         self.slip_s = 0.0

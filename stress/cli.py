@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -204,6 +205,11 @@ def main(argv: list[str]) -> int:
           f"({len(results)} already done), {a.jobs} worker(s), run folder {out}", flush=True)
     t0 = time.monotonic()
     interrupted = False
+
+    def on_term(signum, frame):  # systemctl stop, kill: the same as Ctrl-C (the summary of what is done)
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
     try:
         for k, (name, r) in enumerate(_results(todo, a.jobs), 1):
             (runs / f"{name}.json").write_text(json.dumps(r, indent=1) + "\n")
@@ -240,7 +246,8 @@ def _results(todo: list, jobs: int):
     import concurrent.futures as cf
     import multiprocessing
 
-    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as ex:
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                                initializer=_die_with_parent) as ex:
         futs = [ex.submit(_worker, item) for item in todo]
         try:
             for f in cf.as_completed(futs):
@@ -248,7 +255,23 @@ def _results(todo: list, jobs: int):
         except BaseException:
             for f in futs:
                 f.cancel()
+            # a run in progress is lost either way (its JSON is written when it ends): stop the workers now
+            # rather than wait for their runs (the executor has no public way to)
+            for proc in list(getattr(ex, "_processes", {}).values()):
+                proc.terminate()
             raise
+
+
+def _die_with_parent() -> None:
+    """In each worker: killed with the parent however it goes (Linux), so a killed stress run leaves no
+    workers computing on (a SIGTERMed parent left its two for ten minutes)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _as_dict(sc) -> dict:

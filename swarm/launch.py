@@ -1,6 +1,7 @@
 """``swarmd launch``: the one-laptop swarm — the built-in simulator plus N ``swarmd agent`` processes.
 
-Each daemon runs in its own process session on 127.0.0.1 with its own Zenoh endpoint,
+Each daemon runs in its own process session with its own Zenoh endpoint on ``--listen-addr``
+(loopback by default; with ``--netns`` each daemon in its own network namespace on a bridge),
 joined through the launcher's endpoint; the launcher publishes the mission (the daemons
 re-publish it, so a late joiner gets it), shows live progress from ground truth and the
 daemons' status, and at the end commands a landing, stops the daemons, then the simulator,
@@ -11,6 +12,7 @@ the simulator's logs and every daemon's log and report. Ctrl-C lands everyone fi
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import math
 import os
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agent.config import JOIN_TIMEOUT_S
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
@@ -59,6 +62,10 @@ class LaunchConfig:
     host_vehicles: tuple[int, int] = (0, 0)  # (first, last) vehicle ids this host runs; (0, 0): all
     peers: tuple[str, ...] = ()  # other launch hosts' Zenoh endpoints to join
     host_clock_offset_s: float = 0.0  # added to every local daemon's swarm clock (multi-host clock tests)
+    listen_addr: str = "127.0.0.1"  # this host's launcher and daemons listen (Zenoh) on it: one the others reach
+    join_timeout_s: float = JOIN_TIMEOUT_S  # from the first take-off: one never heard by then lands the swarm
+    netns: bool = False  # every daemon in its own network namespace on a bridge (root, Linux)
+    partition: tuple[float, float, float] = ()  # (vehicle id, after the mission is active s, for s): --netns
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= 50:
@@ -82,6 +89,23 @@ class LaunchConfig:
         a, b = self.host_vehicles
         if (a, b) != (0, 0) and not 1 <= a <= b <= self.agents:
             raise ValueError(f"--host-vehicles must be FIRST-LAST within 1..{self.agents}")
+        try:
+            ipaddress.ip_address(self.listen_addr)
+        except ValueError:
+            raise ValueError(f"--listen-addr {self.listen_addr!r}: expected an IP address of this host, e.g. "
+                             "192.168.1.10") from None
+        if not 1.0 <= self.join_timeout_s <= 600.0:
+            raise ValueError("--join-timeout must be in [1, 600] s")
+        if self.netns and (self.peers or (a, b) != (0, 0) or self.listen_addr != "127.0.0.1"):
+            raise ValueError("--netns runs the whole swarm on this host's bridge: drop --peer, --host-vehicles "
+                             "and --listen-addr")
+        if self.partition:
+            vid, after, dur = self.partition
+            if not self.netns:
+                raise ValueError("--partition takes a vehicle's network link down: it needs --netns")
+            if vid != int(vid) or not 1 <= vid <= self.agents or not after >= 0 or not 0 < dur <= 600:
+                raise ValueError(f"--partition VEHICLE:AFTER_S:DURATION_S: a vehicle in 1..{self.agents}, "
+                                 "AFTER_S >= 0, DURATION_S in (0, 600]")
 
     @property
     def local(self) -> list[int]:
@@ -151,7 +175,28 @@ def resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
     return cfg.planner, bundle, cfg.planner
 
 
+def endpoint(addr: str, port: int) -> str:
+    """A Zenoh TCP locator (IPv6 addresses in brackets)."""
+    return f"tcp/[{addr}]:{port}" if ":" in addr else f"tcp/{addr}:{port}"
+
+
 def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None) -> dict:
+    """Fly the run; with --netns the namespaces are built first and removed on every way out."""
+    if not cfg.netns:
+        return _fly(cfg, out_dir, None, progress, stop_flag)
+    from swarm import netns
+
+    layout = netns.create([i + 1 for i in cfg.local])
+    try:
+        return _fly(cfg, out_dir, layout, progress, stop_flag)
+    finally:
+        netns.destroy(layout)
+
+
+def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
+    from swarm import netns
+    from swarm.monitor import MonitorConfig
+    from swarm.peers import PeerProbe
     from transport import keys
     from transport.backend import SessionConfig, open_backend
     from transport.wire import Beacon, Command, Status, WireError, decode, encode
@@ -167,7 +212,13 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     sim_toml = out_dir / "sim.toml"
     import tomli_w
 
-    sim_toml.write_text(tomli_w.dumps({"sim": sim_tree(cfg, spawn)}))
+    # where each party listens: the launcher (and this host's simulator) on listen_addr, or on the bridge with
+    # --netns, where every daemon has its namespace's own address (MAVLink and Zenoh both cross the bridge)
+    addr = layout.bridge_addr if layout else cfg.listen_addr
+    daemon_addr = {i + 1: (layout.addr(i + 1) if layout else cfg.listen_addr) for i in local}
+    mav_addr = {i + 1: (layout.addr(i + 1) if layout else "127.0.0.1") for i in local}
+    hosts = {"host": layout.bridge_addr, "vehicle_hosts": [mav_addr[i + 1] for i in local]} if layout else {}
+    sim_toml.write_text(tomli_w.dumps({"sim": {**sim_tree(cfg, spawn), **hosts}}))
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
@@ -180,7 +231,8 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     if not how.endswith("cached"):
         print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
               file=progress, flush=True)
-    bus = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{zp}",), connect=tuple(cfg.peers), lease_ms=1000))
+    bus = open_backend(SessionConfig(listen=(endpoint(addr, zp),), connect=tuple(cfg.peers), lease_ms=1000))
+    peers = PeerProbe(cfg.peers)
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
@@ -193,22 +245,25 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     # the simulator is a process of its own: nothing the launcher does can stall its physics
     sim_log = open(out_dir / "sim.log", "w")
     sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(sim_toml), "--out",
-                            str(out_dir / "sim"), "--quiet", "--truth-connect", f"tcp/127.0.0.1:{zp}",
+                            str(out_dir / "sim"), "--quiet", "--truth-connect", endpoint(addr, zp),
                             "--truth-swarm", cfg.swarm, "--truth-id", str(local[0])],
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
     c_start = time.process_time()
     truth_t, truth_p = [], []
-    mon = MissionMonitor(plan, n, local, spawn_ne_to_ned(spawn), t0, judge_on_estimate=on_estimate)
+    mon = MissionMonitor(plan, n, local, spawn_ne_to_ned(spawn), t0, judge_on_estimate=on_estimate,
+                         cfg=MonitorConfig(join_timeout_s=cfg.join_timeout_s))
+    cut = {"down_at": None, "up_at": None}  # --partition: when the link went down and came back (s after t0)
     interrupted = False
     try:
         for k, i in enumerate(local):
             vid = i + 1
-            args = [sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
-                    "--connect", f"udpin://127.0.0.1:{b + 50 + k}",
+            args = [*(layout.exec_prefix(vid) if layout else []),
+                    sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
+                    "--connect", f"udpin://{mav_addr[vid]}:{b + 50 + k}",
                     "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
-                    "--listen", f"tcp/127.0.0.1:{zp + vid}", "--peer", f"tcp/127.0.0.1:{zp}",
+                    "--listen", endpoint(daemon_addr[vid], zp + vid), "--peer", endpoint(addr, zp),
                     "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
                     "--summary", str(out_dir / f"agent{vid}.json")]
             if bundle:
@@ -258,8 +313,14 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 next_sample = now + 0.05
                 truth_t.append(now - t0)
                 truth_p.append(mon.pos.copy())
+            for line in peers.news():
+                print(f"\n[launch] {line}", file=progress, flush=True)
+            if layout and cfg.partition and mon.active_at is not None:
+                _partition(cfg, layout, mon, cut, now - t0, progress, netns)
             was_active = mon.active_at is not None
             step = mon.step(now, agents_exited=sum(p.poll() is not None for p in agents.procs))
+            if step.ended and mon.missing_at_end:
+                mon.end_reason = step.ended = step.ended + peers.why_missing()
             if not was_active and mon.active_at is not None:
                 cpu_marks["active"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
             if step.ended:
@@ -295,6 +356,9 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
                 os.killpg(sim.pid, signal.SIGKILL)
                 sim.wait()
         sim_log.close()
+        peers.close()
+        if layout and cut["down_at"] is not None and cut["up_at"] is None:
+            netns.set_link(layout, int(cfg.partition[0]), True)
         status_sub.close()
         truth_sub.close()
         bus.close()
@@ -310,6 +374,13 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     # vehicles at every physics step (min_separation_m above)
     summary["min_separation_all_hosts_20hz_m"] = round(mon.live_min_m, 3) if math.isfinite(mon.live_min_m) else None
     summary["host_vehicles"] = [i + 1 for i in local]
+    summary["listen"] = endpoint(addr, zp)
+    summary["missing_vehicles"] = mon.missing()
+    summary["peers"] = peers.report()
+    if layout:
+        summary["netns"] = {"bridge": layout.bridge_addr, "vehicles": {str(v): a for v, a in daemon_addr.items()}}
+    if cfg.partition:
+        summary["partition"] = {"vehicle": int(cfg.partition[0]), **cut}
     # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
     if "active" in cpu_marks and "end" in cpu_marks:
         (w0, l0, s0), (w1, l1, s1) = cpu_marks["active"], cpu_marks["end"]
@@ -334,6 +405,19 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
     return summary
 
 
+def _partition(cfg: LaunchConfig, layout, mon, cut: dict, t: float, progress, netns) -> None:
+    """--partition: the vehicle's link goes down ``after`` s into the mission and comes back ``duration`` later."""
+    vid, after, dur = cfg.partition
+    if cut["down_at"] is None and t >= mon.active_at + after:
+        netns.set_link(layout, int(vid), False)
+        cut["down_at"] = round(t, 2)
+        print(f"\n[launch] partition: vehicle {int(vid)}'s link is down for {dur:g} s", file=progress, flush=True)
+    elif cut["down_at"] is not None and cut["up_at"] is None and t >= cut["down_at"] + dur:
+        netns.set_link(layout, int(vid), True)
+        cut["up_at"] = round(t, 2)
+        print(f"\n[launch] partition: vehicle {int(vid)}'s link is back", file=progress, flush=True)
+
+
 def _land(bus, keys, swarm: str, local: list[int], host: str, encode, Command) -> None:
     seq = int(time.time() * 1000)
     for i in local:
@@ -348,6 +432,7 @@ def plan_mission(cfg: LaunchConfig) -> MissionPlan:
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
     # the same id on every host: a daemon takes the first copy and ignores the others
     return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}",
+                          vehicles=tuple(range(1, cfg.agents + 1)),
                           spacing_m=d_eff_m(cfg) + 2 * COVERAGE_M, **kw)
 
 
@@ -371,6 +456,8 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
         tree["control"] = {"qp_interface": cfg.qp_interface}
     if cfg.estimator != "mocap":
         tree["safety"] = {"estimator": cfg.estimator}
+    if cfg.join_timeout_s != LaunchConfig.join_timeout_s:
+        tree["safety"] = {**tree.get("safety", {}), "join_timeout_s": cfg.join_timeout_s}
     return tree
 
 
@@ -408,6 +495,9 @@ def _print_progress(out, t: float, plan, stage: int, goals3, pos, live_min: floa
         phases[s.get("phase", "?")] = phases.get(s.get("phase", "?"), 0) + 1
     ph = " ".join(f"{k}:{v}" for k, v in sorted(phases.items())) or "starting"
     md_text = f"{live_min:.2f} m" if math.isfinite(live_min) else "-"
+    missing = [v for v in range(1, n + 1) if v not in statuses]
+    if missing:
+        ph += " (not heard: " + (",".join(map(str, missing[:8])) + (",..." if len(missing) > 8 else "")) + ")"
     print(f"\r[launch] t {t:6.1f} s  goals {int((d < COVERAGE_M).sum()):2d}/{len(d)} (stage {stage + 1}/{len(goals3)})"
           f"  min sep {md_text:>7}  agents {len(statuses)}/{n} {ph}   ",
           end="", file=out, flush=True)
@@ -497,6 +587,16 @@ def _print_summary(out, s: dict, out_dir: Path) -> None:
     print(f"[launch] run folder: {out_dir} (summary.json, trajectories.png, run.mcap)", file=out, flush=True)
 
 
+def _partition_arg(text: str) -> tuple[float, float, float] | tuple[()]:
+    if not text:
+        return ()
+    try:
+        vid, after, dur = text.split(":")
+        return (float(int(vid)), float(after), float(dur))
+    except ValueError:
+        raise ValueError(f"--partition {text!r}: expected VEHICLE:AFTER_S:DURATION_S, e.g. 2:10:5") from None
+
+
 def _range(text: str) -> tuple[int, int]:
     if not text:
         return (0, 0)
@@ -536,6 +636,16 @@ def main(argv: list[str]) -> int:
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
     p.add_argument("--clock-offset", type=float, default=0.0, help="added to this host's daemons' swarm clocks, s")
+    p.add_argument("--listen-addr", default=LaunchConfig.listen_addr, metavar="ADDR",
+                   help="this host's address the other hosts reach (the launcher and its daemons listen on it); "
+                        "default loopback: one host")
+    p.add_argument("--join-timeout", type=float, default=JOIN_TIMEOUT_S, metavar="S",
+                   help="a vehicle of the swarm never heard this long after the first take-off lands everyone "
+                        "(exit 1, naming it)")
+    p.add_argument("--netns", action="store_true",
+                   help="every daemon in its own network namespace on a bridge, as on a field network (root)")
+    p.add_argument("--partition", default="", metavar="VEHICLE:AFTER_S:DURATION_S",
+                   help="with --netns: take the vehicle's link down AFTER_S into the mission for DURATION_S")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
     a = p.parse_args(argv)
     try:
@@ -545,7 +655,8 @@ def main(argv: list[str]) -> int:
                            emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,
                            planner_wake=a.planner_wake, qp_interface=a.qp_interface, estimator=a.estimator,
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
-                           host_clock_offset_s=a.clock_offset)
+                           host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
+                           join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition))
         plan_mission(cfg)
         resolve_planner(cfg)
     except (ValueError, MissionError) as e:
@@ -561,6 +672,12 @@ def main(argv: list[str]) -> int:
 
     signal.signal(signal.SIGINT, on_int)
     signal.signal(signal.SIGTERM, on_int)
-    s = run_launch(cfg, out, stop_flag=lambda: stop["n"] > 0)
-    ok = s["violation_steps"] == 0 and s["agents_reported"] == len(cfg.local)
+    from swarm.netns import NetnsError
+
+    try:
+        s = run_launch(cfg, out, stop_flag=lambda: stop["n"] > 0)
+    except NetnsError as e:
+        print(f"swarmd launch: {e}", file=sys.stderr)
+        return 2
+    ok = s["violation_steps"] == 0 and s["agents_reported"] == len(cfg.local) and not s["missing_vehicles"]
     return 0 if ok and not stop["n"] else (130 if stop["n"] else 1)

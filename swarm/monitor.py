@@ -8,7 +8,9 @@ It decides what ``swarmd launch`` reports and when it ends a run (docs/design.md
   the run's coverage time is the last stage's;
 - the run ends (every vehicle of this host is told to land) when the mission was covered 2 s ago, every
   agent reports an outcome, the time limit passed, every agent refuses take-off for 5 s, the launcher's own
-  deadline passed before the mission became active, or every local agent exited;
+  deadline passed before the mission became active, every local agent exited, or some of the swarm's vehicles
+  never reported join_timeout_s after a local vehicle took off (the report names them: the others would fly
+  blind of them);
 - after that it stops once every local vehicle is down (or its daemon exited), or 40 s after the end.
 
 The launcher (swarm/launch.py) feeds it from Zenoh and its child processes; tests feed it directly.
@@ -21,9 +23,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agent.config import JOIN_TIMEOUT_S
 from agent.mission import COVERAGE_M, MissionPlan
 
 DOWN_PHASES = ("landed", "ready", "preflight_failed", "estop", "observe_only")
+AIRBORNE_PHASES = ("takeoff", "flying", "landing")
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,7 @@ class MonitorConfig:
     margin_s: float = 30.0
     land_repeat_s: float = 2.0  # land commands are idempotent; one may be lost
     landing_timeout_s: float = 40.0
+    join_timeout_s: float = JOIN_TIMEOUT_S  # from the first local take-off, every swarm vehicle must have reported
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -72,10 +77,16 @@ class MissionMonitor:
         self._landing_since: float | None = None
         self._next_land = -math.inf
         self._deadline = t0_s + cfg.startup_s + plan.time_limit_s + cfg.margin_s
+        self.first_takeoff_s: float | None = None  # seconds after t0 a local vehicle was first seen airborne
+        self.missing_at_end: list[int] = []  # vehicle ids that never reported, when that ended the run
 
     # --- inputs -----------------------------------------------------------------------------------
     def on_status(self, vehicle_id: int, info: dict) -> None:
         self.statuses[vehicle_id] = info
+
+    def missing(self) -> list[int]:
+        """Vehicle ids of the swarm (1..n) that have not reported a status."""
+        return [v for v in range(1, self.n + 1) if v not in self.statuses]
 
     def on_truth(self, states: list[tuple[int, np.ndarray]]) -> None:
         """(vehicle index, NED position) for the vehicles one simulator reports."""
@@ -105,6 +116,9 @@ class MissionMonitor:
     def step(self, now_s: float, agents_exited: int) -> MonitorStep:
         cfg, plan = self.cfg, self.plan
         t = now_s - self.t0_s
+        if self.first_takeoff_s is None and any(
+                v - 1 in self.local and s.get("phase") in AIRBORNE_PHASES for v, s in self.statuses.items()):
+            self.first_takeoff_s = t
         self._reached_alt |= np.abs(self.pos[:, 2] + plan.altitude_m) < cfg.altitude_tolerance_m
         if self.active_at is None and self._reached_alt.all():
             self.active_at = t
@@ -155,6 +169,11 @@ class MissionMonitor:
         if self._refusing_since is not None and now_s - self._refusing_since > cfg.refusal_s:
             why = next(iter(s.get("refusal") for s in st.values()))
             return f"every agent refuses takeoff ({why})"
+        if (self.first_takeoff_s is not None and t - self.first_takeoff_s > cfg.join_timeout_s
+                and self.missing()):
+            self.missing_at_end = self.missing()
+            return (f"join timeout: vehicles {','.join(map(str, self.missing_at_end))} never reported "
+                    f"{cfg.join_timeout_s:g} s after take-off")
         if now_s > self._deadline:
             return "launcher deadline (agents never all reached altitude)"
         if agents_exited == len(self.local):

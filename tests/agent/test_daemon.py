@@ -214,6 +214,11 @@ def test_mission_and_command_clis_reach_a_running_daemon(rig, tmp_path):
                        capture_output=True, text=True, timeout=60, env=ENV)
     assert m.returncode == 0 and "1/1 daemons have it" in m.stdout, m.stdout + m.stderr
     rig.wait_phase({"flying"}, 60)
+    st = subprocess.run([sys.executable, "-m", "agent.cli", "status", "--expect", "1-2", *peer],
+                        capture_output=True, text=True, timeout=60, env=ENV)
+    assert st.returncode == 1, st.stdout + st.stderr  # vehicle 2 is expected but nobody runs it
+    assert "vehicle 1: flying, 0 neighbours" in st.stdout and "mission cli-1" in st.stdout, st.stdout
+    assert "no status from vehicles 2 in 3 s" in st.stdout
     c = subprocess.run([sys.executable, "-m", "agent.cli", "command", "land", "--target", "1", *peer],
                        capture_output=True, text=True, timeout=60, env=ENV)
     assert c.returncode == 0 and "acknowledged by [1]" in c.stdout, c.stdout + c.stderr

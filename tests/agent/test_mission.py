@@ -91,3 +91,20 @@ def test_progress_advances_stages_on_coverage_and_times_out_naming_what_was_left
     assert "timed out" in text and pr.outcome == "timeout"
     assert pr.stage_results[1]["uncovered_goals"] == [0, 1]
     assert pr.stage_results[0]["covered"] and pr.stage_results[0]["time_s"] == pytest.approx(1.0)
+
+
+def test_a_mission_names_its_vehicles_on_the_wire_and_bad_lists_are_refused():
+    from agent.mission import MissionError, MissionPlan, parse_vehicles
+
+    plan = plan_from_task("circle", 4, vehicles=(1, 2, 3, 4))
+    back = MissionPlan.from_wire(plan.to_wire(1, 0.0))
+    assert back.vehicles == (1, 2, 3, 4)
+    assert MissionPlan.from_wire(plan_from_task("circle", 4).to_wire(1, 0.0)).vehicles == ()  # not named: unchecked
+    assert parse_vehicles("1-3,7, 5") == (1, 2, 3, 5, 7) and parse_vehicles("") == ()
+    for bad in ("a", "3-1", "0", "1-70000", "2-x"):
+        with pytest.raises(MissionError, match="vehicles"):
+            parse_vehicles(bad)
+    m = plan.to_wire(1, 0.0)
+    m.params["vehicles"] = "1,two"
+    with pytest.raises(MissionError, match="vehicles"):
+        MissionPlan.from_wire(m)

@@ -27,3 +27,34 @@ def test_bad_scenario_is_exit_2_with_one_line(capsys, tmp_path):
     assert main(["smoke", "--set", "agents=-1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("swarmd stress: scenario") and err.count("\n") == 1
+
+
+def test_sigterm_writes_the_summary_of_what_is_done_and_leaves_no_worker_behind(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "stress", "smoke", "--seeds", "6", "--jobs", "2",
+                          "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    workers: set[str] = set()
+    end = time.monotonic() + 60
+    while time.monotonic() < end and len(workers) < 2:
+        workers |= set(subprocess.run(["pgrep", "-P", str(p.pid)], capture_output=True, text=True).stdout.split())
+        time.sleep(0.2)
+    assert len(workers) >= 2  # the pool is up and computing
+    time.sleep(1.0)
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 130, out[-1500:]
+    assert "interrupted" in out and (tmp_path / "summary.json").exists()
+    time.sleep(0.5)
+    def running(pid: str) -> bool:  # a zombie (dead, not yet reaped by init) does not count
+        try:
+            return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    assert [w for w in workers if running(w)] == []

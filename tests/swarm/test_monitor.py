@@ -125,3 +125,31 @@ def test_live_min_separation_over_the_truth_fed_in():
 def test_monitor_config_refuses_bad_values(bad):
     with pytest.raises(ValueError, match="monitor"):
         MonitorConfig(**bad)
+
+
+def test_a_vehicle_never_heard_ends_the_run_at_the_join_timeout_naming_it():
+    """Two hosts that never join: this host's vehicles 1-2 fly, 3-4 never report. join_timeout_s after the
+    first local take-off the run ends (every local vehicle lands), naming the missing ids; a swarm that is
+    complete is not ended by it."""
+    plan = plan_from_task("circle", 4, time_limit_s=30.0)
+    spawn = np.column_stack([np.arange(4) * 3.0, np.zeros(4), np.zeros(4)])
+    m = MissionMonitor(plan, 4, [0, 1], spawn, 100.0, cfg=MonitorConfig(join_timeout_s=10.0))
+    m.on_status(1, {"phase": "ready"})
+    m.on_status(2, {"phase": "ready"})
+    assert m.step(150.0, 0).ended is None and m.first_takeoff_s is None  # nobody airborne: no clock yet
+    m.on_status(1, {"phase": "takeoff"})
+    m.step(151.0, 0)
+    assert m.first_takeoff_s == pytest.approx(51.0) and m.missing() == [3, 4]
+    assert m.step(161.0, 0).ended is None
+    s = m.step(161.5, 0)
+    assert s.ended == "join timeout: vehicles 3,4 never reported 10 s after take-off" and s.send_land
+    assert m.missing_at_end == [3, 4]
+    # a remote host's vehicle airborne does not start this host's clock; a complete swarm is never ended by it
+    m2 = MissionMonitor(plan, 4, [0, 1], spawn, 100.0, cfg=MonitorConfig(join_timeout_s=10.0))
+    m2.on_status(3, {"phase": "flying"})
+    m2.step(101.0, 0)
+    assert m2.first_takeoff_s is None
+    for j in range(1, 5):
+        m2.on_status(j, {"phase": "flying"})
+    m2.step(102.0, 0)
+    assert m2.step(130.0, 0).ended is None and m2.missing() == []
