@@ -410,6 +410,9 @@ def open_transport(cfg: AgentConfig):
     backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
                                          multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
                                          hub=cfg.swarm))
+    # where it listens is what its peers are told: a loopback address here is unreachable from other hosts
+    log.info("agent %d: transport %s, listening on %s, connecting to %s, multicast scouting %s", cfg.id, t.backend,
+             ", ".join(t.listen) or "-", ", ".join(t.connect) or "-", "on" if t.multicast_scouting else "off")
     return impaired(cfg, backend, time.monotonic)
 
 

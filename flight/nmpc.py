@@ -66,11 +66,14 @@ class NmpcConfig:
     # limit and walked vehicles down the ladder (virtual-time sweep in docs/flight.md#saturation).
     motor_headroom: float = 0.2
     motor_headroom_stages: int = 1
-    slack_l1: float = 5e3
+    # the exact-penalty slack's weights; the L1 weight must outbid any pull of the reference (a goal or a
+    # crowd inside a barrier: at 5e3 the lockstep kill scenario saw references win, to 0.20 m), and the IPM's
+    # initial barrier follows it to the cost's scale (at 5e4 with mu0 = 100, 22 % of solves failed)
+    slack_l1: float = 5e4
     slack_l2: float = 50.0
     hpipm_mode: str = "speed_abs"  # hpipm's paths only; riccati has one exit test (flight/riccati_qp.c)
     hpipm_iter_max: int = 30  # the IPM iteration limit, riccati's too
-    hpipm_mu0: float = 100.0  # the initial barrier at the cost's scale: 5-6 IPM iterations instead of 17 (both IPMs)
+    hpipm_mu0: float = 1000.0  # the initial barrier at the cost's scale (the slack's L1 weight): both IPMs
     # "riccati": the QP-data function and swarmd's own Riccati IPM in one compiled C call
     # (flight/riccati_qp.c); "direct": the same with hpipm, its structures kept between steps
     # (flight/hpipm_qp.c); "casadi": CasADi's conic('hpipm'), which rebuilds them every call. Same QP;

@@ -319,13 +319,14 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                 _partition(cfg, layout, mon, cut, now - t0, progress, netns)
             was_active = mon.active_at is not None
             step = mon.step(now, agents_exited=sum(p.poll() is not None for p in agents.procs))
-            if step.ended and mon.missing_at_end:
-                mon.end_reason = step.ended = step.ended + peers.why_missing()
+            ended = step.ended
+            if ended and mon.missing_at_end:  # name the peers never reached beside the vehicles never heard
+                mon.end_reason = ended = ended + peers.why_missing()
             if not was_active and mon.active_at is not None:
                 cpu_marks["active"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
             if step.ended:
                 cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
-                print(f"\n[launch] {step.ended}: landing every vehicle of this host", file=progress, flush=True)
+                print(f"\n[launch] {ended}: landing every vehicle of this host", file=progress, flush=True)
             if step.send_land:
                 _land(bus, keys, cfg.swarm, local, host, encode, Command)
             if step.stop:
@@ -676,7 +677,7 @@ def main(argv: list[str]) -> int:
 
     try:
         s = run_launch(cfg, out, stop_flag=lambda: stop["n"] > 0)
-    except NetnsError as e:
+    except (NetnsError, OSError) as e:  # namespaces that cannot be built, an address this host does not have
         print(f"swarmd launch: {e}", file=sys.stderr)
         return 2
     ok = s["violation_steps"] == 0 and s["agents_reported"] == len(cfg.local) and not s["missing_vehicles"]

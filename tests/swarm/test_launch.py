@@ -116,12 +116,20 @@ def test_ctrl_c_lands_every_vehicle_then_stops_daemons_and_simulator_without_orp
     assert alive == []  # every daemon and the simulator are gone
 
 
-def _two_hosts(tmp_path, offset_s: float, base: int) -> tuple[dict, dict]:
+def _two_hosts(tmp_path, offset_s: float, base: int, layout=None) -> tuple[dict, dict]:
+    """Hosts A (vehicles 1-2) and B (3-4, joining A): on one loopback, or with ``layout`` in two network
+    namespaces on a bridge, each with its own stack and address (the field's case)."""
     common = [sys.executable, "-m", "agent.cli", "launch", "--agents", "4", "--task", "circle", "--time-limit", "40"]
-    a = subprocess.Popen([*common, "--host-vehicles", "1-2", "--base-port", str(base), "--out", str(tmp_path / "a")],
+    ns_a, ns_b, addr_a, addr_b = [], [], "127.0.0.1", "127.0.0.1"
+    if layout is not None:
+        va, vb = layout.vehicles
+        ns_a, ns_b, addr_a, addr_b = layout.exec_prefix(va), layout.exec_prefix(vb), layout.addr(va), layout.addr(vb)
+    a = subprocess.Popen([*ns_a, *common, "--host-vehicles", "1-2", "--base-port", str(base), "--listen-addr", addr_a,
+                          "--out", str(tmp_path / "a")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
-    b = subprocess.Popen([*common, "--host-vehicles", "3-4", "--base-port", str(base + 200), "--peer",
-                          f"tcp/127.0.0.1:{base + 150}", "--clock-offset", str(offset_s), "--out", str(tmp_path / "b")],
+    b = subprocess.Popen([*ns_b, *common, "--host-vehicles", "3-4", "--base-port", str(base + 200), "--listen-addr",
+                          addr_b, "--peer", f"tcp/{addr_a}:{base + 150}", "--clock-offset", str(offset_s),
+                          "--out", str(tmp_path / "b")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
     try:
         a.wait(240)
@@ -137,8 +145,18 @@ def _two_hosts(tmp_path, offset_s: float, base: int) -> tuple[dict, dict]:
 
 @pytest.mark.slow
 def test_two_launch_hosts_fly_one_mission_and_bound_their_clocks(tmp_path):
+    """docs/deploy.md: the two-host recipe across two network stacks (namespaces on a bridge: nothing is shared
+    but the network), then a 50 ms clock offset refused (on loopback)."""
+    from swarm import netns
+
     base = _free_base() + 2000
-    sa, sb = _two_hosts(tmp_path / "ten", 0.010, base)
+    layout = netns.create([153, 154])
+    try:
+        sa, sb = _two_hosts(tmp_path / "ten", 0.010, base, layout)
+    finally:
+        netns.destroy(layout)
+    assert sb["listen"] == f"tcp/{layout.addr(154)}:{base + 350}" and sb["peers"] == {
+        f"tcp/{layout.addr(153)}:{base + 150}": "reachable"}
     for s in (sa, sb):
         assert s["violation_steps"] == 0 and s["min_separation_all_hosts_20hz_m"] >= 0.5, s
         assert s["all_covered"], s["end_reason"]  # coverage from the union of both hosts' ground truth
@@ -170,3 +188,27 @@ def test_launch_with_the_px4_estimator_widens_the_mission_and_spawn_spacing():
     assert ds.min() >= d_eff_m(cfg)
     with pytest.raises(ValueError, match="needs the realism profile"):
         LaunchConfig(agents=2, estimator="px4-sih", realism=False)
+
+
+@pytest.mark.parametrize("kw, message", [
+    (dict(listen_addr="nope"), "--listen-addr 'nope': expected an IP address"),
+    (dict(join_timeout_s=0.1), "--join-timeout must be in"),
+    (dict(partition=(1.0, 2.0, 3.0)), "--partition takes a vehicle's network link down: it needs --netns"),
+    (dict(netns=True, peers=("tcp/10.0.0.1:7447",)), "--netns runs the whole swarm on this host's bridge"),
+    (dict(netns=True, partition=(9.0, 2.0, 3.0)), "--partition VEHICLE:AFTER_S:DURATION_S"),
+])
+def test_multi_host_settings_are_validated(kw, message):
+    from swarm.launch import LaunchConfig
+
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        LaunchConfig(agents=4, **kw)
+
+
+def test_bad_partition_and_an_address_this_host_lacks_are_one_line_errors(tmp_path):
+    for args, text in ((["--partition", "2:x"], "--partition '2:x': expected VEHICLE:AFTER_S:DURATION_S"),
+                       (["--listen-addr", "10.9.9.9", "--base-port", str(_free_base() + 60)],
+                        "cannot open a Zenoh session")):
+        p = subprocess.run([sys.executable, "-m", "agent.cli", "launch", "--agents", "2", "--out", str(tmp_path), *args],
+                           capture_output=True,
+                           text=True, timeout=120, env=ENV)
+        assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
