@@ -5,8 +5,9 @@ opens a session with the daemon's transport settings (peer mode, lease 1 s), dec
 token and waits until it sees every other one's: the daemon's join (liveliness and beacons ride the
 same sessions). Discovery either by explicit peers (every process connects to one endpoint in the root
 namespace, as the daemons connect to their launcher) or by Zenoh multicast scouting (no endpoints).
-The time per process is from its start to the last token it sees; each start is a fresh set of
-processes. Needs root.
+The time per process is from when it begins opening its session (its Python start-up excluded; the
+processes start one after another, so the first ones also wait for the later ones) to the last token
+it sees; each start is a fresh set of processes and namespaces. Needs root.
 
     swarmd bench discovery --daemons 10 --starts 10 --mode scouting
 """

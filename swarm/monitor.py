@@ -136,7 +136,9 @@ class MissionMonitor:
         land = now_s >= self._next_land
         if land:
             self._next_land = now_s + cfg.land_repeat_s
-        down = [j for j, s in self.statuses.items() if j - 1 in self.local and s.get("phase") in DOWN_PHASES]
+        # down: a phase on the ground, or PX4 flying it (external) and reporting it disarmed (PX4's Land finished)
+        down = [j for j, s in self.statuses.items() if j - 1 in self.local and (
+            s.get("phase") in DOWN_PHASES or (s.get("phase") == "external" and s.get("armed") is False))]
         stop = (len(down) == len(self.local) or agents_exited == len(self.local)
                 or now_s - self._landing_since > cfg.landing_timeout_s)
         return MonitorStep(send_land=land, stop=stop)

@@ -1,4 +1,4 @@
-"""The daemon's join timeout (agent/daemon.py, docs/agent.md#join-timeout), on the daemon's own cores in the
+"""The daemon's join timeout (agent/daemon.py, docs/deploy.md#joining-before-flying), on the daemon's own cores in the
 lockstep harness: a mission that names a vehicle no daemon ever hears lands every vehicle that is up."""
 
 import dataclasses

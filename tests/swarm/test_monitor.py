@@ -153,3 +153,16 @@ def test_a_vehicle_never_heard_ends_the_run_at_the_join_timeout_naming_it():
         m2.on_status(j, {"phase": "flying"})
     m2.step(102.0, 0)
     assert m2.step(130.0, 0).ended is None and m2.missing() == []
+
+
+def test_a_vehicle_px4_landed_counts_as_down_once_disarmed():
+    """After a partition PX4 flies the vehicle (its daemon watches, phase external); the launcher's land makes
+    the daemon command PX4's Land. Once PX4 reports it disarmed the run stops, without waiting out the timeout."""
+    plan, m = monitor()
+    assert m.step(101.0, 3).ended  # ended: landing
+    m.on_status(1, {"phase": "landed"})
+    m.on_status(2, {"phase": "landed"})
+    m.on_status(3, {"phase": "external", "armed": True})
+    assert not m.step(102.0, 0).stop
+    m.on_status(3, {"phase": "external", "armed": False})
+    assert m.step(103.0, 0).stop
