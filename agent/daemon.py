@@ -239,8 +239,8 @@ class Agent:
         return [v for v in self.plan.vehicles if v not in heard]
 
     def _check_join(self, now_s: float) -> list[bytes]:
-        """docs/deploy.md#joining-before-flying: airborne join_timeout_s without ever hearing a vehicle the mission names,
-        this one lands: it cannot keep clear of a vehicle it has no beacon from."""
+        """docs/deploy.md#joining-before-flying: airborne join_timeout_s without ever hearing a vehicle the
+        mission names, this one lands: it cannot keep clear of a vehicle it has no beacon from."""
         t_off = self.report.takeoff_s
         if (self.join_failed or t_off is None or not self.session.flying or self.held_by_command
                 or now_s - t_off < self.cfg.safety.join_timeout_s):

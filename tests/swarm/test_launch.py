@@ -208,7 +208,6 @@ def test_bad_partition_and_an_address_this_host_lacks_are_one_line_errors(tmp_pa
     for args, text in ((["--partition", "2:x"], "--partition '2:x': expected VEHICLE:AFTER_S:DURATION_S"),
                        (["--listen-addr", "10.9.9.9", "--base-port", str(_free_base() + 60)],
                         "cannot open a Zenoh session")):
-        p = subprocess.run([sys.executable, "-m", "agent.cli", "launch", "--agents", "2", "--out", str(tmp_path), *args],
-                           capture_output=True,
-                           text=True, timeout=120, env=ENV)
+        p = subprocess.run([sys.executable, "-m", "agent.cli", "launch", "--agents", "2", "--out", str(tmp_path),
+                            *args], capture_output=True, text=True, timeout=120, env=ENV)
         assert p.returncode == 2 and text in p.stderr and "Traceback" not in p.stderr, p.stderr
