@@ -159,6 +159,24 @@ class SafetySection:
 
 
 @dataclass(frozen=True)
+class SecuritySection:
+    """Who may task and stop this vehicle (docs/security.md)."""
+
+    # the operators' Ed25519 public keys (``swarmd keys operator``): missions and commands must carry a valid,
+    # fresh, not-replayed signature of one of them. Empty: not authenticated (any process that reaches the
+    # swarm's Zenoh can task or stop it; the daemon says so at start)
+    operator_keys: tuple[str, ...] = ()
+    window_s: float = 30.0  # a signed record's stamp this close to the swarm clock (risk-reducing commands: any)
+    # where the last accepted sequence number per operator is kept across restarts; "": the state directory
+    # ($STATE_DIRECTORY, else ~/.local/state/swarmd)/replay-<swarm>-<id>.json
+    replay_state: str = ""
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.window_s <= 3600.0:
+            raise ValueError("window_s must be in [1, 3600] s")
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     id: int = 1
     swarm: str = "default"
@@ -170,6 +188,7 @@ class AgentConfig:
     planner: PlannerSection = field(default_factory=PlannerSection)
     control: ControlSection = field(default_factory=ControlSection)
     safety: SafetySection = field(default_factory=SafetySection)
+    security: SecuritySection = field(default_factory=SecuritySection)
 
     def __post_init__(self) -> None:
         from transport.keys import KeyExprError, check_swarm

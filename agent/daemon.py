@@ -30,6 +30,7 @@ from agent.clock import ClockOffsetEstimator
 from agent.config import AgentConfig
 from agent.mission import MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
+from agent.security import Authority
 from flight.controller import ControllerConfig, FlightController
 from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
@@ -63,13 +64,16 @@ class Agent:
     """The daemon's decisions, called once per control tick with both clocks (no I/O of its own:
     the backend it publishes to is injected)."""
 
-    def __init__(self, cfg: AgentConfig, backend, session: FlightSession, planner, *, swarm_clock) -> None:
+    def __init__(self, cfg: AgentConfig, backend, session: FlightSession, planner, *, swarm_clock,
+                 authority: Authority | None = None) -> None:
         self.cfg = cfg
         self.backend = backend
         self.session = session
         self.planner = planner
         self.clock = swarm_clock
         sw, vid = cfg.swarm, cfg.id
+        # who may task and stop it (docs/security.md)
+        self.authority = authority if authority is not None else Authority(cfg.security, sw, vid)
         self.beacons = BeaconPublisher(backend, sw, vid)
         self.offsets = ClockOffsetEstimator(vid)
         self.neighbours = BeaconNeighbourSource(backend, sw, vid, clock_bound_s=lambda: self._clock_bound)
@@ -158,6 +162,8 @@ class Agent:
                 continue
             if self._mission_rec is None or (m.mission_id != self._mission_rec.mission_id
                                              and m.stamp_s > self._mission_rec.stamp_s):
+                if self.authority.admit(m, t_sw) is not None:
+                    continue  # not from an operator of this swarm (counted and logged)
                 self._mission_rec, self.plan = m, plan
                 self.progress, self.mission_done = None, False
                 self.report.mission_id = m.mission_id
@@ -170,6 +176,8 @@ class Agent:
                 continue
             if c.target_id not in (-1, self.cfg.id) or self._cmd_seen.get(c.sender, -1) >= c.seq:
                 continue  # not ours, or a repeat (commands are idempotent and re-sent)
+            if self.authority.admit(c, t_sw) is not None:
+                continue  # unsigned, forged, replayed or stale (counted and logged)
             self._cmd_seen[c.sender] = c.seq
             self.command(now_s, c.command, c.sender)
 
@@ -369,7 +377,8 @@ class Agent:
                 # a landing that will not finish shows here (stage on_ground, still armed), and faults with cause
                 "armed": bool(st.armed), "land_stage": s.landing_stage.value if s.landing_stage else "",
                 "faults": s.fault_ticks, "last_fault": s.last_fault[:64],
-                "missing": ",".join(map(str, self.missing_vehicles()))[:64]}
+                "missing": ",".join(map(str, self.missing_vehicles()))[:64],
+                "secured": self.authority.secured, "refused_ops": sum(self.authority.rejected.counts.values())}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))
@@ -455,6 +464,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     backend = open_transport(cfg)
     try:
         planner = make_planner(cfg, backend)
+        authority = Authority(cfg.security, cfg.swarm, cfg.id)
     except ValueError as e:
         backend.close()
         print(f"swarmd agent: config error: {e}", file=sys.stderr)
@@ -468,7 +478,10 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     notify.send("EXTEND_TIMEOUT_USEC=120000000", f"STATUS=NMPC ready ({session.ctrl.nmpc.how}); connecting")
     offset = cfg.clock_offset_s
     clock = (lambda: time.time() + offset) if offset else time.time
-    agent = Agent(cfg, backend, session, planner, swarm_clock=clock)
+    agent = Agent(cfg, backend, session, planner, swarm_clock=clock, authority=authority)
+    if not authority.secured:
+        log.warning("agent %d: missions and commands are not authenticated (no [security] operator_keys): any "
+                    "process that reaches swarm %r's Zenoh can task, land or estop this vehicle", cfg.id, cfg.swarm)
 
     class _Nbrs:  # the NMPC's neighbours: beacons, validated by the controller
         def latest(self):
@@ -516,6 +529,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         out = {"id": cfg.id, "events": rep.events, "refusal": rep.refusal,
                "mission": rep.mission_id, "outcome": rep.outcome, "stages": rep.stages,
                "missing_vehicles": agent.missing_vehicles(), "join_timeout_landed": bool(agent.join_failed),
+               "operator_records_refused": agent.authority.rejected.counts, "secured": agent.authority.secured,
                **flight_report(runner, life), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
                "clock_bound_ms": round(1e3 * agent._clock_bound, 3),
                "clock_offsets_ms": {str(j): round(1e3 * o.offset_s, 3)

@@ -25,8 +25,20 @@ def _session(args):
                                       multicast_scouting=args.scout, lease_ms=1000))
 
 
-def _common(p: argparse.ArgumentParser) -> None:
+def _signer(args):
+    """The operator's signer from ``--key`` (None: unsigned, for a swarm without [security] operator_keys)."""
+    if not getattr(args, "key", ""):
+        return None
+    from transport.signing import Signer
+
+    return Signer.from_file(args.key)
+
+
+def _common(p: argparse.ArgumentParser, *, signs: bool = True) -> None:
     p.add_argument("--swarm", default="default")
+    if signs:
+        p.add_argument("--key", default="", help="the operator's private key (swarmd keys operator): signs what "
+                                                 "is sent")
     p.add_argument("--peer", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--listen", action="append", default=[])
     p.add_argument("--scout", action="store_true", help="find the swarm by multicast scouting")
@@ -69,12 +81,16 @@ def mission_main(argv: list[str]) -> int:
         plan = plan_from_task(args.task, args.agents, altitude_m=args.altitude, time_limit_s=args.time_limit,
                               mission_id=args.id or f"m-{int(time.time())}",
                               vehicles=parse_vehicles(args.vehicles, "--vehicles"), **kw)
+        signer = _signer(args)
         bus = _session(args)
     except (MissionError, ValueError, OSError) as e:
         print(f"swarmd mission: {e}", file=sys.stderr)
         return 2
     sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
-    rec = plan.to_wire(1, time.time())
+    # sequence numbers must grow across invocations (a signed swarm refuses one not above the last it took)
+    rec = plan.to_wire(int(time.time() * 1000), time.time())
+    if signer is not None:
+        rec = signer.sign(rec)
     seen: dict[int, dict] = {}
     end = time.monotonic() + args.wait
     try:
@@ -106,6 +122,7 @@ def command_main(argv: list[str]) -> int:
     _common(p)
     args = p.parse_args(argv)
     try:
+        signer = _signer(args)
         bus = _session(args)
     except (ValueError, OSError) as e:
         print(f"swarmd command: {e}", file=sys.stderr)
@@ -117,12 +134,13 @@ def command_main(argv: list[str]) -> int:
     end = time.monotonic() + args.wait
     try:
         while time.monotonic() < end:
-            bus.publish(keys.key(args.swarm, "cmd", 0),
-                        encode(Command(args.target, seq, time.time(), args.command, "cli")), realtime=True)
+            cmd = Command(args.target, seq, time.time(), args.command, "cli")
+            bus.publish(keys.key(args.swarm, "cmd", 0), encode(signer.sign(cmd) if signer else cmd), realtime=True)
             t_next = time.monotonic() + 0.5
             while time.monotonic() < t_next:
                 for i, s in _statuses(sub).items():
-                    if s.get("last_command", "").startswith(f"{args.command} from cli") and i not in acked:
+                    who = signer.name if signer else "cli"
+                    if s.get("last_command", "").startswith(f"{args.command} from {who}") and i not in acked:
                         acked.add(i)
                         last_new = time.monotonic()
                 time.sleep(0.05)
@@ -141,7 +159,7 @@ def status_main(argv: list[str]) -> int:
 
     p = argparse.ArgumentParser(prog="swarmd status", description="the daemons of a running swarm, one line each")
     p.add_argument("--expect", default="", metavar="IDS", help="vehicle ids that should answer, e.g. 1-10")
-    _common(p)
+    _common(p, signs=False)
     p.set_defaults(wait=3.0)  # statuses come at 2 Hz: a few seconds hears every daemon
     args = p.parse_args(argv)
     try:

@@ -66,6 +66,7 @@ class LaunchConfig:
     join_timeout_s: float = JOIN_TIMEOUT_S  # from the first take-off: one never heard by then lands the swarm
     netns: bool = False  # every daemon in its own network namespace on a bridge (root, Linux)
     partition: tuple[float, float, float] = ()  # (vehicle id, after the mission is active s, for s): --netns
+    insecure: bool = False  # missions and commands unsigned (by default a throwaway operator key signs them)
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= 50:
@@ -234,6 +235,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     bus = open_backend(SessionConfig(listen=(endpoint(addr, zp),), connect=tuple(cfg.peers), lease_ms=1000))
     peers = PeerProbe(cfg.peers)
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
+    signer, security_text = _operator(cfg, out_dir, host)
+    print(f"[launch] security: {security_text}", file=progress, flush=True)
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
     # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know (each
@@ -268,13 +271,15 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                     "--summary", str(out_dir / f"agent{vid}.json")]
             if bundle:
                 args += ["--bundle", bundle]
-            cfg_path = _agent_toml(cfg, out_dir, vid, i)
+            cfg_path = _agent_toml(cfg, out_dir, vid, i, signer)
             if cfg_path:
                 args += ["--config", str(cfg_path)]
             log = open(out_dir / f"agent{vid}.log", "w")
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                                  preexec_fn=_die_with_parent))
-        mission_rec = plan.to_wire(1, time.time())
+        mission_rec = plan.to_wire(int(time.time() * 1000), time.time())  # sequence numbers grow across runs
+        if signer is not None:
+            mission_rec = signer.sign(mission_rec)
         next_pub, next_print, next_sample = 0.0, 0.0, 0.0
         while True:
             now = time.monotonic()
@@ -328,7 +333,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                 cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
                 print(f"\n[launch] {ended}: landing every vehicle of this host", file=progress, flush=True)
             if step.send_land:
-                _land(bus, keys, cfg.swarm, local, host, encode, Command)
+                _land(bus, keys, cfg.swarm, local, host, encode, Command, signer)
             if step.stop:
                 break
             if now >= next_print:
@@ -376,6 +381,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     summary["min_separation_all_hosts_20hz_m"] = round(mon.live_min_m, 3) if math.isfinite(mon.live_min_m) else None
     summary["host_vehicles"] = [i + 1 for i in local]
     summary["listen"] = endpoint(addr, zp)
+    summary["security"] = security_text
     summary["missing_vehicles"] = mon.missing()
     summary["peers"] = peers.report()
     if layout:
@@ -419,10 +425,22 @@ def _partition(cfg: LaunchConfig, layout, mon, cut: dict, t: float, progress, ne
         print(f"\n[launch] partition: vehicle {int(vid)}'s link is back", file=progress, flush=True)
 
 
-def _land(bus, keys, swarm: str, local: list[int], host: str, encode, Command) -> None:
+def _land(bus, keys, swarm: str, local: list[int], host: str, encode, Command, signer=None) -> None:
     seq = int(time.time() * 1000)
     for i in local:
-        bus.publish(keys.key(swarm, "cmd", 0), encode(Command(i + 1, seq, time.time(), "land", host)), realtime=True)
+        cmd = Command(i + 1, seq, time.time(), "land", host)
+        bus.publish(keys.key(swarm, "cmd", 0), encode(signer.sign(cmd) if signer else cmd), realtime=True)
+
+
+def _operator(cfg: LaunchConfig, out_dir: Path, host: str):
+    """This host's throwaway operator key in the run folder (docs/security.md): its daemons trust only it, and
+    it signs this launcher's mission and land commands. None with --insecure."""
+    if cfg.insecure:
+        return None, "insecure (--insecure): any process that reaches the swarm's Zenoh can task or stop it"
+    from transport.signing import Signer, write_operator_key
+
+    priv, pub = write_operator_key(out_dir / "keys", host, force=True)
+    return Signer.from_file(priv), f"missions and commands signed by a throwaway operator key ({pub})"
 
 
 def plan_mission(cfg: LaunchConfig) -> MissionPlan:
@@ -462,10 +480,13 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
     return tree
 
 
-def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int) -> Path | None:
+def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int, signer=None) -> Path | None:
     import tomli_w
 
     tree = agent_tree(cfg, vid, i)
+    if signer is not None:  # trust this host's operator only; the replay state stays in the run folder
+        tree["security"] = {"operator_keys": [str(out_dir / "keys" / f"{signer.name}.pub")],
+                            "replay_state": str(out_dir / f"agent{vid}.replay.json")}
     if not tree:
         return None
     p = out_dir / f"agent{vid}.toml"
@@ -645,6 +666,9 @@ def main(argv: list[str]) -> int:
                         "(exit 1, naming it)")
     p.add_argument("--netns", action="store_true",
                    help="every daemon in its own network namespace on a bridge, as on a field network (root)")
+    p.add_argument("--insecure", action="store_true",
+                   help="unsigned missions and commands (by default a throwaway operator key in the run folder "
+                        "signs them and the daemons trust only it)")
     p.add_argument("--partition", default="", metavar="VEHICLE:AFTER_S:DURATION_S",
                    help="with --netns: take the vehicle's link down AFTER_S into the mission for DURATION_S")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
@@ -657,7 +681,8 @@ def main(argv: list[str]) -> int:
                            planner_wake=a.planner_wake, qp_interface=a.qp_interface, estimator=a.estimator,
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
-                           join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition))
+                           join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition),
+                           insecure=a.insecure)
         plan_mission(cfg)
         resolve_planner(cfg)
     except (ValueError, MissionError) as e:

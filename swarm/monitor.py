@@ -40,6 +40,7 @@ class MonitorConfig:
     margin_s: float = 30.0
     land_repeat_s: float = 2.0  # land commands are idempotent; one may be lost
     landing_timeout_s: float = 40.0
+    outcome_grace_s: float = 5.0  # after every agent reports "complete", how long truth may take to agree
     join_timeout_s: float = JOIN_TIMEOUT_S  # from the first local take-off, every swarm vehicle must have reported
 
     def __post_init__(self) -> None:
@@ -74,6 +75,7 @@ class MissionMonitor:
         self.pos_at_end: np.ndarray | None = None
         self._reached_alt = np.zeros(n, dtype=bool)
         self._refusing_since: float | None = None
+        self._done_since: float | None = None
         self._landing_since: float | None = None
         self._next_land = -math.inf
         self._deadline = t0_s + cfg.startup_s + plan.time_limit_s + cfg.margin_s
@@ -165,7 +167,14 @@ class MissionMonitor:
         if self.covered_at is not None and t - self.covered_at > cfg.covered_hold_s:
             return "covered"
         if len(done) == self.n:
-            return "agents report the mission " + ",".join(sorted({s["outcome"] for s in done}))
+            outcomes = sorted({s["outcome"] for s in done})
+            # the daemons judge coverage on their estimates, this monitor on ground truth (docs/design.md §6): a
+            # "complete" lets it go on judging for outcome_grace_s, so the run does not end a moment before the
+            # truth shows the goals covered (a CI run ended with two goals 0.23 and 0.31 m off that way)
+            self._done_since = self._done_since if self._done_since is not None else now_s
+            if outcomes != ["complete"] or self.covered_at is not None or \
+                    now_s - self._done_since > cfg.outcome_grace_s:
+                return "agents report the mission " + ",".join(outcomes)
         if self.active_at is not None and t - self.active_at > self.plan.time_limit_s + cfg.time_limit_grace_s:
             return "time limit"
         if self._refusing_since is not None and now_s - self._refusing_since > cfg.refusal_s:

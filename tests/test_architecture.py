@@ -20,7 +20,7 @@ FORBIDDEN = {
 }
 # third-party imports allowed in the low layers
 THIRD_PARTY = {
-    "transport": {"numpy", "msgpack", "zenoh"},
+    "transport": {"numpy", "msgpack", "zenoh", "cryptography"},
     "flight": {"numpy", "casadi", "pymavlink"},
 }
 HEAVY = {"torch", "matplotlib", "onnx"}  # lazy only (inside functions), never at module level outside learn/

@@ -11,8 +11,10 @@ vehicle id in the payload equals the id in the key) and raises :class:`WireError
 | emb | id, round, layer, seq, t, h (F float32 as bytes) | GATP embeddings |
 | status | id, seq, t, state, info (small map) | health, telemetry |
 | ping / pong | id, seq, t, to; pong adds ts (ping's t), tr (receiver time) | clock offset, keyed `ping/<to>` |
-| mission | mid, seq, t, task, goals (G x 2 f), alt, limit, params | retrievable by late joiners |
-| cmd | id (target, -1 all), seq, t, cmd (hold/land/estop), from | commands |
+| mission | mid, seq, t, task, goals (G x 2 f), alt, limit, params; from, sig (optional) | retrievable by late joiners |
+| cmd | id (target, -1 all), seq, t, cmd (hold/land/estop), from; sig (optional) | commands |
+
+``from`` and ``sig`` on missions and commands are the operator and its Ed25519 signature (transport/signing.py).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ MAX_GOALS = 2000
 MAX_STR = 64
 MAX_INFO_ITEMS = 32
 MAX_ID = 65535
+MAX_SIG_BYTES = 128
 COMMANDS = ("hold", "land", "estop")
 
 
@@ -96,6 +99,8 @@ class Mission:
     altitude_m: float = 2.0
     time_limit_s: float = 120.0
     params: dict = field(default_factory=dict)
+    sender: str = ""  # the operator who signed it (transport/signing.py); "" unsigned
+    sig: bytes = b""
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,7 @@ class Command:
     stamp_s: float
     command: str
     sender: str
+    sig: bytes = b""  # the sender's Ed25519 signature (transport/signing.py); b"" unsigned
 
 
 TYPES = {Beacon: "beacon", Embedding: "emb", Status: "status", Ping: "ping", Pong: "pong", Mission: "mission",
@@ -133,8 +139,12 @@ def encode(rec) -> bytes:
         body = {"mid": rec.mission_id, "seq": rec.seq, "t": rec.stamp_s, "task": rec.task,
                 "goals": np.asarray(rec.goals_ne_m, dtype=float).tolist(), "alt": rec.altitude_m,
                 "limit": rec.time_limit_s, "params": rec.params}
+        if rec.sender or rec.sig:
+            body |= {"from": rec.sender, "sig": bytes(rec.sig)}
     elif isinstance(rec, Command):
         body = {"id": rec.target_id, "seq": rec.seq, "t": rec.stamp_s, "cmd": rec.command, "from": rec.sender}
+        if rec.sig:
+            body["sig"] = bytes(rec.sig)
     else:
         raise TypeError(f"not a wire record: {type(rec).__name__}")
     data = _pack(TYPES[type(rec)], body)
@@ -278,11 +288,20 @@ def _mission(b: dict) -> Mission:
     if not np.all(np.isfinite(g)):
         raise WireError("non_finite", "'goals' holds non-finite values")
     return Mission(_get(b, "mid", str), _get(b, "seq", int), _get(b, "t", float), _get(b, "task", str), g,
-                   _get(b, "alt", float), _get(b, "limit", float), _small_map(b, "params"))
+                   _get(b, "alt", float), _get(b, "limit", float), _small_map(b, "params"),
+                   _get(b, "from", str) if "from" in b else "", _sig(b))
 
 
 def _command(b: dict) -> Command:
     cmd = _get(b, "cmd", str)
     if cmd not in COMMANDS:
         raise WireError("range", f"unknown command {cmd!r} (known: {', '.join(COMMANDS)})")
-    return Command(_vid(b, allow_all=True), _get(b, "seq", int), _get(b, "t", float), cmd, _get(b, "from", str))
+    return Command(_vid(b, allow_all=True), _get(b, "seq", int), _get(b, "t", float), cmd, _get(b, "from", str),
+                   _sig(b))
+
+
+def _sig(b: dict) -> bytes:
+    v = b.get("sig", b"")
+    if not isinstance(v, bytes) or len(v) > MAX_SIG_BYTES:
+        raise WireError("malformed", f"'sig' must be at most {MAX_SIG_BYTES} bytes")
+    return v

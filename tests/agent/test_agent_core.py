@@ -23,7 +23,8 @@ _hubs = itertools.count()
 
 
 class AgentLoop:
-    def __init__(self, spawn_ne, *, battery_land_pct=20.0, drain=1.0, realism=False, bundle=None) -> None:
+    def __init__(self, spawn_ne, *, battery_land_pct=20.0, drain=1.0, realism=False, bundle=None,
+                 config: dict | None = None) -> None:
         self.hub = f"agent-core-{next(_hubs)}"
         n = len(spawn_ne)
         sim = load_sim_config(vehicles=n, spawn_ne_m=tuple(map(tuple, spawn_ne)),
@@ -34,7 +35,8 @@ class AgentLoop:
         self.agents = []
         for i in range(n):
             cfg = load_agent_config(None, id=i + 1, swarm="t", **{"transport.backend": "memory",
-                                                                  "safety.battery_land_pct": battery_land_pct})
+                                                                  "safety.battery_land_pct": battery_land_pct,
+                                                                  **(config or {})})
             be = MemoryBackend(self.hub)
             if bundle is None:
                 planner = HungarianPlanner(i + 1, cfg.planner.period_s, cfg.planner.spatial_horizon_m)
@@ -47,14 +49,18 @@ class AgentLoop:
         self.alive = [True] * n
         self._cmd_seq = 0
 
-    def mission(self, goals_ne, time_limit_s=60.0, altitude_m=2.0) -> MissionPlan:
-        plan = MissionPlan("m-test", (Stage("file", np.asarray(goals_ne, dtype=float), time_limit_s),), altitude_m)
-        self.bus.publish(keys.key("t", "mission", 0), encode(plan.to_wire(1, self.fl.now_s)))
+    def mission(self, goals_ne, time_limit_s=60.0, altitude_m=2.0, signer=None, mission_id="m-test") -> MissionPlan:
+        plan = MissionPlan(mission_id, (Stage("file", np.asarray(goals_ne, dtype=float), time_limit_s),), altitude_m)
+        rec = plan.to_wire(1, self.fl.now_s)
+        self.bus.publish(keys.key("t", "mission", 0), encode(signer.sign(rec) if signer is not None else rec))
         return plan
 
-    def command(self, target: int, cmd: str) -> None:
+    def command(self, target: int, cmd: str, signer=None) -> Command:
         self._cmd_seq += 1
-        self.bus.publish(keys.key("t", "cmd", 0), encode(Command(target, self._cmd_seq, self.fl.now_s, cmd, "test")))
+        rec = Command(target, self._cmd_seq, self.fl.now_s, cmd, "test")
+        rec = signer.sign(rec) if signer is not None else rec
+        self.bus.publish(keys.key("t", "cmd", 0), encode(rec))
+        return rec
 
     def step(self) -> None:
         self.fl.step()

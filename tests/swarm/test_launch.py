@@ -31,7 +31,13 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
                    progress=open(os.devnull, "w"))
     assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s  # ground truth, every physics step
     assert s["physics_steps"] > 5000
-    assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == []
+    # secured by default: the daemons trusted only this run's operator key, which signed the mission and lands
+    assert s["security"].startswith("missions and commands signed by a throwaway operator key")
+    r1 = json.loads((tmp_path / "agent1.json").read_text())
+    assert r1["secured"] and r1["mission"] == s["mission"]["id"]
+    assert any(e["text"] == "land from launch-1" for e in r1["events"])
+    assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == [], \
+        {k: s[k] for k in ("end_reason", "uncovered_at_end", "mission_active_s", "wall_s")}
     assert s["clean_shutdown"] and set(s["agent_phases_at_end"].values()) == {"landed"}
     assert s["missed_ticks_pct_max"] < 5.0
     # the GATP rounds' Table I, as the daemons measured it

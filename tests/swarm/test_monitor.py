@@ -166,3 +166,30 @@ def test_a_vehicle_px4_landed_counts_as_down_once_disarmed():
     assert not m.step(102.0, 0).stop
     m.on_status(3, {"phase": "external", "armed": False})
     assert m.step(103.0, 0).stop
+
+
+def test_agents_complete_on_their_estimates_waits_for_the_truth_a_moment():
+    """The daemons judge on their estimates, the monitor on ground truth: every agent reporting "complete"
+    while the truth still has a goal 0.25 m off does not end the run at once; truth covering within the grace
+    ends it covered, and a truth that never agrees ends it after the grace, with the goal named."""
+    plan, m = monitor()
+    goals = plan.stages[0].goals_ne_m
+    m.on_truth(list(enumerate(at_altitude(goals + 3.0))))
+    m.step(101.0, 0)
+    off = goals.copy()
+    off[0, 0] += 0.25
+    m.on_truth(list(enumerate(at_altitude(off))))
+    for j in range(1, 4):
+        m.on_status(j, {"phase": "flying", "outcome": "complete"})
+    assert m.step(102.0, 0).ended is None and m.step(106.5, 0).ended is None
+    m.on_truth(list(enumerate(at_altitude(goals))))
+    assert m.step(106.8, 0).ended == "agents report the mission complete" and m.covered_at is not None
+    _, m2 = monitor()
+    m2.on_truth(list(enumerate(at_altitude(goals + 3.0))))
+    m2.step(101.0, 0)
+    m2.on_truth(list(enumerate(at_altitude(off))))
+    for j in range(1, 4):
+        m2.on_status(j, {"phase": "flying", "outcome": "complete"})
+    assert m2.step(102.0, 0).ended is None
+    assert m2.step(107.5, 0).ended == "agents report the mission complete"
+    assert [u["goal"] for u in m2.uncovered_at_end()] == [0]

@@ -1,0 +1,57 @@
+"""Whether a mission or a command may be acted on (docs/security.md): the daemon's use of the operator
+signatures in ``transport.signing``, with the replay state kept across restarts."""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+from agent.config import SecuritySection
+from transport.counters import RejectCounter
+from transport.signing import SigningKeyError, Verifier, load_public_key, load_replay_state, save_replay_state
+
+log = logging.getLogger("swarmd.security")
+
+
+def default_state_path(swarm: str, vehicle_id: int) -> Path:
+    base = os.environ.get("STATE_DIRECTORY") or str(Path.home() / ".local" / "state" / "swarmd")
+    return Path(base.split(":")[0]) / f"replay-{swarm}-{vehicle_id}.json"
+
+
+class Authority:
+    """``admit(rec, now_s)`` is None when ``rec`` may be acted on, else why not (counted and logged). With no
+    operator keys configured every record is admitted: the swarm is not authenticated (said once at start)."""
+
+    def __init__(self, cfg: SecuritySection, swarm: str, vehicle_id: int, *, save=save_replay_state) -> None:
+        self.rejected = RejectCounter(f"vehicle {vehicle_id} operator records", log)
+        self._save = save
+        self.verifier: Verifier | None = None
+        self.state_path: Path | None = None
+        if not cfg.operator_keys:
+            return
+        keys = {}
+        for path in cfg.operator_keys:
+            try:
+                keys[Path(path).stem] = load_public_key(path)
+            except SigningKeyError as e:
+                raise ValueError(f"security.operator_keys: {e}") from None
+        self.state_path = Path(cfg.replay_state) if cfg.replay_state else default_state_path(swarm, vehicle_id)
+        self.verifier = Verifier(keys, window_s=cfg.window_s, last_seq=load_replay_state(self.state_path))
+
+    @property
+    def secured(self) -> bool:
+        return self.verifier is not None
+
+    def admit(self, rec, now_s: float) -> str | None:
+        if self.verifier is None:
+            return None
+        why = self.verifier.check(rec, now_s)
+        if why is None:
+            try:
+                self._save(self.state_path, self.verifier.last_seq)
+            except OSError as e:  # acting on it is still right; the next restart may accept a replay of it
+                log.warning("cannot keep the replay state in %s: %s", self.state_path, e)
+            return None
+        self.rejected.add(why.split(":", 1)[0], now_s, why)
+        return why
