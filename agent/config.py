@@ -60,6 +60,9 @@ class ImpairSection:
     loss: float = 0.0
     streams: tuple[str, ...] = ("emb",)  # the paper's delay study delays embeddings only
     seed: int = 0
+    burst_len: float = 0.0  # mean loss-burst length in messages (Gilbert-Elliott); 0: i.i.d. loss
+    duplicate: float = 0.0  # probability a message is delivered twice
+    duplicate_delay_s: float = 0.0  # the copy's lag behind the original (a replay, when long)
 
     def __post_init__(self) -> None:
         if self.delay_s < 0 or self.jitter_s < 0 or not 0 <= self.loss < 1:
@@ -67,10 +70,17 @@ class ImpairSection:
         bad = [s for s in self.streams if s not in ("emb", "beacon", "status", "mission", "cmd")]
         if bad:
             raise ValueError(f"streams: unknown stream {bad[0]!r}")
+        self.rule()  # the impairment's own ranges
+
+    def rule(self):
+        from transport.impair import LinkImpairment
+
+        return LinkImpairment(self.delay_s, self.jitter_s, self.loss, burst_len=self.burst_len,
+                              duplicate=self.duplicate, duplicate_delay_s=self.duplicate_delay_s)
 
     @property
     def active(self) -> bool:
-        return self.delay_s > 0 or self.jitter_s > 0 or self.loss > 0
+        return self.delay_s > 0 or self.jitter_s > 0 or self.loss > 0 or self.duplicate > 0
 
 
 @dataclass(frozen=True)

@@ -89,6 +89,7 @@ class Agent:
         self._subs["ping"] = backend.subscribe_callback(keys.key(sw, "ping", vid), self._on_ping)
         self._subs["pong"] = backend.subscribe_callback(keys.key(sw, "pong", vid), self._on_pong)
         self._live = backend.liveliness(keys.all_of(sw, "alive"))
+        self._left: set[int] = set()  # vehicles whose liveliness went (back when it returns: a healed partition)
         self.report = AgentReport()
         self.plan: MissionPlan | None = None
         self._mission_rec: Mission | None = None
@@ -142,7 +143,11 @@ class Agent:
                 vid = int(keys.parse(key)[2])
             except ValueError:
                 continue
-            if vid != self.cfg.id and kind == b"delete":
+            if vid != self.cfg.id and kind == b"put" and vid in self._left:
+                self._left.discard(vid)
+                self._event(now_s, "neighbour", f"vehicle {vid} back (liveliness)")
+            elif vid != self.cfg.id and kind == b"delete":
+                self._left.add(vid)
                 # docs/design.md §9: a vehicle whose daemon is gone may still be in the air (PX4 holding it):
                 # its last beacon stays an obstacle (predicted braking, growing radius) unless it said "down"
                 last = self.neighbours.latest().get(vid)
@@ -431,9 +436,9 @@ def impaired(cfg: AgentConfig, backend, clock):
     t = cfg.transport
     if not t.impair.active:
         return backend
-    from transport.impair import Impaired, LinkImpairment
+    from transport.impair import Impaired
 
-    rule = LinkImpairment(t.impair.delay_s, t.impair.jitter_s, t.impair.loss)
+    rule = t.impair.rule()
     return Impaired(backend, cfg.id, {s: rule for s in t.impair.streams}, clock, seed=t.impair.seed)
 
 

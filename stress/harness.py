@@ -9,9 +9,9 @@ coverage and the end of the run, exactly as in ``swarmd launch``. One control sl
 daemon's runner uses: physics to now, MAVLink in, each session's control tick (neighbours from beacons),
 then each agent's tick (beacons, rounds, status, commands).
 
-What it does not model yet (docs/stress.md): computation takes no simulated time (``compute = "zero"``),
-so deadline effects of slow inference or solves are absent; the GATP layers are computed at control ticks
-(the daemon's ``planner.wake = "tick"``), not the instant their embeddings arrive.
+Computation takes simulated time drawn from a profile measured on live daemons (stress/compute.py). What it
+does not model yet (docs/stress.md): GATP inference time, and GATP layers are computed at control ticks (the
+daemon's ``planner.wake = "tick"``), not the instant their embeddings arrive.
 
 Deterministic: no wall clock enters a decision, every random stream is seeded from the run's seed, and the
 in-memory hub is private to the run. ``trajectory_sha256`` hashes the ground truth at every control tick.
@@ -69,10 +69,9 @@ def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:
     net = sc.network
     rules = {}
     for s in set(net.streams) | ({"emb"} if emb_delay_s else set()):
-        extra = net.delay_s if s in net.streams else 0.0
-        jitter, loss = (net.jitter_s, net.loss) if s in net.streams else (0.0, 0.0)
-        rules[s] = LinkImpairment(delay_s=extra + (emb_delay_s if s == "emb" else 0.0), jitter_s=jitter, loss=loss)
-    return {s: r for s, r in rules.items() if r.delay_s or r.jitter_s or r.loss}
+        d = emb_delay_s if s == "emb" else 0.0
+        rules[s] = net.rule(d) if s in net.streams else LinkImpairment(delay_s=d)
+    return {s: r for s, r in rules.items() if r.delay_s or r.jitter_s or r.loss or r.duplicate}
 
 
 class LockstepSwarm:
@@ -95,6 +94,10 @@ class LockstepSwarm:
         kind = "gatp" if sc.planner == "gatp" else "hungarian"
         d, _ = delay_settings(delay_total_s)
         rules = _rules(sc, d)
+        # links cut by a scheduled partition or by radio range (transport.impair's gate)
+        self._cuts: list[tuple[float, frozenset[int]]] = []  # (heals at, one side's vehicle ids)
+        gated = sc.network.range_m > 0 or any(e.event == "partition" for e in sc.timeline)
+        self.links: list[Impaired] = []
         self.sessions, self.agents = [], []
         for i in range(n):
             vid = i + 1
@@ -107,8 +110,10 @@ class LockstepSwarm:
                     "planner": {**tree.get("planner", {}), "kind": kind, "bundle": sc.bundle, "wake": "tick"}}
             cfg = build(AgentConfig, tree, "agent")
             be = MemoryBackend(hub)
-            if rules:
-                be = Impaired(be, vid, rules, lambda: self.now_s, seed=seed * 100 + vid)
+            if rules or gated:
+                be = Impaired(be, vid, rules, lambda: self.now_s, seed=seed * 100 + vid,
+                              gate=self._link_up if gated else None, lease_s=cfg.transport.lease_ms / 1000.0)
+                self.links.append(be)
             session = flight_session(cfg, nmpc=_nmpc(sc, self.world.airframe))
             self.sessions.append(session)
             self.agents.append(Agent(cfg, be, session, make_planner(cfg, be), swarm_clock=lambda: self.now_s))
@@ -178,10 +183,30 @@ class LockstepSwarm:
         self._hash.update(np.ascontiguousarray(w.truth.pos_ned_m).tobytes())
         return self._monitor(now)
 
+    def _link_up(self, sender: int, receiver: int) -> bool:
+        """Whether the link sender -> receiver (vehicle ids) carries anything now: not across a partition, not
+        beyond radio range (ground truth). The launcher's own messages (id 0) are never cut."""
+        n = self.sc.agents
+        if not (1 <= sender <= n and 1 <= receiver <= n):
+            return True
+        for _, side in self._cuts:
+            if (sender in side) != (receiver in side):
+                return False
+        r = self.sc.network.range_m
+        if r:
+            p = self.world.truth.pos_ned_m
+            return float(np.linalg.norm(p[sender - 1] - p[receiver - 1])) <= r
+        return True
+
     def _faults(self, now: float) -> None:
         active = self.monitor.active_at
         while self._pending_events and active is not None and now >= active + self._pending_events[0].after_active_s:
             e = self._pending_events.pop(0)
+            if e.event == "partition":
+                self._cuts.append((now + e.duration_s, frozenset(e.side)))
+                self.fault_log.append({"t_s": round(now, 3), "event": "partition", "side": list(e.side),
+                                       "duration_s": e.duration_s})
+                continue
             i = e.vehicle - 1
             self._down.add(i)
             alt = -float(self.world.truth.pos_ned_m[i][2])
@@ -193,6 +218,9 @@ class LockstepSwarm:
                 self._lease_end[i] = now + self.agents[i].cfg.transport.lease_ms / 1000.0
             else:
                 self._resume_at[i] = now + e.duration_s
+        for cut in [c for c in self._cuts if now >= c[0]]:
+            self._cuts.remove(cut)
+            self.fault_log.append({"t_s": round(now, 3), "event": "heal", "side": sorted(cut[1])})
         for i, t in list(self._lease_end.items()):
             if now >= t:
                 self.agents[i].close()  # its session's lease ran out: liveliness lost, subscriptions gone
@@ -286,6 +314,9 @@ class LockstepSwarm:
             "sim_time_s": round(self.now_s, 3), "wall_s": round(wall_s, 2),
             "speed_x_real_time": round(self.now_s / wall_s, 2) if wall_s > 0 else math.inf,
             "faults_injected": self.fault_log,
+            # what the network model did to messages between drones (transport.impair)
+            "messages_lost": sum(b.dropped for b in self.links), "messages_cut": sum(b.cut for b in self.links),
+            "messages_duplicated": sum(b.duplicated for b in self.links),
             "fault_height_loss_m": {str(i + 1): round(d["start_alt_m"] - d["min_alt_m"], 3)
                                     for i, d in self._fault_alt.items()},
             "fault_touched_ground": [i + 1 for i, d in self._fault_alt.items() if d["touched_ground"]],

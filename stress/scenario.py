@@ -8,6 +8,7 @@
     [control]  rate_hz = 20, nodes = 10
     [network]  jitter_s = 0, loss = 0, streams = ["emb"]
     [[timeline]] after_active_s = 3, event = "freeze", vehicle = 3, duration_s = 5
+    [[timeline]] after_active_s = 2, event = "partition", side = [1, 2, 3, 4, 5], duration_s = 10
 
 A wrong key or value is one line naming the key path (agent.configtree).
 """
@@ -48,7 +49,11 @@ class NetworkSection:
     delay_s: float = 0.0  # on ``streams``, beside the cell's D
     jitter_s: float = 0.0
     loss: float = 0.0
+    burst_len: float = 0.0  # mean loss-burst length in messages (Gilbert-Elliott, long-run rate ``loss``); 0: i.i.d.
+    duplicate: float = 0.0  # probability a message on ``streams`` arrives twice
+    duplicate_delay_s: float = 0.0  # the copy's lag (a replay, when long)
     streams: tuple[str, ...] = ("emb",)
+    range_m: float = 0.0  # radio range: links between vehicles farther apart (ground truth) are cut; 0: unlimited
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.delay_s <= 10.0 and 0.0 <= self.jitter_s <= 10.0 and 0.0 <= self.loss < 1.0):
@@ -56,6 +61,16 @@ class NetworkSection:
         bad = [s for s in self.streams if s not in STREAMS]
         if bad:
             raise ValueError(f"streams: unknown stream {bad[0]!r} (known: {', '.join(STREAMS)})")
+        if not (self.range_m == 0.0 or 1.0 <= self.range_m <= 1e4):
+            raise ValueError("range_m must be 0 (unlimited) or in [1, 10000] m")
+        self.rule(0.0)  # the impairment's own ranges (burst length against loss, duplication)
+
+    def rule(self, extra_delay_s: float):
+        from transport.impair import LinkImpairment
+
+        return LinkImpairment(delay_s=self.delay_s + extra_delay_s, jitter_s=self.jitter_s, loss=self.loss,
+                              burst_len=self.burst_len, duplicate=self.duplicate,
+                              duplicate_delay_s=self.duplicate_delay_s)
 
 
 @dataclass(frozen=True)
@@ -63,15 +78,29 @@ class EventSection:
     """A fault on the timeline, counted from the instant the mission becomes active (all at altitude)."""
 
     after_active_s: float
-    event: Literal["kill", "freeze"]  # kill: the daemon dies (SIGKILL); freeze: it stops for duration_s
-    vehicle: int  # the vehicle id (1..agents)
+    # kill: the daemon dies (SIGKILL); freeze: it stops for duration_s; partition: every link between the
+    # vehicles in ``side`` and the rest is cut for duration_s (messages and liveliness), then heals
+    event: Literal["kill", "freeze", "partition"]
+    vehicle: int = 0  # the vehicle id (1..agents) of a kill or freeze
     duration_s: float = 0.0
+    side: tuple[int, ...] = ()  # a partition's one side (vehicle ids); the other side is everyone else
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.after_active_s <= 3600.0:
             raise ValueError("after_active_s must be in [0, 3600] s")
-        if self.event == "freeze" and not 0.0 < self.duration_s <= 600.0:
-            raise ValueError("a freeze needs duration_s in (0, 600] s")
+        if self.event in ("freeze", "partition") and not 0.0 < self.duration_s <= 600.0:
+            raise ValueError(f"a {self.event} needs duration_s in (0, 600] s")
+        if self.event == "partition":
+            if not self.side or self.vehicle:
+                raise ValueError("a partition names its vehicles in side = [...], not vehicle")
+        elif self.side:
+            raise ValueError(f"side is for a partition, not a {self.event}")
+        elif not self.vehicle:
+            raise ValueError(f"a {self.event} needs vehicle (its id)")
+
+    @property
+    def vehicles(self) -> tuple[int, ...]:
+        return self.side if self.event == "partition" else (self.vehicle,)
 
 
 @dataclass(frozen=True)
@@ -111,7 +140,7 @@ class Scenario:
             raise ValueError("altitude_m must be in [0.5, 120] m")
         if self.estimator != "mocap" and not self.realism:
             raise ValueError("estimator 'px4-sih' needs realism = true")
-        bad = [e.vehicle for e in self.timeline if not 1 <= e.vehicle <= self.agents]
+        bad = [v for e in self.timeline for v in e.vehicles if not 1 <= v <= self.agents]
         if bad:
             raise ValueError(f"timeline: vehicle {bad[0]} is not one of 1..{self.agents}")
         if self.compute != "zero":

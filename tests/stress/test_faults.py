@@ -49,3 +49,47 @@ def test_a_timeline_event_for_a_vehicle_that_does_not_exist_is_one_line():
 
     with pytest.raises(ConfigError, match="vehicle 7 is not one of 1..4"):
         load_scenario("kill-one", [*SHORT, "timeline=[{after_active_s = 1.0, event = \"kill\", vehicle = 7}]"])
+
+
+def test_a_partition_cuts_every_link_between_the_halves_and_heals():
+    sc = load_scenario("partition", [*SHORT, "timeline=[{after_active_s = 1.0, event = \"partition\", "
+                                              "side = [1, 2], duration_s = 3.0}]"])
+    h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
+    ages_during, ages_after = [], []
+    while h.step():
+        events = [e["event"] for e in h.fault_log]
+        view = h.agents[0].neighbours.latest().get(3)  # vehicle 1's view of vehicle 3, across the cut
+        if view is None:
+            continue
+        age = h.now_s - view.stamp_s
+        if events == ["partition"]:
+            ages_during.append(age)
+        elif "heal" in events:
+            ages_after.append(age)
+    r = h.result(1.0)
+    assert [e["event"] for e in r["faults_injected"]] == ["partition", "heal"]
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
+    assert r["messages_cut"] > 0
+    assert max(ages_during) > 2.5  # nothing crossed: vehicle 3's state aged through the cut
+    assert ages_after and min(ages_after) < 0.2 and ages_after[-1] < 0.2  # and was fresh again after the heal
+    # each side saw the other's liveliness go after the lease and come back at the heal
+    texts = [e["text"] for e in h.agents[0].report.events if e["kind"] == "neighbour"]
+    assert any("vehicle 3 left" in t for t in texts) and any("vehicle 3 back" in t for t in texts)
+    assert not any("vehicle 2 left" in t for t in texts)  # its own side stayed connected
+    assert "external" not in r["phases_at_end"]  # nobody was handed to PX4: the swarm flew on
+
+
+@pytest.mark.parametrize("event, message", [
+    ("{after_active_s = 1.0, event = \"partition\", duration_s = 3.0}", "names its vehicles in side"),
+    ("{after_active_s = 1.0, event = \"partition\", side = [1], vehicle = 1, duration_s = 3.0}",
+     "names its vehicles in side"),
+    ("{after_active_s = 1.0, event = \"partition\", side = [1]}", "a partition needs duration_s"),
+    ("{after_active_s = 1.0, event = \"partition\", side = [1, 9], duration_s = 3.0}", "vehicle 9 is not one of"),
+    ("{after_active_s = 1.0, event = \"kill\", side = [1]}", "side is for a partition"),
+    ("{after_active_s = 1.0, event = \"kill\"}", "a kill needs vehicle"),
+])
+def test_timeline_mistakes_are_one_line(event, message):
+    from agent.configtree import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        load_scenario("partition", [*SHORT, f"timeline=[{event}]"])
