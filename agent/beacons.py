@@ -26,10 +26,11 @@ class BeaconPublisher:
         self.vehicle_id = vehicle_id
         self.seq = 0
 
-    def publish(self, stamp_s: float, pos_ned_m, vel_ned_mps, mode: NeighbourMode) -> None:
+    def publish(self, stamp_s: float, pos_ned_m, vel_ned_mps, mode: NeighbourMode, heard=()) -> None:
         self.seq += 1
         self.backend.publish(self.key, encode(Beacon(self.vehicle_id, self.seq, stamp_s, tuple(map(float, pos_ned_m)),
-                                                     tuple(map(float, vel_ned_mps)), int(mode))))
+                                                     tuple(map(float, vel_ned_mps)), int(mode),
+                                                     tuple(sorted(heard)))))
 
 
 class BeaconNeighbourSource:
@@ -38,6 +39,7 @@ class BeaconNeighbourSource:
         self._sub = backend.subscribe(keys.all_of(swarm, "beacon"), capacity=1024)
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
+        self._heard: dict[int, frozenset[int]] = {}  # what each neighbour said it hears, with its newest beacon
         self._bound = clock_bound_s
         self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
 
@@ -61,13 +63,19 @@ class BeaconNeighbourSource:
             mode = NeighbourMode(b.mode) if b.mode in NeighbourMode._value2member_map_ else NeighbourMode.UNKNOWN
             self._latest[b.vehicle_id] = NeighbourState(b.vehicle_id, b.pos_ned_m, b.vel_ned_mps, b.stamp_s, mode)
             self._seq[b.vehicle_id] = b.seq
+            self._heard[b.vehicle_id] = frozenset(b.heard)
             n += 1
         return n
 
     def latest(self) -> dict[int, NeighbourState]:
         return dict(self._latest)
 
+    def heard_by(self, vehicle_id: int) -> frozenset[int]:
+        """The ids a neighbour said, in its newest beacon, that it hears."""
+        return self._heard.get(vehicle_id, frozenset())
+
     def forget(self, vehicle_id: int) -> None:
         """Liveliness reported the vehicle gone."""
         self._latest.pop(vehicle_id, None)
         self._seq.pop(vehicle_id, None)
+        self._heard.pop(vehicle_id, None)

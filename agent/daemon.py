@@ -31,6 +31,7 @@ from agent.config import AgentConfig
 from agent.mission import MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
 from agent.security import Authority
+from agent.silence import fresh_ids, silence_hold
 from flight.controller import ControllerConfig, FlightController
 from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
@@ -90,6 +91,8 @@ class Agent:
         self._subs["pong"] = backend.subscribe_callback(keys.key(sw, "pong", vid), self._on_pong)
         self._live = backend.liveliness(keys.all_of(sw, "alive"))
         self._left: set[int] = set()  # vehicles whose liveliness went (back when it returns: a healed partition)
+        self.silence_hold: str | None = None  # why silent neighbours hold this vehicle (agent.silence), or None
+        self.silence_holds = 0
         self.report = AgentReport()
         self.plan: MissionPlan | None = None
         self._mission_rec: Mission | None = None
@@ -214,9 +217,14 @@ class Agent:
             self._next["beacon"] = now_s + 1.0 / self.cfg.transport.beacon_hz
             # docs/design.md §9: a vehicle that may be in the air beacons in every state, with its mode flag; a stale
             # estimate goes out stamped with its own age, so the neighbours' margins grow with it
-            age_s = now_s - st.stamp_s
+            stamp_s, pos_ned_m, vel_ned_mps = s.beacon_state()  # after a position fault: its last good sample
+            age_s = now_s - stamp_s
             if math.isfinite(age_s) and (s.state_fresh(now_s) or st.armed):
-                self.beacons.publish(t_sw - max(0.0, age_s), st.pos_ned_m, st.vel_ned_mps, s.neighbour_mode())
+                mode = s.neighbour_mode()
+                if self.silence_hold and mode is NeighbourMode.MISSION:
+                    mode = NeighbourMode.FALLBACK  # it may not see a neighbour: the others take full responsibility
+                self.beacons.publish(t_sw - max(0.0, age_s), pos_ned_m, vel_ned_mps, mode,
+                                     fresh_ids(self.neighbours.latest(), t_sw, self._stale_s))
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
@@ -224,6 +232,7 @@ class Agent:
         if self._mission_rec is not None and now_s >= self._next["mission"]:
             self._next["mission"] = now_s + MISSION_REPUBLISH_S
             self.backend.publish(keys.key(self.cfg.swarm, "mission", self.cfg.id), encode(self._mission_rec))
+        self._check_silence(now_s, t_sw)
         if s.phase is Phase.READY and self.plan is not None and not self.mission_done and not self.held_by_command:
             out += self._maybe_take_off(now_s, t_sw)
         self._maybe_plan(now_s, t_sw)
@@ -243,6 +252,23 @@ class Agent:
             if self.planner.stats.rounds:
                 log.info("agent %d: planner: %s", self.cfg.id, self.planner.stats.log_line())
         return out
+
+    @property
+    def _stale_s(self) -> float:
+        return self.session.ctrl.cfg.neighbour_stale_s  # the age at which the controller calls a neighbour lost
+
+    def _check_silence(self, now_s: float, t_sw: float) -> None:
+        """agent.silence: silent neighbours that may be flying on stop this vehicle until they are heard again."""
+        s = self.session
+        why = silence_hold(self.neighbours.latest(), self.neighbours.heard_by, t_sw, self._stale_s) \
+            if s.flying else None
+        if why and not self.silence_hold:
+            self.silence_holds += 1
+            self._event(now_s, "silence", f"holding: {why}")
+            s.hold(now_s)
+        elif not why and self.silence_hold:
+            self._event(now_s, "silence", "every silent neighbour heard again (or known down): mission resumed")
+        self.silence_hold = why
 
     def missing_vehicles(self) -> list[int]:
         """The mission's vehicles this daemon has never heard a beacon from."""
@@ -341,7 +367,7 @@ class Agent:
         own = self.own_ne()
         goals = (self.progress or MissionProgress(self.plan, t_sw)).goals_ne_m
         sub = self.planner.tick(now_s, t_sw, own, peers, goals)
-        if self.session.phase is not Phase.FLYING or self.held_by_command:
+        if self.session.phase is not Phase.FLYING or self.held_by_command or self.silence_hold:
             return
         if self.progress is None:
             self.progress = MissionProgress(self.plan, t_sw)
@@ -382,8 +408,10 @@ class Agent:
                 # a landing that will not finish shows here (stage on_ground, still armed), and faults with cause
                 "armed": bool(st.armed), "land_stage": s.landing_stage.value if s.landing_stage else "",
                 "faults": s.fault_ticks, "last_fault": s.last_fault[:64],
+                "position_fault": s.position_fault is not None,
                 "missing": ",".join(map(str, self.missing_vehicles()))[:64],
-                "secured": self.authority.secured, "refused_ops": sum(self.authority.rejected.counts.values())}
+                "silence_hold": bool(self.silence_hold), "secured": self.authority.secured,
+                "refused_ops": sum(self.authority.rejected.counts.values())}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))

@@ -26,6 +26,11 @@ from flight.safety import SafetyConfig, design, keep_out, right_hand_offset, saf
 DISTURBANCE_SLOW_S = 1.0  # the low-pass that separates a persistent disturbance from the observer's transients
 
 
+# the largest velocity correction per tick, 2 w dt, the observer runs at: up to 1 both poles of its discrete update
+# stay real and positive (no ringing); 0.8 was chosen on 20 validation runs (0.5 slowed the zone by 5.9 s)
+OBSERVER_SANE_GAIN = 0.8
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     output: Literal["attitude", "rates"] = "attitude"
@@ -36,7 +41,7 @@ class ControllerConfig:
     t_min_s: float = 0.5
     yaw_rad: float = 0.0
     hover_thrust_norm: float = 0.0  # 0: the airframe's (or PX4's MPC_THR_HOVER once read)
-    observer_bandwidth_radps: float = 14.0
+    observer_bandwidth_radps: float = 14.0  # at rates where that is sane; see observer_bandwidth_radps_at_rate
     disturbance_max_mps2: float = 5.0
     filter_velocity: bool = True
     telemetry_latency_s: float = 0.0  # added to the state's age for the forward prediction
@@ -88,6 +93,15 @@ class ControllerConfig:
             raise ValueError("controller fence: every lower bound must be below its upper bound")
 
 
+    @property
+    def observer_bandwidth_radps_at_rate(self) -> float:
+        """The observer's bandwidth at this control rate: the configured one, capped where its discrete update
+        would ring (2 w dt > OBSERVER_SANE_GAIN). At 20 Hz 14 rad/s gives a correction gain of 1.4 per tick, and the
+        disturbance estimate rang at +-4 m/s^2 horizontally: the NMPC planned against a phantom push, spent its
+        barrier slack and flew a vehicle into a neighbour (0.43 m, a zone run of the lockstep harness)."""
+        return min(self.observer_bandwidth_radps, OBSERVER_SANE_GAIN / 2.0 * self.rate_hz)
+
+
 @dataclass(frozen=True)
 class Setpoint:
     kind: Literal["attitude", "rates"]
@@ -135,7 +149,7 @@ class FlightController:
         self.ecbf = design(cfg.safety, v_max_mps=cfg.v_max_mps, horizon_s=cfg.nmpc.horizon_s,
                            tilt_max_deg=cfg.nmpc.tilt_max_deg, control_period_s=1.0 / cfg.rate_hz)
         self.ladder = FailureLadder(cfg.ladder)
-        self.observer = DisturbanceObserver(cfg.observer_bandwidth_radps, cfg.disturbance_max_mps2)
+        self.observer = DisturbanceObserver(cfg.observer_bandwidth_radps_at_rate, cfg.disturbance_max_mps2)
         self.hover_norm = cfg.hover_thrust_norm or airframe.hover_thrust_norm
         self.fence_lo = np.asarray(cfg.fence_lo_ned_m, dtype=float)
         self.fence_hi = np.asarray(cfg.fence_hi_ned_m, dtype=float)
@@ -166,7 +180,7 @@ class FlightController:
     # --- commands ---------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the flight so far (called at takeoff): observer, solver warm start, ladder."""
-        self.observer = DisturbanceObserver(self.cfg.observer_bandwidth_radps, self.cfg.disturbance_max_mps2)
+        self.observer = DisturbanceObserver(self.cfg.observer_bandwidth_radps_at_rate, self.cfg.disturbance_max_mps2)
         self.nmpc.w_bar = None
         self.ladder = FailureLadder(self.cfg.ladder)
         self.reference = None
@@ -390,9 +404,10 @@ class FlightController:
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
         g = self.af.gravity_mps2
-        # the observer's estimate where its discrete gain is sane (2 w dt <= 0.5: 100 Hz), else its slow part
-        # (at 20 Hz the gain is 1.4 and the estimate swings +-3 m/s^2, which a held setpoint does not meet)
-        sane = 2.0 * self.cfg.observer_bandwidth_radps / self.cfg.rate_hz <= 0.5
+        # the observer's estimate where it runs at its configured bandwidth (100 Hz), else its slow part: at lower
+        # rates its bandwidth is capped (observer_bandwidth_radps_at_rate) and its transients are noise that a
+        # held setpoint does not meet
+        sane = self.cfg.observer_bandwidth_radps_at_rate == self.cfg.observer_bandwidth_radps
         d_z = float(self.observer.d_hat[2] if sane else self.d_slow[2])
         need = max(0.0, g + d_z - self.sink_allowed_mps2(float(x[VEL][2]))) / g * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
@@ -429,8 +444,9 @@ class FlightController:
         return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
                        (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed)
 
-    def _thrust_norm(self, thrust_n: float) -> float:
-        return float(np.clip(thrust_n / (self.af.mass_kg * self.af.gravity_mps2) * self.hover_norm, 0.0, 1.0))
+    def _thrust_norm(self, thrust_n: float, hover_norm: float | None = None) -> float:
+        h = self.hover_norm if hover_norm is None else hover_norm
+        return float(np.clip(thrust_n / (self.af.mass_kg * self.af.gravity_mps2) * h, 0.0, 1.0))
 
     def _from_solution(self, res: NmpcResult, t_s: float, rung: Rung, solved: bool, solve_s: float) -> Setpoint:
         dt = self.nmpc.cfg.dt_s
@@ -449,7 +465,7 @@ class FlightController:
     def _brake(self, x: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray, rung: Rung, solve_s: float, *,
                descend: bool) -> Setpoint:
         """Analytic fallback: stop, keep away from every neighbour (full responsibility), optionally descend."""
-        cfg, af = self.cfg, self.af
+        cfg = self.cfg
         p, v = x[POS], x[VEL]
         if self._brake_hold is None or rung is Rung.NOMINAL:
             self._brake_hold = p + v * np.linalg.norm(v) / (2 * cfg.brake_mps2)
@@ -463,10 +479,24 @@ class FlightController:
         else:
             self._descend_int = 0.0
         # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
-        a_max = af.gravity_mps2 * math.tan(math.radians(cfg.nmpc.tilt_max_deg))
+        a_max = self.tilt_accel_max_mps2
         a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
-        # m a = m g e3 - T R(q) e3 - k_dv v, so the thrust vector T R(q) e3 is f below
-        f = af.mass_kg * (np.array([0.0, 0.0, af.gravity_mps2]) - a) - af.drag_linear_n_per_mps * v
+        return self.accel_setpoint(a, v, quat.to_euler(x[QUAT])[2], rung, solve_s)
+
+    @property
+    def tilt_accel_max_mps2(self) -> float:
+        return self.af.gravity_mps2 * math.tan(math.radians(self.cfg.nmpc.tilt_max_deg))
+
+    def accel_setpoint(self, a_ned_mps2: np.ndarray, v_ned_mps: np.ndarray, yaw_rad: float, rung: Rung,
+                       solve_s: float = 0.0, d_ned_mps2: np.ndarray | None = None,
+                       hover_norm: float | None = None) -> Setpoint:
+        """The attitude and thrust that give acceleration ``a`` at velocity ``v`` under the disturbance ``d``
+        (the model's: m a = m g e3 + m d - T R(q) e3 - k_dv v), with no feedback of its own; ``hover_norm``
+        in place of the configured hover thrust."""
+        af = self.af
+        d = np.zeros(3) if d_ned_mps2 is None else np.asarray(d_ned_mps2, float)
+        f = af.mass_kg * (np.array([0.0, 0.0, af.gravity_mps2]) + d - a_ned_mps2) - af.drag_linear_n_per_mps * v_ned_mps
         thrust_n = float(np.linalg.norm(f))
-        q = quat.from_body_z_and_yaw(f / max(thrust_n, 1e-6), quat.to_euler(x[QUAT])[2])
-        return Setpoint("attitude", q, np.zeros(3), self._thrust_norm(max(0.0, thrust_n)), rung, False, solve_s)
+        q = quat.from_body_z_and_yaw(f / max(thrust_n, 1e-6), yaw_rad)
+        return Setpoint("attitude", q, np.zeros(3), self._thrust_norm(max(0.0, thrust_n), hover_norm), rung, False,
+                        solve_s)

@@ -45,6 +45,7 @@ class LandStage(enum.Enum):
     SPOOL_DOWN = "spool_down"
     ON_GROUND = "on_ground"
     HANDOVER = "handover"  # braking to a hover before PX4's Land takes over
+    BLIND = "blind_descent"  # a position fault: attitude-only descent (flight.position_fault)
 
 
 @dataclass(frozen=True)

@@ -34,6 +34,7 @@ class NeighbourMode(enum.IntEnum):
     OBSERVE_ONLY = 4
     GROUND_TRUTH = 5  # from the simulator: the vehicle's controller state is not known
     DOWN = 6  # landed and disarmed: no longer an obstacle in the air
+    POSITION_FAULT = 7  # its estimate froze or jumped: the beacon is its last good state, descending blind
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, s
 from flight.link import LandedState, Px4Link, mavlink, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.neighbours import NeighbourMode, NeighbourState
+from flight.position_fault import EstimateCheck, PositionFaultConfig, VelocityDescent
 
 M = mavlink
 log = logging.getLogger("swarmd.vehicle")
@@ -56,6 +57,7 @@ class SessionConfig:
     fence_tolerance_m: float = 0.3  # further outside the geofence than this is a breach: hold, then land
     fence_hold_s: float = 2.0  # how long the breach hold lasts before the landing
     landing: LandingConfig = LandingConfig()
+    position_fault: PositionFaultConfig = PositionFaultConfig()
 
     def __post_init__(self) -> None:
         if self.stream_before_offboard_s < 1.0:
@@ -71,6 +73,7 @@ class LandingProgress:
     contact_s: float = 0.0
     contact_thrust_norm: float = 0.0
     disarm_sent_s: float = -math.inf
+    blind: bool = False  # after a position fault: nothing the estimate says is used
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,11 @@ class FlightSession:
         self.last_fault = ""
         self.on_time_ticks = 0
         self.fallback_ticks = 0
+        # docs/design.md §9: an estimate that freezes or jumps (flight.position_fault)
+        self.estimate_check = EstimateCheck(cfg.position_fault)
+        self._checked_stamp_s = -math.inf
+        self._blind: VelocityDescent | None = None  # flying on the velocity alone after a position jump
+        self._blind_yaw = 0.0
 
     # --- helpers ----------------------------------------------------------------------
     def _event(self, now_s: float, kind: str, text: str) -> None:
@@ -134,6 +142,8 @@ class FlightSession:
     def neighbour_mode(self) -> NeighbourMode:
         if self.link.link_up and not self.link.state.armed:
             return NeighbourMode.DOWN  # PX4 says disarmed: on the ground (or falling with motors off, estop)
+        if self.position_fault is not None:
+            return NeighbourMode.POSITION_FAULT
         if self.phase is Phase.OBSERVE_ONLY:
             return NeighbourMode.OBSERVE_ONLY
         if self.phase is Phase.LANDING:
@@ -143,6 +153,20 @@ class FlightSession:
         if self.phase is Phase.EXTERNAL:
             return NeighbourMode.FALLBACK
         return NeighbourMode.UNKNOWN
+
+    @property
+    def position_fault(self) -> str | None:
+        """What the estimate check found in this flight (latched), or None."""
+        return self.estimate_check.fault
+
+    def beacon_state(self) -> tuple[float, np.ndarray, np.ndarray]:
+        """(stamp, position, velocity) to beacon: the estimate, or after a position fault its last good sample
+        with that sample's stamp, so that the neighbours see it age and give the vehicle a growing radius."""
+        good = self.estimate_check.last_good
+        if self.position_fault is not None and good is not None:
+            return good.stamp_s, good.pos_ned_m, good.vel_ned_mps
+        st = self.link.state
+        return st.stamp_s, st.pos_ned_m, st.vel_ned_mps
 
     @property
     def ready(self) -> bool:
@@ -309,6 +333,12 @@ class FlightSession:
         if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.armed and not st.offboard:
             self._go(now_s, Phase.EXTERNAL, f"PX4 left OFFBOARD (mode {st.main_mode}/{st.sub_mode}); not retaking")
             ph = self.phase
+        if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.stamp_s != self._checked_stamp_s and \
+                self.landing_stage not in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
+            self._checked_stamp_s = st.stamp_s
+            if self.estimate_check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps):
+                out += self._on_position_fault(now_s)
+                ph = self.phase
         if ph in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING):
             out.append(self.link.attitude_setpoint(now_s, self._level_q(), 0.0))
             if ph is Phase.STREAMING and now_s - self._phase_since_s >= self.cfg.stream_before_offboard_s:
@@ -335,6 +365,9 @@ class FlightSession:
     def _start_takeoff(self, now_s: float) -> None:
         st = self.link.state
         self._armed_ack = False
+        self.estimate_check.reset()
+        self._blind = None
+        self._landing = None
         self._ground_z = float(st.pos_ned_m[2])
         self.ctrl.reset()
         target = st.pos_ned_m.copy()
@@ -353,6 +386,8 @@ class FlightSession:
                 return []
             if L.stage in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
                 return self._on_ground(now_s, L)
+            if L.stage is LandStage.BLIND:
+                return self._blind_step(now_s, L)
         sp, packet = self._control(now_s, swarm_now_s, neighbours, budget_s)
         self.last_setpoint = sp
         if sp.solved:
@@ -469,14 +504,65 @@ class FlightSession:
         self._go(now_s, Phase.EXTERNAL, "handing over to PX4's Land from a braked hover (last resort)")
         return self._px4_land(now_s, "last resort")
 
+    def _on_position_fault(self, now_s: float) -> list[bytes]:
+        """The estimate froze or jumped (flight.position_fault): the NMPC's loop closes on the position, so it
+        stops. With the velocity still live, a velocity loop descends; without, PX4's Land takes over."""
+        chk = self.estimate_check
+        why = chk.velocity_fault or chk.fault
+        self.fault_ticks += 1
+        self.last_fault = f"position fault: {why}"[:200]
+        if chk.velocity_ok:
+            self._event(now_s, "position_fault", f"{why}: descending on the velocity alone; the beacon carries "
+                                                 "the last good estimate, flagged")
+            lc = self.cfg.landing
+            self._blind = VelocityDescent(self.cfg.position_fault, chk.last_good, now_s, self._ground_z_now(),
+                                          descent_speed_mps=lc.descent_speed_mps, crawl_speed_mps=lc.crawl_speed_mps,
+                                          crawl_height_m=lc.vertical_budget_m + lc.crawl_margin_m,
+                                          floor_depth_m=lc.vertical_budget_m + lc.floor_margin_m,
+                                          tilt_accel_max_mps2=self.ctrl.tilt_accel_max_mps2)
+            self._blind_yaw = float(quat.to_euler(self.link.state.q_nb)[2])  # the attitude is the IMU's
+            self._touchdown.reset()
+            self._go(now_s, Phase.LANDING, "position fault: velocity-only descent")
+            self._landing = LandingProgress(LandStage.BLIND, blind=True)
+            return []
+        self._event(now_s, "position_fault", f"{why}: nothing in the estimate can close a loop; PX4's Land takes "
+                                             "over (its own sensors); the beacon carries the last good estimate")
+        self._blind = None
+        self._go(now_s, Phase.EXTERNAL, "position fault: PX4's Land")
+        return self._px4_land(now_s, "position fault")
+
+    def _blind_step(self, now_s: float, L: LandingProgress) -> list[bytes]:
+        st = self.link.state
+        v = st.vel_ned_mps
+        a = self._blind.step(now_s, v)
+        sp = self.ctrl.accel_setpoint(a, v, self._blind_yaw, Rung.LANDING)
+        self.last_setpoint = sp
+        self.fallback_ticks += 1  # not a solved tick (docs/design.md §6)
+        if self._blind.below_floor:
+            self._go(now_s, Phase.EXTERNAL, "velocity-only descent below the floor without a contact: PX4's Land")
+            return [self.link.attitude_setpoint(now_s, sp.q_nb, sp.thrust_norm)] + self._px4_land(now_s, "no contact")
+        # with no position held, a vehicle stalled in an updraft drifts sideways; one on the ground does not:
+        # the contact needs the whole velocity still, not just its vertical part
+        if self._touchdown.update(now_s, float(np.linalg.norm(v)), sp.thrust_norm, self.ctrl.hover_norm,
+                                  self._blind.crawling):
+            self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s, contact_thrust_norm=sp.thrust_norm,
+                                            blind=True)
+            self._event(now_s, "landing", f"ground contact (v_down {v[2]:+.2f} m/s at thrust {sp.thrust_norm:.2f}) "
+                                          "in the velocity-only descent: spooling down")
+        return [self.link.attitude_setpoint(now_s, sp.q_nb, sp.thrust_norm)]
+
     def _on_ground(self, now_s: float, L: LandingProgress) -> list[bytes]:
         """Contact detected: idle thrust, level, streaming, until PX4 reports landed and disarm is confirmed."""
         st = self.link.state
         lc = self.cfg.landing
         if st.vel_ned_mps[2] > lc.fall_speed_mps:
             self._event(now_s, "landing", f"sinking at {st.vel_ned_mps[2]:.2f} m/s after the contact: not on the "
-                                          "ground, crawling again")
-            self._start_crawl(now_s)
+                                          "ground, " + ("descending again" if L.blind else "crawling again"))
+            if L.blind:
+                self._landing = LandingProgress(LandStage.BLIND, blind=True)
+                self._touchdown.reset()
+            else:
+                self._start_crawl(now_s)
             return []
         t = now_s - L.contact_s
         thrust = spool_thrust(t, L.contact_thrust_norm, lc)

@@ -115,6 +115,13 @@ class VehicleEndpoint:
         # the estimator's bias (swarm-frame NED, m) added to every position it reports: tests set it to
         # give the estimate PX4's error against truth (a vertical drift between take-off and landing)
         self.est_bias_ned_m = np.zeros(3)
+        # a frozen estimator (the stress harness's estimate-freeze fault): its last output, sent from then on
+        self.est_frozen: tuple[np.ndarray, np.ndarray] | None = None
+
+    def freeze_estimate(self) -> None:
+        """From now on every position and velocity reported is the estimator's last output (a hung EKF that
+        PX4 keeps streaming)."""
+        self.est_frozen = self._estimate()
 
     # --- outgoing ------------------------------------------------------------------
     def _emit(self, now_s: float, msg) -> None:
@@ -230,6 +237,8 @@ class VehicleEndpoint:
     def _estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Position (relative to spawn) and velocity as the estimator reports them: the estimator profile's
         wandering bias and its derivative (sim/realism.py), a test's fixed offset, the white noise."""
+        if self.est_frozen is not None:
+            return self.est_frozen
         w, i = self.world, self.index
         p = w.local_pos_ned(i) + w.est_drift.bias[i] + self.est_bias_ned_m
         v = w.vel_ned(i) + w.est_drift.velocity_error[i]

@@ -96,9 +96,12 @@ def _table(s: dict) -> str:
                      f"{c['violation_steps']} | {f(c['fallback_ticks_pct_max'])} |")
     if s.get("timeline"):
         lines += ["", "| task | D (s) | faults | faulted vehicles' largest height loss (m) | faulted vehicles that "
-                  "touched the ground while their daemon was down |", "|---|---|---|---|---|"]
-        what = "; ".join(f"{e['event']} vehicle {e['vehicle']} at +{e['after_active_s']:g} s"
-                         + (f" for {e['duration_s']:g} s" if e["event"] == "freeze" else "") for e in s["timeline"])
+                  "touched the ground |", "|---|---|---|---|---|"]
+        def who(e: dict) -> str:
+            return f"vehicles {', '.join(map(str, e['side']))} cut off" if e["event"] == "partition" else \
+                f"vehicle {e['vehicle']}"
+        what = "; ".join(f"{e['event']} {who(e)} at +{e['after_active_s']:g} s"
+                         + (f" for {e['duration_s']:g} s" if e.get("duration_s") else "") for e in s["timeline"])
         for c in s["cells"]:
             lines.append(f"| {c['task']} | {c['delay_total_s']:g} | {what} | {f(c['fault_height_loss_max_m'])} | "
                          f"{c['fault_touched_ground']} |")

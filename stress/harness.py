@@ -45,6 +45,7 @@ from transport.impair import Impaired, LinkImpairment
 from transport.wire import Beacon, Command, Status, WireError, decode, encode
 
 SWARM = "stress"
+LINK_LOSS_WATCH_S = 3.0  # after a MAVLink link comes back, how long its vehicle's height is still watched
 _runs = itertools.count()
 _NMPC: dict[tuple, EcbfNmpc] = {}  # one build per process and solver shape; every drone flies a clone
 
@@ -131,6 +132,8 @@ class LockstepSwarm:
         # the fault timeline (docs/stress.md): a killed daemon never runs again and its liveliness token goes
         # when its session's lease would run out; a frozen one neither receives nor runs until it resumes
         self._down: set[int] = set()  # indices of daemons not running now
+        self._mav_cut: dict[int, float] = {}  # vehicle index -> when its MAVLink link comes back
+        self._watch_until: dict[int, float] = {}
         self._killed: set[int] = set()
         self._pending_events = sorted(sc.timeline, key=lambda e: e.after_active_s)
         self._resume_at: dict[int, float] = {}
@@ -154,11 +157,13 @@ class LockstepSwarm:
         while self._outbox and self._outbox[0][0] <= now:  # what ticks sent, at the instant it was sent
             t, _, i, data = heapq.heappop(self._outbox)
             w.advance(max(t, prev))
-            w.receive(i, data, max(t, prev))
+            if i not in self._mav_cut:
+                w.receive(i, data, max(t, prev))
         w.advance(now)
         self._faults(now)
         for i, data in w.poll(now):
-            if i not in self._down:  # a stopped process reads nothing (a frozen one loses what it would read)
+            if i not in self._down and i not in self._mav_cut:  # a stopped process reads nothing (a frozen one
+                # loses what it would read); a cut link carries nothing
                 self.sessions[i].receive(data, now)
         budget = self.dt_s if self.profile is not None else math.inf
         done_at = [now] * len(self.sessions)
@@ -208,16 +213,33 @@ class LockstepSwarm:
                                        "duration_s": e.duration_s})
                 continue
             i = e.vehicle - 1
-            self._down.add(i)
             alt = -float(self.world.truth.pos_ned_m[i][2])
             self._fault_alt[i] = {"start_alt_m": alt, "min_alt_m": alt, "touched_ground": False}
             self.fault_log.append({"t_s": round(now, 3), "event": e.event, "vehicle": e.vehicle,
                                    "duration_s": e.duration_s})
+            if e.event in ("estimate-freeze", "estimate-jump"):
+                ep = self.world.endpoints[i]
+                if e.event == "estimate-freeze":
+                    ep.freeze_estimate()
+                else:
+                    ep.est_bias_ned_m = ep.est_bias_ned_m + np.asarray(e.offset_m, float)
+                self._watch_until[i] = math.inf  # it descends blind: its height is watched to the end
+                continue
+            if e.event == "link-loss":
+                self._mav_cut[i] = now + e.duration_s
+                # the height it loses is watched through the cut and PX4's failover after it
+                self._watch_until[i] = now + e.duration_s + LINK_LOSS_WATCH_S
+                continue
+            self._down.add(i)
             if e.event == "kill":
                 self._killed.add(i)
                 self._lease_end[i] = now + self.agents[i].cfg.transport.lease_ms / 1000.0
             else:
                 self._resume_at[i] = now + e.duration_s
+        for i, t in list(self._mav_cut.items()):
+            if now >= t:
+                del self._mav_cut[i]
+                self.fault_log.append({"t_s": round(now, 3), "event": "link-back", "vehicle": i + 1})
         for cut in [c for c in self._cuts if now >= c[0]]:
             self._cuts.remove(cut)
             self.fault_log.append({"t_s": round(now, 3), "event": "heal", "side": sorted(cut[1])})
@@ -231,11 +253,14 @@ class LockstepSwarm:
                 del self._resume_at[i]
                 self.fault_log.append({"t_s": round(now, 3), "event": "resume", "vehicle": i + 1})
         for i, d in self._fault_alt.items():
-            if i in self._down:  # what the vehicle does while its daemon is not running
+            if i in self._down or now <= self._watch_until.get(i, -1.0):
+                # what the vehicle does while its daemon is not running, or its link is cut
                 d["min_alt_m"] = min(d["min_alt_m"], -float(self.world.truth.pos_ned_m[i][2]))
                 d["touched_ground"] |= bool(self.world.truth.on_ground[i])
 
     def _send(self, i: int, packets: list[bytes], at_s: float) -> None:
+        if i in self._mav_cut and at_s <= self._mav_cut[i]:
+            return  # sent into a cut link
         if at_s <= self.now_s:
             for data in packets:
                 self.world.receive(i, data, self.now_s)
@@ -317,9 +342,14 @@ class LockstepSwarm:
             # what the network model did to messages between drones (transport.impair)
             "messages_lost": sum(b.dropped for b in self.links), "messages_cut": sum(b.cut for b in self.links),
             "messages_duplicated": sum(b.duplicated for b in self.links),
+            # how often silent neighbours stopped a vehicle (agent.silence)
+            "silence_holds": sum(a.silence_holds for a in self.agents),
             "fault_height_loss_m": {str(i + 1): round(d["start_alt_m"] - d["min_alt_m"], 3)
                                     for i, d in self._fault_alt.items()},
             "fault_touched_ground": [i + 1 for i, d in self._fault_alt.items() if d["touched_ground"]],
+            "max_touchdown_mps": round(float(np.max(self.world.max_touchdown_speed_mps)), 3),
+            "fault_touchdown_mps": {str(i + 1): round(float(self.world.max_touchdown_speed_mps[i]), 3)
+                                    for i in self._fault_alt},
             "compute": self.profile.name if self.profile is not None else "zero",
             "trajectory_sha256": self._hash.hexdigest(),
         }

@@ -7,7 +7,7 @@ vehicle id in the payload equals the id in the key) and raises :class:`WireError
 
 | type | body keys | stream |
 |---|---|---|
-| beacon | id, seq, t (swarm s), p (3 f, swarm NED m), v (3 f, m/s), mode | 20 Hz pose beacon |
+| beacon | id, seq, t (swarm s), p (3 f, swarm NED m), v (3 f, m/s), mode; hd (ids heard, opt.) | 20 Hz beacon |
 | emb | id, round, layer, seq, t, h (F float32 as bytes) | GATP embeddings |
 | status | id, seq, t, state, info (small map) | health, telemetry |
 | ping / pong | id, seq, t, to; pong adds ts (ping's t), tr (receiver time) | clock offset, keyed `ping/<to>` |
@@ -50,6 +50,10 @@ class Beacon:
     pos_ned_m: tuple[float, float, float]
     vel_ned_mps: tuple[float, float, float]
     mode: int
+    heard: tuple[int, ...] = ()  # the vehicles whose beacons the sender hears now (docs/design.md §9, silence)
+
+
+MAX_HEARD = 256
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,8 @@ def encode(rec) -> bytes:
     if isinstance(rec, Beacon):
         body = {"id": rec.vehicle_id, "seq": rec.seq, "t": rec.stamp_s, "p": list(map(float, rec.pos_ned_m)),
                 "v": list(map(float, rec.vel_ned_mps)), "mode": rec.mode}
+        if rec.heard:
+            body["hd"] = list(map(int, rec.heard))
     elif isinstance(rec, Embedding):
         body = {"id": rec.vehicle_id, "round": rec.round_id, "layer": rec.layer, "seq": rec.seq, "t": rec.stamp_s,
                 "h": np.ascontiguousarray(rec.h, dtype="<f4").tobytes()}
@@ -246,7 +252,13 @@ def _beacon(b: dict) -> Beacon:
     mode = _get(b, "mode", int)
     if not 0 <= mode <= 255:
         raise WireError("range", "mode out of range")
-    return Beacon(_vid(b), _get(b, "seq", int), _get(b, "t", float), _vec3(b, "p"), _vec3(b, "v"), mode)
+    heard = b.get("hd", [])
+    if not isinstance(heard, list) or len(heard) > MAX_HEARD:
+        raise WireError("shape", f"'hd' must be a list of at most {MAX_HEARD} vehicle ids")
+    if any(isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_ID for v in heard):
+        raise WireError("range", "'hd' must hold vehicle ids")
+    return Beacon(_vid(b), _get(b, "seq", int), _get(b, "t", float), _vec3(b, "p"), _vec3(b, "v"), mode,
+                  tuple(heard))
 
 
 def _embedding(b: dict) -> Embedding:

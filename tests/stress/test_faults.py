@@ -93,3 +93,50 @@ def test_timeline_mistakes_are_one_line(event, message):
 
     with pytest.raises(ConfigError, match=message):
         load_scenario("partition", [*SHORT, f"timeline=[{event}]"])
+
+
+@pytest.mark.parametrize("cut_s", [0.5, 3.0])
+def test_a_lost_mavlink_link_leaves_the_vehicle_to_px4s_hold_never_rearmed_or_retaken(cut_s):
+    sc = load_scenario("link-loss", [*SHORT, f"timeline=[{{after_active_s = 1.0, event = \"link-loss\", "
+                                              f"vehicle = 2, duration_s = {cut_s}}}]"])
+    h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
+    arms, armed_before, offboard_after_cut = 0, False, False
+    while h.step():
+        c = h.world.commanders[1]
+        arms += int(c.armed and not armed_before)
+        armed_before = c.armed
+        if h.fault_log and c.armed and c.nav_state is NavState.OFFBOARD and \
+                h.now_s > h.fault_log[0]["t_s"] + cut_s + 1.0:
+            offboard_after_cut = True
+    r = h.result(1.0)
+    assert [e["event"] for e in r["faults_injected"]] == ["link-loss", "link-back"]
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
+    assert arms == 1 and not offboard_after_cut  # armed once, on the ground; PX4 keeps it after the cut
+    assert r["fault_touched_ground"] == [] and r["fault_height_loss_m"]["2"] < 1.0
+    assert r["phases_at_end"][1] in ("external", "landed")
+
+
+@pytest.mark.parametrize("event, lands_itself", [
+    ("{after_active_s = 1.0, event = \"estimate-jump\", vehicle = 2, offset_m = [2.0, 0.0, 0.0]}", True),
+    ("{after_active_s = 1.0, event = \"estimate-freeze\", vehicle = 2}", False),
+])
+def test_a_frozen_or_jumping_estimate_is_a_position_fault_the_vehicle_lands_from(event, lands_itself):
+    from flight.neighbours import NeighbourMode
+
+    sc = load_scenario("estimate-fault", [*SHORT, f"timeline=[{event}]"])
+    h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
+    flagged = False
+    while h.step():
+        view = h.agents[0].neighbours.latest().get(2)
+        flagged |= view is not None and view.mode is NeighbourMode.POSITION_FAULT
+    r = h.result(1.0)
+    s = h.sessions[1]
+    assert s.position_fault and ("jumped" in s.position_fault if lands_itself else "frozen" in s.position_fault)
+    assert flagged  # the neighbours saw it flagged (and give it full responsibility: not a MISSION beacon)
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
+    assert not h.world.commanders[1].armed and r["fault_touched_ground"] == [2]  # down and disarmed
+    # a jump lands under the velocity loop (docs/faults.md states the touchdown speeds); a freeze leaves it
+    # to PX4's Land (the simulator's touches down at about 0.7 m/s, plus the gusts)
+    assert r["fault_touchdown_mps"]["2"] < 1.2
+    assert (s.phase is Phase.LANDED) == lands_itself
+    assert s.px4_landing != lands_itself

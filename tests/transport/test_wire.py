@@ -25,6 +25,7 @@ from transport.wire import (
 
 RECORDS = [
     Beacon(3, 17, 1700000000.25, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), 1),
+    Beacon(3, 18, 1700000000.3, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), 1, (1, 2, 7)),  # with the ids it hears
     Embedding(4, 120, 1, 9, 1700000000.5, np.arange(64, dtype=np.float32)),
     Status(2, 5, 12.0, "mission", {"clock_offset_bound_ms": 3.5, "armed": True}),
     Ping(1, 2, 3.0, 7),
@@ -62,6 +63,10 @@ def test_id_in_key_must_match_payload():
     ({"id": "3"}, "malformed"),
     ({"mode": 999}, "range"),
     ({"seq": True}, "malformed"),
+    ({"hd": 3}, "shape"),
+    ({"hd": list(range(300))}, "shape"),
+    ({"hd": [1, -2]}, "range"),
+    ({"hd": [1, True]}, "range"),
 ])
 def test_bad_beacons(body_patch, kind):
     body = {"id": 3, "seq": 1, "t": 1.0, "p": [0.0, 0.0, 0.0], "v": [0.0, 0.0, 0.0], "mode": 1}
