@@ -29,6 +29,11 @@ DISTURBANCE_SLOW_S = 1.0  # the low-pass that separates a persistent disturbance
 # the largest velocity correction per tick, 2 w dt, the observer runs at: up to 1 both poles of its discrete update
 # stay real and positive (no ringing); 0.8 was chosen on 20 validation runs (0.5 slowed the zone by 5.9 s)
 OBSERVER_SANE_GAIN = 0.8
+# a lost neighbour's envelope (its predicted stop, radius grown to its cap) may not be keepable, most of all for a
+# vehicle already inside it when the neighbour went silent; the stage's one slack then relaxes every row it is in,
+# the live neighbours' too. Its rows take the slack this many times over, so keeping clear of a live neighbour
+# stays the expensive part (a partition run had two vehicles on the same side meet at 0.13 m)
+LOST_SLACK_SCALE = 10.0
 
 
 @dataclass(frozen=True)
@@ -263,7 +268,12 @@ class FlightController:
                 v_hat = v / speed if speed > 1e-9 else np.zeros(3)
                 p_now = p + v * (coast + t) - 0.5 * sc.lost_brake_mps2 * t * t * v_hat
                 v_now = v - sc.lost_brake_mps2 * t * v_hat
-                valid.append((p_now, v_now, 0.0, 1.0, self.ecbf.lost_radius_m(age, sc, cfg.v_max_mps)))
+                # the radius grows with the silence, but never over this vehicle: one already inside (it was near
+                # the neighbour when that one went silent) is kept from closing in, not thrown out of it (a
+                # partition run threw vehicles out of their silent neighbours' envelopes at 4 m/s, into each other)
+                r_lost = self.ecbf.lost_radius_m(age, sc, cfg.v_max_mps)
+                r_lost = min(r_lost, max(self.ecbf.d_eff_m, float(np.linalg.norm(own[POS] - p_now))))
+                valid.append((p_now, v_now, 0.0, 1.0, r_lost, LOST_SLACK_SCALE))
                 at_rest.append(age - coast >= speed / sc.lost_brake_mps2)  # its predicted Hold has stopped it
             else:
                 share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
@@ -274,7 +284,7 @@ class FlightController:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
         pred = np.array([s[0] + s[1] * s[2] for s in valid])
         chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
-        slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra) for k in chosen]
+        slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra, *valid[k][5:]) for k in chosen]
         vel = np.array([valid[k][1] for k in chosen]).reshape(-1, 3)
         # lost and stopped by its predicted Hold, or down: the reference stays out of it (keep_out)
         static = [j for j, k in enumerate(chosen) if at_rest[k]]

@@ -37,7 +37,7 @@ from flight.model import NU, NX, POS, QUAT, RATE, VEL
 
 log = logging.getLogger("swarmd.nmpc")
 
-NB_FIELDS = 10  # per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff
+NB_FIELDS = 11  # per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff, slack scale
 BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every QP fail)
 
 
@@ -196,20 +196,22 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.
             for j in range(slots):
                 o = j * NB_FIELDS
                 pj, vj = nbp[o:o + 3], nbp[o + 3:o + 6]
-                age, share, active, deff = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9]
+                age, share, active, deff, c_s = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9], nbp[o + 10]
                 p_rel = x[POS] - (pj + vj * (age + t_k))
                 v_rel = x[VEL] - vj
                 h = ca.dot(p_rel, p_rel) - deff * deff
                 hd = 2 * ca.dot(p_rel, v_rel)
                 row = 2 * ca.dot(p_rel, a_i) + share * (2 * ca.dot(v_rel, v_rel) + gains[1] * hd + gains[0] * h)
                 on = active if kind == "on" else 0.0
-                rows.append(on * row + (1 - on) * 1e3 + s)
+                # the stage's one slack relaxes every row it is in; c_s > 1 lets it relax this row more per unit,
+                # so an envelope that cannot be kept (a lost neighbour's) costs the live neighbours' rows little
+                rows.append(on * row + (1 - on) * 1e3 + c_s * s)
                 kinds.append(f"ecbf{j}")
                 # the ECBF's first nested set, psi1 = h' + p1 h >= 0, as a state constraint: it has no
                 # instantaneous thrust lever, so a plan cannot meet it with an acceleration it never flies
                 v0 = gains[3:6]
                 psi1 = 2 * ca.dot(p_rel, x[VEL] - v0) + share * (2 * ca.dot(p_rel, v0 - vj) + gains[2] * h)
-                rows.append(active * psi1 + (1 - active) * 1e3 + s)
+                rows.append(active * psi1 + (1 - active) * 1e3 + c_s * s)
                 kinds.append(f"psi{j}")
             q = x[QUAT]
             rows.append(q[1] * q[1] + q[2] * q[2])
@@ -457,18 +459,22 @@ class EcbfNmpc:
         return ok, status, iters, dw
 
     # --- helpers for callers ----------------------------------------------------------------
-    def neighbour_rows(self, slots: list[tuple[np.ndarray, np.ndarray, float, float, float]]) -> np.ndarray:
-        """(max_neighbours, NB_FIELDS) from (pos, vel, age_s, share, d_eff_m) tuples, nearest first."""
+    def neighbour_rows(self, slots: list[tuple]) -> np.ndarray:
+        """(max_neighbours, NB_FIELDS) from (pos, vel, age_s, share, d_eff_m[, slack_scale]) tuples, nearest
+        first; the slack scale defaults to 1."""
         out = np.zeros((self.cfg.max_neighbours, NB_FIELDS))
         out[:, 0] = 1e3  # inactive slots far away (their rows are switched off anyway)
         out[:, 9] = 1.0
-        for j, (p, v, age, share, deff) in enumerate(slots[: self.cfg.max_neighbours]):
+        out[:, 10] = 1.0
+        for j, slot in enumerate(slots[: self.cfg.max_neighbours]):
+            p, v, age, share, deff = slot[:5]
             out[j, 0:3] = p
             out[j, 3:6] = v
             out[j, 6] = age
             out[j, 7] = share
             out[j, 8] = 1.0
             out[j, 9] = deff
+            out[j, 10] = slot[5] if len(slot) > 5 else 1.0
         return out
 
     def stage_times_s(self) -> np.ndarray:

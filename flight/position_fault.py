@@ -9,7 +9,9 @@ every new sample:
 - a **jump**: the position is farther from where the previous sample predicts it (position plus mean
   velocity times the gap) than ``jump_m``, widened by what the vehicle can accelerate in the gap;
 - a **freeze**: position and velocity unchanged, bit for bit, for ``freeze_s`` in the air (a live
-  estimator's output always moves in its low bits; two messages of one sample are not a freeze).
+  estimator's output always moves in its low bits; two messages of one sample are not a freeze). Not
+  in a landing's crawl, where the vehicle may already rest on the ground (and a noiseless simulated
+  estimate is constant there).
 
 A fault is latched for the rest of the flight, and the position is never used again. After a position
 jump the velocity is still watched: it must keep changing (not frozen) and stay continuous (no step
@@ -77,9 +79,11 @@ class EstimateCheck:
     def velocity_ok(self) -> bool:
         return self.velocity_fault is None
 
-    def update(self, stamp_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray) -> bool:
+    def update(self, stamp_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, *,
+               still_possible: bool = False) -> bool:
         """One sample of the estimate (call only with new ones, in the air). True when this sample found a
-        fault (the first position fault, or the velocity's after it)."""
+        fault (the first position fault, or the velocity's after it). ``still_possible``: the vehicle may be
+        resting on the ground (a landing's crawl), where a noiseless estimate is constant: no freeze test."""
         c = self.cfg
         if self.velocity_fault is not None:
             return False
@@ -91,6 +95,9 @@ class EstimateCheck:
         dt = stamp_s - prev.stamp_s
         same_v = np.array_equal(v, prev.vel_ned_mps)
         if same_v and (self.fault is not None or np.array_equal(p, prev.pos_ned_m)):
+            if still_possible:
+                self._unchanged_since_s = None
+                return False
             since = self._unchanged_since_s if self._unchanged_since_s is not None else prev.stamp_s
             self._unchanged_since_s = since
             if stamp_s - since < c.freeze_s:

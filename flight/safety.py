@@ -212,11 +212,15 @@ def keep_out(p_ref_ned_m: np.ndarray, v_ref_ned_mps: np.ndarray, own_pos_ned_m: 
     The barrier is soft (an exact-penalty slack when no safe plan exists): a reference parked inside an
     obstacle, such as the goal a lost vehicle hovers on, pulls against it for as long as the goal stands, and
     the kill scenario saw that pull win. A reference outside every static obstacle leaves the barrier nothing
-    to trade. Returns the new positions and velocities, and whether any sample moved."""
+    to trade. A vehicle already inside an obstacle (it was near a neighbour when that one went silent, and the
+    radius grew over it) is kept from going deeper, not yanked out: the radius is never more than its own
+    distance (a partition run pulled vehicles out of their silent neighbours' envelopes at 4.5 m/s, into each
+    other). Returns the new positions and velocities, and whether any sample moved."""
     p = np.array(p_ref_ned_m, dtype=float)
     v = np.array(v_ref_ned_mps, dtype=float)
     moved = False
     for c, r in zip(np.asarray(centres_ned_m, dtype=float).reshape(-1, 3), np.asarray(radii_m, dtype=float)):
+        r = min(float(r), float(np.linalg.norm(np.asarray(own_pos_ned_m, dtype=float) - c)))
         dz = p[:, 2] - c[2]
         reach = np.sqrt(np.maximum(r * r - dz * dz, 0.0))  # the obstacle's horizontal radius at each height
         off = p[:, :2] - c[:2]

@@ -336,7 +336,8 @@ class FlightSession:
         if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.stamp_s != self._checked_stamp_s and \
                 self.landing_stage not in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
             self._checked_stamp_s = st.stamp_s
-            if self.estimate_check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps):
+            if self.estimate_check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps,
+                                          still_possible=self.landing_stage is LandStage.CRAWL):
                 out += self._on_position_fault(now_s)
                 ph = self.phase
         if ph in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING):

@@ -99,16 +99,21 @@ def test_neighbour_from_the_future_is_rejected_and_a_lost_one_stays_an_obstacle(
     own = h.sessions[0].link.state.state_vector()
     now = h.now_s
     nbs = {5: NeighbourState(5, (1.0, 0.0, -2.0), (0.0, 0.0, 0.0), now + 1.0, NeighbourMode.MISSION),
-           6: NeighbourState(6, (0.0, 1.0, -2.0), (0.0, 0.0, 0.0), now - 5.0, NeighbourMode.MISSION),
-           7: NeighbourState(7, (0.0, -1.5, -2.0), (0.0, 0.0, 0.0), now - 0.02, NeighbourMode.FALLBACK)}
+           6: NeighbourState(6, (0.0, 6.0, -2.0), (0.0, 0.0, 0.0), now - 5.0, NeighbourMode.MISSION),
+           7: NeighbourState(7, (0.0, -1.5, -2.0), (0.0, 0.0, 0.0), now - 0.02, NeighbourMode.FALLBACK),
+           9: NeighbourState(9, (1.2, 0.0, -2.0), (0.0, 0.0, 0.0), now - 5.0, NeighbourMode.MISSION)}
     slots, pos, _ = c.neighbour_slots(own, nbs, now, now)
-    # 5 refused; 6, silent for 5 s and not known to be down, stays an obstacle (docs/design.md §9); 7 runs no
-    # ECBF: both with full responsibility
-    assert len(slots) == 2 and all(sl[3] == 1.0 for sl in slots)
-    lost = next(sl for sl in slots if np.allclose(sl[0], (0.0, 1.0, -2.0)))
+    # 5 refused; 6 and 9, silent for 5 s and not known to be down, stay obstacles (docs/design.md §9); 7 runs no
+    # ECBF: all with full responsibility
+    assert len(slots) == 3 and all(sl[3] == 1.0 for sl in slots)
+    lost = next(sl for sl in slots if np.allclose(sl[0], (0.0, 6.0, -2.0)))
     sc = c.cfg.safety
     cap = sc.d_safe_m + c.cfg.v_max_mps ** 2 / (2 * sc.lost_brake_mps2) + sc.lost_wander_m + sc.estimate_margin_m
     assert lost[4] == pytest.approx(cap) and lost[4] > c.ecbf.d_eff_m  # grown with its age, capped
+    # the radius never grows over this vehicle: one it was near when it went silent keeps it from closing in
+    near = next(sl for sl in slots if np.allclose(sl[0], (1.2, 0.0, -2.0)))
+    d_now = float(np.linalg.norm(own[:3] - np.array([1.2, 0.0, -2.0])))
+    assert near[4] == pytest.approx(max(c.ecbf.d_eff_m, d_now), abs=0.05) and near[4] < cap
     texts = " ".join(e.text for e in c.events if e.kind == "neighbour_rejected")
     assert "vehicle 5" in texts and "future" in texts and "vehicle 6" not in texts
     with pytest.raises(ValueError):

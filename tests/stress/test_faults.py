@@ -55,9 +55,11 @@ def test_a_partition_cuts_every_link_between_the_halves_and_heals():
     sc = load_scenario("partition", [*SHORT, "timeline=[{after_active_s = 1.0, event = \"partition\", "
                                               "side = [1, 2], duration_s = 3.0}]"])
     h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
-    ages_during, ages_after = [], []
+    ages_during, ages_after, held_during = [], [], set()
     while h.step():
         events = [e["event"] for e in h.fault_log]
+        if events == ["partition"]:
+            held_during |= {a.cfg.id for a in h.agents if a.silence_hold}
         view = h.agents[0].neighbours.latest().get(3)  # vehicle 1's view of vehicle 3, across the cut
         if view is None:
             continue
@@ -77,6 +79,9 @@ def test_a_partition_cuts_every_link_between_the_halves_and_heals():
     assert any("vehicle 3 left" in t for t in texts) and any("vehicle 3 back" in t for t in texts)
     assert not any("vehicle 2 left" in t for t in texts)  # its own side stayed connected
     assert "external" not in r["phases_at_end"]  # nobody was handed to PX4: the swarm flew on
+    # 2 of 3 neighbours silent on both sides: every vehicle held (agent.silence) and went on after the heal
+    assert held_during == {1, 2, 3, 4} and r["silence_holds"] >= 4
+    assert not any(a.silence_hold for a in h.agents)
 
 
 @pytest.mark.parametrize("event, message", [
