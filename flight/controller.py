@@ -32,8 +32,9 @@ OBSERVER_SANE_GAIN = 0.8
 # a lost neighbour's envelope (its predicted stop, radius grown to its cap) may not be keepable, most of all for a
 # vehicle already inside it when the neighbour went silent; the stage's one slack then relaxes every row it is in,
 # the live neighbours' too. Its rows take the slack this many times over, so keeping clear of a live neighbour
-# stays the expensive part (a partition run had two vehicles on the same side meet at 0.13 m)
-LOST_SLACK_SCALE = 10.0
+# stays the expensive part (a partition run had two vehicles on the same side meet at 0.13 m; with 10, a kill run
+# squeezed between a live neighbour and the dead one's edge came to 0.50 m, with 100 to 0.52 m on its seed)
+LOST_SLACK_SCALE = 100.0
 
 
 @dataclass(frozen=True)
