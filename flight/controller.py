@@ -35,6 +35,7 @@ OBSERVER_SANE_GAIN = 0.8
 # stays the expensive part (a partition run had two vehicles on the same side meet at 0.13 m; with 10, a kill run
 # squeezed between a live neighbour and the dead one's edge came to 0.50 m, with 100 to 0.52 m on its seed)
 LOST_SLACK_SCALE = 100.0
+AT_REST_SPEED_MPS = 0.3  # a non-cooperating neighbour slower than this is a static obstacle for the reference
 
 
 @dataclass(frozen=True)
@@ -279,7 +280,9 @@ class FlightController:
             else:
                 share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
                 valid.append((p, v, age, share, self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)))
-                at_rest.append(False)
+                # one that does not run its ECBF and hovers (PX4's Hold after a lost link) will not make way: the
+                # reference stays out of it too (a goal it held on pulled a neighbour to 0.47 m of it)
+                at_rest.append(share == 1.0 and float(np.linalg.norm(v)) < AT_REST_SPEED_MPS)
         self._static = (np.zeros((0, 3)), np.zeros(0))
         if not valid:
             return [], np.zeros((0, 3)), np.zeros((0, 3))

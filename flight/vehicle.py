@@ -140,10 +140,13 @@ class FlightSession:
         return now_s - self.link.state.stamp_s <= self.cfg.state_fresh_s
 
     def neighbour_mode(self) -> NeighbourMode:
+        if self.position_fault is not None:
+            # even once landed and disarmed: where it came down is not known (the beacon is its last good sample),
+            # so the others keep it as a lost vehicle's envelope, not a down one's small radius (a landing
+            # neighbour put down 0.22 m from one that PX4 had landed 1 m from its last good sample)
+            return NeighbourMode.POSITION_FAULT
         if self.link.link_up and not self.link.state.armed:
             return NeighbourMode.DOWN  # PX4 says disarmed: on the ground (or falling with motors off, estop)
-        if self.position_fault is not None:
-            return NeighbourMode.POSITION_FAULT
         if self.phase is Phase.OBSERVE_ONLY:
             return NeighbourMode.OBSERVE_ONLY
         if self.phase is Phase.LANDING:

@@ -140,6 +140,8 @@ def test_a_frozen_or_jumping_estimate_is_a_position_fault_the_vehicle_lands_from
     assert flagged  # the neighbours saw it flagged (and give it full responsibility: not a MISSION beacon)
     assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
     assert not h.world.commanders[1].armed and r["fault_touched_ground"] == [2]  # down and disarmed
+    # but where it came down is not known: it still beacons its last good sample, flagged, not "down"
+    assert s.neighbour_mode() is NeighbourMode.POSITION_FAULT
     # a jump lands under the velocity loop (docs/faults.md states the touchdown speeds); a freeze leaves it
     # to PX4's Land (the simulator's touches down at about 0.7 m/s, plus the gusts)
     assert r["fault_touchdown_mps"]["2"] < 1.2
