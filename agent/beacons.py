@@ -40,6 +40,7 @@ class BeaconNeighbourSource:
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
         self._heard: dict[int, frozenset[int]] = {}  # what each neighbour said it hears, with its newest beacon
+        self._rx_s: dict[int, float] = {}  # when (swarm clock) its newest beacon arrived: silence is about arrival
         self._bound = clock_bound_s
         self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
 
@@ -61,14 +62,20 @@ class BeaconNeighbourSource:
             if b.seq <= self._seq.get(b.vehicle_id, -1) and b.stamp_s <= self._latest[b.vehicle_id].stamp_s:
                 continue  # older than what we have (reordered)
             mode = NeighbourMode(b.mode) if b.mode in NeighbourMode._value2member_map_ else NeighbourMode.UNKNOWN
-            self._latest[b.vehicle_id] = NeighbourState(b.vehicle_id, b.pos_ned_m, b.vel_ned_mps, b.stamp_s, mode)
+            self._latest[b.vehicle_id] = NeighbourState(b.vehicle_id, b.pos_ned_m, b.vel_ned_mps, b.stamp_s, mode,
+                                                        t_swarm_s)
             self._seq[b.vehicle_id] = b.seq
             self._heard[b.vehicle_id] = frozenset(b.heard)
+            self._rx_s[b.vehicle_id] = t_swarm_s
             n += 1
         return n
 
     def latest(self) -> dict[int, NeighbourState]:
         return dict(self._latest)
+
+    def received_s(self) -> dict[int, float]:
+        """When each neighbour's newest beacon arrived (swarm clock): a delayed beacon is late, not silent."""
+        return dict(self._rx_s)
 
     def heard_by(self, vehicle_id: int) -> frozenset[int]:
         """The ids a neighbour said, in its newest beacon, that it hears."""
@@ -79,3 +86,4 @@ class BeaconNeighbourSource:
         self._latest.pop(vehicle_id, None)
         self._seq.pop(vehicle_id, None)
         self._heard.pop(vehicle_id, None)
+        self._rx_s.pop(vehicle_id, None)

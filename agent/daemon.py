@@ -224,7 +224,7 @@ class Agent:
                 if self.silence_hold and mode is NeighbourMode.MISSION:
                     mode = NeighbourMode.FALLBACK  # it may not see a neighbour: the others take full responsibility
                 self.beacons.publish(t_sw - max(0.0, age_s), pos_ned_m, vel_ned_mps, mode,
-                                     fresh_ids(self.neighbours.latest(), t_sw, self._stale_s))
+                                     fresh_ids(self.neighbours.received_s(), t_sw, self._stale_s))
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
@@ -260,7 +260,8 @@ class Agent:
     def _check_silence(self, now_s: float, t_sw: float) -> None:
         """agent.silence: silent neighbours that may be flying on stop this vehicle until they are heard again."""
         s = self.session
-        why = silence_hold(self.neighbours.latest(), self.neighbours.heard_by, t_sw, self._stale_s) \
+        why = silence_hold(self.neighbours.latest(), self.neighbours.received_s(), self.neighbours.heard_by, t_sw,
+                           self._stale_s) \
             if s.flying else None
         if why and not self.silence_hold:
             self.silence_holds += 1

@@ -30,24 +30,28 @@ from flight.neighbours import NeighbourMode, NeighbourState
 GOSSIP_MARGIN_S = 0.2  # beyond the silence threshold before a hearer's word counts (a dead one has left 'heard')
 
 
-def fresh_ids(latest: dict[int, NeighbourState], now_sw_s: float, stale_s: float) -> set[int]:
-    """The neighbours heard within ``stale_s`` (what this vehicle's beacon says it hears)."""
-    return {v for v, s in latest.items() if now_sw_s - s.stamp_s <= stale_s}
+def fresh_ids(received_s: dict[int, float], now_sw_s: float, stale_s: float) -> set[int]:
+    """The neighbours whose newest beacon arrived within ``stale_s`` (what this vehicle's beacon says it hears).
+    Arrival, not the beacon's stamp: a neighbour behind a slow link is late (its margins grow with the age),
+    not silent."""
+    return {v for v, t in received_s.items() if now_sw_s - t <= stale_s}
 
 
-def silence_hold(latest: dict[int, NeighbourState], heard_by, now_sw_s: float, stale_s: float) -> str | None:
-    """Why this vehicle must stop and hold now, or None. ``heard_by(vid)``: the ids that neighbour's newest
-    beacon says it hears."""
-    known = {v: s for v, s in latest.items() if s.mode is not NeighbourMode.DOWN}
-    fresh = fresh_ids(known, now_sw_s, stale_s)
-    silent = sorted(set(known) - fresh)
+def silence_hold(latest: dict[int, NeighbourState], received_s: dict[int, float], heard_by, now_sw_s: float,
+                 stale_s: float) -> str | None:
+    """Why this vehicle must stop and hold now, or None. ``received_s``: when each neighbour's newest beacon
+    arrived; ``heard_by(vid)``: the ids that neighbour's newest beacon says it hears."""
+    known = {v for v, s in latest.items() if s.mode is not NeighbourMode.DOWN}
+    rx = {v: received_s.get(v, latest[v].stamp_s) for v in known}
+    fresh = fresh_ids(rx, now_sw_s, stale_s)
+    silent = sorted(known - fresh)
     if not silent:
         return None
     if 2 * len(silent) > len(known):
         return (f"{len(silent)} of {len(known)} neighbours silent ({', '.join(map(str, silent))}): this vehicle "
                 "may be the one cut off")
     for j in silent:
-        if now_sw_s - known[j].stamp_s <= stale_s + GOSSIP_MARGIN_S:
+        if now_sw_s - rx[j] <= stale_s + GOSSIP_MARGIN_S:
             continue
         hearers = sorted(c for c in fresh if j in heard_by(c))
         if hearers:

@@ -35,6 +35,8 @@ OBSERVER_SANE_GAIN = 0.8
 # stays the expensive part (a partition run had two vehicles on the same side meet at 0.13 m; with 10, a kill run
 # squeezed between a live neighbour and the dead one's edge came to 0.50 m, with 100 to 0.52 m on its seed)
 LOST_SLACK_SCALE = 100.0
+# a state older than this is not a slow link's, even if its beacons arrive (they carry a stale estimate): lost
+LATE_MAX_S = 1.0
 AT_REST_SPEED_MPS = 0.3  # a non-cooperating neighbour slower than this is a static obstacle for the reference
 
 
@@ -261,9 +263,14 @@ class FlightController:
             if nb.mode is NeighbourMode.DOWN and age > cfg.neighbour_stale_s:
                 valid.append((p, np.zeros(3), 0.0, 1.0, self.ecbf.d_eff_m))  # disarmed, silent: on the ground
                 at_rest.append(True)
-            elif age > cfg.neighbour_stale_s:
-                # PX4 flies its last setpoint until the offboard-loss failover (coasting, as far as we know), then
-                # its Hold brakes (a freeze found the stop 1.27 m beyond a braking-only prediction)
+            elif age > cfg.neighbour_stale_s and not (swarm_now_s - nb.received_s <= cfg.neighbour_stale_s
+                                                      and age <= LATE_MAX_S
+                                                      and nb.mode is not NeighbourMode.POSITION_FAULT):
+                # silent (its beacons stopped arriving; nan: judged by the stamp alone), or arriving with a state
+                # too old to be a slow link's (a stale estimate, a position fault's last good sample): lost.
+                # PX4 flies its last setpoint
+                # until the offboard-loss failover (coasting, as far as we know), then its Hold brakes (a freeze
+                # found the stop 1.27 m beyond a braking-only prediction)
                 speed = float(np.linalg.norm(v))
                 coast = min(age, sc.lost_hold_s)
                 t = min(age - coast, speed / sc.lost_brake_mps2)
@@ -278,7 +285,10 @@ class FlightController:
                 valid.append((p_now, v_now, 0.0, 1.0, r_lost, LOST_SLACK_SCALE))
                 at_rest.append(age - coast >= speed / sc.lost_brake_mps2)  # its predicted Hold has stopped it
             else:
-                share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) else 1.0
+                # fresh, or late but still arriving (a slow link: 0.6 s beacon delay): a live neighbour, predicted at
+                # constant velocity over its age with the margin that age needs; stale: full responsibility
+                share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) \
+                    and age <= cfg.neighbour_stale_s else 1.0
                 valid.append((p, v, age, share, self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)))
                 # one that does not run its ECBF and hovers (PX4's Hold after a lost link) will not make way: the
                 # reference stays out of it too (a goal it held on pulled a neighbour to 0.47 m of it)

@@ -44,6 +44,9 @@ class NeighbourState:
     vel_ned_mps: tuple[float, float, float]
     stamp_s: float  # swarm clock
     mode: NeighbourMode = NeighbourMode.UNKNOWN
+    # when (swarm clock) it arrived: a state that is old but still arriving is a late neighbour, not a silent one
+    # (nan: not known, judged by its stamp)
+    received_s: float = math.nan
 
     def __post_init__(self) -> None:
         vals = (*self.pos_ned_m, *self.vel_ned_mps, self.stamp_s)
