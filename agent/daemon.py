@@ -368,11 +368,11 @@ class Agent:
         own = self.own_ne()
         goals = (self.progress or MissionProgress(self.plan, t_sw)).goals_ne_m
         sub = self.planner.tick(now_s, t_sw, own, peers, goals)
-        if self.session.phase is not Phase.FLYING or self.held_by_command or self.silence_hold:
+        if self.session.phase is not Phase.FLYING or self.held_by_command:
             return
         if self.progress is None:
             self.progress = MissionProgress(self.plan, t_sw)
-        if sub is not None:
+        if sub is not None and not self.silence_hold:  # held by silent neighbours: no subgoal, the clock runs on
             ground = self.session.ground_z_ned_m or 0.0
             lo, hi = np.array(self.cfg.area_ne_m[:2]), np.array(self.cfg.area_ne_m[2:])
             clipped = np.clip(sub, lo, hi)

@@ -135,9 +135,11 @@ def test_low_battery_leaves_the_mission_and_lands():
 
 
 def test_a_robot_lost_mid_mission_leaves_its_goal_uncovered_and_the_rest_fly_on():
-    lp = AgentLoop([(5.0, 5.0), (5.0, 12.0)])
-    lp.mission([(9.0, 5.0), (9.0, 12.0)], time_limit_s=20.0)
-    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
+    # three vehicles: with two, the survivor could not tell a dead daemon from a cut link and would hold
+    # (agent.silence, tests/agent/test_silence.py)
+    lp = AgentLoop([(5.0, 5.0), (5.0, 12.0), (5.0, 19.0)])
+    lp.mission([(9.0, 5.0), (9.0, 12.0), (9.0, 19.0)], time_limit_s=20.0)
+    assert lp.run(30.0, until=lambda: all(lp.phase(i) is Phase.FLYING for i in range(3)))
     lp.alive[1] = False  # the daemon dies: no more ticks, beacons or token
     lp.agents[1].close()
     assert lp.run(5.0, until=lambda: any("vehicle 2 left" in t for t in lp.events(0, "neighbour")))
@@ -145,8 +147,24 @@ def test_a_robot_lost_mid_mission_leaves_its_goal_uncovered_and_the_rest_fly_on(
     assert 2 in lp.agents[0].neighbours.latest()
     assert any("kept as an obstacle" in t for t in lp.events(0, "neighbour"))
     assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
+    assert not lp.events(0, "silence")  # one of two neighbours silent, heard by nobody: fly on
     a = lp.agents[0]
     assert a.report.outcome == "timeout" and a.report.stages[0]["uncovered_goals"] == [1]
+    assert lp.phase(0) is Phase.FLYING
+
+
+def test_the_survivor_of_two_holds_and_its_mission_still_ends_at_the_time_limit():
+    """One of one neighbours silent: a dead daemon and a cut link look the same, so it holds (agent.silence),
+    beaconing fallback; the mission's clock runs on and ends it."""
+    lp = AgentLoop([(5.0, 5.0), (5.0, 12.0)])
+    lp.mission([(9.0, 5.0), (9.0, 12.0)], time_limit_s=20.0)
+    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
+    lp.alive[1] = False
+    lp.agents[1].close()
+    assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
+    a = lp.agents[0]
+    assert any("holding" in t for t in lp.events(0, "silence")) and a.silence_hold
+    assert a.report.outcome == "timeout" and 1 in a.report.stages[0]["uncovered_goals"]
     assert lp.phase(0) is Phase.FLYING
 
 
