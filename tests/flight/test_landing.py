@@ -48,14 +48,23 @@ def run_lifecycle(h, life, seconds):
     return False
 
 
+def drift(h, bias_ned_m: np.ndarray, over_s: float) -> None:
+    """The estimate's error grows to ``bias_ned_m`` over ``over_s``, as PX4's drifts between take-off and landing
+    (a step would be a jump: a position fault, flight.position_fault)."""
+    steps = int(over_s / 0.1)
+    for k in range(1, steps + 1):
+        h.world.endpoints[0].est_bias_ned_m = bias_ned_m * k / steps
+        h.run_for(0.1)
+    h.run_for(1.0)
+
+
 @pytest.mark.parametrize("bias_down_m", [0.0, 0.8, -0.8])
 def test_landing_completes_on_px4s_detector_with_the_estimate_biased(nmpc, bias_down_m):
     """Ctrl-C's path: the vehicle crawls down, the ground is found from its response, thrust goes to idle,
     PX4's detector (thrust <= MPC_MANTHR_MIN + 0.01) lands it and the disarm is confirmed, with the estimate
     off by +-0.8 m vertically since take-off; true touchdown <= 0.5 m/s."""
     h, s = fly(nmpc)
-    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, bias_down_m])
-    h.run_for(1.0)
+    drift(h, np.array([0.0, 0.0, bias_down_m]), 4.0)
     life = FlightLifecycle(s, exit_when_landed=False)
     for d in life.request_stop(h.now_s, "test"):
         h.world.receive(0, d, h.now_s)
@@ -112,8 +121,7 @@ def test_no_contact_down_to_the_floor_hands_over_to_px4_land_from_a_hover(nmpc):
     """An estimate 2.5 m too low (beyond the budget): the crawl reaches its floor in the air, brakes to a
     hover and hands over to PX4's Land; PX4 lands and disarms; the beacon is non-cooperative meanwhile."""
     h, s = fly(nmpc, realism=False, alt=3.0)
-    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, 2.5])
-    h.run_for(1.0)
+    drift(h, np.array([0.0, 0.0, 2.5]), 5.0)
     life = FlightLifecycle(s, exit_when_landed=True)
     for d in life.request_stop(h.now_s, "test"):
         h.world.receive(0, d, h.now_s)

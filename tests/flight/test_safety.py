@@ -123,7 +123,8 @@ def test_a_lost_neighbour_is_predicted_braking_with_a_growing_capped_radius():
     sc = c.cfg.safety
     radii = []
     for age in (0.1, 0.4, 0.8, 3.0, 60.0):
-        nb = {2: NeighbourState(2, (2.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
+        # 5 m away: its envelope (capped at 4.02 m) never reaches this vehicle, which would stop its growth
+        nb = {2: NeighbourState(2, (5.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
         slots, pred, vel = c.neighbour_slots(own, nb, 100.0, 0.0)
         assert len(slots) == 1
         radii.append(slots[0][4])
@@ -212,7 +213,8 @@ def test_a_lost_neighbour_is_a_static_obstacle_once_its_predicted_hold_has_stopp
     sc = c.cfg.safety
     stop_age = sc.lost_hold_s + 1.5 / sc.lost_brake_mps2
     for age, static in ((0.1, False), (stop_age - 0.1, False), (stop_age + 0.1, True)):
-        nb = {2: NeighbourState(2, (2.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
+        # 5 m away: its envelope (capped at 4.02 m) never reaches this vehicle, which would stop its growth
+        nb = {2: NeighbourState(2, (5.0, 0.0, 0.0), (0.0, 1.5, 0.0), 100.0 - age, NeighbourMode.MISSION)}
         slots, _, _ = c.neighbour_slots(own, nb, 100.0, 0.0)
         centres, radii = c._static
         assert len(radii) == (1 if static else 0)
