@@ -40,7 +40,6 @@ class BeaconNeighbourSource:
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
         self._heard: dict[int, frozenset[int]] = {}  # what each neighbour said it hears, with its newest beacon
-        self._rx_s: dict[int, float] = {}  # when (swarm clock) its newest beacon arrived: silence is about arrival
         self._bound = clock_bound_s
         self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
 
@@ -66,7 +65,6 @@ class BeaconNeighbourSource:
                                                         t_swarm_s)
             self._seq[b.vehicle_id] = b.seq
             self._heard[b.vehicle_id] = frozenset(b.heard)
-            self._rx_s[b.vehicle_id] = t_swarm_s
             n += 1
         return n
 
@@ -75,7 +73,7 @@ class BeaconNeighbourSource:
 
     def received_s(self) -> dict[int, float]:
         """When each neighbour's newest beacon arrived (swarm clock): a delayed beacon is late, not silent."""
-        return dict(self._rx_s)
+        return {v: s.received_s for v, s in self._latest.items()}
 
     def heard_by(self, vehicle_id: int) -> frozenset[int]:
         """The ids a neighbour said, in its newest beacon, that it hears."""
@@ -86,4 +84,3 @@ class BeaconNeighbourSource:
         self._latest.pop(vehicle_id, None)
         self._seq.pop(vehicle_id, None)
         self._heard.pop(vehicle_id, None)
-        self._rx_s.pop(vehicle_id, None)
