@@ -163,8 +163,14 @@ def destroy(layout: NetnsLayout) -> None:
 
 
 def set_link(layout: NetnsLayout, vid: int, up: bool) -> None:
-    """Take vehicle ``vid``'s link down (a partition: MAVLink and Zenoh both lost) or bring it back."""
+    """Take vehicle ``vid``'s link down (a partition: MAVLink and Zenoh both lost) or bring it back.
+
+    On the way back the namespace's neighbour (ARP) table is flushed: address resolutions that failed
+    during the partition otherwise stay FAILED for a while, and the kernel answers a fresh connect with
+    "no route to host" for up to a second after the link is up (seen in CI)."""
     _run(["ip", "link", "set", layout.veth(vid), "up" if up else "down"])
+    if up:
+        _run(["ip", "-n", layout.namespace(vid), "neigh", "flush", "dev", "eth0"], check=False)
 
 
 def exists(layout: NetnsLayout) -> list[str]:
