@@ -151,6 +151,10 @@ class SafetySection:
     # a mission that names its vehicles: one never heard this long after take-off makes this vehicle land (it
     # would fly blind of a swarm member: no beacon, so no barrier against it)
     join_timeout_s: float = JOIN_TIMEOUT_S
+    # before take-off: up to this long after the mission arrives, wait for its named vehicles to be heard, so
+    # that each one's clock offset is checked first (a daemon that took off before its neighbour's first beacon
+    # flew beside a clock 50 ms off, unchecked)
+    join_wait_s: float = 5.0
     # the estimator the swarm flies on, and the barrier's budget for its error (each vehicle's and each
     # neighbour's): 0 = that estimator's measured p99 (flight.safety.ESTIMATE_P99_M), the smallest allowed
     estimator: Literal["mocap", "px4-sih"] = "mocap"
@@ -166,6 +170,8 @@ class SafetySection:
             raise ValueError("min_neighbours must be >= 0")
         if not 1.0 <= self.join_timeout_s <= 600.0:
             raise ValueError("join_timeout_s must be in [1, 600] s")
+        if not 0.0 <= self.join_wait_s <= self.join_timeout_s:
+            raise ValueError("join_wait_s must be in [0, join_timeout_s] s")
 
 
 @dataclass(frozen=True)

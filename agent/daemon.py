@@ -95,6 +95,7 @@ class Agent:
         self.silence_holds = 0
         self.report = AgentReport()
         self.plan: MissionPlan | None = None
+        self._plan_at_s = -math.inf  # when this mission arrived (local clock)
         self._mission_rec: Mission | None = None
         self.progress: MissionProgress | None = None
         self.mission_done = False
@@ -173,6 +174,7 @@ class Agent:
                 if self.authority.admit(m, t_sw) is not None:
                     continue  # not from an operator of this swarm (counted and logged)
                 self._mission_rec, self.plan = m, plan
+                self._plan_at_s = now_s
                 self.progress, self.mission_done = None, False
                 self.report.mission_id = m.mission_id
                 self._event(now_s, "mission", f"mission {m.mission_id!r}: {m.task}, {len(m.goals_ne_m)} goals, "
@@ -316,6 +318,8 @@ class Agent:
         sampled = self.offsets.offsets(t_sw)
         if any(j not in sampled for j in peers):
             return []  # wait for a clock sample from every neighbour seen (a ping period)
+        if self.missing_vehicles() and now_s - self._plan_at_s < self.cfg.safety.join_wait_s:
+            return []  # a vehicle the mission names is not heard yet: its clock cannot be checked
         ok, why = self.offsets.takeoff_allowed(t_sw, self.cfg.safety.clock_offset_limit_s)
         if not ok:
             self._refuse(now_s, why)

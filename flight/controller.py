@@ -37,6 +37,8 @@ OBSERVER_SANE_GAIN = 0.8
 LOST_SLACK_SCALE = 100.0
 # a state older than this is not a slow link's, even if its beacons arrive (they carry a stale estimate): lost
 LATE_MAX_S = 1.0
+# how fast the pace (docs/flight.md#pace) may come back up once the neighbours' states are fresh again, per second
+PACE_RECOVER_PER_S = 1.0
 AT_REST_SPEED_MPS = 0.3  # a non-cooperating neighbour slower than this is a static obstacle for the reference
 
 
@@ -60,6 +62,9 @@ class ControllerConfig:
     # a neighbour state older than this is *lost*: kept as an obstacle with full responsibility, predicted as
     # PX4's offboard-loss Hold flies it, with a radius growing with its age (capped), never dropped for its age
     neighbour_stale_s: float = 0.3
+    # beyond neighbour_stale_s the mission reference slows to neighbour_stale_s / age of its oldest live neighbour,
+    # down to this (docs/flight.md#pace): a swarm that sees itself late flies as if it saw itself at the stale age
+    pace_min: float = 0.25
     symmetry_clear_m: float = 2.0  # encounters predicted closer than this are resolved to the right
     symmetry_horizon_s: float = 3.0
     symmetry_gain_m: float = 1.5
@@ -98,6 +103,8 @@ class ControllerConfig:
             raise ValueError("controller.keep_out_margin_m must be in [0, 2] m")
         if not 0.01 <= self.brake_horizon_s <= 2.0:
             raise ValueError("controller.brake_horizon_s must be in [0.01, 2]")
+        if not 0.05 <= self.pace_min <= 1.0:
+            raise ValueError("controller.pace_min must be in [0.05, 1]")
         if any(lo >= hi for lo, hi in zip(self.fence_lo_ned_m, self.fence_hi_ned_m)):
             raise ValueError("controller fence: every lower bound must be below its upper bound")
 
@@ -163,6 +170,8 @@ class FlightController:
         self.fence_lo = np.asarray(cfg.fence_lo_ned_m, dtype=float)
         self.fence_hi = np.asarray(cfg.fence_hi_ned_m, dtype=float)
         self.reference: MinJerk | None = None
+        self.pace = 1.0  # how fast the mission reference runs against real time (docs/flight.md#pace)
+        self._ref_clock_s: float | None = None  # the paced reference's own clock; None: the reference runs on now_s
         self.events: list[ControlEvent] = []
         self.last: NmpcResult | None = None
         self._last_ok_s = -math.inf
@@ -178,8 +187,12 @@ class FlightController:
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
                       "neighbours_rejected": 0, "overruns": 0, "subgoals_rejected": 0, "subgoals_clipped": 0,
-                      "faults": 0, "sink_limited": 0, "reference_kept_out": 0}
+                      "faults": 0, "sink_limited": 0, "reference_kept_out": 0, "paced_ticks": 0}
         self.sink_limit_on = True  # the session turns it off while landing
+        self.v_down_max_mps = math.inf  # the plan's down-speed bound; the session sets its landing's stage speed
+        # neighbours as vertical cylinders (the barrier only horizontal): the session sets it while landing
+        self.planar_neighbours = False
+        self.tilt_max_deg = math.inf  # a tighter tilt bound than the NMPC's own; the session sets its crawl's
         self.d_slow = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
         # (stress/compute.py), so that overruns follow simulated time, not the host's load
@@ -193,6 +206,7 @@ class FlightController:
         self.nmpc.w_bar = None
         self.ladder = FailureLadder(self.cfg.ladder)
         self.reference = None
+        self.pace, self._ref_clock_s = 1.0, None
         self.last = None
         self._last_tick_s = None
         self._brake_hold = None
@@ -211,14 +225,18 @@ class FlightController:
 
     def set_reference(self, reference) -> None:
         """Fly a reference planned elsewhere (anything with MinJerk's ``sample``/``end_s``, e.g. a landing
-        crawl); it is not clipped to the geofence."""
+        crawl); it is not clipped to the geofence. It runs on real time, never paced."""
         self.reference = reference
+        self._ref_clock_s = None
 
-    def set_subgoal(self, goal_ned_m, now_s: float, state_vec: np.ndarray, *, v_max_mps: float | None = None) -> bool:
+    def set_subgoal(self, goal_ned_m, now_s: float, state_vec: np.ndarray, *, v_max_mps: float | None = None,
+                    paced: bool = False) -> bool:
         """Re-plan the minimum-jerk reference from the current state to ``goal_ned_m``.
 
         Non-finite goals are rejected and goals outside the geofence are clipped into it;
-        both are reported as events. Returns whether a new reference was planned.
+        both are reported as events. Returns whether a new reference was planned. ``paced``: the mission's
+        references run on the pace's clock (slower while the neighbours' states are late); the landing's, the
+        take-off's and the braking stops run on real time.
         """
         g = np.asarray(goal_ned_m, dtype=float).reshape(-1)
         if g.shape != (3,) or not np.all(np.isfinite(g)):
@@ -231,12 +249,35 @@ class FlightController:
             self._event(now_s, "subgoal_clipped", f"subgoal {np.round(g, 2).tolist()} outside the geofence, "
                                                   f"clipped to {np.round(clipped, 2).tolist()}")
         a0 = np.zeros(3)
+        t_ref = self.reference_time_s(now_s)
         if self.reference is not None:
-            a0 = self.reference.sample(now_s)[2][0]
-        self.reference = MinJerk.plan(now_s, state_vec[POS], state_vec[VEL], a0, clipped,
+            a0 = self.reference.sample(t_ref)[2][0]
+        if not paced:
+            t_ref = now_s
+        self._ref_clock_s = t_ref if paced else None
+        self.reference = MinJerk.plan(t_ref, state_vec[POS], state_vec[VEL], a0, clipped,
                                       v_max_mps=v_max_mps or self.cfg.v_max_mps, a_ref_mps2=self.cfg.a_ref_mps2,
                                       t_min_s=self.cfg.t_min_s)
         return True
+
+    def reference_time_s(self, now_s: float) -> float:
+        return now_s if self._ref_clock_s is None else self._ref_clock_s
+
+    def update_pace(self, slots: list, elapsed_s: float) -> None:
+        """docs/flight.md#pace: a neighbour whose state is ``age`` old, beyond the stale age, may have flown
+        anything its attitude loop allows since, and its deviation from the constant-velocity prediction grows
+        with its acceleration times age squared. Slowing the reference by stale / age slows the swarm's own
+        manoeuvres (accelerations scale with the pace squared) so that the deviation stays what it is at the
+        stale age, where the age margin covers it. Lost neighbours (predicted to a stop, age 0) do not count."""
+        stale = self.cfg.neighbour_stale_s
+        oldest = max((float(sl[2]) for sl in slots), default=0.0)
+        target = 1.0 if oldest <= stale else max(self.cfg.pace_min, stale / oldest)
+        # slower at once, faster gradually: an age that flickers around the threshold must not jerk the reference
+        self.pace = target if target < self.pace else min(target, self.pace + PACE_RECOVER_PER_S * max(0.0, elapsed_s))
+        if self.pace < 1.0:
+            self.stats["paced_ticks"] += 1
+        if self._ref_clock_s is not None:
+            self._ref_clock_s += max(0.0, elapsed_s) * self.pace
 
     # --- neighbours -------------------------------------------------------------------
     def neighbour_slots(self, own: np.ndarray, neighbours: dict[int, NeighbourState], swarm_now_s: float,
@@ -296,6 +337,12 @@ class FlightController:
         self._static = (np.zeros((0, 3)), np.zeros(0))
         if not valid:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
+        if self.planar_neighbours:
+            # a landing vehicle makes way sideways, never down: with a neighbour above it, a 3-D barrier pushed one
+            # into the ground at 1.8 m/s (beacons 0.6 s late); each neighbour moves to this vehicle's height and
+            # vertical speed, so the barrier's distance is the horizontal one (a cylinder of radius d_eff)
+            valid = [(np.array([s[0][0], s[0][1], own[POS][2] - own[VEL][2] * s[2]]),
+                      np.array([s[1][0], s[1][1], own[VEL][2]]), *s[2:]) for s in valid]
         pred = np.array([s[0] + s[1] * s[2] for s in valid])
         chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
         slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra, *valid[k][5:]) for k in chosen]
@@ -333,6 +380,7 @@ class FlightController:
             self.reference = MinJerk.hold(now_s, x[POS])
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
         self._last_neighbours = (nb_pos, nb_vel)
+        self.update_pace(slots, elapsed)
         solved, result, solve_s = False, None, 0.0
         can_solve = self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s
         late = budget_s <= 0.0
@@ -442,8 +490,9 @@ class FlightController:
 
     def _solve(self, now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed) -> NmpcResult:
         cfg, nm = self.cfg, self.nmpc
-        t = now_s + nm.stage_times_s()
-        p_ref, v_ref, _ = self.reference.sample(t)
+        pace = 1.0 if self._ref_clock_s is None else self.pace
+        p_ref, v_ref, _ = self.reference.sample(self.reference_time_s(now_s) + pace * nm.stage_times_s())
+        v_ref = v_ref * pace
         target = np.zeros(3)
         if len(nb_pos):
             target = right_hand_offset(x[POS], x[VEL], nb_pos, nb_vel, clear_m=cfg.symmetry_clear_m,
@@ -466,7 +515,8 @@ class FlightController:
         u_ref = np.full((n, 4), hover_n)
         nb_rows = nm.neighbour_rows(slots)
         return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
-                       (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed)
+                       (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed, v_down_max_mps=self.v_down_max_mps,
+                       tilt_max_deg=self.tilt_max_deg)
 
     def _thrust_norm(self, thrust_n: float, hover_norm: float | None = None) -> float:
         h = self.hover_norm if hover_norm is None else hover_norm

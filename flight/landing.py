@@ -66,9 +66,12 @@ class LandingConfig:
     px4_confirm_s: float = 6.0  # PX4 must report ON_GROUND this long after contact, else PX4 Land
     disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
     handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
+    crawl_tilt_max_deg: float = 15.0  # the crawl's tilt bound: it makes way sideways gently, never at 30 deg
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
+        if not 1.0 <= self.crawl_tilt_max_deg <= 60.0:
+            raise ValueError("landing.crawl_tilt_max_deg must be in [1, 60] deg")
         if not 0.05 <= self.crawl_speed_mps <= 0.5:
             raise ValueError("landing.crawl_speed_mps must be in [0.05, 0.5] m/s (the touchdown speed limit)")
         if not self.crawl_speed_mps <= self.descent_speed_mps <= 3.0:

@@ -328,10 +328,13 @@ class EcbfNmpc:
         cfg, lay, n = self.cfg, self.lay, self.lay.n
         lo, hi = np.full(lay.n_w, -BIG), np.full(lay.n_w, BIG)
         rate_max = np.asarray(cfg.rate_max_radps)
-        pos_idx = []
+        pos_idx, vz_idx, qxy_idx = [], [], []
         for k in range(1, n + 1):
             xs = np.arange(lay.n_w)[lay.x(k)]
             pos_idx.append(xs[POS])
+            qxy_idx += list(xs[QUAT][1:3])
+            if k >= 2:
+                vz_idx.append(xs[VEL][2])
             lo[xs[RATE]], hi[xs[RATE]] = -rate_max, rate_max
             # |q_x|, |q_y| <= sin(tilt/2) as boxes: the quadratic tilt row has a zero gradient at level
             # attitude, so from hover the first QP would not see it; the boxes bind from the start
@@ -346,6 +349,8 @@ class EcbfNmpc:
             lo[lay.s(k)], hi[lay.s(k)] = 0.0, (BIG if k >= 1 else 0.0)
         self._lo, self._hi = lo, hi
         self._pos_idx = np.concatenate(pos_idx).reshape(n, 3)
+        self._vz_idx = np.array(vz_idx, dtype=int)  # the down speed of stages 2..N (the speed box's stages)
+        self._qxy_idx = np.array(qxy_idx, dtype=int)  # q_x, q_y of stages 1..N (the tilt boxes)
         self._g_slack = np.zeros(lay.n_w)
         self._g_slack[[lay.s(k) for k in range(n)]] = cfg.slack_l1
 
@@ -378,8 +383,12 @@ class EcbfNmpc:
     # --- one RTI step -----------------------------------------------------------------------
     def step(self, x_meas: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, neighbours: np.ndarray,
              d_ned_mps2: np.ndarray, fence_lo_ned_m: np.ndarray, fence_hi_ned_m: np.ndarray,
-             gains: tuple[float, float, float], elapsed_s: float) -> NmpcResult:
-        """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`."""
+             gains: tuple[float, float, float], elapsed_s: float, v_down_max_mps: float = math.inf,
+             tilt_max_deg: float = math.inf) -> NmpcResult:
+        """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`.
+        ``v_down_max_mps``: a hard bound on the plan's down speed from stage 2 on, like the speed box (a landing's:
+        a barrier pushing a landing vehicle down must not drive it into the ground). ``tilt_max_deg``: a tighter tilt
+        box than the configured one for this step (near the ground a 30 deg tilt sheds lift the vehicle lacks)."""
         t0 = time.perf_counter()
         cfg, lay = self.cfg, self.lay
         n = lay.n
@@ -402,6 +411,11 @@ class EcbfNmpc:
         lo, hi = self._lo.copy(), self._hi.copy()
         lo[self._pos_idx] = np.minimum(fence_lo_ned_m, p0 - 0.05)
         hi[self._pos_idx] = np.maximum(fence_hi_ned_m, p0 + 0.05)
+        if v_down_max_mps < BIG:
+            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], max(0.0, v_down_max_mps))
+        if tilt_max_deg < cfg.tilt_max_deg:
+            qb = math.sin(math.radians(max(1.0, tilt_max_deg)) / 2.0)
+            lo[self._qxy_idx], hi[self._qxy_idx] = -qb, qb
         x0s = lay.x(0)
         lo[x0s] = x_meas
         hi[x0s] = x_meas

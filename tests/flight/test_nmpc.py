@@ -132,3 +132,36 @@ def test_the_staged_qp_data_jacobian_is_the_exact_derivative_of_its_rows(first):
         assert np.all((ad != 0) <= (np.array(ca.DM(jac_sp, 1).full()) != 0))  # no value outside the pattern
     assert len(kinds) == jac_sp.size1() == fn.size1_out(0)
     assert kinds[:13] == ["eq"] * 13 and kinds[-1] == "tilt"
+
+
+def test_a_landing_bounds_the_plans_down_speed_and_tilt(nmpc):
+    """docs/flight.md#landing-neighbours: a reference that dives (3 m below, 4 m aside) is flown at no more than
+    the step's down speed from stage 2, and within its tilt bound from stage 1; without them the plan is faster."""
+    x, xr, ur = problem(nmpc, target_n=4.0)
+    xr[:, 2] = 1.0  # 3 m down, into the fence's floor
+    free = solve(nmpc, x, xr, ur, [], steps=1)
+    nmpc.w_bar = None
+    nb = nmpc.neighbour_rows([])
+    r = nmpc.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, v_down_max_mps=0.2,
+                  tilt_max_deg=15.0)
+    assert free.ok and r.ok
+    assert free.x_traj[2:, 5].max() > 0.5 and r.x_traj[2:, 5].max() <= 0.2 + 1e-4
+    qb = np.sin(np.radians(15.0) / 2)
+    assert np.abs(free.x_traj[1:, 7:9]).max() > qb and np.abs(r.x_traj[1:, 7:9]).max() <= qb + 1e-4
+
+
+def test_planar_neighbours_put_every_neighbour_at_this_vehicles_height():
+    from flight.controller import ControllerConfig, FlightController
+    from flight.neighbours import NeighbourMode, NeighbourState
+
+    c = FlightController(ControllerConfig(), nmpc=object())
+    own = np.zeros(13)
+    own[6] = 1.0
+    own[2], own[5] = -1.0, 0.3  # 1 m up, descending
+    above = {2: NeighbourState(2, (2.0, 0.0, -1.8), (0.0, 0.0, 0.5), 100.0, NeighbourMode.MISSION, received_s=100.0)}
+    slots3d = c.neighbour_slots(own, above, 100.0, 0.0)[0]
+    c.planar_neighbours = True
+    slots, pred, _ = c.neighbour_slots(own, above, 100.0, 0.0)
+    assert slots3d[0][0][2] == pytest.approx(-1.8)
+    assert slots[0][0][2] == pytest.approx(own[2]) and slots[0][1][2] == pytest.approx(own[5])
+    assert pred[0][2] == pytest.approx(own[2]) and slots[0][0][:2] == pytest.approx([2.0, 0.0])

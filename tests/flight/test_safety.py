@@ -221,3 +221,64 @@ def test_a_lost_neighbour_is_a_static_obstacle_once_its_predicted_hold_has_stopp
         if static:
             assert radii[0] == pytest.approx(slots[0][4] + c.cfg.keep_out_margin_m)
             assert centres[0] == pytest.approx(slots[0][0])
+
+
+def _late(age_s: float, now_s: float = 100.0, received_s: float | None = None):
+    from flight.neighbours import NeighbourState
+
+    return {2: NeighbourState(2, (3.0, 0.0, 0.0), (0.0, 1.0, 0.0), now_s - age_s, NeighbourMode.MISSION,
+                              received_s=now_s if received_s is None else received_s)}
+
+
+def test_late_neighbours_slow_the_mission_reference_to_stale_over_age():
+    """docs/flight.md#pace: beyond the stale age the reference runs at stale / age of the oldest live
+    neighbour (floored at pace_min); it comes back gradually; a lost neighbour (predicted stopped) does not
+    slow it."""
+    from flight.controller import LATE_MAX_S, PACE_RECOVER_PER_S, ControllerConfig, FlightController
+
+    c = FlightController(ControllerConfig(), nmpc=object())
+    own = np.zeros(13)
+    own[6] = 1.0
+    stale = c.cfg.neighbour_stale_s
+
+    def pace_after(nb, elapsed_s=0.05):
+        slots, _, _ = c.neighbour_slots(own, nb, 100.0, 0.0)
+        c.update_pace(slots, elapsed_s)
+        return c.pace
+
+    assert pace_after(_late(0.05)) == 1.0 and c.stats["paced_ticks"] == 0
+    assert pace_after(_late(0.6)) == pytest.approx(stale / 0.6)  # at once
+    assert pace_after(_late(0.9)) == pytest.approx(stale / 0.9)
+    c.pace = 1.0
+    assert pace_after(_late(0.99)) == pytest.approx(max(c.cfg.pace_min, stale / 0.99))
+    # lost (its state too old for a slow link): predicted to a stop, age 0 in its slot; the pace recovers
+    low = c.pace
+    assert pace_after(_late(LATE_MAX_S + 0.5), elapsed_s=0.1) == pytest.approx(low + PACE_RECOVER_PER_S * 0.1)
+    for _ in range(40):
+        pace_after(_late(0.05))
+    assert c.pace == 1.0 and c.stats["paced_ticks"] > 0
+    floor = FlightController(ControllerConfig(pace_min=0.5), nmpc=object())
+    floor.update_pace(floor.neighbour_slots(own, _late(0.95), 100.0, 0.0)[0], 0.05)
+    assert floor.pace == 0.5
+    with pytest.raises(ValueError, match="pace_min"):
+        ControllerConfig(pace_min=0.0)
+
+
+def test_only_mission_references_run_on_the_paced_clock():
+    from flight.controller import ControllerConfig, FlightController
+
+    c = FlightController(ControllerConfig(), nmpc=object())
+    own = np.zeros(13)
+    own[6] = 1.0
+    assert c.set_subgoal((10.0, 0.0, -2.0), 0.0, own, paced=True)
+    slots = c.neighbour_slots(own, _late(0.6), 100.0, 0.0)[0]
+    for _ in range(20):  # one second at 20 Hz with a neighbour 0.6 s late: half speed
+        c.update_pace(slots, 0.05)
+    assert c.reference_time_s(1.0) == pytest.approx(0.5)
+    # a new mission subgoal continues on the reference's own clock
+    assert c.set_subgoal((12.0, 0.0, -2.0), 1.0, own, paced=True)
+    assert c.reference.start_s == pytest.approx(0.5)
+    # the landing's, take-off's and braking references run on real time, paced or not
+    assert c.set_subgoal((12.0, 0.0, 0.0), 1.0, own)
+    c.update_pace(slots, 0.05)
+    assert c.reference_time_s(1.05) == 1.05 and c.reference.start_s == 1.0

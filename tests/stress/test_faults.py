@@ -147,3 +147,20 @@ def test_a_frozen_or_jumping_estimate_is_a_position_fault_the_vehicle_lands_from
     assert r["fault_touchdown_mps"]["2"] < 1.2
     assert (s.phase is Phase.LANDED) == lands_itself
     assert s.px4_landing != lands_itself
+
+
+def test_late_beacons_slow_the_swarm_and_keep_it_apart():
+    """Scenario 5 (0.6 s on every beacon, the barrier's own inputs): every vehicle sees its neighbours late,
+    flies its mission reference at the pace stale / age (docs/flight.md#pace), and nobody comes within d_safe."""
+    sc = load_scenario("beacon-delay", [*SHORT, "delays_total_s=[0.0]"])
+    h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
+    paces = []
+    while h.step():
+        paces.append([s.ctrl.pace for s in h.sessions])
+    r = h.result(1.0)
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
+    stale = h.sessions[0].ctrl.cfg.neighbour_stale_s
+    for i, s in enumerate(h.sessions):
+        assert s.ctrl.stats["paced_ticks"] > 0
+        # the beacons are 0.6-0.7 s old when they are read (the beacon period on top of the delay)
+        assert min(p[i] for p in paces) == pytest.approx(stale / 0.7, abs=0.06)
