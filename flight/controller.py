@@ -39,6 +39,10 @@ LOST_SLACK_SCALE = 100.0
 LATE_MAX_S = 1.0
 # how fast the pace (docs/flight.md#pace) may come back up once the neighbours' states are fresh again, per second
 PACE_RECOVER_PER_S = 1.0
+# a live neighbour's radius (d_eff + its age margin) falls no faster than this: the age is a sawtooth (it grows
+# until the next beacon lands), and a radius that followed it (1.68 -> 2.01 m each beacon at 0.6 s late) made the
+# barrier jerk a vehicle between three neighbours to 4 m/s, into one of them (docs/flight.md#pace)
+RADIUS_RELEASE_MPS = 0.5
 AT_REST_SPEED_MPS = 0.3  # a non-cooperating neighbour slower than this is a static obstacle for the reference
 
 
@@ -183,6 +187,7 @@ class FlightController:
         self._descend_int = 0.0
         self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
         self._static = (np.zeros((0, 3)), np.zeros(0))  # static obstacles' centres and radii (keep_out)
+        self._held_radius: dict[int, tuple[float, float]] = {}  # vehicle id -> (radius, at now_s): the peak hold
         self.own_pos_std_m = math.nan  # the estimator's own reported 1-sigma (set per tick by the session)
         self.inject_failures = 0  # tests: the next n solves count as failed
         self.stats = {"ticks": 0, "solved": 0, "failed": 0, "fallback_ticks": 0, "slack_ticks": 0,
@@ -211,6 +216,7 @@ class FlightController:
         self._last_tick_s = None
         self._brake_hold = None
         self._offset = np.zeros(3)
+        self._held_radius = {}
 
     def _event(self, now_s: float, kind: str, text: str) -> None:
         self.events.append(ControlEvent(now_s, kind, text))
@@ -330,7 +336,12 @@ class FlightController:
                 # constant velocity over its age with the margin that age needs; stale: full responsibility
                 share = sc.share if nb.mode in (NeighbourMode.MISSION, NeighbourMode.GROUND_TRUTH) \
                     and age <= cfg.neighbour_stale_s else 1.0
-                valid.append((p, v, age, share, self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)))
+                r = self.ecbf.d_eff_m + self.ecbf.age_margin_m(age, sc)
+                held = self._held_radius.get(nb.vehicle_id)
+                if held is not None and now_s >= held[1]:
+                    r = max(r, held[0] - RADIUS_RELEASE_MPS * (now_s - held[1]))
+                self._held_radius[nb.vehicle_id] = (r, now_s)
+                valid.append((p, v, age, share, r))
                 # one that does not run its ECBF and hovers (PX4's Hold after a lost link) will not make way: the
                 # reference stays out of it too (a goal it held on pulled a neighbour to 0.47 m of it)
                 at_rest.append(share == 1.0 and float(np.linalg.norm(v)) < AT_REST_SPEED_MPS)

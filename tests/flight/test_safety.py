@@ -282,3 +282,26 @@ def test_only_mission_references_run_on_the_paced_clock():
     assert c.set_subgoal((12.0, 0.0, 0.0), 1.0, own)
     c.update_pace(slots, 0.05)
     assert c.reference_time_s(1.05) == 1.05 and c.reference.start_s == 1.0
+
+
+def test_a_live_neighbours_radius_holds_its_peak_through_the_ages_sawtooth():
+    """A late neighbour's age grows until its next beacon lands, then drops: its radius must not follow the
+    sawtooth down (a barrier that jumps by 0.3 m each beacon jerked a vehicle into a neighbour), only release
+    at RADIUS_RELEASE_MPS; a new flight forgets it."""
+    from flight.controller import RADIUS_RELEASE_MPS, ControllerConfig, FlightController
+
+    from types import SimpleNamespace
+
+    c = FlightController(ControllerConfig(), nmpc=SimpleNamespace(w_bar=None))  # reset() clears the warm start
+    own = np.zeros(13)
+    own[6] = 1.0
+    r_old = c.neighbour_slots(own, _late(0.70, now_s=100.0), 100.0, 10.0)[0][0][4]
+    r_new = c.neighbour_slots(own, _late(0.60, now_s=100.05), 100.05, 10.05)[0][0][4]
+    fresh = c.ecbf.d_eff_m + c.ecbf.age_margin_m(0.60, c.cfg.safety)
+    assert r_old > fresh + 0.2
+    assert r_new == pytest.approx(r_old - RADIUS_RELEASE_MPS * 0.05)
+    # a larger age raises it at once
+    assert c.neighbour_slots(own, _late(0.9, now_s=100.1), 100.1, 10.1)[0][0][4] == pytest.approx(
+        c.ecbf.d_eff_m + c.ecbf.age_margin_m(0.9, c.cfg.safety))
+    c.reset()
+    assert c.neighbour_slots(own, _late(0.60, now_s=100.2), 100.2, 10.2)[0][0][4] == pytest.approx(fresh)
