@@ -288,9 +288,9 @@ def test_a_live_neighbours_radius_holds_its_peak_through_the_ages_sawtooth():
     """A late neighbour's age grows until its next beacon lands, then drops: its radius must not follow the
     sawtooth down (a barrier that jumps by 0.3 m each beacon jerked a vehicle into a neighbour), only release
     at RADIUS_RELEASE_MPS; a new flight forgets it."""
-    from flight.controller import RADIUS_RELEASE_MPS, ControllerConfig, FlightController
-
     from types import SimpleNamespace
+
+    from flight.controller import RADIUS_RELEASE_MPS, ControllerConfig, FlightController
 
     c = FlightController(ControllerConfig(), nmpc=SimpleNamespace(w_bar=None))  # reset() clears the warm start
     own = np.zeros(13)
