@@ -59,9 +59,11 @@ def test_publish_subscribe_with_wildcards(pair):
     sub = b.subscribe("swarmd/t/beacon/*")
     other = b.subscribe("swarmd/t/emb/**")
     ready(a, sub, "swarmd/t/beacon/9")
+    # real-time (blocking) publishes: a droppable one may be dropped by Zenoh under congestion, by design (a
+    # loaded CI host lost one of five), and this test is about which keys match, not about loss
     for i in range(5):
-        a.publish("swarmd/t/beacon/1", b"m%d" % i)
-    a.publish("swarmd/t/status/1", b"not for sub")
+        a.publish("swarmd/t/beacon/1", b"m%d" % i, realtime=True)
+    a.publish("swarmd/t/status/1", b"not for sub", realtime=True)
     got = wait_drain(sub, 5)
     assert [p for _, p in got] == [b"m%d" % i for i in range(5)]
     assert all(k == "swarmd/t/beacon/1" for k, _ in got)
