@@ -239,19 +239,13 @@ class FlightSession:
         """PX4's own Land mode has been commanded by this session (beacons flag it non-cooperative)."""
         return self._px4_land_sent_s is not None
 
-    def _set_landing_limits(self) -> None:
-        """docs/flight.md#landing-neighbours: what the controller may do while this vehicle lands."""
-        landing, stage, lc = self.phase is Phase.LANDING, self.landing_stage, self.cfg.landing
-        # a landing descends on purpose (and its thrust must fall to idle at touchdown): no sink limit there
-        self.ctrl.sink_limit_on = not landing
-        # and no faster than its stage's speed: a barrier against a neighbour above once drove a landing vehicle
-        # down at 2.3 m/s into the ground (beacons 0.6 s late, the lockstep harness); it must make way sideways
-        self.ctrl.v_down_max_mps = math.inf if stage is None else \
-            lc.crawl_speed_mps if stage is LandStage.CRAWL else lc.descent_speed_mps
-        self.ctrl.planar_neighbours = landing
-        # near the ground (the crawl) a tilt sheds lift the vehicle has no height to lose (one tilted 30-40 deg
-        # to make way 0.3 m up hit the ground at 1.2 m/s)
-        self.ctrl.tilt_max_deg = lc.crawl_tilt_max_deg if stage is LandStage.CRAWL else math.inf
+    def _landing_speed_cap(self) -> float:
+        if self.phase is not Phase.LANDING or self._landing is None:
+            return math.inf
+        lc = self.cfg.landing
+        if self._landing.stage is LandStage.CRAWL:
+            return lc.crawl_speed_mps
+        return lc.descent_speed_mps
 
     def _ground_z_now(self) -> float:
         """The take-off point's NED z; where no take-off was flown (a taken-over vehicle), the present one."""
@@ -458,7 +452,17 @@ class FlightSession:
         st = self.link.state
         try:
             self.ctrl.own_pos_std_m = st.pos_std_m
-            self._set_landing_limits()
+            # a landing descends on purpose (and its thrust must fall to idle at touchdown): no sink limit there
+            self.ctrl.sink_limit_on = self.phase is not Phase.LANDING
+            # and no faster than its stage's speed: a barrier against a neighbour above once drove a landing vehicle
+            # down at 2.3 m/s into the ground (beacons 0.6 s late, the lockstep harness); it must make way sideways
+            self.ctrl.v_down_max_mps = self._landing_speed_cap()
+            self.ctrl.planar_neighbours = self.phase is Phase.LANDING
+            # near the ground (the crawl) a tilt sheds lift the vehicle has no height to lose (one tilted 30-40 deg
+            # to make way 0.3 m up hit the ground at 1.2 m/s)
+            crawling = self.phase is Phase.LANDING and self._landing is not None and \
+                self._landing.stage is LandStage.CRAWL
+            self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg if crawling else math.inf
             sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick
