@@ -8,6 +8,7 @@ process session; all of them are killed if the harness is interrupted.
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import os
@@ -62,6 +63,10 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
     cfg = load_sim_config(vehicles=n, spawn_ne_m=flight.spawn_ne_m, **ports,
                           **{"realism.enabled": flight.realism, "feed.added_age_s": flight.feed_age_s,
                              "realism.wind_mean_ned_mps": flight.wind_ned_mps})
+    # the simulator is a thread of this process: a full collection over a long test session's heap would
+    # stall its telemetry past the daemons' stale limit, so the objects that exist now are left out of it
+    gc.collect()
+    gc.freeze()
     sim = SimThread(cfg, log_dir=out_dir / "sim").start()
     procs = []
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -102,6 +107,7 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
                 os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
         summary = sim.stop()
+        gc.unfreeze()
     reports = []
     for i in range(n):
         f = out_dir / f"vehicle{i}.json"

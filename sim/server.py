@@ -128,6 +128,7 @@ class SimServer:
         self._feed_queue: deque[tuple[float, bytes]] = deque()
         self.slip_s = 0.0
         self.wakeups = 0
+        self.max_wake_gap_s = 0.0  # longest wall-clock time between two wake-ups: how long the world went silent
         self._wall0 = 0.0
 
     # --- sockets ---------------------------------------------------------------------
@@ -176,7 +177,11 @@ class SimServer:
         self._wall0 = time.monotonic()
         stop = stop or asyncio.Event()
         k = 0
+        last_wake = time.monotonic()
         while not stop.is_set():
+            wake = time.monotonic()
+            self.max_wake_gap_s = max(self.max_wake_gap_s, wake - last_wake)
+            last_wake = wake
             target = self.sim_time_now()
             if duration_s is not None and target >= duration_s:
                 target = duration_s
@@ -232,7 +237,8 @@ class SimServer:
     def summary(self) -> dict:
         with self.lock:
             s = self.world.summary()
-        s.update({"speed": self.cfg.speed, "slip_s": round(self.slip_s, 4), "send_errors": self.send_errors})
+        s.update({"speed": self.cfg.speed, "slip_s": round(self.slip_s, 4),
+                  "max_wake_gap_s": round(self.max_wake_gap_s, 4), "send_errors": self.send_errors})
         return s
 
     def finish(self) -> dict:

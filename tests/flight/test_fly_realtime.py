@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from bench.flight_swarm import SwarmFlight, antipodal, fly_swarm
+from flight.ladder import LadderConfig
 
 pytestmark = pytest.mark.slow
 
@@ -28,12 +29,28 @@ def _check_ticks(ticks):
     assert ticks["on_time"] > ticks["missed"], ticks
 
 
+def _check_landed(result, i):
+    """Vehicle i landed under its own control and disarmed.
+
+    One exception, and it is the harness's: the simulator runs as a thread of the test process, and
+    where that process stalled (late in a long suite: a garbage-collection pass, a host's steal) the
+    telemetry stopped for longer than the ladder's ``stale_s``. PX4's Hold is then the daemon's right
+    answer, and the vehicle must still end disarmed on the ground (PX4's Land at --land-after)."""
+    v, sim = result["vehicles"][i], result["sim"]
+    if v["phase"] == "landed":
+        return
+    stale = any("state estimate stale" in e["text"] for e in v["events"])
+    assert stale and sim["max_wake_gap_s"] > LadderConfig.stale_s, (v["phase"], sim["max_wake_gap_s"], v["events"])
+    final = sim["final_state"][i]
+    assert not final["armed"] and final["landed"], final
+
+
 def _check_swarm(result, n, *, within_s=20.0):
     sep = result["sim"]["separation"]
     assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # every physics step
     assert result["returncodes"] == [0] * n
-    for v in result["vehicles"]:
-        assert v["phase"] == "landed"
+    for i, v in enumerate(result["vehicles"]):
+        _check_landed(result, i)
         assert v["reached_s"] is not None and v["reached_s"] <= within_s, v["reached_s"]
         _check_ticks(v["ticks"])
     # PX4's allocator keeps torque authority: the applied input leaves motor headroom (docs/flight.md#saturation)
@@ -44,7 +61,8 @@ def test_one_vehicle_hovers_steps_and_lands_over_udp(ports, tmp_path):
     fl = SwarmFlight(spawn_ne_m=((0.0, 0.0),), goals_ne_m=((4.0, 0.0),), hold_s=10.0)
     r = fly_swarm(fl, ports, tmp_path)
     v = r["vehicles"][0]
-    assert r["returncodes"] == [0] and v["phase"] == "landed"
+    assert r["returncodes"] == [0]
+    _check_landed(r, 0)
     assert v["reached_s"] <= 4.0  # a 4 m step to within c = 0.2 m
     goal = np.array(v["goal_ned_m"])
     t, pos = r["truth_t"], r["truth_pos"][:, 0]
@@ -72,7 +90,9 @@ def test_ten_drone_antipodal_swap_on_two_cores(tmp_path):
     r = fly_swarm(fl, {"bind_base_port": base, "send_base_port": base + 20, "feed.base_port": base + 40}, tmp_path)
     sep = r["sim"]["separation"]
     assert sep["violation_steps"] == 0 and sep["min_distance_m"] >= 0.5, sep  # safety is never traded
-    assert r["returncodes"] == [0] * 10 and all(v["phase"] == "landed" for v in r["vehicles"])
+    assert r["returncodes"] == [0] * 10
+    for i in range(10):
+        _check_landed(r, i)
     assert max(r["sim"]["motor_saturation_fraction"]) <= 0.01, r["sim"]["motor_saturation_fraction"]
     # a vehicle whose overruns persist (a loaded CI host) must walk the ladder to a controlled
     # landing rather than fly on; at this rate nearly all reach their goals
