@@ -101,8 +101,10 @@ def test_slow_consumer_drops_oldest(pair):
     kind, a, b = pair
     sub = b.subscribe("swarmd/t/beacon/*", capacity=4)
     ready(a, sub, "swarmd/t/beacon/9")
+    # the subscriber's ring is under test, so the publisher must not drop: a droppable (DROP) publish is
+    # dropped by Zenoh's own queue under congestion, the burst's tail first (CI once received 0-3 only)
     for i in range(50):
-        a.publish("swarmd/t/beacon/1", b"%d" % i)
+        a.publish("swarmd/t/beacon/1", b"%d" % i, realtime=True)
     time.sleep(0.3)
     got = sub.drain()
     assert 1 <= len(got) <= 4 and got[-1][1] == b"49"
