@@ -348,20 +348,20 @@ class FlightController:
         self._static = (np.zeros((0, 3)), np.zeros(0))
         if not valid:
             return [], np.zeros((0, 3)), np.zeros((0, 3))
-        if self.planar_neighbours:
-            # a landing vehicle makes way sideways, never down: with a neighbour above it, a 3-D barrier pushed one
-            # into the ground at 1.8 m/s (beacons 0.6 s late); each neighbour moves to this vehicle's height and
-            # vertical speed, so the barrier's distance is the horizontal one (a cylinder of radius d_eff)
-            valid = [(np.array([s[0][0], s[0][1], own[POS][2] - own[VEL][2] * s[2]]),
-                      np.array([s[1][0], s[1][1], own[VEL][2]]), *s[2:]) for s in valid]
         pred = np.array([s[0] + s[1] * s[2] for s in valid])
-        chosen = safety_set(own[POS], pred, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
+        # planar (landing): a landing vehicle makes way sideways, never down (with a neighbour above it, a 3-D
+        # barrier pushed one into the ground at 1.8 m/s, beacons 0.6 s late). The NMPC's barriers then measure
+        # horizontal distance (neighbour_rows(planar=True)); the safety set and the reference's keep-out do too
+        near = pred.copy()
+        if self.planar_neighbours:
+            near[:, 2] = own[POS][2]
+        chosen = safety_set(own[POS], near, self.ecbf.sensing_radius_m, cfg.nmpc.max_neighbours)
         slots = [valid[k] if extra == 0.0 else (*valid[k][:4], valid[k][4] + extra, *valid[k][5:]) for k in chosen]
         vel = np.array([valid[k][1] for k in chosen]).reshape(-1, 3)
         # lost and stopped by its predicted Hold, or down: the reference stays out of it (keep_out)
         static = [j for j, k in enumerate(chosen) if at_rest[k]]
         if static:
-            self._static = (np.array([slots[j][0] for j in static]),
+            self._static = (np.array([near[chosen[j]] if self.planar_neighbours else slots[j][0] for j in static]),
                             np.array([slots[j][4] + cfg.keep_out_margin_m for j in static]))
         return slots, pred[chosen].reshape(-1, 3), vel
 
@@ -524,7 +524,7 @@ class FlightController:
         x_ref[:, QUAT] = q_ref
         hover_n = self.af.mass_kg * max(1.0, self.af.gravity_mps2 + d_hat[2]) / 4.0
         u_ref = np.full((n, 4), hover_n)
-        nb_rows = nm.neighbour_rows(slots)
+        nb_rows = nm.neighbour_rows(slots, planar=self.planar_neighbours)
         return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
                        (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed, v_down_max_mps=self.v_down_max_mps,
                        tilt_max_deg=self.tilt_max_deg)

@@ -37,7 +37,9 @@ from flight.model import NU, NX, POS, QUAT, RATE, VEL
 
 log = logging.getLogger("swarmd.nmpc")
 
-NB_FIELDS = 11  # per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff, slack scale
+# per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff, slack scale, vertical weight (1: the
+# barrier's distance is 3-D; 0: horizontal only, the neighbour a vertical cylinder)
+NB_FIELDS = 12
 BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every QP fail)
 
 
@@ -197,8 +199,9 @@ def _build(af: Airframe, cfg: NmpcConfig, lay: _Layout, slots: int) -> tuple[ca.
                 o = j * NB_FIELDS
                 pj, vj = nbp[o:o + 3], nbp[o + 3:o + 6]
                 age, share, active, deff, c_s = nbp[o + 6], nbp[o + 7], nbp[o + 8], nbp[o + 9], nbp[o + 10]
-                p_rel = x[POS] - (pj + vj * (age + t_k))
-                v_rel = x[VEL] - vj
+                mask = ca.vertcat(1.0, 1.0, nbp[o + 11])
+                p_rel = mask * (x[POS] - (pj + vj * (age + t_k)))
+                v_rel = mask * (x[VEL] - vj)
                 h = ca.dot(p_rel, p_rel) - deff * deff
                 hd = 2 * ca.dot(p_rel, v_rel)
                 row = 2 * ca.dot(p_rel, a_i) + share * (2 * ca.dot(v_rel, v_rel) + gains[1] * hd + gains[0] * h)
@@ -473,13 +476,15 @@ class EcbfNmpc:
         return ok, status, iters, dw
 
     # --- helpers for callers ----------------------------------------------------------------
-    def neighbour_rows(self, slots: list[tuple]) -> np.ndarray:
+    def neighbour_rows(self, slots: list[tuple], *, planar: bool = False) -> np.ndarray:
         """(max_neighbours, NB_FIELDS) from (pos, vel, age_s, share, d_eff_m[, slack_scale]) tuples, nearest
-        first; the slack scale defaults to 1."""
+        first; the slack scale defaults to 1. ``planar``: every barrier measures horizontal distance only (a
+        landing vehicle makes way sideways, never down), each neighbour a vertical cylinder of radius d_eff."""
         out = np.zeros((self.cfg.max_neighbours, NB_FIELDS))
         out[:, 0] = 1e3  # inactive slots far away (their rows are switched off anyway)
         out[:, 9] = 1.0
         out[:, 10] = 1.0
+        out[:, 11] = 0.0 if planar else 1.0
         for j, slot in enumerate(slots[: self.cfg.max_neighbours]):
             p, v, age, share, deff = slot[:5]
             out[j, 0:3] = p

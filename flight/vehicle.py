@@ -29,6 +29,7 @@ from flight.position_fault import EstimateCheck, PositionFaultConfig, VelocityDe
 
 M = mavlink
 log = logging.getLogger("swarmd.vehicle")
+LANDING_SPEED_MARGIN_MPS = 0.15  # the landing plan's down-speed bound above its stage's speed (_landing_speed_cap)
 
 
 class Phase(enum.Enum):
@@ -240,12 +241,16 @@ class FlightSession:
         return self._px4_land_sent_s is not None
 
     def _landing_speed_cap(self) -> float:
+        """The plan's down-speed bound while landing: the stage's speed plus a tracking margin. A bound at the
+        stage's speed itself sits on the reference: the plan could never catch up from above, and at 20 Hz with
+        the simulator's latency and noise that became a vertical limit cycle (+-0.5 m/s in a 0.2 m/s crawl,
+        touchdowns 0.45-0.81 m/s for one vehicle, no neighbours; 0.29-0.46 m/s with the margin)."""
         if self.phase is not Phase.LANDING or self._landing is None:
             return math.inf
         lc = self.cfg.landing
         if self._landing.stage is LandStage.CRAWL:
-            return lc.crawl_speed_mps
-        return lc.descent_speed_mps
+            return lc.crawl_speed_mps + LANDING_SPEED_MARGIN_MPS
+        return lc.descent_speed_mps + LANDING_SPEED_MARGIN_MPS
 
     def _ground_z_now(self) -> float:
         """The take-off point's NED z; where no take-off was flown (a taken-over vehicle), the present one."""

@@ -150,7 +150,35 @@ def test_a_landing_bounds_the_plans_down_speed_and_tilt(nmpc):
     assert np.abs(free.x_traj[1:, 7:9]).max() > qb and np.abs(r.x_traj[1:, 7:9]).max() <= qb + 1e-4
 
 
-def test_planar_neighbours_put_every_neighbour_at_this_vehicles_height():
+def test_a_planar_barrier_makes_way_sideways_and_a_3d_one_may_pass_under(nmpc):
+    """docs/flight.md#landing-neighbours: a crawling vehicle (0.2 m/s down) whose reference runs east under a
+    neighbour 0.6 m above it. In 3-D the barrier lets it pass under; planar (a landing's), the neighbour is a
+    vertical cylinder of radius d_eff: the plan stops short of it horizontally, at the crawl's down speed."""
+    n = nmpc.cfg.nodes
+    t = nmpc.stage_times_s()
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[2], x[4], x[5] = -1.0, 0.5, 0.2
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 1], xr[:, 2] = 0.5 * t, -1.0 + 0.2 * t
+    ur = np.full((n, 4), nmpc.hover_u_n)
+    above = (np.array([0.0, 1.3, -1.6]), np.zeros(3), 0.0, 1.0, 1.0)  # d_eff 1.0 m, 1.3 m east, 0.6 m up
+    plans = {}
+    for planar in (False, True):
+        nmpc.w_bar = None
+        nb = nmpc.neighbour_rows([above], planar=planar)
+        for _ in range(30):
+            r = nmpc.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01)
+        assert r.ok and r.slack_max < 1e-6
+        plans[planar] = r.x_traj
+    # 3-D: at the reference's pace, horizontally inside the neighbour's radius, below it
+    assert plans[False][:, 4].min() > 0.4 and (1.3 - plans[False][:, 1]).min() < 0.7
+    flat = plans[True]
+    assert flat[-1, 4] < 0.15 and (1.3 - flat[:, 1]).min() >= 1.0 - 1e-3  # stopped outside the cylinder
+    assert np.abs(flat[2:, 5] - 0.2).max() < 0.15  # and still crawling down
+
+
+def test_planar_neighbours_keep_their_place_and_are_chosen_by_horizontal_distance():
     from flight.controller import ControllerConfig, FlightController
     from flight.neighbours import NeighbourMode, NeighbourState
 
@@ -158,10 +186,14 @@ def test_planar_neighbours_put_every_neighbour_at_this_vehicles_height():
     own = np.zeros(13)
     own[6] = 1.0
     own[2], own[5] = -1.0, 0.3  # 1 m up, descending
-    above = {2: NeighbourState(2, (2.0, 0.0, -1.8), (0.0, 0.0, 0.5), 100.0, NeighbourMode.MISSION, received_s=100.0)}
-    slots3d = c.neighbour_slots(own, above, 100.0, 0.0)[0]
+    nbs = {2: NeighbourState(2, (2.0, 0.0, -1.8), (0.0, 0.0, 0.5), 100.0, NeighbourMode.MISSION, received_s=100.0),
+           3: NeighbourState(3, (0.0, 1.0, -4.0), (0.0, 0.0, 0.0), 100.0, NeighbourMode.MISSION, received_s=100.0)}
+    slots3d = c.neighbour_slots(own, nbs, 100.0, 0.0)[0]
+    assert len(slots3d) == 2
     c.planar_neighbours = True
-    slots, pred, _ = c.neighbour_slots(own, above, 100.0, 0.0)
-    assert slots3d[0][0][2] == pytest.approx(-1.8)
-    assert slots[0][0][2] == pytest.approx(own[2]) and slots[0][1][2] == pytest.approx(own[5])
-    assert pred[0][2] == pytest.approx(own[2]) and slots[0][0][:2] == pytest.approx([2.0, 0.0])
+    slots, pred, _ = c.neighbour_slots(own, nbs, 100.0, 0.0)
+    # the states are not moved (the NMPC's planar rows ignore the vertical), and the nearest first is by
+    # horizontal distance: vehicle 3 (1 m aside, 3 m up) before vehicle 2 (2 m aside, 0.8 m up)
+    assert slots3d[0][0] == pytest.approx([2.0, 0.0, -1.8])
+    assert slots[0][0] == pytest.approx([0.0, 1.0, -4.0]) and slots[1][0] == pytest.approx([2.0, 0.0, -1.8])
+    assert pred[1][2] == pytest.approx(-1.8)
