@@ -67,11 +67,17 @@ class LandingConfig:
     disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
     handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
     crawl_tilt_max_deg: float = 15.0  # the crawl's tilt bound: it makes way sideways gently, never at 30 deg
+    # and its north/east speed bound: barriers against late neighbours (radii grown with their beacons' age) slid
+    # crawling vehicles sideways at 1.3 m/s into the ground; those neighbours give a landing one full
+    # responsibility, so the crawl need not flee
+    crawl_planar_speed_mps: float = 0.25
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.crawl_tilt_max_deg <= 60.0:
             raise ValueError("landing.crawl_tilt_max_deg must be in [1, 60] deg")
+        if not 0.05 <= self.crawl_planar_speed_mps <= 1.0:
+            raise ValueError("landing.crawl_planar_speed_mps must be in [0.05, 1] m/s")
         if not 0.05 <= self.crawl_speed_mps <= 0.5:
             raise ValueError("landing.crawl_speed_mps must be in [0.05, 0.5] m/s (the touchdown speed limit)")
         if not self.crawl_speed_mps <= self.descent_speed_mps <= 3.0:

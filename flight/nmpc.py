@@ -40,6 +40,11 @@ log = logging.getLogger("swarmd.nmpc")
 # per neighbour slot: pos (3), vel (3), age at t0, share, active, d_eff, slack scale, vertical weight (1: the
 # barrier's distance is 3-D; 0: horizontal only, the neighbour a vertical cylinder)
 NB_FIELDS = 12
+# a landing's speed bounds (down, and north/east in the crawl) hold from stage 1, starting no lower than the
+# measured speed and tightening at this deceleration. From stage 2 only, the plan dived in stage 1 to catch
+# its reference and braked at stage 2: a vertical limit cycle at 20 Hz (crawls sinking at 1.2 m/s); a bound
+# below the present speed at once would ask for a manoeuvre the vehicle cannot fly
+LANDING_RAMP_MPS2 = 2.0
 BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every QP fail)
 
 
@@ -331,13 +336,13 @@ class EcbfNmpc:
         cfg, lay, n = self.cfg, self.lay, self.lay.n
         lo, hi = np.full(lay.n_w, -BIG), np.full(lay.n_w, BIG)
         rate_max = np.asarray(cfg.rate_max_radps)
-        pos_idx, vz_idx, qxy_idx = [], [], []
+        pos_idx, vz_idx, vxy_idx, qxy_idx = [], [], [], []
         for k in range(1, n + 1):
             xs = np.arange(lay.n_w)[lay.x(k)]
             pos_idx.append(xs[POS])
             qxy_idx += list(xs[QUAT][1:3])
-            if k >= 2:
-                vz_idx.append(xs[VEL][2])
+            vz_idx.append(xs[VEL][2])
+            vxy_idx.append(xs[VEL][:2])
             lo[xs[RATE]], hi[xs[RATE]] = -rate_max, rate_max
             # |q_x|, |q_y| <= sin(tilt/2) as boxes: the quadratic tilt row has a zero gradient at level
             # attitude, so from hover the first QP would not see it; the boxes bind from the start
@@ -352,7 +357,9 @@ class EcbfNmpc:
             lo[lay.s(k)], hi[lay.s(k)] = 0.0, (BIG if k >= 1 else 0.0)
         self._lo, self._hi = lo, hi
         self._pos_idx = np.concatenate(pos_idx).reshape(n, 3)
-        self._vz_idx = np.array(vz_idx, dtype=int)  # the down speed of stages 2..N (the speed box's stages)
+        self._vz_idx = np.array(vz_idx, dtype=int)  # the down speed of stages 1..N
+        self._vxy_idx = np.array(vxy_idx, dtype=int).reshape(-1, 2)  # their north and east speeds
+        self._v_t_s = np.arange(1, n + 1) * cfg.dt_s  # those stages' times
         self._qxy_idx = np.array(qxy_idx, dtype=int)  # q_x, q_y of stages 1..N (the tilt boxes)
         self._g_slack = np.zeros(lay.n_w)
         self._g_slack[[lay.s(k) for k in range(n)]] = cfg.slack_l1
@@ -387,11 +394,15 @@ class EcbfNmpc:
     def step(self, x_meas: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, neighbours: np.ndarray,
              d_ned_mps2: np.ndarray, fence_lo_ned_m: np.ndarray, fence_hi_ned_m: np.ndarray,
              gains: tuple[float, float, float], elapsed_s: float, v_down_max_mps: float = math.inf,
-             tilt_max_deg: float = math.inf) -> NmpcResult:
+             tilt_max_deg: float = math.inf, v_planar_max_mps: float = math.inf) -> NmpcResult:
         """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`.
-        ``v_down_max_mps``: a hard bound on the plan's down speed from stage 2 on, like the speed box (a landing's:
-        a barrier pushing a landing vehicle down must not drive it into the ground). ``tilt_max_deg``: a tighter tilt
-        box than the configured one for this step (near the ground a 30 deg tilt sheds lift the vehicle lacks)."""
+        ``v_down_max_mps``: a hard bound on the plan's down speed from stage 1 on (a landing's: a barrier pushing a
+        landing vehicle down must not drive it into the ground); where the vehicle sinks faster now, the bound
+        starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``tilt_max_deg``: a tighter tilt
+        box than the configured one for this step (near the ground a 30 deg tilt sheds lift the vehicle lacks).
+        ``v_planar_max_mps``: a bound on the plan's north and east speeds from stage 1 on (a crawl's: near the
+        ground a barrier must not slide the vehicle sideways fast); where the vehicle moves faster now, the bound
+        starts at that speed and tightens at ``LANDING_RAMP_MPS2``."""
         t0 = time.perf_counter()
         cfg, lay = self.cfg, self.lay
         n = lay.n
@@ -415,7 +426,14 @@ class EcbfNmpc:
         lo[self._pos_idx] = np.minimum(fence_lo_ned_m, p0 - 0.05)
         hi[self._pos_idx] = np.maximum(fence_hi_ned_m, p0 + 0.05)
         if v_down_max_mps < BIG:
-            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], max(0.0, v_down_max_mps))
+            ramp = float(x_meas[VEL][2]) - LANDING_RAMP_MPS2 * self._v_t_s
+            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], np.maximum(max(0.0, v_down_max_mps), ramp))
+        if v_planar_max_mps < BIG:
+            now = float(np.max(np.abs(x_meas[VEL][:2])))
+            # from the present speed at stage 1: sideways, the vehicle must tilt before it can slow down
+            cap = np.maximum(max(0.0, v_planar_max_mps), now - LANDING_RAMP_MPS2 * (self._v_t_s - cfg.dt_s))[:, None]
+            hi[self._vxy_idx] = np.minimum(hi[self._vxy_idx], cap)
+            lo[self._vxy_idx] = np.maximum(lo[self._vxy_idx], -cap)
         if tilt_max_deg < cfg.tilt_max_deg:
             qb = math.sin(math.radians(max(1.0, tilt_max_deg)) / 2.0)
             lo[self._qxy_idx], hi[self._qxy_idx] = -qb, qb

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from flight.nmpc import EcbfNmpc, NmpcConfig
+from flight.nmpc import LANDING_RAMP_MPS2, EcbfNmpc, NmpcConfig
 from flight.safety import design
 
 D = design()
@@ -136,7 +136,7 @@ def test_the_staged_qp_data_jacobian_is_the_exact_derivative_of_its_rows(first):
 
 def test_a_landing_bounds_the_plans_down_speed_and_tilt(nmpc):
     """docs/flight.md#landing-neighbours: a reference that dives (3 m below, 4 m aside) is flown at no more than
-    the step's down speed from stage 2, and within its tilt bound from stage 1; without them the plan is faster."""
+    the step's down speed from stage 1, and within its tilt bound from stage 1; without them the plan is faster."""
     x, xr, ur = problem(nmpc, target_n=4.0)
     xr[:, 2] = 1.0  # 3 m down, into the fence's floor
     free = solve(nmpc, x, xr, ur, [], steps=1)
@@ -145,9 +145,28 @@ def test_a_landing_bounds_the_plans_down_speed_and_tilt(nmpc):
     r = nmpc.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, v_down_max_mps=0.2,
                   tilt_max_deg=15.0)
     assert free.ok and r.ok
-    assert free.x_traj[2:, 5].max() > 0.5 and r.x_traj[2:, 5].max() <= 0.2 + 1e-4
+    assert free.x_traj[2:, 5].max() > 0.5 and r.x_traj[1:, 5].max() <= 0.2 + 1e-4
     qb = np.sin(np.radians(15.0) / 2)
     assert np.abs(free.x_traj[1:, 7:9]).max() > qb and np.abs(r.x_traj[1:, 7:9]).max() <= qb + 1e-4
+
+
+def test_a_crawl_bounds_the_plans_planar_speed_from_the_present_one(nmpc):
+    """A reference 4 m aside is flown at no more than the crawl's north/east speed from stage 1; a vehicle
+    already faster is slowed along a ramp from its present speed, not asked to stop in two stages."""
+    x, xr, ur = problem(nmpc, target_n=4.0)
+    free = solve(nmpc, x, xr, ur, [], steps=1)
+    nmpc.w_bar = None
+    nb = nmpc.neighbour_rows([])
+    r = nmpc.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, v_planar_max_mps=0.25)
+    assert free.ok and r.ok
+    assert np.abs(free.x_traj[2:, 3:5]).max() > 0.5 and np.abs(r.x_traj[1:, 3:5]).max() <= 0.25 + 1e-4
+    fast = x.copy()
+    fast[3] = 1.0  # 1 m/s north now
+    nmpc.w_bar = None
+    r = nmpc.step(fast, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, v_planar_max_mps=0.25)
+    t = nmpc.stage_times_s()[1:]
+    assert r.ok and np.all(r.x_traj[1:, 3] <= np.maximum(0.25, 1.0 - LANDING_RAMP_MPS2 * (t - t[0])) + 1e-4)
+    assert r.x_traj[2, 3] > 0.5  # not braked to 0.25 m/s within two stages
 
 
 def test_a_planar_barrier_makes_way_sideways_and_a_3d_one_may_pass_under(nmpc):
