@@ -78,6 +78,38 @@ def test_landing_completes_on_px4s_detector_with_the_estimate_biased(nmpc, bias_
     assert c.landed and not c.armed and c.nav_state is NavState.OFFBOARD
 
 
+def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
+    """The laptop swarm's rate (20 Hz, 10 nodes) with the simulator's latency and noise, gusts off. Landing
+    speed bounds that bound the plan from stage 2 only, at the crawl speed itself, made a limit cycle here
+    (the crawl's true vertical speed swinging +-0.5 m/s, std 0.24 m/s, touchdown 0.62 m/s on this seed)."""
+    from flight.controller import ControllerConfig
+    from flight.nmpc import NmpcConfig
+
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": True, "realism.gust_sigma_mps": 0.0,
+                                                  "realism.seed": 3})
+    h = LoopbackFlight(cfg, ControllerConfig(rate_hz=20.0, nmpc=NmpcConfig(nodes=10)), tick_hz=20.0)
+    s = h.sessions[0]
+    assert h.takeoff(2.0)
+    h.run_for(4.0)
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    vz, done = [], False
+    for _ in range(int(30 / h.tick_s)):
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if s.landing_stage is LandStage.CRAWL:
+            vz.append(float(h.world.truth.vel_ned_mps[0, 2]))
+        if done:
+            break
+    assert done and s.phase is Phase.LANDED
+    crawl = np.array(vz[30:])  # after the 1.5 s blend from the descent's speed
+    assert crawl.std() < 0.15 and crawl.max() < 0.5, (crawl.std(), crawl.max())
+    assert h.world.max_touchdown_speed_mps[0] <= 0.5, h.world.max_touchdown_speed_mps
+
+
 def test_the_old_landing_never_completes_on_the_px4_detector(nmpc):
     """The rule this replaced (0.6 x hover thrust below 0.15 m, disarm only on ON_GROUND) leaves the vehicle
     armed and IN_AIR on the simulator's PX4 land detector, as it did on real PX4 v1.16."""
