@@ -48,6 +48,12 @@ LANDING_RAMP_MPS2 = 2.0
 BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every QP fail)
 
 
+def _ramped_cap(limit: float, present: float, t_s: np.ndarray) -> np.ndarray:
+    """A speed bound per stage: ``limit``, or where the vehicle is faster now, its present speed tightening at
+    LANDING_RAMP_MPS2 over ``t_s``."""
+    return np.maximum(max(0.0, limit), present - LANDING_RAMP_MPS2 * t_s)
+
+
 @dataclass(frozen=True)
 class NmpcConfig:
     horizon_s: float = 1.5
@@ -426,14 +432,13 @@ class EcbfNmpc:
         lo[self._pos_idx] = np.minimum(fence_lo_ned_m, p0 - 0.05)
         hi[self._pos_idx] = np.maximum(fence_hi_ned_m, p0 + 0.05)
         if v_down_max_mps < BIG:
-            ramp = float(x_meas[VEL][2]) - LANDING_RAMP_MPS2 * self._v_t_s
-            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], np.maximum(max(0.0, v_down_max_mps), ramp))
+            cap = _ramped_cap(v_down_max_mps, float(x_meas[VEL][2]), self._v_t_s)
+            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], cap)
         if v_planar_max_mps < BIG:
-            now = float(np.max(np.abs(x_meas[VEL][:2])))
             # from the present speed at stage 1: sideways, the vehicle must tilt before it can slow down
-            cap = np.maximum(max(0.0, v_planar_max_mps), now - LANDING_RAMP_MPS2 * (self._v_t_s - cfg.dt_s))[:, None]
-            hi[self._vxy_idx] = np.minimum(hi[self._vxy_idx], cap)
-            lo[self._vxy_idx] = np.maximum(lo[self._vxy_idx], -cap)
+            cap = _ramped_cap(v_planar_max_mps, float(np.max(np.abs(x_meas[VEL][:2]))), self._v_t_s - cfg.dt_s)
+            hi[self._vxy_idx] = np.minimum(hi[self._vxy_idx], cap[:, None])
+            lo[self._vxy_idx] = np.maximum(lo[self._vxy_idx], -cap[:, None])
         if tilt_max_deg < cfg.tilt_max_deg:
             qb = math.sin(math.radians(max(1.0, tilt_max_deg)) / 2.0)
             lo[self._qxy_idx], hi[self._qxy_idx] = -qb, qb

@@ -248,9 +248,8 @@ class FlightSession:
         if self.phase is not Phase.LANDING or self._landing is None:
             return math.inf
         lc = self.cfg.landing
-        if self._landing.stage is LandStage.CRAWL:
-            return lc.crawl_speed_mps + LANDING_SPEED_MARGIN_MPS
-        return lc.descent_speed_mps + LANDING_SPEED_MARGIN_MPS
+        stage_speed = lc.crawl_speed_mps if self._landing.stage is LandStage.CRAWL else lc.descent_speed_mps
+        return stage_speed + LANDING_SPEED_MARGIN_MPS
 
     def _ground_z_now(self) -> float:
         """The take-off point's NED z; where no take-off was flown (a taken-over vehicle), the present one."""

@@ -177,7 +177,7 @@ class SimServer:
         self._wall0 = time.monotonic()
         stop = stop or asyncio.Event()
         k = 0
-        last_wake = time.monotonic()
+        last_wake = self._wall0
         while not stop.is_set():
             wake = time.monotonic()
             self.max_wake_gap_s = max(self.max_wake_gap_s, wake - last_wake)
