@@ -196,6 +196,7 @@ class FlightController:
         self.sink_limit_on = True  # the session turns it off while landing
         self.v_down_max_mps = math.inf  # the plan's down-speed bound; the session sets its landing's stage speed
         self.v_planar_max_mps = math.inf  # the plan's north/east speed bound; the session sets its crawl's
+        self.v_up_max_mps = math.inf  # the plan's up-speed bound; the session sets its crawl's
         # neighbours as vertical cylinders (the barrier only horizontal): the session sets it while landing
         self.planar_neighbours = False
         self.tilt_max_deg = math.inf  # a tighter tilt bound than the NMPC's own; the session sets its crawl's
@@ -528,7 +529,8 @@ class FlightController:
         nb_rows = nm.neighbour_rows(slots, planar=self.planar_neighbours)
         return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
                        (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed, v_down_max_mps=self.v_down_max_mps,
-                       tilt_max_deg=self.tilt_max_deg, v_planar_max_mps=self.v_planar_max_mps)
+                       tilt_max_deg=self.tilt_max_deg, v_planar_max_mps=self.v_planar_max_mps,
+                       v_up_max_mps=self.v_up_max_mps)
 
     def _thrust_norm(self, thrust_n: float, hover_norm: float | None = None) -> float:
         h = self.hover_norm if hover_norm is None else hover_norm

@@ -71,6 +71,10 @@ class LandingConfig:
     # crawling vehicles sideways at 1.3 m/s into the ground; those neighbours give a landing one full
     # responsibility, so the crawl need not flee
     crawl_planar_speed_mps: float = 0.25
+    # and its up-speed bound: the crawl never needs to climb, and with the tilt and the sideways speed bounded, a
+    # barrier it could not meet sideways bought sideways acceleration with thrust: the crawl bobbed +-0.7 m/s
+    # a few decimetres above the ground and touched down at 0.6-0.7 m/s (the beacon-delay stress scenario)
+    crawl_climb_max_mps: float = 0.1
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
@@ -78,6 +82,8 @@ class LandingConfig:
             raise ValueError("landing.crawl_tilt_max_deg must be in [1, 60] deg")
         if not 0.05 <= self.crawl_planar_speed_mps <= 1.0:
             raise ValueError("landing.crawl_planar_speed_mps must be in [0.05, 1] m/s")
+        if not 0.0 <= self.crawl_climb_max_mps <= 1.0:
+            raise ValueError("landing.crawl_climb_max_mps must be in [0, 1] m/s")
         if not 0.05 <= self.crawl_speed_mps <= 0.5:
             raise ValueError("landing.crawl_speed_mps must be in [0.05, 0.5] m/s (the touchdown speed limit)")
         if not self.crawl_speed_mps <= self.descent_speed_mps <= 3.0:

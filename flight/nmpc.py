@@ -400,7 +400,8 @@ class EcbfNmpc:
     def step(self, x_meas: np.ndarray, x_ref: np.ndarray, u_ref: np.ndarray, neighbours: np.ndarray,
              d_ned_mps2: np.ndarray, fence_lo_ned_m: np.ndarray, fence_hi_ned_m: np.ndarray,
              gains: tuple[float, float, float], elapsed_s: float, v_down_max_mps: float = math.inf,
-             tilt_max_deg: float = math.inf, v_planar_max_mps: float = math.inf) -> NmpcResult:
+             tilt_max_deg: float = math.inf, v_planar_max_mps: float = math.inf,
+             v_up_max_mps: float = math.inf) -> NmpcResult:
         """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`.
         ``v_down_max_mps``: a hard bound on the plan's down speed from stage 1 on (a landing's: a barrier pushing a
         landing vehicle down must not drive it into the ground); where the vehicle sinks faster now, the bound
@@ -408,7 +409,9 @@ class EcbfNmpc:
         box than the configured one for this step (near the ground a 30 deg tilt sheds lift the vehicle lacks).
         ``v_planar_max_mps``: a bound on the plan's north and east speeds from stage 1 on (a crawl's: near the
         ground a barrier must not slide the vehicle sideways fast); where the vehicle moves faster now, the bound
-        starts at that speed and tightens at ``LANDING_RAMP_MPS2``."""
+        starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``v_up_max_mps``: the same for the plan's up
+        speed (a crawl's: with the tilt bounded, a barrier the plan cannot meet sideways bought sideways acceleration
+        with thrust, and the crawl bobbed +-0.7 m/s a few decimetres above the ground)."""
         t0 = time.perf_counter()
         cfg, lay = self.cfg, self.lay
         n = lay.n
@@ -434,6 +437,9 @@ class EcbfNmpc:
         if v_down_max_mps < BIG:
             cap = _ramped_cap(v_down_max_mps, float(x_meas[VEL][2]), self._v_t_s)
             hi[self._vz_idx] = np.minimum(hi[self._vz_idx], cap)
+        if v_up_max_mps < BIG:
+            cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]), self._v_t_s)
+            lo[self._vz_idx] = np.maximum(lo[self._vz_idx], -cap)
         if v_planar_max_mps < BIG:
             # from the present speed at stage 1: sideways, the vehicle must tilt before it can slow down
             cap = _ramped_cap(v_planar_max_mps, float(np.max(np.abs(x_meas[VEL][:2]))), self._v_t_s - cfg.dt_s)

@@ -468,6 +468,7 @@ class FlightSession:
                 self._landing.stage is LandStage.CRAWL
             self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg if crawling else math.inf
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
+            self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
             sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick

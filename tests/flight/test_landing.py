@@ -1,6 +1,8 @@
 """Landing on PX4's rules (flight/landing.py) against the simulator's PX4 v1.16 land detector, in virtual
 time with real MAVLink bytes; and the flight lifecycle that never ends a process with the vehicle armed."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -194,7 +196,33 @@ def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
     assert abs(a[0, 2]) < 1e-9 and c.reached_floor(100.0) and not c.reached_floor(11.0)
 
 
-@pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 1.2}])
+def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(nmpc):
+    """The session hands the crawl's bounds from its landing config to the controller while it crawls, and
+    none in flight: a climb, a sideways dash or a 30 deg tilt stays open to a vehicle in the air."""
+    h, s = fly(nmpc, realism=False)
+    c = s.ctrl
+    lc = s.cfg.landing
+    h.run_for(0.5)
+    assert (c.v_up_max_mps, c.v_planar_max_mps, c.tilt_max_deg) == (math.inf, math.inf, math.inf)
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    seen = set()
+    for _ in range(int(30 / h.tick_s)):
+        crawling = s.landing_stage is LandStage.CRAWL  # the stage this tick is flown in
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if crawling:
+            seen.add((c.v_up_max_mps, c.v_planar_max_mps, c.tilt_max_deg))
+        if done:
+            break
+    assert seen == {(lc.crawl_climb_max_mps, lc.crawl_planar_speed_mps, lc.crawl_tilt_max_deg)}
+
+
+@pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 1.2},
+                                 {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)

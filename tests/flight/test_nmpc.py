@@ -169,6 +169,38 @@ def test_a_crawl_bounds_the_plans_planar_speed_from_the_present_one(nmpc):
     assert r.x_traj[2, 3] > 0.5  # not braked to 0.25 m/s within two stages
 
 
+def test_a_crawl_bounds_the_plans_up_speed_so_a_barrier_cannot_buy_sideways_room_with_thrust(nmpc):
+    """A crawling vehicle 0.3 m up (tilt and sideways speed bounded as a crawl's) with a planar neighbour 1.1 m
+    east closing at 0.5 m/s, which it cannot outrun sideways. Unbounded, the plan climbs (the beacon-delay
+    stress scenario's crawls bobbed +-0.7 m/s this way and touched down at 0.6-0.7 m/s); with the crawl's up-speed
+    bound it climbs no faster than the bound from stage 1, and a vehicle climbing now is slowed along a ramp."""
+    n = nmpc.cfg.nodes
+    t = nmpc.stage_times_s()
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[2], x[5] = -0.3, 0.2
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 2] = -0.3 + 0.2 * t
+    ur = np.full((n, 4), nmpc.hover_u_n)
+    closing = (np.array([0.0, 1.1, -0.3]), np.array([0.0, -0.5, 0.0]), 0.0, 1.0, 1.0)
+    nb = nmpc.neighbour_rows([closing], planar=True)
+    crawl = dict(v_down_max_mps=0.35, tilt_max_deg=15.0, v_planar_max_mps=0.25)
+
+    def plan(x0, **bounds):
+        nmpc.w_bar = None
+        for _ in range(30):
+            r = nmpc.step(x0, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, **crawl, **bounds)
+        assert r.ok
+        return r.x_traj
+
+    assert plan(x)[1:, 5].min() < -0.5  # free: up at more than 0.5 m/s
+    assert plan(x, v_up_max_mps=0.1)[1:, 5].min() >= -0.1 - 1e-4
+    climbing = x.copy()
+    climbing[5] = -0.8
+    up = -plan(climbing, v_up_max_mps=0.1)[1:, 5]
+    assert np.all(up <= np.maximum(0.1, 0.8 - LANDING_RAMP_MPS2 * t[1:]) + 1e-4)
+
+
 def test_a_planar_barrier_makes_way_sideways_and_a_3d_one_may_pass_under(nmpc):
     """docs/flight.md#landing-neighbours: a crawling vehicle (0.2 m/s down) whose reference runs east under a
     neighbour 0.6 m above it. In 3-D the barrier lets it pass under; planar (a landing's), the neighbour is a
