@@ -11,9 +11,18 @@ def test_a_head_on_pair_reports_what_the_tables_need():
     assert r["goal_error_max_m"] <= 0.3 and r["not_flying"] == 0
     assert r["failed_qps"] == sum(r["failed_by_status"].values())
     assert 0.0 <= r["motor_saturation_max"] <= 0.01
+    assert 0.5 <= r["speed_max_mps"] <= 5.0  # it flew, and was measured (the pair at 25 Hz: 3.44 m/s, over v_max)
 
 
-@pytest.mark.parametrize("argv", [["--seeds", "1,x"], ["--vehicles", "1"], ["--qp", "fast"]])
+def test_late_neighbours_and_staggered_departures_are_flown_and_reported():
+    r = swap_sweep.fly("riccati", 2, seed=1, rate_hz=25.0, nodes=10, duration_s=8.0, neighbour_age_s=0.04,
+                       goto_jitter_s=0.5)
+    assert (r["neighbour_age_s"], r["goto_jitter_s"]) == (0.04, 0.5)
+    assert r["violation_steps"] == 0 and r["goal_error_max_m"] <= 0.3
+
+
+@pytest.mark.parametrize("argv", [["--seeds", "1,x"], ["--vehicles", "1"], ["--qp", "fast"],
+                                  ["--neighbour-age", "-1"], ["--goto-jitter", "9"]])
 def test_bad_arguments_exit_with_a_message(argv, capsys):
     with pytest.raises(SystemExit) as e:
         swap_sweep.main(argv)
