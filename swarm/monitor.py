@@ -145,8 +145,21 @@ class MissionMonitor:
                 or now_s - self._landing_since > cfg.landing_timeout_s)
         return MonitorStep(send_land=land, stop=stop)
 
+    def _judged_estimate(self) -> np.ndarray:
+        """Each vehicle as it knows itself: its beacon's north and east, and the altitude above its own estimated
+        take-off ground that its status reports, which is what it flies to. An estimate's z carries the take-off
+        bias (PX4 SIH: -0.54 to +0.42 m on one stress run), so on z alone no goal was ever within c in 3-D
+        while every vehicle was within 0.11 m horizontally (docs/agent.md)."""
+        judged = self.est.copy()
+        for v, info in self.statuses.items():
+            alt = info.get("alt_m")
+            if 1 <= v <= self.n and info.get("phase") in AIRBORNE_PHASES and isinstance(alt, (int, float)) \
+                    and math.isfinite(alt):
+                judged[v - 1, 2] = -float(alt)
+        return judged
+
     def _judge_coverage(self, t: float) -> None:
-        judged = self.est if self.judge_on_estimate else self.pos
+        judged = self._judged_estimate() if self.judge_on_estimate else self.pos
         d = np.linalg.norm(self.goals3[self.stage][:, None, :] - judged[None], axis=-1)
         if not (d.min(axis=1) < COVERAGE_M).all():
             return

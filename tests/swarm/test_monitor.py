@@ -63,6 +63,24 @@ def test_on_the_estimate_coverage_is_judged_on_beacons_and_the_truth_reported_be
     assert m.covered_at == pytest.approx(2.0) and m.truth_goal_distance_max_m == pytest.approx(0.3)
 
 
+def test_on_the_estimate_the_altitude_is_the_one_each_vehicle_reports_above_its_own_ground():
+    """A vehicle flies its altitude above its estimated take-off ground, so its estimate's z carries that
+    estimate's take-off bias. On z alone the goals are never covered; with the altitude its status reports
+    they are. Before a vehicle is airborne, its status's altitude is not used."""
+    plan, m = monitor(judge_on_estimate=True)
+    goals = at_altitude(plan.stages[0].goals_ne_m)
+    m.on_truth(list(enumerate(goals)))
+    for j in range(3):
+        m.on_estimate(j + 1, goals[j] + np.array([0.05, 0.0, 0.4]))  # 0.4 m of take-off bias in the estimate
+        m.on_status(j + 1, {"phase": "ready", "alt_m": 2.0})
+    m.step(101.0, 0)
+    assert m.covered_at is None
+    for j in range(3):
+        m.on_status(j + 1, {"phase": "flying", "alt_m": 2.0})
+    m.step(102.0, 0)
+    assert m.covered_at == pytest.approx(2.0)
+
+
 @pytest.mark.parametrize("case, expect", [
     ("time", "time limit"),
     ("refuse", "every agent refuses takeoff (clock offset 50 ms exceeds 20 ms)"),
