@@ -5,7 +5,7 @@ flies the built-in simulator and N flight sessions on one virtual clock
 (:class:`stress.flight_lockstep.LoopbackFlight`, realism on): take-off to 2 m, every vehicle to
 the antipodal point of a 4 m circle, 15 s. One JSON line per seed: ground-truth minimum
 separation (every physics step), the largest true speed (the ECBF design assumes v_max), the
-largest motor-saturation fraction, failed QPs by status, vehicles no longer flying (the failure
+largest motor-saturation fraction, failed QPs by status, ticks the sink limiter raised, vehicles no longer flying (the failure
 ladder landed them) and the largest distance to goal at the end.
 
 ``--neighbour-age`` and ``--goto-jitter`` bring it closer to the real-time test
@@ -70,6 +70,8 @@ def fly(qp: str, vehicles: int, seed: int, rate_hz: float, nodes: int, duration_
             "motor_saturation_max": max(summary["motor_saturation_fraction"]),
             "failed_qps": sum(by_status.values()), "failed_by_status": dict(by_status),
             "overruns": sum(s.ctrl.stats["overruns"] for s in h.sessions),
+            # ticks whose setpoint the sink limiter had to raise (the plan keeps to its envelope: rare)
+            "sink_limited": sum(s.ctrl.stats["sink_limited"] for s in h.sessions),
             "not_flying": sum(s.phase is not Phase.FLYING for s in h.sessions),
             "goal_error_max_m": round(max(float(np.linalg.norm(pos[i] - goals[i])) for i in range(vehicles)), 3),
             "wall_s": round(time.monotonic() - t0, 1)}

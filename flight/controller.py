@@ -19,7 +19,7 @@ from flight.braking import min_max_closing_accel
 from flight.ladder import FailureLadder, LadderConfig, Rung
 from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
-from flight.nmpc import EcbfNmpc, NmpcConfig, NmpcResult
+from flight.nmpc import LANDING_RAMP_MPS2, EcbfNmpc, NmpcConfig, NmpcResult
 from flight.reference import MinJerk
 from flight.safety import SafetyConfig, design, keep_out, right_hand_offset, safety_set
 
@@ -477,6 +477,31 @@ class FlightController:
         v1 = b * (-T / 2 + math.sqrt(T * T / 4 + 2 * c / b)) if c > 0 else 0.0
         return (v1 - v_down_mps) / T
 
+    def sink_disturbance_z_mps2(self) -> float:
+        """The vertical disturbance the sink limit is judged with: the observer's estimate where it runs at its
+        configured bandwidth (100 Hz), else its slow part: at lower rates its bandwidth is capped
+        (observer_bandwidth_radps_at_rate) and its transients are noise that a held setpoint does not meet."""
+        sane = self.cfg.observer_bandwidth_radps_at_rate == self.cfg.observer_bandwidth_radps
+        return float(self.observer.d_hat[2] if sane else self.d_slow[2])
+
+    def sink_envelope_mps(self, v_down_mps: float, d_plan_z_mps2: float | None = None) -> np.ndarray:
+        """The fastest down speed at each NMPC stage 1..N that the sink limiter lets the vehicle reach from
+        ``v_down_mps`` now (sink_allowed_mps2 at each step), and no lower than the present speed tightening at
+        LANDING_RAMP_MPS2 (a vehicle sinking faster now is slowed, not stopped at once). The plan keeps to it:
+        otherwise it plans a thrust cut the limiter will not fly (a cut while tilting, flown at the limiter's
+        thrust, accelerated a vehicle sideways at 7 m/s^2 into a neighbour: docs/flight.md#dense-crossings).
+        ``d_plan_z_mps2``: the vertical disturbance the plan is made with; where the limiter judges with a larger
+        one (its slow part, at low rates), the envelope is that much tighter, so the planned thrust meets the limit
+        as the limiter sees it (at 25 Hz in gusts the limiter otherwise raised 44 % of hovering ticks)."""
+        dt = self.nmpc.cfg.dt_s
+        out = np.empty(self.nmpc.cfg.nodes)
+        gap = 0.0 if d_plan_z_mps2 is None else max(0.0, self.sink_disturbance_z_mps2() - d_plan_z_mps2)
+        v = v_down_mps
+        for k in range(len(out)):
+            v = v + (self.sink_allowed_mps2(v) - gap) * dt
+            out[k] = v
+        return np.maximum(out, v_down_mps - LANDING_RAMP_MPS2 * dt * np.arange(1, len(out) + 1))
+
     def limit_sink(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
         """Raise the thrust so that the setpoint, held as it is, loses at most sink_budget_m of height before
         PX4's Hold stops the vehicle (sink_allowed_mps2). The sink is judged with the observer's vertical
@@ -489,17 +514,29 @@ class FlightController:
         q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
         cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
         g = self.af.gravity_mps2
-        # the observer's estimate where it runs at its configured bandwidth (100 Hz), else its slow part: at lower
-        # rates its bandwidth is capped (observer_bandwidth_radps_at_rate) and its transients are noise that a
-        # held setpoint does not meet
-        sane = self.cfg.observer_bandwidth_radps_at_rate == self.cfg.observer_bandwidth_radps
-        d_z = float(self.observer.d_hat[2] if sane else self.d_slow[2])
-        need = max(0.0, g + d_z - self.sink_allowed_mps2(float(x[VEL][2]))) / g * self.hover_norm
+        need = max(0.0, g + self.sink_disturbance_z_mps2() - self.sink_allowed_mps2(float(x[VEL][2]))) / g \
+            * self.hover_norm
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1
-        thrust = 1.0 if cos_tilt <= need else min(1.0, need / cos_tilt)
-        return Setpoint(sp.kind, sp.q_nb, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
+        if sp.kind != "attitude":
+            thrust = 1.0 if cos_tilt <= need else min(1.0, need / cos_tilt)
+            return Setpoint(sp.kind, sp.q_nb, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
+        # only the vertical part of the thrust is raised: the horizontal part stays the plan's (what remains of
+        # full thrust, where the vertical part needs more). Raising the thrust at the setpoint's tilt made a plan
+        # that cut its thrust while tilting accelerate sideways at up to 7 m/s^2, into a neighbour (0.41 m in a
+        # ten-drone swap: docs/flight.md#dense-crossings)
+        z_b = quat.body_z_ned(sp.q_nb)
+        horizontal = -z_b[:2] * sp.thrust_norm  # the planned horizontal thrust, normalized like the thrust
+        need = min(need, 1.0)
+        h_norm = float(np.linalg.norm(horizontal))
+        h_max = math.sqrt(max(0.0, 1.0 - need * need))
+        if h_norm > h_max:
+            horizontal *= h_max / h_norm
+        f = np.array([horizontal[0], horizontal[1], -need])  # thrust along -z_body, NED
+        thrust = float(np.linalg.norm(f))
+        q = quat.from_body_z_and_yaw(-f / thrust, quat.to_euler(sp.q_nb)[2])
+        return Setpoint(sp.kind, q, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
 
     def _solve(self, now_s, x, slots, nb_pos, nb_vel, d_hat, elapsed) -> NmpcResult:
         cfg, nm = self.cfg, self.nmpc
@@ -530,7 +567,9 @@ class FlightController:
         return nm.step(x, x_ref, u_ref, nb_rows, d_hat, self.fence_lo, self.fence_hi,
                        (self.ecbf.k0, self.ecbf.k1, self.ecbf.p1), elapsed, v_down_max_mps=self.v_down_max_mps,
                        tilt_max_deg=self.tilt_max_deg, v_planar_max_mps=self.v_planar_max_mps,
-                       v_up_max_mps=self.v_up_max_mps)
+                       v_up_max_mps=self.v_up_max_mps,
+                       v_down_env_mps=self.sink_envelope_mps(float(x[VEL][2]), float(d_hat[2]))
+                       if self.sink_limit_on else None)
 
     def _thrust_norm(self, thrust_n: float, hover_norm: float | None = None) -> float:
         h = self.hover_norm if hover_norm is None else hover_norm

@@ -401,7 +401,7 @@ class EcbfNmpc:
              d_ned_mps2: np.ndarray, fence_lo_ned_m: np.ndarray, fence_hi_ned_m: np.ndarray,
              gains: tuple[float, float, float], elapsed_s: float, v_down_max_mps: float = math.inf,
              tilt_max_deg: float = math.inf, v_planar_max_mps: float = math.inf,
-             v_up_max_mps: float = math.inf) -> NmpcResult:
+             v_up_max_mps: float = math.inf, v_down_env_mps: np.ndarray | None = None) -> NmpcResult:
         """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`.
         ``v_down_max_mps``: a hard bound on the plan's down speed from stage 1 on (a landing's: a barrier pushing a
         landing vehicle down must not drive it into the ground); where the vehicle sinks faster now, the bound
@@ -411,7 +411,9 @@ class EcbfNmpc:
         ground a barrier must not slide the vehicle sideways fast); where the vehicle moves faster now, the bound
         starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``v_up_max_mps``: the same for the plan's up
         speed (a crawl's: with the tilt bounded, a barrier the plan cannot meet sideways bought sideways acceleration
-        with thrust, and the crawl bobbed +-0.7 m/s a few decimetres above the ground)."""
+        with thrust, and the crawl bobbed +-0.7 m/s a few decimetres above the ground). ``v_down_env_mps`` (N,): a
+        bound on the down speed of each of stages 1..N (the controller's sink limiter's envelope: a plan that sank
+        faster would be flown with the thrust the limiter adds, not the thrust planned)."""
         t0 = time.perf_counter()
         cfg, lay = self.cfg, self.lay
         n = lay.n
@@ -437,6 +439,8 @@ class EcbfNmpc:
         if v_down_max_mps < BIG:
             cap = _ramped_cap(v_down_max_mps, float(x_meas[VEL][2]), self._v_t_s)
             hi[self._vz_idx] = np.minimum(hi[self._vz_idx], cap)
+        if v_down_env_mps is not None:
+            hi[self._vz_idx] = np.minimum(hi[self._vz_idx], v_down_env_mps)
         if v_up_max_mps < BIG:
             cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]), self._v_t_s)
             lo[self._vz_idx] = np.maximum(lo[self._vz_idx], -cap)

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from flight import quaternion as quat
+from flight.airframe import SIH_QUADX
 from flight.controller import Setpoint
 from flight.ladder import Rung
+from flight.nmpc import NmpcConfig
 from flight.vehicle import Phase
 from sim.commander import NavState
 from sim.config import load_sim_config
@@ -115,3 +117,76 @@ def test_a_goal_a_lost_neighbour_sits_on_is_approached_only_to_its_edge(rate_hz)
     radius = s0.ctrl.ecbf.lost_radius_m(60.0, s0.ctrl.cfg.safety, s0.ctrl.cfg.v_max_mps)
     assert radius - 0.6 < gap < radius + s0.ctrl.cfg.keep_out_margin_m + 0.6  # waiting at the edge, not away
     assert s0.ctrl.stats["reference_kept_out"] > 0
+
+
+def _hovering_controller():
+    from flight.controller import ControllerConfig, FlightController
+
+    ctrl = FlightController(ControllerConfig(rate_hz=25.0, nmpc=NmpcConfig(nodes=10)))
+    x = np.zeros(13)
+    x[2], x[6] = -2.0, 1.0  # hovering at 2 m, level
+    return ctrl, x
+
+
+@pytest.mark.parametrize("tilt_deg, thrust", [(30.0, 0.1), (45.0, 0.0), (40.0, 0.3)])
+def test_the_sink_limit_raises_only_the_vertical_thrust(tilt_deg, thrust):
+    """A plan that cuts its thrust while tilting, raised at its own tilt, accelerated sideways at 7 m/s^2 into a
+    neighbour (docs/flight.md#dense-crossings). The raised setpoint keeps the planned horizontal thrust and its
+    heading, and meets the sink limit with its vertical part."""
+    ctrl, x = _hovering_controller()
+    yaw = 0.7
+    raw = Setpoint("attitude", quat.from_euler(math.radians(tilt_deg), 0.0, yaw), np.zeros(3), thrust,
+                   Rung.NOMINAL, True, 0.0)
+    sp = ctrl.limit_sink(raw, x)
+    assert ctrl.stats["sink_limited"] == 1
+    f_raw, f_new = (-quat.body_z_ned(s.q_nb) * s.thrust_norm for s in (raw, sp))
+    np.testing.assert_allclose(f_new[:2], f_raw[:2], atol=1e-9)
+    need = (ctrl.af.gravity_mps2 - ctrl.sink_allowed_mps2(0.0)) / ctrl.af.gravity_mps2 * ctrl.hover_norm
+    assert -f_new[2] == pytest.approx(need, rel=1e-9)
+    assert quat.to_euler(sp.q_nb)[2] == pytest.approx(yaw, abs=1e-9)
+    assert sp.thrust_norm <= 1.0
+
+
+def test_the_sink_limit_keeps_the_vertical_part_first_when_full_thrust_is_short():
+    ctrl, x = _hovering_controller()
+    x[5] = 2.5  # sinking fast: the limit asks for more than full thrust can give at this tilt
+    raw = Setpoint("attitude", quat.from_euler(math.radians(60.0), 0.0, 0.0), np.zeros(3), 0.9, Rung.NOMINAL,
+                   True, 0.0)
+    sp = ctrl.limit_sink(raw, x)
+    f = -quat.body_z_ned(sp.q_nb) * sp.thrust_norm
+    need = (ctrl.af.gravity_mps2 - ctrl.sink_allowed_mps2(2.5)) / ctrl.af.gravity_mps2 * ctrl.hover_norm
+    assert sp.thrust_norm == pytest.approx(1.0) and -f[2] == pytest.approx(min(1.0, need))
+    assert np.linalg.norm(f[:2]) < np.linalg.norm((-quat.body_z_ned(raw.q_nb) * raw.thrust_norm)[:2])
+
+
+def test_a_sink_limited_setpoint_left_by_a_frozen_daemon_holds_its_height_level():
+    """The worst last setpoint raised: thrust cut to zero at the 45 deg tilt limit comes out level, at the thrust
+    the sink limit needs (the frozen-daemon test above flies it)."""
+    ctrl, x = _hovering_controller()
+    raw = Setpoint("attitude", quat.from_euler(math.radians(45.0), 0.0, 0.0), np.zeros(3), 0.0, Rung.NOMINAL,
+                   True, 0.0)
+    sp = ctrl.limit_sink(raw, x)
+    assert quat.body_z_ned(sp.q_nb)[2] == pytest.approx(1.0) and 0.0 < sp.thrust_norm < ctrl.hover_norm
+
+
+def test_the_plan_keeps_to_the_sink_limiters_envelope():
+    """The plan's down speed at each stage stays within what the sink limiter lets the vehicle reach, so it never
+    counts on a thrust cut the limiter would not fly: with a reference 3 m below, no stage sinks faster."""
+    ctrl, x = _hovering_controller()
+    env = ctrl.sink_envelope_mps(0.0)
+    assert np.all(np.diff(env) >= -1e-12) and env[-1] < 0.45  # the steady sink it allows: 0.42 m/s
+    assert env[0] == pytest.approx(ctrl.sink_allowed_mps2(0.0) * ctrl.nmpc.cfg.dt_s)
+    fast = ctrl.sink_envelope_mps(1.5)  # sinking faster now: slowed at LANDING_RAMP_MPS2, not stopped at once
+    assert fast[0] == pytest.approx(1.5 - 2.0 * ctrl.nmpc.cfg.dt_s)
+    nm, n = ctrl.nmpc, ctrl.nmpc.cfg.nodes
+    x_ref = np.tile(x, (n + 1, 1))
+    x_ref[:, 2] = 1.0  # 3 m below
+    u_ref = np.full((n, 4), SIH_QUADX.hover_motor_thrust_n)
+    free = nm.clone()
+    args = (x, x_ref, u_ref, nm.neighbour_rows([]), np.zeros(3), np.full(3, -1e3), np.full(3, 1e3),
+            (ctrl.ecbf.k0, ctrl.ecbf.k1, ctrl.ecbf.p1), 0.0)
+    for _ in range(5):
+        kept = nm.step(*args, v_down_env_mps=env)
+        unbounded = free.step(*args)
+    assert kept.ok and np.all(kept.x_traj[1:, 5] <= env + 1e-6)
+    assert np.max(unbounded.x_traj[1:, 5] - env) > 0.2  # without it the plan dives faster than the limiter allows
