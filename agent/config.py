@@ -113,12 +113,18 @@ class PlannerSection:
     layer_deadline_s: float = DEFAULT_DEADLINE_S
     spatial_horizon_m: float = 4.0  # S_p = v_max T_p
     wake: Literal["arrival", "tick"] = "arrival"  # compute a layer when its embeddings arrive, or at the next tick
+    # the live daemon runs the planner on a worker thread: a slow inference never holds a control tick
+    # (inline, a 300 ms GATP held the 25 Hz loop for whole rounds: docs/faults.md, scenario 15)
+    off_loop: bool = True
+    inject_inference_delay_s: float = 0.0  # fault injection only: every GATP inference this much slower
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.period_s <= 10 or not 0 < self.layer_deadline_s <= 10:
             raise ValueError("period_s must be in [0.05, 10] s and layer_deadline_s in (0, 10] s")
         if not 0.5 <= self.spatial_horizon_m <= 50:
             raise ValueError("spatial_horizon_m must be in [0.5, 50] m")
+        if not 0.0 <= self.inject_inference_delay_s <= 5.0:
+            raise ValueError("inject_inference_delay_s must be in [0, 5] s")
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from agent.clock import ClockOffsetEstimator
 from agent.config import AgentConfig
 from agent.mission import MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
+from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
 from agent.security import Authority
 from agent.silence import fresh_ids, silence_hold
 from flight.controller import ControllerConfig, FlightController
@@ -353,6 +354,9 @@ class Agent:
         if not self._can_plan(now):
             await asyncio.sleep(max(0.0, until_s - now))
             return
+        if getattr(self.planner, "busy", False):  # its worker is still on the last tick (OffLoopPlanner)
+            await asyncio.sleep(max(0.0, min(until_s, now + OFF_LOOP_POLL_S) - now))
+            return
         # never a timer in the past: a due event is served now and the next wait is a real one
         wake_s = min(until_s, max(self.planner.next_event_s(now, self.clock()), now + IDLE_MIN_S))
         if inbox is None:
@@ -445,6 +449,12 @@ def make_planner(cfg: AgentConfig, backend):
                          "(docs/planner.md); train one with `swarmd train` or use planner.kind = 'hungarian'")
     rt = GatpRuntime.load(bundle)
     rt.warm_up()
+    if pc.inject_inference_delay_s > 0:
+        from agent.planner import SlowedInference
+
+        log.warning("agent %d: fault injection: every GATP inference %.0f ms slower", cfg.id,
+                    1e3 * pc.inject_inference_delay_s)
+        rt = SlowedInference(rt, pc.inject_inference_delay_s)
     return GatpPlanner(backend, cfg.swarm, cfg.id, rt, RoundConfig(period_s=pc.period_s,
                                                                    layer_deadline_s=pc.layer_deadline_s),
                        pc.spatial_horizon_m, wake=pc.wake)
@@ -502,6 +512,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     backend = open_transport(cfg)
     try:
         planner = make_planner(cfg, backend)
+        if cfg.planner.off_loop:  # the live loop flies while the planner thinks (the lockstep harness calls it inline)
+            planner = OffLoopPlanner(planner)
         authority = Authority(cfg.security, cfg.swarm, cfg.id)
     except ValueError as e:
         backend.close()
@@ -568,7 +580,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
                "mission": rep.mission_id, "outcome": rep.outcome, "stages": rep.stages,
                "missing_vehicles": agent.missing_vehicles(), "join_timeout_landed": bool(agent.join_failed),
                "operator_records_refused": agent.authority.rejected.counts, "secured": agent.authority.secured,
-               **flight_report(runner, life), "planner": {"kind": planner.kind, **planner.stats.as_dict()},
+               **flight_report(runner, life), "planner": {"kind": planner.kind, **planner.stats.as_dict(),
+                                                          **(planner.as_dict() if hasattr(planner, "as_dict") else {})},
                "clock_bound_ms": round(1e3 * agent._clock_bound, 3),
                "clock_offsets_ms": {str(j): round(1e3 * o.offset_s, 3)
                                     for j, o in agent.offsets.offsets(clock()).items()},

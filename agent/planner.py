@@ -6,11 +6,18 @@ nearest neighbours seen in the beacons. ``hungarian``: a baseline that needs no 
 model — each daemon solves the minimum-distance assignment on the positions in its own
 beacons and flies toward its share; daemons that see the same beacons agree. Both return
 the subgoal (north, east) in the swarm frame, within S_p of the robot.
+
+The live daemon runs either behind :class:`OffLoopPlanner`: the planner's ticks on one worker
+thread, so an inference that takes long (a slow flight computer, a loaded core) never holds the
+control loop that shares its asyncio loop (docs/faults.md, scenario 15).
 """
 
 from __future__ import annotations
 
+import logging
+import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,6 +30,10 @@ from transport import keys
 from transport.backend import InboxSubscription
 from transport.counters import RejectCounter
 from transport.wire import Embedding, WireError, decode, encode
+
+log = logging.getLogger("swarmd.agent")
+# while a planner tick runs on the worker, the loop looks for its result this often (between control ticks)
+OFF_LOOP_POLL_S = 0.005
 
 
 def clamp_norm(v: np.ndarray, max_norm: float) -> np.ndarray:
@@ -219,3 +230,99 @@ class GatpPlanner:
 
     def close(self) -> None:
         self._sub.close()
+
+
+class SlowedInference:
+    """Fault injection (docs/faults.md, scenario 15): every inference call of ``runtime`` (GATP encode, layer,
+    decode) takes ``delay_s`` longer, as on a slow or loaded flight computer."""
+
+    def __init__(self, runtime, delay_s: float) -> None:
+        self._rt, self.delay_s, self.info = runtime, delay_s, runtime.info
+
+    def _slow(self, fn, *args):
+        time.sleep(self.delay_s)
+        return fn(*args)
+
+    def encode(self, obs):
+        return self._slow(self._rt.encode, obs)
+
+    def layer(self, l, h0, h, h_nbrs, mask):
+        return self._slow(self._rt.layer, l, h0, h, h_nbrs, mask)
+
+    def decode(self, h):
+        return self._slow(self._rt.decode, h)
+
+
+class OffLoopPlanner:
+    """A planner's ticks on one worker thread. ``tick`` never blocks: it hands the inputs to the worker when
+    the worker is free and returns the subgoal of the tick that finished last (None while none has). While a
+    tick runs, the loop goes on flying (the last subgoal is kept) and later ticks are skipped, counted in
+    ``busy_ticks``; an exception in the worker is counted in ``errors`` and logged, never raised into the loop.
+    Only the worker touches the wrapped planner while a tick runs (``busy``)."""
+
+    def __init__(self, planner) -> None:
+        self._inner = planner
+        self.kind = planner.kind
+        self.stats = planner.stats
+        self.inbox = planner.inbox
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="swarmd-planner")
+        self._job: Future | None = None
+        self._ready: np.ndarray | None = None  # a finished tick's subgoal, not yet handed over
+        self.busy_ticks = 0
+        self.errors = 0
+        self.tick_s_max = 0.0
+
+    @property
+    def busy(self) -> bool:
+        return self._job is not None and not self._job.done()
+
+    def _run(self, *args):
+        t0 = time.perf_counter()
+        try:
+            return self._inner.tick(*args)
+        finally:
+            self.tick_s_max = max(self.tick_s_max, time.perf_counter() - t0)
+
+    def _settle(self) -> None:
+        """Take a finished tick's subgoal (kept until handed over) or count its exception."""
+        if self._job is None or not self._job.done():
+            return
+        job, self._job = self._job, None
+        try:
+            sub = job.result()
+        except Exception as e:  # noqa: BLE001 - a planner fault must not stop the control loop
+            self.errors += 1
+            log.error("planner tick failed (%s: %s); the last subgoal is kept", type(e).__name__, e)
+            return
+        if sub is not None:
+            self._ready = sub
+
+    def tick(self, now_s: float, t_swarm_s: float, own_ne_m: np.ndarray, peers_ne_m: dict[int, np.ndarray],
+             goals_ne_m: np.ndarray) -> np.ndarray | None:
+        self._settle()
+        if self.busy:
+            self.busy_ticks += 1
+            return None
+        sub, self._ready = self._ready, None
+        self._job = self._pool.submit(self._run, now_s, t_swarm_s, np.array(own_ne_m, dtype=float),
+                                      {j: np.array(p, dtype=float) for j, p in peers_ne_m.items()},
+                                      np.array(goals_ne_m, dtype=float))
+        return sub
+
+    def next_event_s(self, now_s: float, t_swarm_s: float) -> float:
+        """Never while the worker runs (the daemon looks again every OFF_LOOP_POLL_S); now, when a subgoal waits to
+        be handed over; else the wrapped planner's (read on the loop: the worker is idle)."""
+        self._settle()
+        if self.busy:
+            return math.inf
+        if self._ready is not None:
+            return now_s
+        return self._inner.next_event_s(now_s, t_swarm_s)
+
+    def as_dict(self) -> dict:
+        return {"off_loop": True, "busy_ticks": self.busy_ticks, "errors": self.errors,
+                "tick_ms_max": round(1e3 * self.tick_s_max, 3)}
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._inner.close()

@@ -5,8 +5,8 @@ flies the built-in simulator and N flight sessions on one virtual clock
 (:class:`stress.flight_lockstep.LoopbackFlight`, realism on): take-off to 2 m, every vehicle to
 the antipodal point of a 4 m circle, 15 s. One JSON line per seed: ground-truth minimum
 separation (every physics step), the largest true speed (the ECBF design assumes v_max), the
-largest motor-saturation fraction, failed QPs by status, ticks the sink limiter raised, vehicles no longer flying (the failure
-ladder landed them) and the largest distance to goal at the end.
+largest motor-saturation fraction, failed QPs by status, ticks the sink limiter raised, vehicles
+no longer flying (the failure ladder landed them) and the largest distance to goal at the end.
 
 ``--neighbour-age`` and ``--goto-jitter`` bring it closer to the real-time test
 (``tests/flight/test_fly_realtime.py``): there the simulator's ground-truth feed runs at 20 Hz, so a

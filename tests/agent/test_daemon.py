@@ -278,3 +278,25 @@ def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path
     assert report["phase"] == "landed" and sum(report["neighbours_rejected"].values()) > 0
     assert "Traceback" not in (tmp_path / "agent0.log").read_text()
     assert sent > 1000
+
+
+def test_a_300_ms_gatp_inference_does_not_hold_the_control_loop(rig, tmp_path):
+    """docs/faults.md scenario 15, live: every GATP inference 300 ms slower (fault injection). The planner runs on
+    the daemon's worker thread, so the 25 Hz control loop misses no more ticks than it does flying normally, the
+    subgoals still arrive (the last one kept meanwhile), and the vehicle reaches its goal and lands."""
+    cfg = tmp_path / "slow.toml"
+    cfg.write_text("[planner]\ninject_inference_delay_s = 0.3\n")
+    p = rig.daemon(0, extra=["--planner", "gatp", "--config", str(cfg)])
+    rig.wait_phase({"flying"}, 60, publish_mission=True)
+    time.sleep(6.0)
+    st = rig.poll_status()
+    assert abs(st["n_m"] - 7.0) < 0.5 and abs(st["e_m"] - 5.0) < 0.5, st  # at the goal the slow planner chose
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(60) == 0
+    report = json.loads((tmp_path / "agent0.json").read_text())
+    assert report["phase"] == "landed" and not report["armed_at_exit"]
+    pl, ticks = report["planner"], report["ticks"]
+    print("planner", pl, "ticks", ticks)
+    assert pl["kind"] == "gatp" and pl["off_loop"] and pl["errors"] == 0 and pl["rounds"] >= 3, pl
+    assert pl["tick_ms_max"] >= 900.0 and pl["busy_ticks"] > 50, pl  # the worker did wait 3 x 300 ms a round
+    assert ticks["late"] <= 5 and ticks["missed_pct"] < 1.0, ticks
