@@ -8,6 +8,7 @@ implementation over Zenoh (or any backend): every vehicle publishes a Beacon on
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 from flight.neighbours import NeighbourMode, NeighbourState
@@ -34,8 +35,11 @@ class BeaconPublisher:
 
 
 class BeaconNeighbourSource:
-    def __init__(self, backend, swarm: str, own_id: int, clock_bound_s=lambda: 0.0) -> None:
+    def __init__(self, backend, swarm: str, own_id: int, clock_bound_s=lambda: 0.0, skew=lambda: None) -> None:
         self.own_id = own_id
+        # the clock verdict (agent.clock.SkewVerdict or None): a skewed peer's stamps are read on this clock and
+        # it is flagged FALLBACK (the controller gives it full responsibility); a skewed own clock reads all
+        self._skew = skew
         self._sub = backend.subscribe(keys.all_of(swarm, "beacon"), capacity=1024)
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
@@ -55,12 +59,17 @@ class BeaconNeighbourSource:
                 continue
             if b.vehicle_id == self.own_id:
                 continue
+            verdict = self._skew()
+            if verdict is not None:
+                b = dataclasses.replace(b, stamp_s=b.stamp_s - verdict.correction_s(b.vehicle_id))
             if b.stamp_s > t_swarm_s + FUTURE_TOLERANCE_S + self._bound():
                 self.rejected.add("future_stamp", t_swarm_s, f"vehicle {b.vehicle_id}")
                 continue
             if b.seq <= self._seq.get(b.vehicle_id, -1) and b.stamp_s <= self._latest[b.vehicle_id].stamp_s:
                 continue  # older than what we have (reordered)
             mode = NeighbourMode(b.mode) if b.mode in NeighbourMode._value2member_map_ else NeighbourMode.UNKNOWN
+            if verdict is not None and b.vehicle_id in verdict.skewed_peers and mode is NeighbourMode.MISSION:
+                mode = NeighbourMode.FALLBACK  # its clock is off: its ECBF's inputs are not to be relied on
             self._latest[b.vehicle_id] = NeighbourState(b.vehicle_id, b.pos_ned_m, b.vel_ned_mps, b.stamp_s, mode,
                                                         t_swarm_s)
             self._seq[b.vehicle_id] = b.seq

@@ -6,6 +6,12 @@ trip is (t4 - t1) - (t3 - t2); the true offset lies within +-rtt/2 of the estima
 the sample with the smallest round trip over a sliding window is kept (queueing only ever
 adds delay). Offsets are bounded, not compensated: ``bound_s()`` = max over peers of
 |offset| + rtt / 2 feeds the safety margins and the take-off check.
+
+In flight a clock can still jump (an NTP step, a bad RTC): ``skew()`` says whose. More than half
+of the peers (two at least) beyond the limit, even at their best, means this daemon's clock is the
+odd one; otherwise the peers beyond it are. Only then are offsets compensated: a skewed peer's
+beacon stamps are read on this clock (stamp - offset), and a skewed daemon reads every peer's that
+way, so neither a 1 s skew's beacons look 1 s old (lost) or from the future (rejected).
 """
 
 from __future__ import annotations
@@ -15,6 +21,23 @@ from collections import deque
 from dataclasses import dataclass
 
 from transport.wire import Ping, Pong
+
+
+@dataclass(frozen=True)
+class SkewVerdict:
+    """Whose clock is off: this daemon's (``own_offset_s``: its clock minus the swarm's, from the median peer),
+    or the peers in ``skewed_peers``; both empty when every fresh offset is within the limit."""
+
+    own_offset_s: float | None = None
+    skewed_peers: frozenset[int] = frozenset()
+    offsets_s: dict | None = None  # peer -> its measured offset (peer's clock - this one's), fresh peers only
+
+    def correction_s(self, peer: int) -> float:
+        """What to subtract from ``peer``'s stamps to read them on this clock: its offset, where a skew is
+        known (this daemon's, or that peer's), else 0 (offsets within the limit are bounded, not compensated)."""
+        if self.offsets_s is None or (self.own_offset_s is None and peer not in self.skewed_peers):
+            return 0.0
+        return float(self.offsets_s.get(peer, 0.0))
 
 
 @dataclass(frozen=True)
@@ -51,7 +74,14 @@ class ClockOffsetEstimator:
             self.rejected += 1  # a reply to a ping we did not send, or clocks that went backwards
             return None
         s = OffsetSample(((t2 - t1) + (t3 - t4)) / 2.0, rtt, t4)
-        self._samples.setdefault(pong.vehicle_id, deque(maxlen=self.window)).append(s)
+        q = self._samples.setdefault(pong.vehicle_id, deque(maxlen=self.window))
+        # each sample puts the true offset within +-rtt/2 of its own: one whose interval misses the newest's was
+        # taken before a clock stepped (the window's best would otherwise hide a step for up to max_age_s)
+        kept = [o for o in q if abs(o.offset_s - s.offset_s) <= (o.rtt_s + s.rtt_s) / 2.0]
+        if len(kept) != len(q):
+            q.clear()
+            q.extend(kept)
+        q.append(s)
         return s
 
     def best(self, peer: int, now_s: float) -> OffsetSample | None:
@@ -64,10 +94,26 @@ class ClockOffsetEstimator:
     def offsets(self, now_s: float) -> dict[int, OffsetSample]:
         return {p: b for p in self._samples if (b := self.best(p, now_s)) is not None}
 
-    def bound_s(self, now_s: float) -> float:
-        """Largest |offset| + rtt/2 over peers with fresh samples (0 with no peers, inf never)."""
-        best = self.offsets(now_s).values()
-        return max((abs(b.offset_s) + b.rtt_s / 2.0 for b in best), default=0.0)
+    def bound_s(self, now_s: float, verdict: SkewVerdict | None = None) -> float:
+        """Largest |offset| + rtt/2 over peers with fresh samples (0 with no peers, inf never); with ``verdict``,
+        what is left of each offset once the skew it names is compensated."""
+        best = self.offsets(now_s)
+        return max((abs(b.offset_s - (verdict.correction_s(p) if verdict else 0.0)) + b.rtt_s / 2.0
+                    for p, b in best.items()), default=0.0)
+
+    def skew(self, now_s: float, limit_s: float) -> SkewVerdict:
+        """Whose clock is beyond ``limit_s`` (module docstring). A peer is beyond it when |offset| - rtt / 2 is."""
+        best = self.offsets(now_s)
+        off = {p: b.offset_s for p, b in best.items()}
+        beyond = frozenset(p for p, b in best.items() if abs(b.offset_s) - b.rtt_s / 2.0 > limit_s)
+        if not beyond:
+            return SkewVerdict(offsets_s=off)
+        if len(best) >= 2 and 2 * len(beyond) > len(best):
+            vals = sorted(off.values())
+            mid = len(vals) // 2
+            median = vals[mid] if len(vals) % 2 else 0.5 * (vals[mid - 1] + vals[mid])
+            return SkewVerdict(own_offset_s=-median, offsets_s=off)
+        return SkewVerdict(skewed_peers=beyond, offsets_s=off)
 
     def takeoff_allowed(self, now_s: float, limit_s: float = 0.020) -> tuple[bool, str]:
         b = self.bound_s(now_s)

@@ -152,6 +152,9 @@ JOIN_TIMEOUT_S = 30.0  # the daemon's and the launcher's (swarmd launch --join-t
 class SafetySection:
     battery_land_pct: float = 20.0
     clock_offset_limit_s: float = 0.020  # docs/design.md §3: refuse take-off beyond it
+    # in flight, this daemon's clock found beyond clock_offset_limit_s flies non-cooperative (FALLBACK); beyond
+    # this it lands: half a planning period, past which its rounds no longer line up with the swarm's
+    clock_skew_land_s: float = 0.25
     min_neighbours: int = 0  # systemd READY waits for this many neighbours
     mission_end: Literal["hold", "land"] = "hold"  # after the mission completes or times out
     # a mission that names its vehicles: one never heard this long after take-off makes this vehicle land (it
@@ -172,6 +175,8 @@ class SafetySection:
             raise ValueError("battery_land_pct must be in [0, 100)")
         if not 0.001 <= self.clock_offset_limit_s <= 1.0:
             raise ValueError("clock_offset_limit_s must be in [0.001, 1] s")
+        if not self.clock_offset_limit_s <= self.clock_skew_land_s <= 10.0:
+            raise ValueError("clock_skew_land_s must be in [clock_offset_limit_s, 10] s")
         if self.min_neighbours < 0:
             raise ValueError("min_neighbours must be >= 0")
         if not 1.0 <= self.join_timeout_s <= 600.0:

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.beacons import BeaconNeighbourSource, BeaconPublisher
-from agent.clock import ClockOffsetEstimator
+from agent.clock import ClockOffsetEstimator, SkewVerdict
 from agent.config import AgentConfig
 from agent.mission import MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
@@ -78,8 +78,12 @@ class Agent:
         self.authority = authority if authority is not None else Authority(cfg.security, sw, vid)
         self.beacons = BeaconPublisher(backend, sw, vid)
         self.offsets = ClockOffsetEstimator(vid)
-        self.neighbours = BeaconNeighbourSource(backend, sw, vid, clock_bound_s=lambda: self._clock_bound)
+        self.neighbours = BeaconNeighbourSource(backend, sw, vid, clock_bound_s=lambda: self._clock_bound,
+                                                skew=lambda: self.skew)
         self._clock_bound = 0.0
+        self.skew = SkewVerdict()  # whose clock is off in flight (agent.clock): this one's, or some peers'
+        self.clock_skewed = False  # this daemon's: it flies non-cooperative (FALLBACK), or lands beyond the limit
+        self._skewed_peers: frozenset[int] = frozenset()
         self._token = backend.declare_token(keys.key(sw, "alive", vid))
         self._subs = {name: backend.subscribe(keys.all_of(sw, name), capacity=cap)
                       for name, cap in (("mission", 16), ("cmd", 64))}
@@ -162,7 +166,8 @@ class Agent:
                                "kept as an obstacle until it is known to be down"))
         while self._pongs:
             self.offsets.on_pong(*self._pongs.popleft())
-        self._clock_bound = self.offsets.bound_s(now_s=self.clock())
+        self.skew = self.offsets.skew(self.clock(), self.cfg.safety.clock_offset_limit_s)
+        self._clock_bound = self.offsets.bound_s(now_s=self.clock(), verdict=self.skew)
         for _key, payload in self._subs["mission"].drain():
             try:
                 m = decode(payload, expected=Mission)
@@ -224,8 +229,9 @@ class Agent:
             age_s = now_s - stamp_s
             if math.isfinite(age_s) and (s.state_fresh(now_s) or st.armed):
                 mode = s.neighbour_mode()
-                if self.silence_hold and mode is NeighbourMode.MISSION:
-                    mode = NeighbourMode.FALLBACK  # it may not see a neighbour: the others take full responsibility
+                if (self.silence_hold or self.clock_skewed) and mode is NeighbourMode.MISSION:
+                    # it may not see a neighbour, or its clock is off: the others take full responsibility
+                    mode = NeighbourMode.FALLBACK
                 self.beacons.publish(t_sw - max(0.0, age_s), pos_ned_m, vel_ned_mps, mode,
                                      fresh_ids(self.neighbours.received_s(), t_sw, self._stale_s))
         if now_s >= self._next["ping"]:
@@ -246,6 +252,7 @@ class Agent:
             self.held_by_command = True
             out += s.land(now_s)
         out += self._check_join(now_s)
+        out += self._check_skew(now_s)
         self.healthy = self._healthy(now_s)
         if now_s >= self._next["status"]:
             self._next["status"] = now_s + 1.0 / self.cfg.transport.status_hz
@@ -296,6 +303,31 @@ class Agent:
                     f"never heard {self.cfg.safety.join_timeout_s:g} s after take-off: landing")
         self.held_by_command = True
         return self.session.land(now_s)
+
+    def _check_skew(self, now_s: float) -> list[bytes]:
+        """docs/faults.md scenario 11: a clock found off in flight. This daemon's: it flies non-cooperative (its
+        beacons say FALLBACK, so the others take full responsibility), and beyond safety.clock_skew_land_s it leaves
+        the mission and lands. A peer's: its beacons are read on this clock and it gets full responsibility
+        (agent.beacons)."""
+        v, s, lim = self.skew, self.session, self.cfg.safety
+        if v.own_offset_s is not None and not self.clock_skewed:
+            self._event(now_s, "clock", f"this daemon's swarm clock is {1e3 * v.own_offset_s:+.0f} ms off its "
+                        f"{len(v.offsets_s or {})} peers' (limit {1e3 * lim.clock_offset_limit_s:.0f} ms): flying "
+                        "non-cooperative, the others take full responsibility")
+        elif v.own_offset_s is None and self.clock_skewed:
+            self._event(now_s, "clock", "this daemon's swarm clock is back within the limit")
+        self.clock_skewed = v.own_offset_s is not None
+        for j in sorted(v.skewed_peers - self._skewed_peers):
+            self._event(now_s, "clock", f"vehicle {j}'s swarm clock is {1e3 * (v.offsets_s or {}).get(j, 0.0):+.0f} "
+                        "ms off this one's: its beacons read on this clock, full responsibility toward it")
+        self._skewed_peers = v.skewed_peers
+        if self.clock_skewed and abs(v.own_offset_s) > lim.clock_skew_land_s and s.flying \
+                and not self.held_by_command:
+            self._event(now_s, "clock", f"swarm clock {1e3 * v.own_offset_s:+.0f} ms off, beyond "
+                        f"{1e3 * lim.clock_skew_land_s:.0f} ms: leaving the mission to land")
+            self.held_by_command = True
+            return s.land(now_s)
+        return []
 
     def _healthy(self, now_s: float) -> bool:
         """The watchdog's question: is the control loop doing its job?"""
@@ -419,7 +451,8 @@ class Agent:
                 "faults": s.fault_ticks, "last_fault": s.last_fault[:64],
                 "position_fault": s.position_fault is not None,
                 "missing": ",".join(map(str, self.missing_vehicles()))[:64],
-                "silence_hold": bool(self.silence_hold), "secured": self.authority.secured,
+                "silence_hold": bool(self.silence_hold), "clock_skewed": self.clock_skewed,
+                "secured": self.authority.secured,
                 "refused_ops": sum(self.authority.rejected.counts.values())}
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),

@@ -100,6 +100,7 @@ class LockstepSwarm:
         gated = sc.network.range_m > 0 or any(e.event == "partition" for e in sc.timeline)
         self.links: list[Impaired] = []
         self.sessions, self.agents = [], []
+        self._clock_skew = [0.0] * n  # each daemon's swarm clock minus the harness's (a clock-skew event steps it)
         for i in range(n):
             vid = i + 1
             tree = agent_tree(lc, vid, i)
@@ -117,7 +118,8 @@ class LockstepSwarm:
                 self.links.append(be)
             session = flight_session(cfg, nmpc=_nmpc(sc, self.world.airframe))
             self.sessions.append(session)
-            self.agents.append(Agent(cfg, be, session, make_planner(cfg, be), swarm_clock=lambda: self.now_s))
+            self.agents.append(Agent(cfg, be, session, make_planner(cfg, be),
+                                     swarm_clock=lambda i=i: self.now_s + self._clock_skew[i]))
         # computation in simulated time (stress/compute.py): each solved tick takes a drawn duration; the
         # drone's loop is busy meanwhile (slots it cannot start are late, as in the runner) and its output
         # reaches the vehicle at the end of the tick
@@ -174,7 +176,7 @@ class LockstepSwarm:
                 self._late_slots[i] += 1
                 continue
             before = s.on_time_ticks + s.fallback_ticks
-            out = s.tick(now, now, a.neighbours.latest(), budget_s=budget)
+            out = s.tick(now, now + self._clock_skew[i], a.neighbours.latest(), budget_s=budget)
             if s.on_time_ticks + s.fallback_ticks != before and s.last_setpoint is not None:
                 done_at[i] = now + (s.last_setpoint.solve_s if self.profile is not None else 0.0)
             self._send(i, out, done_at[i])
@@ -224,6 +226,10 @@ class LockstepSwarm:
                 else:
                     ep.est_bias_ned_m = ep.est_bias_ned_m + np.asarray(e.offset_m, float)
                 self._watch_until[i] = math.inf  # it descends blind: its height is watched to the end
+                continue
+            if e.event == "clock-skew":
+                self._clock_skew[i] += e.offset_s
+                self.fault_log[-1]["offset_s"] = e.offset_s
                 continue
             if e.event == "link-loss":
                 self._mav_cut[i] = now + e.duration_s

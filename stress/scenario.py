@@ -82,12 +82,14 @@ class EventSection:
     # vehicles in ``side`` and the rest is cut for duration_s (messages and liveliness), then heals;
     # link-loss: the MAVLink link between the daemon and its PX4 carries nothing either way for duration_s;
     # estimate-freeze: PX4 streams its estimator's last output from then on; estimate-jump: every position it
-    # reports from then on is offset_m away (an estimator reset to a wrong place)
-    event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump"]
+    # reports from then on is offset_m away (an estimator reset to a wrong place); clock-skew: the daemon's swarm
+    # clock steps by offset_s (an NTP step, a bad RTC)
+    event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump", "clock-skew"]
     vehicle: int = 0  # the vehicle id (1..agents) of a kill or freeze
     duration_s: float = 0.0
     side: tuple[int, ...] = ()  # a partition's one side (vehicle ids); the other side is everyone else
     offset_m: tuple[float, float, float] = (2.0, 0.0, 0.0)  # an estimate-jump's step (NED, m)
+    offset_s: float = 0.0  # a clock-skew's step (s)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.after_active_s <= 3600.0:
@@ -96,6 +98,9 @@ class EventSection:
             raise ValueError(f"a {self.event} needs duration_s in (0, 600] s")
         if not all(math.isfinite(c) and abs(c) <= 100.0 for c in self.offset_m):
             raise ValueError("offset_m must be three finite numbers within 100 m")
+        if not (math.isfinite(self.offset_s) and abs(self.offset_s) <= 60.0) or \
+                (self.event == "clock-skew") != (self.offset_s != 0.0):
+            raise ValueError("a clock-skew needs offset_s, a nonzero step within 60 s (and only a clock-skew has one)")
         if self.event == "partition":
             if not self.side or self.vehicle:
                 raise ValueError("a partition names its vehicles in side = [...], not vehicle")

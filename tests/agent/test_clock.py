@@ -44,3 +44,49 @@ def test_bogus_pongs_rejected():
     other = ClockOffsetEstimator.answer(1, est.ping(1, 10.0), 10.1, 10.1)
     other = other.__class__(**{**other.__dict__, "target_id": 5})
     assert est.on_pong(other, 10.2) is None
+
+
+def _estimator(offsets_s: dict, t0: float = 100.0, rounds: int = 8, seed: int = 2) -> ClockOffsetEstimator:
+    rng = np.random.default_rng(seed)
+    est = ClockOffsetEstimator(0)
+    for k in range(rounds):
+        for peer, off in offsets_s.items():
+            exchange(est, peer, off, t0 + 0.5 * k, rng)
+    return est
+
+
+def test_a_clock_off_against_most_peers_is_this_daemons_own():
+    est = _estimator({1: -1.0, 2: -1.0, 3: -0.99})  # every peer reads 1 s behind: this clock is 1 s ahead
+    v = est.skew(104.0, 0.020)
+    assert v.own_offset_s is not None and abs(v.own_offset_s - 1.0) < 0.01 and not v.skewed_peers
+    assert abs(v.correction_s(2) + 1.0) < 0.01  # every peer's stamps are read on this clock
+    assert est.bound_s(104.0, v) < 0.03 < est.bound_s(104.0)
+
+
+def test_one_peer_off_is_that_peer_and_only_its_stamps_are_corrected():
+    est = _estimator({1: 0.002, 2: 0.3, 3: -0.001})
+    v = est.skew(104.0, 0.020)
+    assert v.own_offset_s is None and v.skewed_peers == {2}
+    assert abs(v.correction_s(2) - 0.3) < 0.01 and v.correction_s(1) == 0.0 == v.correction_s(3)
+
+
+def test_with_one_or_two_peers_a_clock_off_is_blamed_on_the_peer():
+    """Alone with one peer, or one of two off, nobody can tell whose clock moved: the peer gets full
+    responsibility (each side treats the other so), and this daemon never decides to land on it."""
+    for offsets in ({1: 0.5}, {1: 0.5, 2: 0.0}):
+        v = _estimator(offsets).skew(104.0, 0.020)
+        assert v.own_offset_s is None and v.skewed_peers == {1}
+
+
+def test_offsets_within_the_limit_are_bounded_not_compensated():
+    v = _estimator({1: 0.01, 2: -0.012}).skew(104.0, 0.020)
+    assert v.own_offset_s is None and not v.skewed_peers and v.correction_s(1) == 0.0
+
+
+def test_a_clock_step_shows_at_the_next_pong_not_after_the_window():
+    rng = np.random.default_rng(4)
+    est = ClockOffsetEstimator(0)
+    for k in range(10):
+        exchange(est, 1, 0.0, 100.0 + 0.5 * k, rng)
+    exchange(est, 1, 1.0, 105.0, rng)  # its clock stepped 1 s ahead
+    assert abs(est.best(1, 105.1).offset_s - 1.0) < 0.01  # the pre-step samples (lower rtt or not) are gone

@@ -2,6 +2,7 @@
 
 import pytest
 
+from flight.neighbours import NeighbourMode
 from flight.vehicle import Phase
 from sim.commander import NavState
 from stress.harness import LockstepSwarm
@@ -164,3 +165,41 @@ def test_late_beacons_slow_the_swarm_and_keep_it_apart():
         assert s.ctrl.stats["paced_ticks"] > 0
         # the beacons are 0.6-0.7 s old when they are read (the beacon period on top of the delay)
         assert min(p[i] for p in paces) == pytest.approx(stale / 0.7, abs=0.06)
+
+
+@pytest.mark.parametrize("offset_s, lands", [(1.0, True), (-1.0, True), (0.03, False)])
+def test_a_clock_that_steps_in_flight_is_found_flown_non_cooperative_and_landed_beyond_the_limit(offset_s, lands):
+    """docs/faults.md scenario 11: one daemon's swarm clock steps in flight. It finds that its own clock is the odd
+    one and says so in its beacons (FALLBACK: the others take full responsibility); 1 s off it lands. The others
+    read its beacons on their own clocks, so it is never "lost" or "from the future" to them."""
+    sc = load_scenario("clock-skew", [*SHORT, "timeline=[{after_active_s = 1.0, event = \"clock-skew\", vehicle = 2, "
+                                               f"offset_s = {offset_s}}}]"])
+    h = LockstepSwarm(sc, "circle", 0.0, sc.seed_list[0])
+    seen_as, ages, rejected_2s_after = set(), [], None
+    while h.step():
+        if h.fault_log:
+            view = h.agents[0].neighbours.latest().get(2)  # vehicle 1's view of the skewed vehicle 2
+            if view is not None:
+                seen_as.add(view.mode)
+                ages.append(h.now_s - view.stamp_s)
+            if rejected_2s_after is None and h.now_s >= h.fault_log[0]["t_s"] + 2.0:
+                rejected_2s_after = sum(h.agents[0].neighbours.rejected.counts.values())
+    r = h.result(1.0)
+    assert [e["event"] for e in r["faults_injected"]] == ["clock-skew"]
+    assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
+    skewed = h.agents[1]
+    texts = [e["text"] for e in skewed.report.events if e["kind"] == "clock"]
+    assert any("this daemon's swarm clock is" in t for t in texts), skewed.report.events[-5:]
+    assert NeighbourMode.FALLBACK in seen_as  # the others gave it full responsibility
+    assert max(ages[20:]) < 0.3  # read on vehicle 1's clock: fresh, neither 1 s old nor from the future
+    # until the first ping/pong after the step tells it, a clock ahead looks like stamps from the future; never after
+    assert sum(h.agents[0].neighbours.rejected.counts.values()) == rejected_2s_after <= 20
+    others = [e["text"] for a in h.agents if a.cfg.id != 2 for e in a.report.events if e["kind"] == "clock"]
+    assert not any("this daemon's" in t for t in others)  # nobody else thinks its own clock is off
+    if lands:
+        assert any("leaving the mission to land" in t for t in texts)
+        assert h.sessions[1].phase is Phase.LANDED and not h.world.commanders[1].armed
+    else:
+        # it flies the mission on, non-cooperative, and ends it as the others do
+        assert not any("land" in t for t in texts)
+        assert h.sessions[1].phase is h.sessions[0].phase, [s.phase for s in h.sessions]
