@@ -451,7 +451,9 @@ class Agent:
                 "faults": s.fault_ticks, "last_fault": s.last_fault[:64],
                 "position_fault": s.position_fault is not None,
                 "missing": ",".join(map(str, self.missing_vehicles()))[:64],
-                "silence_hold": bool(self.silence_hold), "clock_skewed": self.clock_skewed,
+                # why its beacons say FALLBACK (the others take full responsibility): held by silent neighbours, or
+                # its own clock off in flight; "" while it cooperates
+                "noncoop": "silence" if self.silence_hold else "clock" if self.clock_skewed else "",
                 "secured": self.authority.secured,
                 "refused_ops": sum(self.authority.rejected.counts.values())}
         self._seq["status"] += 1

@@ -145,8 +145,9 @@ class Commander:
         self.params = params
         self.armed = False
         self.terminated = False
-        self.user_mode = NavState.POSCTL
-        self._after_disarm_mode = NavState.POSCTL
+        # PX4 v1.16 SITL without RC boots showing Hold (4.3), not Position (tests/sim/fixtures/, the ACK matrix)
+        self.user_mode = NavState.AUTO_LOITER
+        self._after_disarm_mode = NavState.AUTO_LOITER
         self.failsafe: NavState | None = None
         self.last_setpoint_s = -math.inf
         self.armed_at_s = -math.inf

@@ -162,7 +162,7 @@ class VehicleEndpoint:
 
     def set_interval(self, msg_id: int, interval_us: float) -> int:
         if msg_id not in DEFAULT_STREAMS_HZ:
-            return UNSUPPORTED
+            return FAILED  # PX4 v1.16 for a message it cannot stream (tests/sim/fixtures/px4-v1.16-ack-matrix.json)
         if interval_us == -1:
             self._interval_s[msg_id] = math.inf
             self._next_due_s[msg_id] = math.inf
@@ -391,10 +391,11 @@ class VehicleEndpoint:
             nav = None
             if int(p1) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 nav = nav_state_from_custom(int(p2), int(p3))
-            result = UNSUPPORTED if nav is None else c.set_mode(now_s, nav)
-            # PX4 acknowledges a mode change twice
-            self._ack(cmd, result, src, now_s)
-            self._ack(cmd, result, src, now_s)
+            # PX4 v1.16 acknowledges a mode command twice: ACCEPTED on receipt, then the commander's result. A
+            # command that names no mode it knows (no custom flag, NaN, an unknown custom mode) changes nothing
+            # and is ACCEPTED twice (tests/sim/fixtures/px4-v1.16-ack-matrix.json)
+            self._ack(cmd, ACCEPTED, src, now_s)
+            self._ack(cmd, ACCEPTED if nav is None else c.set_mode(now_s, nav), src, now_s)
         elif cmd == M.MAV_CMD_NAV_LAND:
             self._ack(cmd, c.land(now_s), src, now_s)
         elif cmd == M.MAV_CMD_DO_FLIGHTTERMINATION:

@@ -38,7 +38,11 @@ def fly(c, t=0.0):
 
 def test_arming_rules():
     c = make()
-    assert c.arm(0.0, force=False) == TEMPORARILY_REJECTED  # Position mode without RC
+    assert c.nav_state is NavState.AUTO_LOITER  # PX4 v1.16 SITL boots showing Hold (the recorded ACK matrix)
+    assert c.arm(0.0, force=False) == ACCEPTED  # and arms in Hold on the ground
+    assert c.disarm(0.1, force=False) == ACCEPTED
+    c.set_mode(0.2, NavState.POSCTL)
+    assert c.arm(0.3, force=False) == TEMPORARILY_REJECTED  # Position mode without RC
     c.set_mode(0.0, NavState.OFFBOARD)
     assert c.arm(0.0, force=False) == TEMPORARILY_REJECTED  # no setpoint stream
     c.on_setpoint(0.5)

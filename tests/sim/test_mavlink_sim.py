@@ -53,7 +53,7 @@ def test_heartbeat_content_with_pymavlink_mavutil(sim_factory):
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
         assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        assert custom_main(hb) == 3 and custom_sub(hb) == 0  # POSCTL at boot
+        assert custom_main(hb) == AUTO and custom_sub(hb) == 3  # Hold at boot, as PX4 v1.16 SITL without RC
         assert hb.system_status == M.MAV_STATE_STANDBY
         assert hb.get_header().mlen if hasattr(hb.get_header(), "mlen") else True
         assert conn.WIRE_PROTOCOL_VERSION == "2.0" or os.environ.get("MAVLINK20") == "1"
@@ -96,8 +96,8 @@ def test_set_message_interval_changes_and_disables_streams(one):
     c.command(M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
     mi = c.wait_type("MESSAGE_INTERVAL")
     assert mi.interval_us == 100000
-    c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 100000)  # no such stream
-    assert c.ack(M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_UNSUPPORTED
+    c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 100000)  # no such stream: PX4 answers FAILED
+    assert c.ack(M.MAV_CMD_SET_MESSAGE_INTERVAL) == M.MAV_RESULT_FAILED
 
 
 def test_request_message_autopilot_version_and_home(one):
@@ -122,6 +122,8 @@ def test_unknown_command_gets_unsupported_ack(one):
 
 def test_arming_refused_without_setpoint_stream(one):
     sim, c = one
+    c.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 3, 0)  # Position mode
+    assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
     assert c.arm() == M.MAV_RESULT_TEMPORARILY_REJECTED  # Position mode, no RC
     assert c.set_offboard() == M.MAV_RESULT_ACCEPTED  # mode changes are allowed while disarmed
     assert c.arm() == M.MAV_RESULT_TEMPORARILY_REJECTED  # OFFBOARD but no setpoints
@@ -431,8 +433,9 @@ def test_nan_command_parameters_mean_defaults_as_in_px4(one):
     assert sim.world.commanders[0].armed
     c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, nan, nan, nan, nan, nan)
     assert c.ack(M.MAV_CMD_COMPONENT_ARM_DISARM) == M.MAV_RESULT_ACCEPTED
-    c.command(M.MAV_CMD_DO_SET_MODE, nan, nan, nan, nan, nan, nan, nan)
-    assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_UNSUPPORTED
+    c.command(M.MAV_CMD_DO_SET_MODE, nan, nan, nan, nan, nan, nan, nan)  # names no mode: PX4 accepts, changes nothing
+    assert c.ack(M.MAV_CMD_DO_SET_MODE) == M.MAV_RESULT_ACCEPTED
+    assert custom_main(c.heartbeat()) == OFFBOARD
     c.command(31999, nan, nan)
     assert c.ack(31999) == M.MAV_RESULT_UNSUPPORTED
     assert sim.world.bad_input_counts().get("handler_error", 0) == 0
