@@ -295,6 +295,9 @@ class MemoryBackend:
 
 
 # --- zenoh -------------------------------------------------------------------------------
+CONNECT_RETRY_MAX_MS = 2000
+
+
 def zenoh_config(cfg: SessionConfig):
     import zenoh
 
@@ -306,6 +309,10 @@ def zenoh_config(cfg: SessionConfig):
     if cfg.connect:
         c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     c.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
+    # a peer that went away (its daemon restarted, its host rebooted) is retried at most this far apart, so its
+    # data resumes within ~2 s of its session coming back: with Zenoh's default (4 s) a 8 s outage took 3.1 s
+    c.insert_json5("connect/retry", json.dumps({"period_init_ms": 1000, "period_max_ms": CONNECT_RETRY_MAX_MS,
+                                                 "period_increase_factor": 2.0}))
     return c
 
 

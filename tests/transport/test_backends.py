@@ -235,3 +235,39 @@ def test_an_inbox_subscription_over_an_impaired_backend_is_delayed_like_a_ring()
     sub.close()
     rx.close()
     pub.close()
+
+
+@pytest.mark.parametrize("down_s", [1.0, 8.0])
+def test_a_restarted_peer_session_gets_data_again_within_5_s(down_s):
+    """docs/faults.md scenario 13: a peer's Zenoh session closes (its daemon restarts) and opens again on the
+    same endpoint after ``down_s``. The other session, which connects to it, retries at most
+    CONNECT_RETRY_MAX_MS apart, so data flows again well within 5 s of the restart (Zenoh's default backoff,
+    4 s, took 3.1 s after an 8 s outage)."""
+    p_a, p_b = next(_PORTS), next(_PORTS)
+    a = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{p_a}",), connect=(f"tcp/127.0.0.1:{p_b}",),
+                                   lease_ms=1000))
+
+    def open_b():
+        b = open_backend(SessionConfig(listen=(f"tcp/127.0.0.1:{p_b}",), lease_ms=1000))
+        return b, b.subscribe("swarmd/t/beacon/*", capacity=1024)
+
+    b, sub = open_b()
+    try:
+        ready(a, sub, "swarmd/t/beacon/1")
+        sub.close()
+        b.close()
+        time.sleep(down_s)
+        b, sub = open_b()
+        t0 = time.monotonic()
+        first = None
+        while first is None and time.monotonic() - t0 < 10.0:
+            a.publish("swarmd/t/beacon/1", b"x")
+            if sub.drain():
+                first = time.monotonic() - t0
+            time.sleep(0.05)
+        print(f"down {down_s:g} s: data again {first} s after the restart")
+        assert first is not None and first < 5.0
+    finally:
+        sub.close()
+        b.close()
+        a.close()
