@@ -50,6 +50,7 @@ class BeaconNeighbourSource:
     def poll(self, t_swarm_s: float) -> int:
         """Drain pending beacons; returns how many were accepted."""
         n = 0
+        verdict = self._skew()
         for key, payload in self._sub.drain():
             try:
                 _, _, ident = keys.parse(key)
@@ -59,9 +60,9 @@ class BeaconNeighbourSource:
                 continue
             if b.vehicle_id == self.own_id:
                 continue
-            verdict = self._skew()
-            if verdict is not None:
-                b = dataclasses.replace(b, stamp_s=b.stamp_s - verdict.correction_s(b.vehicle_id))
+            corr = verdict.correction_s(b.vehicle_id) if verdict is not None else 0.0
+            if corr:
+                b = dataclasses.replace(b, stamp_s=b.stamp_s - corr)
             if b.stamp_s > t_swarm_s + FUTURE_TOLERANCE_S + self._bound():
                 self.rejected.add("future_stamp", t_swarm_s, f"vehicle {b.vehicle_id}")
                 continue

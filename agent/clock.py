@@ -16,6 +16,7 @@ way, so neither a 1 s skew's beacons look 1 s old (lost) or from the future (rej
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ class SkewVerdict:
     own_offset_s: float | None = None
     skewed_peers: frozenset[int] = frozenset()
     offsets_s: dict | None = None  # peer -> its measured offset (peer's clock - this one's), fresh peers only
+    bound_s: float = 0.0  # the offset bound left once the skew named here is compensated (bound_s() with it)
 
     def correction_s(self, peer: int) -> float:
         """What to subtract from ``peer``'s stamps to read them on this clock: its offset, where a skew is
@@ -97,7 +99,10 @@ class ClockOffsetEstimator:
     def bound_s(self, now_s: float, verdict: SkewVerdict | None = None) -> float:
         """Largest |offset| + rtt/2 over peers with fresh samples (0 with no peers, inf never); with ``verdict``,
         what is left of each offset once the skew it names is compensated."""
-        best = self.offsets(now_s)
+        return self._bound(self.offsets(now_s), verdict)
+
+    @staticmethod
+    def _bound(best: dict[int, OffsetSample], verdict: SkewVerdict | None) -> float:
         return max((abs(b.offset_s - (verdict.correction_s(p) if verdict else 0.0)) + b.rtt_s / 2.0
                     for p, b in best.items()), default=0.0)
 
@@ -107,13 +112,15 @@ class ClockOffsetEstimator:
         off = {p: b.offset_s for p, b in best.items()}
         beyond = frozenset(p for p, b in best.items() if abs(b.offset_s) - b.rtt_s / 2.0 > limit_s)
         if not beyond:
-            return SkewVerdict(offsets_s=off)
-        if len(best) >= 2 and 2 * len(beyond) > len(best):
+            v = SkewVerdict(offsets_s=off)
+        elif len(best) >= 2 and 2 * len(beyond) > len(best):
             vals = sorted(off.values())
             mid = len(vals) // 2
             median = vals[mid] if len(vals) % 2 else 0.5 * (vals[mid - 1] + vals[mid])
-            return SkewVerdict(own_offset_s=-median, offsets_s=off)
-        return SkewVerdict(skewed_peers=beyond, offsets_s=off)
+            v = SkewVerdict(own_offset_s=-median, offsets_s=off)
+        else:
+            v = SkewVerdict(skewed_peers=beyond, offsets_s=off)
+        return dataclasses.replace(v, bound_s=self._bound(best, v))
 
     def takeoff_allowed(self, now_s: float, limit_s: float = 0.020) -> tuple[bool, str]:
         b = self.bound_s(now_s)

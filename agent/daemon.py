@@ -167,7 +167,7 @@ class Agent:
         while self._pongs:
             self.offsets.on_pong(*self._pongs.popleft())
         self.skew = self.offsets.skew(self.clock(), self.cfg.safety.clock_offset_limit_s)
-        self._clock_bound = self.offsets.bound_s(now_s=self.clock(), verdict=self.skew)
+        self._clock_bound = self.skew.bound_s
         for _key, payload in self._subs["mission"].drain():
             try:
                 m = decode(payload, expected=Mission)

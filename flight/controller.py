@@ -511,8 +511,8 @@ class FlightController:
         holding body rates keeps rotating, which no thrust bound can make safe (attitude is the default)."""
         if not self.sink_limit_on:
             return sp
-        q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
-        cos_tilt = float(quat.body_z_ned(q)[2])  # R33: the body z axis's down component
+        z_b = quat.body_z_ned(sp.q_nb if sp.kind == "attitude" else x[QUAT])
+        cos_tilt = float(z_b[2])  # R33: the body z axis's down component
         g = self.af.gravity_mps2
         need = max(0.0, g + self.sink_disturbance_z_mps2() - self.sink_allowed_mps2(float(x[VEL][2]))) / g \
             * self.hover_norm
@@ -526,7 +526,6 @@ class FlightController:
         # full thrust, where the vertical part needs more). Raising the thrust at the setpoint's tilt made a plan
         # that cut its thrust while tilting accelerate sideways at up to 7 m/s^2, into a neighbour (0.41 m in a
         # ten-drone swap: docs/flight.md#dense-crossings)
-        z_b = quat.body_z_ned(sp.q_nb)
         horizontal = -z_b[:2] * sp.thrust_norm  # the planned horizontal thrust, normalized like the thrust
         need = min(need, 1.0)
         h_norm = float(np.linalg.norm(horizontal))

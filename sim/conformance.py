@@ -110,30 +110,24 @@ class UdpAutopilot:
         else:
             self.send(M.MAVLink_command_long_message(self.target, 1, step.command, 0, *p))
 
-    def acks(self, command: int, window_s: float) -> list[str]:
-        out, end = [], time.monotonic() + window_s
+    def _messages(self, window_s: float):
+        """Every message that arrives within ``window_s``."""
+        end = time.monotonic() + window_s
         while time.monotonic() < end:
             try:
                 data, _ = self.sock.recvfrom(65535)
             except TimeoutError:
                 continue
-            for m in self.parser.parse(data).messages:
-                if m.get_type() == "COMMAND_ACK" and m.command == command:
-                    out.append(RESULTS.get(m.result, str(m.result)))
-        return out
+            yield from self.parser.parse(data).messages
+
+    def acks(self, command: int, window_s: float) -> list[str]:
+        return [RESULTS.get(m.result, str(m.result)) for m in self._messages(window_s)
+                if m.get_type() == "COMMAND_ACK" and m.command == command]
 
     def heartbeat(self, timeout_s: float):
         """The autopilot's next HEARTBEAT, or None."""
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            try:
-                data, _ = self.sock.recvfrom(65535)
-            except TimeoutError:
-                continue
-            for m in self.parser.parse(data).messages:
-                if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.target:
-                    return m
-        return None
+        return next((m for m in self._messages(timeout_s)
+                     if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == self.target), None)
 
     def wait_heartbeat(self, timeout_s: float) -> bool:
         return self.heartbeat(timeout_s) is not None

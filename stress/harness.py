@@ -176,7 +176,7 @@ class LockstepSwarm:
                 self._late_slots[i] += 1
                 continue
             before = s.on_time_ticks + s.fallback_ticks
-            out = s.tick(now, now + self._clock_skew[i], a.neighbours.latest(), budget_s=budget)
+            out = s.tick(now, a.clock(), a.neighbours.latest(), budget_s=budget)
             if s.on_time_ticks + s.fallback_ticks != before and s.last_setpoint is not None:
                 done_at[i] = now + (s.last_setpoint.solve_s if self.profile is not None else 0.0)
             self._send(i, out, done_at[i])
