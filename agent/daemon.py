@@ -28,7 +28,7 @@ import numpy as np
 from agent.beacons import BeaconNeighbourSource, BeaconPublisher
 from agent.clock import ClockOffsetEstimator, SkewVerdict
 from agent.config import AgentConfig
-from agent.mission import MissionError, MissionPlan, MissionProgress
+from agent.mission import MissionError, MissionPlan, MissionProgress, covered
 from agent.notify import Notifier
 from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
 from agent.security import Authority
@@ -430,7 +430,19 @@ class Agent:
             if self.cfg.safety.mission_end == "land":
                 self._pending += self.session.land(now_s)
             else:
-                self.session.hold(now_s)
+                self._hold_at_end(now_s, own)
+
+    def _hold_at_end(self, now_s: float, own_ne_m: np.ndarray) -> None:
+        """Hold where the mission left this vehicle: on the goal it covers, so the formation stays formed
+        (a braking stop a few cm past the coverage radius left two goals 0.21 and 0.30 m off in 3-D on a CI
+        run, though every daemon had judged them covered), else where it can stop."""
+        goals = self.progress.goals_ne_m
+        k = int(np.argmin(np.linalg.norm(goals - own_ne_m, axis=1))) if len(goals) else -1
+        if self.progress.outcome == "complete" and k >= 0 and covered(goals[k:k + 1], own_ne_m[None])[0]:
+            ground = self.session.ground_z_ned_m or 0.0
+            self.session.goto(now_s, np.array([goals[k, 0], goals[k, 1], ground - self.plan.altitude_m]))
+        else:
+            self.session.hold(now_s)
 
     def _publish_status(self, t_sw: float) -> None:
         s = self.session

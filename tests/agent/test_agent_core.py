@@ -92,9 +92,34 @@ def test_takes_off_on_a_mission_flies_it_and_holds_when_complete():
     assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
     assert [a.report.outcome for a in lp.agents] == ["complete", "complete"]
     assert all(lp.phase(i) is Phase.FLYING for i in range(2))  # mission_end = hold
-    pos = lp.fl.world.truth.pos_ned_m
-    assert np.linalg.norm(pos[:, :2] - [[8, 5], [8, 9]], axis=1).max() < 0.2
     assert lp.agents[0].planner.stats.rounds > 5
+    # it holds on the goal it covers, not where it happened to brake: in 3-D, on the truth, well inside c
+    lp.run(5.0)
+    err = np.linalg.norm(lp.fl.world.truth.pos_ned_m - [[8, 5, -2], [8, 9, -2]], axis=1)  # ground at z = 0
+    assert err.max() < 0.1, err
+
+
+class ShortPlanner(HungarianPlanner):
+    """Subgoals that stop 0.15 m short of the assigned goal, inside c, as a learned planner's may."""
+
+    def tick(self, now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m):
+        sub = super().tick(now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m)
+        if sub is None:
+            return None
+        goal = goals_ne_m[np.argmin(np.linalg.norm(goals_ne_m - sub, axis=1))]
+        short = goal - 0.15 * (goal - own_ne_m) / max(np.linalg.norm(goal - own_ne_m), 1e-9)
+        return short if np.linalg.norm(sub - goal) < 0.2 else sub
+
+
+def test_a_complete_mission_holds_on_the_goals_not_short_of_them():
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)])
+    for i, a in enumerate(lp.agents):
+        a.planner = ShortPlanner(i + 1, a.planner.period_s, a.planner.s_p)
+    lp.mission([(8.0, 5.0), (8.0, 9.0)])
+    assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
+    lp.run(5.0)
+    err = np.linalg.norm(lp.fl.world.truth.pos_ned_m - [[8, 5, -2], [8, 9, -2]], axis=1)
+    assert err.max() < 0.1, err  # on the goals, in 3-D, on the truth
 
 
 def test_hold_land_and_estop_commands():
