@@ -182,7 +182,9 @@ class Agent:
                 self._mission_rec, self.plan = m, plan
                 self._plan_at_s = now_s
                 self.progress, self.mission_done = None, False
-                self.report.mission_id = m.mission_id
+                # the last mission's outcome is not this one's (a status said "complete" for a zone mission 1 s
+                # old, because the circle before it had completed); each mission's outcome stays in the events
+                self.report.mission_id, self.report.outcome, self.report.stages = m.mission_id, None, []
                 self._event(now_s, "mission", f"mission {m.mission_id!r}: {m.task}, {len(m.goals_ne_m)} goals, "
                             f"{len(plan.stages)} stage(s), limit {m.time_limit_s:g} s")
         for _key, payload in self._subs["cmd"].drain():

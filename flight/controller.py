@@ -598,9 +598,10 @@ class FlightController:
         a = 2.0 * (self._brake_hold - p) - 3.0 * v
         if descend:
             # speed loop with an integral, as PX4's: on the ground the thrust keeps falling (the landing's
-            # touchdown detector needs thrust well below hover with the vehicle not sinking)
+            # touchdown detector needs thrust at most half of hover with the vehicle not sinking fast: the
+            # integral's bound lets the command reach 6.4 m/s^2 down, 0.35 x hover; at 0.5 it stopped at 0.65)
             err = self.descend_speed_mps - v[2]
-            self._descend_int = float(np.clip(self._descend_int + err / cfg.rate_hz, -0.5, 0.5))
+            self._descend_int = float(np.clip(self._descend_int + err / cfg.rate_hz, -0.5, 1.0))
             a[2] = 2.0 * err + 6.0 * self._descend_int
         else:
             self._descend_int = 0.0

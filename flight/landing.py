@@ -15,8 +15,8 @@ can be wrong by most of a metre (PX4 SIH against its own truth: up to 0.83 m), s
    speed whatever the estimate's bias) that continues past the estimated ground down to a
    floor below every ground the budget allows;
 3. ``SPOOL_DOWN`` once :class:`TouchdownDetector` sees the vehicle's *response* say
-   "supported": a descent is commanded and the thrust is well below hover, yet it does not
-   sink (the thrust/acceleration mismatch) for ``contact_s``. Thrust ramps to
+   "supported": a descent is commanded and the thrust is half of hover or less, yet it does
+   not sink fast (the thrust/acceleration mismatch) for ``contact_s``. Thrust ramps to
    ``idle_thrust`` (<= PX4's threshold); sinking faster than ``fall_speed`` means the
    contact was wrong and the crawl resumes;
 4. ``ON_GROUND``: idle thrust, level, setpoints kept streaming, until PX4 reports ON_GROUND;
@@ -57,12 +57,24 @@ class LandingConfig:
     vertical_budget_m: float = 0.8  # the estimator's vertical error the landing must tolerate
     crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
     floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this
-    contact_speed_mps: float = 0.12  # ground contact: |v_down| below this ...
-    contact_thrust_ratio: float = 0.85  # ... with thrust below this fraction of hover ...
-    contact_s: float = 0.3  # ... for this long, while a descent is commanded
+    # ground contact: while a descent is commanded, the thrust at most this fraction of hover for contact_s, and
+    # the vehicle not sinking faster than fall_speed_mps. In free air that thrust sinks it at >= 4.9 m/s^2, past
+    # fall_speed_mps within a tenth of a second whatever the estimate's speed error; held up by the ground, the
+    # plan keeps cutting it while it is asked to go down. The test it replaces (|v_down| < 0.12 m/s at <= 0.85 x
+    # hover for 0.3 s) trusted the estimated speed: PX4's wanders by 0.2-0.4 m/s (SIH, on the ground and in
+    # the air), which hid a true sink of 0.3-0.5 m/s 1.4 m up (a false contact) and, on the ground, broke the
+    # test for 44-50 s (docs/px4.md). Needs a hover thrust of at least 0.4: the plan's applied stage keeps 0.2
+    contact_thrust_ratio: float = 0.5
+    contact_s: float = 1.0
+    # a descent is commanded while the crawl's reference is at least this far below the estimate, also once the
+    # reference has stopped at its floor (an estimate that reads high on the ground is still asked to go down)
+    contact_lag_m: float = 0.1
     spool_down_s: float = 0.4  # thrust ramps from its touchdown value to idle over this
     idle_thrust_norm: float = 0.05  # on the ground; <= MPC_MANTHR_MIN + 0.01 so PX4 can detect the landing
-    fall_speed_mps: float = 0.5  # after contact, sinking faster than this: the contact was wrong
+    # after contact, sinking faster than this: the contact was wrong. Above PX4's speed error on the ground (0.5 m/s
+    # made a vehicle sitting on the ground "fall" twice on the simulator's px4-sih profile); in free air at idle
+    # thrust it is passed within a tenth of a second
+    fall_speed_mps: float = 0.8
     px4_confirm_s: float = 6.0  # PX4 must report ON_GROUND this long after contact, else PX4 Land
     disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
     handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
@@ -93,10 +105,12 @@ class LandingConfig:
                              "(PX4's land detector needs thrust <= MPC_MANTHR_MIN + 0.01)")
         if self.vertical_budget_m < 0 or self.crawl_margin_m <= 0 or self.floor_margin_m <= 0:
             raise ValueError("landing: vertical_budget_m >= 0, crawl_margin_m > 0 and floor_margin_m > 0")
-        if not 0.0 < self.contact_thrust_ratio < 1.0 or self.contact_s <= 0 or self.contact_speed_mps <= 0:
-            raise ValueError("landing: contact_thrust_ratio in (0, 1), contact_s > 0, contact_speed_mps > 0")
-        if self.fall_speed_mps <= self.contact_speed_mps:
-            raise ValueError("landing.fall_speed_mps must exceed contact_speed_mps")
+        if not 0.0 < self.contact_thrust_ratio <= 0.7 or not 0.3 <= self.contact_s <= 5.0 \
+                or not 0.0 < self.contact_lag_m <= 1.0:
+            raise ValueError("landing: contact_thrust_ratio in (0, 0.7] (well under hover), contact_s in [0.3, 5] s "
+                             "and contact_lag_m in (0, 1] m")
+        if not 0.1 <= self.fall_speed_mps <= 2.0:
+            raise ValueError("landing.fall_speed_mps must be in [0.1, 2] m/s")
         if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
             raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
 
@@ -113,11 +127,12 @@ class TouchdownDetector:
     """Ground contact from the vehicle's response, never from its estimated height.
 
     ``update`` takes the thrust commanded on the previous tick, the estimated downward
-    speed and whether a descent is being commanded. Contact is when, for ``contact_s``
-    without a break, the vehicle is asked to go down, the thrust is below
-    ``contact_thrust_ratio`` x hover (in free air that accelerates it downward at >= 1.5
-    m/s^2, so it would be sinking faster than ``contact_speed`` within a tenth of a second),
-    and yet it does not sink.
+    speed and whether a descent is being commanded. Contact is when, for ``contact_s`` without
+    a break, the vehicle is asked to go down, the thrust is at most ``contact_thrust_ratio`` x
+    hover (>= 4.9 m/s^2 down in free air: after a second it would sink at metres per second)
+    and it sinks slower than ``fall_speed_mps``. The estimated speed enters only through that
+    coarse bound, which an estimate off by a few tenths of a metre per second (PX4's) cannot
+    pass in free air nor fail on the ground.
     """
 
     def __init__(self, cfg: LandingConfig) -> None:
@@ -130,9 +145,9 @@ class TouchdownDetector:
     def update(self, now_s: float, v_down_mps: float, thrust_norm: float, hover_norm: float,
                descending: bool) -> bool:
         c = self.cfg
-        supported = (descending and math.isfinite(v_down_mps) and abs(v_down_mps) < c.contact_speed_mps
-                     and thrust_norm <= c.contact_thrust_ratio * hover_norm)
-        if not supported:
+        held = (descending and math.isfinite(v_down_mps) and abs(v_down_mps) < c.fall_speed_mps
+                and thrust_norm <= c.contact_thrust_ratio * hover_norm)
+        if not held:
             self._since_s = None
             return False
         if self._since_s is None:

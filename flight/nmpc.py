@@ -50,8 +50,8 @@ BIG = 1e4  # hpipm needs finite bounds (CasADi's default inf of 1e8 makes every 
 
 def _ramped_cap(limit: float, present: float, t_s: np.ndarray) -> np.ndarray:
     """A speed bound per stage: ``limit``, or where the vehicle is faster now, its present speed tightening at
-    LANDING_RAMP_MPS2 over ``t_s``."""
-    return np.maximum(max(0.0, limit), present - LANDING_RAMP_MPS2 * t_s)
+    LANDING_RAMP_MPS2 over ``t_s`` (from 0)."""
+    return np.maximum(max(0.0, limit), present - LANDING_RAMP_MPS2 * np.maximum(t_s, 0.0))
 
 
 @dataclass(frozen=True)
@@ -403,17 +403,18 @@ class EcbfNmpc:
              tilt_max_deg: float = math.inf, v_planar_max_mps: float = math.inf,
              v_up_max_mps: float = math.inf, v_down_env_mps: np.ndarray | None = None) -> NmpcResult:
         """x_ref (N+1, 13), u_ref (N, 4), neighbours (max_neighbours, NB_FIELDS) from :meth:`neighbour_rows`.
-        ``v_down_max_mps``: a hard bound on the plan's down speed from stage 1 on (a landing's: a barrier pushing a
-        landing vehicle down must not drive it into the ground); where the vehicle sinks faster now, the bound
-        starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``tilt_max_deg``: a tighter tilt
+        ``v_down_max_mps``: a hard bound on the plan's down speed from stage 1 on (a landing's: a barrier
+        pushing a landing vehicle down must not drive it into the ground); where the vehicle sinks faster now,
+        the bound starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``tilt_max_deg``: a tighter tilt
         box than the configured one for this step (near the ground a 30 deg tilt sheds lift the vehicle lacks).
         ``v_planar_max_mps``: a bound on the plan's north and east speeds from stage 1 on (a crawl's: near the
-        ground a barrier must not slide the vehicle sideways fast); where the vehicle moves faster now, the bound
-        starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``v_up_max_mps``: the same for the plan's up
-        speed (a crawl's: with the tilt bounded, a barrier the plan cannot meet sideways bought sideways acceleration
-        with thrust, and the crawl bobbed +-0.7 m/s a few decimetres above the ground). ``v_down_env_mps`` (N,): a
-        bound on the down speed of each of stages 1..N (the controller's sink limiter's envelope: a plan that sank
-        faster would be flown with the thrust the limiter adds, not the thrust planned)."""
+        ground a barrier must not slide the vehicle sideways fast); where the vehicle moves faster now, the
+        bound starts at that speed and tightens at ``LANDING_RAMP_MPS2``. ``v_up_max_mps``: the same for the
+        plan's up speed, tightening from stage 2 (a crawl's: with the tilt bounded, a barrier the plan cannot
+        meet sideways bought sideways acceleration with thrust, and the crawl bobbed +-0.7 m/s a few decimetres
+        above the ground). ``v_down_env_mps`` (N,): a bound on the down speed of each of stages 1..N (the
+        controller's sink limiter's envelope: a plan that sank faster would be flown with the thrust the limiter
+        adds, not the thrust planned)."""
         t0 = time.perf_counter()
         cfg, lay = self.cfg, self.lay
         n = lay.n
@@ -442,7 +443,12 @@ class EcbfNmpc:
         if v_down_env_mps is not None:
             hi[self._vz_idx] = np.minimum(hi[self._vz_idx], v_down_env_mps)
         if v_up_max_mps < BIG:
-            cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]), self._v_t_s)
+            # a climb is slowed by cutting thrust, but the applied stage keeps its motor headroom (0.2 of full
+            # thrust, ~0.4 x hover): the cap tightens from stage 2. On the ground the observer reads the ground's
+            # push as an upward disturbance (to its 5 m/s^2 limit), which leaves that stage under 1 m/s^2 of
+            # braking, while PX4's wandering speed estimate says the vehicle climbs: a cap tightening from stage 1
+            # made every QP infeasible there (MIN_STEP), and the failure ladder braked at hover thrust on the ground
+            cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]), self._v_t_s - cfg.dt_s)
             lo[self._vz_idx] = np.maximum(lo[self._vz_idx], -cap)
         if v_planar_max_mps < BIG:
             # from the present speed at stage 1: sideways, the vehicle must tilt before it can slow down

@@ -507,8 +507,11 @@ class FlightSession:
             return []
         if L.stage is LandStage.HANDOVER:
             return self._maybe_hand_over(now_s, neighbours, swarm_now_s)
-        _, v_ref, _ = self.ctrl.reference.sample(now_s)
-        descending = float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
+        p_ref, v_ref, _ = self.ctrl.reference.sample(now_s)
+        # asked to go down: the reference descends, or it waits below the estimate (at its floor, with the
+        # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)
+        descending = (float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
+                      or (L.stage is LandStage.CRAWL and float(p_ref[0][2] - st.pos_ned_m[2]) >= lc.contact_lag_m))
         if self._touchdown.update(now_s, float(st.vel_ned_mps[2]), sp.thrust_norm, self.ctrl.hover_norm,
                                   descending):
             self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,

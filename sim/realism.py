@@ -39,19 +39,26 @@ class Wind:
 @dataclass(frozen=True)
 class EstimatorProfile:
     """The error of the position estimate against truth: a second-order Gauss-Markov bias per vehicle and axis,
-    so that the reported position and velocity errors agree (the velocity error is the bias's rate)."""
+    so that the reported position and velocity errors agree (the velocity error is the bias's rate), and an
+    optional vertical velocity error of its own."""
 
     bias_sigma_ne_m: float  # stationary std of each horizontal axis's bias
     bias_sigma_d_m: float  # and of the vertical one
     bias_tau_s: float  # correlation time of the bias
     rate_tau_s: float  # correlation time of its rate
+    # and a vertical velocity error of its own, beyond the bias's rate (a second-order Gauss-Markov process of
+    # this std and correlation time): PX4's EKF2 fuses GPS velocity apart from position, and on SIH its vertical
+    # speed wandered by 0.22-0.25 m/s (std, > 3 s correlated) while the vehicle sat on the ground
+    vel_sigma_d_mps: float = 0.0
+    vel_tau_s: float = 3.0
 
 
 # "mocap": only the white noise of RealismConfig (a motion-capture-like estimate, the paper's flights).
 # "px4-sih": fitted to PX4 v1.16 SIH's EKF2 against SIH ground truth (docs/px4.md, tools/px4_conformance.py).
 ESTIMATOR_PROFILES = {
     "mocap": EstimatorProfile(0.0, 0.0, 1.0, 1.0),
-    "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.30, bias_tau_s=4.0, rate_tau_s=1.5),
+    "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.30, bias_tau_s=4.0, rate_tau_s=1.5,
+                                vel_sigma_d_mps=0.2, vel_tau_s=3.0),
 }
 
 
@@ -70,19 +77,27 @@ class EstimatorDrift:
         self.bias = rng.standard_normal((n, 3)) * sig_b if self.enabled else np.zeros((n, 3))
         # the rate's stationary std given the bias: start it from its own marginal
         self.rate = rng.standard_normal((n, 3)) * self.sigma_rate if self.enabled else np.zeros((n, 3))
+        # the vertical velocity's own error: the same process, its "bias" a speed (smooth: its rate is correlated)
+        self._vel = EstimatorDrift(EstimatorProfile(0.0, profile.vel_sigma_d_mps, profile.vel_tau_s,
+                                                    profile.vel_tau_s / 4), n, rng) \
+            if profile.vel_sigma_d_mps > 0 else None
 
     @property
     def velocity_error(self) -> np.ndarray:
-        """d(bias)/dt: what the estimate's velocity is off by, consistent with its position error."""
-        return self.rate - self.bias / self.p.bias_tau_s
+        """What the estimate's velocity is off by: d(bias)/dt, consistent with the position error, plus the
+        profile's own vertical velocity error."""
+        v = self.rate - self.bias / self.p.bias_tau_s
+        return v if self._vel is None else v + self._vel.bias
 
     def step(self, dt_s: float) -> None:
         if not self.enabled or dt_s <= 0:
             return
+        if self._vel is not None:
+            self._vel.step(dt_s)
         a = math.exp(-dt_s / self.p.rate_tau_s)
         noise = self._rng.standard_normal(self.rate.shape)
         self.rate = a * self.rate + self.sigma_rate * math.sqrt(1.0 - a * a) * noise
-        self.bias = self.bias + self.velocity_error * dt_s
+        self.bias = self.bias + (self.rate - self.bias / self.p.bias_tau_s) * dt_s  # not the velocity's own error
 
 
 class Battery:

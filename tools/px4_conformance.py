@@ -82,15 +82,16 @@ def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> d
 class Truth:
     """SIH's ground truth (HIL_STATE_QUATERNION, NED relative to home, mm and cm/s)."""
 
-    def __init__(self) -> None:
+    def __init__(self, instance: int = 0, ref_ll: tuple[float, float] | None = None) -> None:
+        """``ref_ll``: the swarm frame's origin (lat, lon in degrees) for ``ned``; None: this vehicle's first fix."""
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", TRUTH_PORT))
+        self.sock.bind(("127.0.0.1", TRUTH_PORT + instance))
         self.sock.setblocking(False)
         self.mav = mavutil.mavlink.MAVLink(None)
         self.samples: list[tuple[float, float, float]] = []  # (t, alt_m, v_down_mps)
-        self.ned: list[tuple[float, float, float, float]] = []  # (t, north_m, east_m, down_m) from the first fix
+        self.ned: list[tuple[float, float, float, float]] = []  # (t, north_m, east_m, down_m) from ref_ll / first fix
         self.alt0: float | None = None
-        self._ll0: tuple[float, float] | None = None
+        self._ll0: tuple[float, float] | None = ref_ll
 
     def poll(self) -> None:
         while True:
@@ -108,7 +109,7 @@ class Truth:
                     alt = m.alt / 1000.0
                     lat, lon = m.lat * 1e-7, m.lon * 1e-7
                     if self.alt0 is None:
-                        self.alt0, self._ll0 = alt, (lat, lon)
+                        self.alt0, self._ll0 = alt, self._ll0 or (lat, lon)
                     self.samples.append((t, alt - self.alt0, m.vz / 100.0))
                     r = math.radians
                     self.ned.append((t, r(lat - self._ll0[0]) * EARTH_R_M,
@@ -118,14 +119,20 @@ class Truth:
         self.sock.close()
 
 
-def start_px4(build: Path, workdir: Path) -> subprocess.Popen:
-    inst = workdir / "instance_0"
+def start_px4(build: Path, workdir: Path, instance: int = 0, home_ll: tuple[float, float] | None = None
+              ) -> subprocess.Popen:
+    """PX4 SIH instance ``instance`` (sysid instance + 1) with PX4's default parameters; ``home_ll``: its home
+    (PX4_HOME_LAT/LON; SIH keeps it as float32, so it lands within about 0.4 m of what is asked)."""
+    inst = workdir / f"instance_{instance}"
     shutil.rmtree(inst, ignore_errors=True)
     inst.mkdir(parents=True)
     env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIM_MODEL="sihsim_quadx")
-    log = open(workdir / "px4.log", "w")  # noqa: SIM115 - closed with the process
-    return subprocess.Popen([str(build / "bin" / "px4"), "-i", "0", "-d", str(build / "etc")], cwd=inst, env=env,
-                            stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    if home_ll is not None:
+        env.update(PX4_HOME_LAT=f"{home_ll[0]:.9f}", PX4_HOME_LON=f"{home_ll[1]:.9f}")
+    log = open(workdir / ("px4.log" if instance == 0 else f"px4-{instance}.log"), "w")  # noqa: SIM115 - closed with it
+    return subprocess.Popen([str(build / "bin" / "px4"), "-i", str(instance), "-d", str(build / "etc")], cwd=inst,
+                            env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True)
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -138,12 +145,12 @@ def stop(proc: subprocess.Popen) -> None:
             proc.wait()
 
 
-def px4_armed(seconds: float = 3.0) -> bool | None:
+def px4_armed(seconds: float = 3.0, sysid: int = 1) -> bool | None:
     """PX4's HEARTBEAT on its GCS link (14550): armed?"""
     c = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=250)
     try:
         m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=seconds)
-        while m is not None and m.get_srcSystem() != 1:
+        while m is not None and m.get_srcSystem() != sysid:
             m = c.recv_match(type="HEARTBEAT", blocking=True, timeout=seconds)
         return None if m is None else bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     finally:

@@ -120,6 +120,14 @@ def test_a_complete_mission_holds_on_the_goals_not_short_of_them():
     lp.run(5.0)
     err = np.linalg.norm(lp.fl.world.truth.pos_ned_m - [[8, 5, -2], [8, 9, -2]], axis=1)
     assert err.max() < 0.1, err  # on the goals, in 3-D, on the truth
+    # a second mission starts with no outcome: the first one's "complete" is not the second's
+    lp.mission([(11.0, 5.0), (11.0, 9.0)], mission_id="m-second")
+    lp.run(1.0)
+    assert [(a.report.mission_id, a.report.outcome) for a in lp.agents] == [("m-second", None)] * 2
+    assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
+    assert [a.report.outcome for a in lp.agents] == ["complete", "complete"]
+    lp.run(5.0)
+    assert np.linalg.norm(lp.fl.world.truth.pos_ned_m[:, :2] - [[11, 5], [11, 9]], axis=1).max() < 0.1
 
 
 def test_hold_land_and_estop_commands():

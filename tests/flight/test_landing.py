@@ -80,6 +80,29 @@ def test_landing_completes_on_px4s_detector_with_the_estimate_biased(nmpc, bias_
     assert c.landed and not c.armed and c.nav_state is NavState.OFFBOARD
 
 
+@pytest.mark.parametrize("seed", [4, 5, 6])
+def test_landing_finds_the_ground_with_px4s_wandering_vertical_speed(nmpc, seed):
+    """The px4-sih estimator profile: PX4's vertical speed estimate wanders by ~0.2 m/s (std) and its height by
+    ~0.3 m, also on the ground, so |v_down| < 0.12 m/s rarely holds for 0.3 s there, and once the crawl's
+    reference has stopped at its floor no descent was "commanded" any more. On PX4 SIH the contact came 44-50 s
+    late, found only by the failure ladder, with the vehicle skidding on the ground at hover thrust in between.
+    Seeds 4 and 5 never found it in 60 s with the old detector; now it is found and PX4 lands and disarms."""
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": True, "realism.seed": seed,
+                                                    "realism.estimator": "px4-sih"})
+    h = LoopbackFlight(cfg, nmpc=nmpc.clone())
+    assert h.takeoff(2.0)
+    h.run_for(3.0)
+    s = h.sessions[0]
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    assert run_lifecycle(h, life, 40.0), (s.phase, s.landing_stage)
+    texts = [e.text for e in s.take_events()]
+    assert any("ground contact" in t for t in texts) and not any("PX4's Land" in t for t in texts)
+    assert not any("-> landing:" in t for t in texts)  # found by the landing itself, not by the ladder's rung
+    assert s.phase is Phase.LANDED and not h.world.commanders[0].armed
+
+
 def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
     """The laptop swarm's rate (20 Hz, 10 nodes) with the simulator's latency and noise, gusts off. Landing
     speed bounds that bound the plan from stage 2 only, at the crawl speed itself, made a limit cycle here
@@ -175,17 +198,21 @@ def test_stop_before_the_link_is_up_ends_at_once(nmpc):
 
 
 def test_touchdown_detector_needs_descent_low_thrust_and_no_sinking():
-    cfg = LandingConfig()
-    d = TouchdownDetector(cfg)
+    d = TouchdownDetector(LandingConfig())
     t = 0.0
-    for _ in range(100):  # crawling in free air: sinking at the crawl speed
+    for _ in range(200):  # crawling in free air near hover thrust, the speed estimate off to "not sinking"
         t += 0.01
-        assert not d.update(t, 0.3, 0.47, 0.49, True)
-    for _ in range(100):  # supported, but no descent asked for (a hover over a table is not a landing)
+        assert not d.update(t, 0.0, 0.42, 0.49, True)
+    for _ in range(200):  # supported at low thrust, but no descent asked for (a hover over a table is no landing)
         t += 0.01
-        assert not d.update(t, 0.0, 0.3, 0.49, False)
-    hits = [d.update(t + 0.01 * k, 0.0, 0.3, 0.49, True) for k in range(1, 40)]
-    assert not any(hits[:29]) and all(hits[30:])  # contact_s = 0.3 s without a break
+        assert not d.update(t, 0.0, 0.2, 0.49, False)
+    # on the ground, PX4's estimated vertical speed wandering by +-0.3 m/s: held for contact_s = 1 s without a break
+    hits = [d.update(t + 0.01 * k, 0.3 * math.sin(k / 7.0), 0.2, 0.49, True) for k in range(1, 120)]
+    assert not any(hits[:99]) and all(hits[100:])
+    d.reset()
+    for k in range(150):  # free air at that thrust: sinking past fall_speed within a tenth of a second
+        t += 0.01
+        assert not d.update(t, 0.2 + 4.9 * 0.01 * k - 0.4, 0.2, 0.49, True)  # even with the estimate 0.4 m/s low
 
 
 def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
@@ -221,7 +248,7 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
     assert seen == {(lc.crawl_climb_max_mps, lc.crawl_planar_speed_mps, lc.crawl_tilt_max_deg)}
 
 
-@pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 1.2},
+@pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 0.9},
                                  {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):

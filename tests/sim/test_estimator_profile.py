@@ -31,15 +31,32 @@ def test_mocap_profile_adds_no_bias():
 
 
 def test_reported_position_and_velocity_errors_are_consistent():
-    """The reported velocity's error is the position error's derivative: integrating it gives the position
-    error's change (PX4's estimate is one consistent state, not two independent noises)."""
+    """Horizontally the reported velocity's error is the position error's derivative: integrating it gives the
+    position error's change (one consistent state, not two independent noises)."""
     d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 200, np.random.default_rng(1))
     b0, integ = d.bias.copy(), np.zeros((200, 3))
     for _ in range(100):
         d.step(0.01)
         integ += d.velocity_error * 0.01
-    change = d.bias - b0
-    assert np.percentile(np.abs(change - integ), 95) < 0.2 * np.percentile(np.abs(change), 95)
+    change = (d.bias - b0)[:, :2]
+    assert np.percentile(np.abs(change - integ[:, :2]), 95) < 0.2 * np.percentile(np.abs(change), 95)
+
+
+def test_px4_sih_vertical_speed_error_wanders_as_measured():
+    """Vertically PX4's EKF2 speed wandered by 0.22-0.25 m/s (std, > 3 s correlated) while the vehicle sat on the
+    ground (tools/px4_swarm.py, two SIH instances): the profile's own vertical velocity error, which the
+    position error does not integrate (its stationary spread stays the measured one)."""
+    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 2000, np.random.default_rng(2))
+    v, z = [], []
+    for k in range(3000):
+        d.step(0.01)
+        if k % 50 == 0:
+            v.append(d.velocity_error[:, 2].copy())
+            z.append(d.bias[:, 2].copy())
+    v, z = np.array(v), np.array(z)
+    assert 0.18 <= v.std() <= 0.26 and 0.35 <= np.percentile(np.abs(v), 95) <= 0.5
+    assert np.corrcoef(v[:-2].ravel(), v[2:].ravel())[0, 1] > 0.7  # 1 s apart: still mostly the same error
+    assert 0.6 <= np.percentile(np.abs(z), 99) <= 0.9  # the height error: unchanged (PX4 SIH: up to 0.83 m)
 
 
 def test_hold_entered_on_the_ground_while_armed_lifts_off_when_the_estimate_drifts():
