@@ -58,13 +58,15 @@ class LandingConfig:
     crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
     floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this
     # ground contact: while a descent is commanded, the thrust at most this fraction of hover for contact_s, and
-    # the vehicle not sinking faster than fall_speed_mps. In free air that thrust sinks it at >= 4.9 m/s^2, past
+    # the vehicle not sinking faster than fall_speed_mps. In free air that thrust sinks it at >= 3.9 m/s^2, past
     # fall_speed_mps within a tenth of a second whatever the estimate's speed error; held up by the ground, the
     # plan keeps cutting it while it is asked to go down. The test it replaces (|v_down| < 0.12 m/s at <= 0.85 x
     # hover for 0.3 s) trusted the estimated speed: PX4's wanders by 0.2-0.4 m/s (SIH, on the ground and in
     # the air), which hid a true sink of 0.3-0.5 m/s 1.4 m up (a false contact) and, on the ground, broke the
-    # test for 44-50 s (docs/px4.md). Needs a hover thrust of at least 0.4: the plan's applied stage keeps 0.2
-    contact_thrust_ratio: float = 0.5
+    # test for 44-50 s (docs/px4.md). Above the plan's applied-stage floor (0.2 of full thrust, 0.41 x hover)
+    # with a margin: at 0.5 x hover the plan's thrust on the ground flickered over it and the timer restarted.
+    # Needs a hover thrust of at least 0.36 (PX4's default MPC_THR_HOVER is 0.5)
+    contact_thrust_ratio: float = 0.6
     contact_s: float = 1.0
     # a descent is commanded while the crawl's reference is at least this far below the estimate, also once the
     # reference has stopped at its floor (an estimate that reads high on the ground is still asked to go down)
@@ -129,7 +131,7 @@ class TouchdownDetector:
     ``update`` takes the thrust commanded on the previous tick, the estimated downward
     speed and whether a descent is being commanded. Contact is when, for ``contact_s`` without
     a break, the vehicle is asked to go down, the thrust is at most ``contact_thrust_ratio`` x
-    hover (>= 4.9 m/s^2 down in free air: after a second it would sink at metres per second)
+    hover (>= 3.9 m/s^2 down in free air: after a second it would sink at metres per second)
     and it sinks slower than ``fall_speed_mps``. The estimated speed enters only through that
     coarse bound, which an estimate off by a few tenths of a metre per second (PX4's) cannot
     pass in free air nor fail on the ground.

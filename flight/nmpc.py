@@ -444,15 +444,26 @@ class EcbfNmpc:
             hi[self._vz_idx] = np.minimum(hi[self._vz_idx], v_down_env_mps)
         if v_up_max_mps < BIG:
             # a climb is slowed by cutting thrust, but the applied stage keeps its motor headroom (0.2 of full
-            # thrust, ~0.4 x hover): the cap tightens from stage 2. On the ground the observer reads the ground's
-            # push as an upward disturbance (to its 5 m/s^2 limit), which leaves that stage under 1 m/s^2 of
-            # braking, while PX4's wandering speed estimate says the vehicle climbs: a cap tightening from stage 1
-            # made every QP infeasible there (MIN_STEP), and the failure ladder braked at hover thrust on the ground
-            cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]), self._v_t_s - cfg.dt_s)
+            # thrust, ~0.4 x hover): over it the cap tightens at half of what gravity and the disturbance leave
+            # above that floor, then at the full ramp. On the ground the observer reads the ground's push as an
+            # upward disturbance (to its 5 m/s^2 limit), which leaves under 1 m/s^2, while PX4's wandering speed
+            # estimate says the vehicle climbs: the full ramp from stage 1 made every QP infeasible there
+            # (MIN_STEP), and the failure ladder braked at hover thrust on the ground. Not tightening over the
+            # applied stage at all let the real vehicle's excess ratchet a climb up to 0.6 m/s
+            floor_mps2 = 4 * cfg.motor_headroom * self.af.motor_thrust_max_n / self.af.mass_kg
+            brake1 = min(LANDING_RAMP_MPS2, max(0.0, 0.5 * (self.af.gravity_mps2 + float(d_ned_mps2[2]) - floor_mps2)))
+            cap = _ramped_cap(v_up_max_mps, -float(x_meas[VEL][2]) - brake1 * cfg.dt_s, self._v_t_s - cfg.dt_s)
             lo[self._vz_idx] = np.maximum(lo[self._vz_idx], -cap)
         if v_planar_max_mps < BIG:
-            # from the present speed at stage 1: sideways, the vehicle must tilt before it can slow down
-            cap = _ramped_cap(v_planar_max_mps, float(np.max(np.abs(x_meas[VEL][:2]))), self._v_t_s - cfg.dt_s)
+            # from the present speed at stage 1, plus what the present tilt still adds over the applied stage:
+            # sideways, the vehicle must tilt back before it can slow down. Without that growth a vehicle tilted
+            # while its estimated speed sat at the cap (PX4's wanders by 0.1-0.3 m/s on the ground) had no
+            # feasible plan: MIN_STEP on most failing crawl ticks on the simulator's px4-sih profile
+            q = x_meas[QUAT]
+            cos_tilt = max(1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]), 0.1)  # R33
+            grow = self.af.gravity_mps2 * math.sqrt(1.0 - cos_tilt * cos_tilt) / cos_tilt * cfg.dt_s
+            cap = _ramped_cap(v_planar_max_mps, float(np.max(np.abs(x_meas[VEL][:2]))) + grow,
+                              self._v_t_s - cfg.dt_s)
             hi[self._vxy_idx] = np.minimum(hi[self._vxy_idx], cap[:, None])
             lo[self._vxy_idx] = np.maximum(lo[self._vxy_idx], -cap[:, None])
         if tilt_max_deg < cfg.tilt_max_deg:

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -204,8 +206,9 @@ def test_a_crawl_bounds_the_plans_up_speed_so_a_barrier_cannot_buy_sideways_room
 
 def test_a_crawl_on_the_ground_with_the_estimate_saying_it_climbs_stays_solvable(nmpc):
     """On the ground the observer reads the ground's push as an upward disturbance at its 5 m/s^2 limit, and
-    PX4's speed estimate can say the vehicle climbs at 0.4 m/s: with the crawl's up-speed bound tightening
-    from stage 1, no plan met it from the applied stage's motor floor (MIN_STEP on every tick, the ladder braking
+    PX4's speed estimate can say the vehicle climbs at 0.4 m/s, or slides at the crawl's sideways bound while
+    tilted: with the crawl's up-speed bound tightening from stage 1, or its sideways bound ignoring what the
+    present tilt adds over the applied stage, no plan met them (MIN_STEP on every tick, the ladder braking
     at hover thrust on the ground, on PX4 SIH and on the simulator's px4-sih profile)."""
     n = nmpc.cfg.nodes
     t = nmpc.stage_times_s()
@@ -216,11 +219,16 @@ def test_a_crawl_on_the_ground_with_the_estimate_saying_it_climbs_stays_solvable
     xr[:, 5] = 0.2
     xr[:, 2] = 0.2 * t  # the crawl's reference goes on down
     ur = np.full((n, 4), nmpc.hover_u_n)
-    nmpc.w_bar = None
-    for _ in range(10):
-        r = nmpc.step(x, xr, ur, nmpc.neighbour_rows([]), np.array([0.0, 0.0, -5.0]), *FENCE, (D.k0, D.k1, D.p1),
-                      0.01, v_down_max_mps=0.35, tilt_max_deg=15.0, v_planar_max_mps=0.25, v_up_max_mps=0.1)
-        assert r.ok, r.status
+    tilted = x.copy()  # and tilted 4 deg east with the estimate saying it slides east at the crawl's bound
+    tilted[6:10] = [math.cos(math.radians(2.0)), math.sin(math.radians(2.0)), 0.0, 0.0]
+    tilted[4] = 0.25
+    for x0 in (x, tilted):
+        nmpc.w_bar = None
+        for _ in range(10):
+            r = nmpc.step(x0, xr, ur, nmpc.neighbour_rows([]), np.array([0.0, 0.0, -5.0]), *FENCE,
+                          (D.k0, D.k1, D.p1), 0.01, v_down_max_mps=0.35, tilt_max_deg=15.0, v_planar_max_mps=0.25,
+                          v_up_max_mps=0.1)
+            assert r.ok, r.status
 
 
 def test_a_planar_barrier_makes_way_sideways_and_a_3d_one_may_pass_under(nmpc):
