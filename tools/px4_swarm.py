@@ -302,14 +302,14 @@ def part_daemons(build: Path, out: Path, swarmd: str) -> dict:
     return res
 
 
-def part_swap(build: Path, out: Path, swarmd: str) -> dict:
+def part_swap(build: Path, out: Path, swarmd: str, relay: bool = True) -> dict:
     from flight.neighbours import encode_truth_feed
 
     work = out / "swap"
     work.mkdir(parents=True, exist_ok=True)
     spawns = [(10.0, 6.0), (10.0, 14.0)]
     fleet = Fleet(build, work, spawns)
-    res: dict = {"part": "swap", "vehicles": len(spawns)}
+    res: dict = {"part": "swap", "vehicles": len(spawns), "neighbour_relayed": relay}
     flies: list[subprocess.Popen] = []
     feed = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -326,8 +326,8 @@ def part_swap(build: Path, out: Path, swarmd: str) -> dict:
                  "--set-px4-params", "swarm", "--estimator", "px4-sih", "--feed-port", str(FEED_BASE_PORT + i),
                  "--quiet", "--summary", str(work / f"fly{i + 1}.json")], stdout=log, stderr=subprocess.STDOUT))
 
-        def relay(fresh: list[int]) -> None:  # each vehicle's PX4 estimate in the swarm frame, to the other
-            for sid in fresh:
+        def relay_step(fresh: list[int]) -> None:  # each vehicle's PX4 estimate in the swarm frame, to the other
+            for sid in fresh if relay else ():
                 if not 1 <= sid <= len(spawns):
                     continue
                 t, p, v = fleet.gcs.local[sid]
@@ -339,7 +339,7 @@ def part_swap(build: Path, out: Path, swarmd: str) -> dict:
                         feed.sendto(data, ("127.0.0.1", FEED_BASE_PORT + j))
 
         t0 = time.monotonic()
-        fleet.wait(150.0, until=lambda: all(f.poll() is not None for f in flies), step=relay)
+        fleet.wait(150.0, until=lambda: all(f.poll() is not None for f in flies), step=relay_step)
         t_end = time.monotonic()
         for f in flies:
             if f.poll() is None:
@@ -381,6 +381,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/px4-swarm")
     p.add_argument("--parts", default="daemons,swap", help="comma-separated: " + ",".join(PARTS))
     p.add_argument("--swarmd", default=os.path.join(os.path.dirname(sys.executable), "swarmd"))
+    p.add_argument("--swap-blind", action="store_true",
+                   help="diagnostic: fly the swap part without relaying the neighbour (the check then fails on "
+                        "separation if the vehicles meet; it isolates the landing from the barrier)")
     args = p.parse_args(argv)
     build = Path(args.px4_build).expanduser().resolve()
     if not (build / "bin" / "px4").exists():
@@ -396,7 +399,8 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for name in parts:
-        r = PARTS[name](build, out, args.swarmd)
+        r = part_swap(build, out, args.swarmd, relay=False) if name == "swap" and args.swap_blind \
+            else PARTS[name](build, out, args.swarmd)
         print(json.dumps(r), flush=True)
         results.append(r)
     (out / "results.json").write_text(json.dumps(results, indent=1))
