@@ -67,8 +67,9 @@ class GcsLink:
         self.armed: dict[int, bool] = {}
         self.local: dict[int, tuple[float, np.ndarray, np.ndarray]] = {}  # sysid: (t_recv_wall, pos, vel)
         self.samples: dict[int, list[tuple[float, float, float, float]]] = {}  # sysid: (t_monotonic, n, e, d)
-        self.thrust: dict[int, float] = {}  # sysid: the last ATTITUDE_TARGET thrust (what PX4 was sent)
-        self.log: dict[int, list[tuple]] = {}  # sysid: (t_monotonic, n, e, d, v_down, thrust) for estimate-<i>.csv
+        self.target: dict[int, tuple[float, float, float]] = {}  # sysid: ATTITUDE_TARGET thrust, roll, pitch (deg)
+        self.attitude: dict[int, tuple[float, float]] = {}  # sysid: ATTITUDE roll, pitch (deg), PX4's estimate
+        self.log: dict[int, list[tuple]] = {}  # sysid: one estimate-<i>.csv row per LOCAL_POSITION_NED
 
     def poll(self) -> list[int]:
         """Reads what arrived; the sysids with a new LOCAL_POSITION_NED."""
@@ -87,7 +88,8 @@ class GcsLink:
                 if sid not in self.addr and m.get_type() == "HEARTBEAT":
                     self.addr[sid] = addr
                     for mid in (mavutil.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                                mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET):  # 20 Hz: the estimate, the thrust
+                                mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+                                mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE):  # 20 Hz: the estimate, what it was sent
                         msg = self.mav.command_long_encode(sid, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                            mid, 50000, 0, 0, 0, 0, 0)
                         self.sock.sendto(msg.pack(self.mav), addr)
@@ -96,9 +98,16 @@ class GcsLink:
                 elif m.get_type() == "LOCAL_POSITION_NED":
                     self.local[sid] = (time.time(), np.array([m.x, m.y, m.z]), np.array([m.vx, m.vy, m.vz]))
                     self.samples.setdefault(sid, []).append((time.monotonic(), m.x, m.y, m.z))
-                    self.log.setdefault(sid, []).append((time.monotonic(), m.x, m.y, m.z, m.vz, self.thrust.get(sid)))
+                    self.log.setdefault(sid, []).append((time.monotonic(), m.x, m.y, m.z, m.vz, m.vx, m.vy,
+                                                         *self.target.get(sid, (math.nan,) * 3),
+                                                         *self.attitude.get(sid, (math.nan,) * 2)))
                 elif m.get_type() == "ATTITUDE_TARGET":
-                    self.thrust[sid] = m.thrust
+                    w, x, y, z = m.q
+                    roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+                    pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+                    self.target[sid] = (m.thrust, roll, pitch)
+                elif m.get_type() == "ATTITUDE":
+                    self.attitude[sid] = (math.degrees(m.roll), math.degrees(m.pitch))
                     fresh.append(sid)
 
     def close(self) -> None:
@@ -164,10 +173,11 @@ class Fleet:
             with open(work / f"truth-{i + 1}.csv", "w") as f:
                 f.write("t_s,north_m,east_m,down_m\n")
                 f.writelines(f"{t - t0:.3f},{n:.3f},{e:.3f},{d:.3f}\n" for t, n, e, d in tr.ned)
-            with open(work / f"estimate-{i + 1}.csv", "w") as f:  # PX4's estimate (its local frame), its thrust
-                f.write("t_s,north_m,east_m,down_m,v_down_mps,thrust\n")
-                f.writelines(f"{t - t0:.3f},{n:.3f},{e:.3f},{d:.3f},{vd:.3f},{'' if th is None else f'{th:.3f}'}\n"
-                             for t, n, e, d, vd, th in self.gcs.log.get(i + 1, []))
+            with open(work / f"estimate-{i + 1}.csv", "w") as f:  # PX4's estimate (its local frame), setpoint
+                f.write("t_s,north_m,east_m,down_m,v_down_mps,v_north_mps,v_east_mps,thrust,roll_sp_deg,"
+                        "pitch_sp_deg,roll_deg,pitch_deg\n")
+                f.writelines(f"{row[0] - t0:.3f}," + ",".join(f"{v:.3f}" for v in row[1:]) + "\n"
+                             for row in self.gcs.log.get(i + 1, []))
             est = type("Samples", (), {"samples": self.gcs.samples.get(i + 1, [])})()
             rel = Truth.__new__(Truth)  # the same track, from its own first fix (estimate_error's convention)
             rel.ned = [(t, n - tr.ned[0][1], e - tr.ned[0][2], d - tr.ned[0][3]) for t, n, e, d in tr.ned]
