@@ -24,8 +24,10 @@ from flight.ladder import Rung
 from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
 from flight.link import LandedState, Px4Link, mavlink, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
+from flight.model import VEL as VEL_SLICE
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.position_fault import EstimateCheck, PositionFaultConfig, VelocityDescent
+from flight.velocity_bias import VelocityBias
 
 M = mavlink
 log = logging.getLogger("swarmd.vehicle")
@@ -111,6 +113,7 @@ class FlightSession:
         self.fallback_ticks = 0
         # docs/design.md §9: an estimate that freezes or jumps (flight.position_fault)
         self.estimate_check = EstimateCheck(cfg.position_fault)
+        self.velocity_bias = VelocityBias()  # the velocity's part its own position does not follow
         self._checked_stamp_s = -math.inf
         self._blind: VelocityDescent | None = None  # flying on the velocity alone after a position jump
         self._blind_yaw = 0.0
@@ -351,6 +354,7 @@ class FlightSession:
         if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.stamp_s != self._checked_stamp_s and \
                 self.landing_stage not in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
             self._checked_stamp_s = st.stamp_s
+            self.velocity_bias.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps)
             if self.estimate_check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps,
                                           still_possible=self.landing_stage is LandStage.CRAWL):
                 out += self._on_position_fault(now_s)
@@ -469,7 +473,13 @@ class FlightSession:
             self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg if crawling else math.inf
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
             self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
-            sp = self.ctrl.tick(now_s, st.state_vector(), st.stamp_s, neighbours, swarm_now_s, budget_s)
+            x = st.state_vector()
+            if self.phase is Phase.LANDING:
+                # the landing's speed bounds hold the true speed only on a velocity that agrees with the position
+                # (PX4's ran 0.3-0.6 m/s off while its position stood still: the crawl flew sideways at up to
+                # 0.65 m/s to keep an estimated -0.4 m/s within +-0.25)
+                x[VEL_SLICE] = self.velocity_bias.corrected(st.vel_ned_mps)
+            sp = self.ctrl.tick(now_s, x, st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick
             why = f"controller raised {e!r}"[:200]
@@ -512,8 +522,8 @@ class FlightSession:
         # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)
         descending = (float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
                       or (L.stage is LandStage.CRAWL and float(p_ref[0][2] - st.pos_ned_m[2]) >= lc.contact_lag_m))
-        if self._touchdown.update(now_s, float(st.vel_ned_mps[2]), sp.thrust_norm, self.ctrl.hover_norm,
-                                  descending):
+        if self._touchdown.update(now_s, float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm,
+                                  self.ctrl.hover_norm, descending):
             self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,
                                             contact_thrust_norm=sp.thrust_norm)
             self._event(now_s, "landing", f"ground contact (v_down {st.vel_ned_mps[2]:+.2f} m/s at thrust "

@@ -115,6 +115,9 @@ class VehicleEndpoint:
         # the estimator's bias (swarm-frame NED, m) added to every position it reports: tests set it to
         # give the estimate PX4's error against truth (a vertical drift between take-off and landing)
         self.est_bias_ned_m = np.zeros(3)
+        # and a velocity error the position does not follow (PX4 SIH's horizontal velocity ran 0.3-0.6 m/s off
+        # while its position stood still): tests set it
+        self.est_vel_bias_ned_mps = np.zeros(3)
         # a frozen estimator (the stress harness's estimate-freeze fault): its last output, sent from then on
         self.est_frozen: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -241,7 +244,7 @@ class VehicleEndpoint:
             return self.est_frozen
         w, i = self.world, self.index
         p = w.local_pos_ned(i) + w.est_drift.bias[i] + self.est_bias_ned_m
-        v = w.vel_ned(i) + w.est_drift.velocity_error[i]
+        v = w.vel_ned(i) + w.est_drift.velocity_error[i] + self.est_vel_bias_ned_mps
         if w.pos_noise_m > 0 or w.vel_noise_mps > 0:
             if self._noise_k >= NOISE_BLOCK:
                 self._noise = self._rng.standard_normal((NOISE_BLOCK, 6))

@@ -1,0 +1,54 @@
+"""The estimate's velocity held to its own position (sans-I/O, docs/flight.md#landing).
+
+PX4's EKF2 fuses GPS velocity apart from position, and on SIH its velocity estimate ran 0.3-0.6 m/s off
+for seconds while its position stood still (horizontally, hovering; vertically, sitting on the ground).
+The landing bounds the plan's speeds (the crawl's 0.25 m/s sideways, 0.1 m/s up, 0.35 m/s down) on that
+velocity, so a bias became a forced true motion: a crawl that had to keep an estimated -0.4 m/s within
++-0.25 m/s flew east at 0.15-0.65 m/s, and landings on PX4 ended 0.6-2.1 m from their goal.
+
+A second-order observer of the position's own rate:
+    p_hat' = (v - b) + k1 (p - p_hat),    b' = -k2 (p - p_hat)
+so that b converges to the mean of v - dp/dt over about 1/omega: the part of the velocity estimate that the
+position does not follow. ``corrected(v)`` = v - b. A position jump (an EKF reset) would pull b for a
+second; the position-fault check (flight.position_fault) catches jumps before they reach here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+OMEGA_RADPS = 0.8  # critically damped: b settles in ~5 s, slower than PX4's velocity noise, faster than a landing
+BIAS_MAX_MPS = 1.0  # more than this is not a bias but a fault (left to the position-fault check)
+
+
+class VelocityBias:
+    def __init__(self, omega_radps: float = OMEGA_RADPS) -> None:
+        self.k1, self.k2 = 2.0 * omega_radps, omega_radps * omega_radps
+        self.p_hat: np.ndarray | None = None
+        self.bias = np.zeros(3)
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        self.p_hat, self.bias, self._t = None, np.zeros(3), None
+
+    def update(self, t_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray) -> np.ndarray:
+        p, v = np.asarray(pos_ned_m, dtype=float), np.asarray(vel_ned_mps, dtype=float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return self.bias
+        if self.p_hat is None or self._t is None or not math.isfinite(t_s):
+            self.p_hat, self._t = p.copy(), t_s
+            return self.bias
+        dt = t_s - self._t
+        self._t = t_s
+        if not 0.0 < dt <= 0.5:  # a repeat, or a gap: restart the position, keep the bias
+            self.p_hat = p.copy()
+            return self.bias
+        e = p - self.p_hat
+        self.p_hat = self.p_hat + (v - self.bias + self.k1 * e) * dt
+        self.bias = np.clip(self.bias - self.k2 * e * dt, -BIAS_MAX_MPS, BIAS_MAX_MPS)
+        return self.bias
+
+    def corrected(self, vel_ned_mps: np.ndarray) -> np.ndarray:
+        return np.asarray(vel_ned_mps, dtype=float) - self.bias
