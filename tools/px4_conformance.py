@@ -14,6 +14,7 @@ ground truth (HIL_STATE_QUATERNION on UDP 19410) never rises above 0.2 m in the 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -233,16 +234,23 @@ def main(argv: list[str] | None = None) -> int:
     if not (build / "bin" / "px4").exists():
         print(f"px4_conformance: no PX4 binary under {build}/bin (build PX4 first: docs/px4.md)", file=sys.stderr)
         return 2
-    out = Path(args.out)
+    paths = [p.strip() for p in args.paths.split(",")]
+    return run_all(Path(args.out), [functools.partial(one_path, build, path=p, swarmd=args.swarmd) for p in paths],
+                   "landing paths")
+
+
+def run_all(out: Path, runs: list, unit: str) -> int:
+    """Each run (called with ``out``) in turn, its result printed as a JSON line (events left out) and all of
+    them written to ``out/results.json``; exit 0 when every one passed."""
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for path in args.paths.split(","):
-        r = one_path(build, out, path.strip(), args.swarmd)
+    for run in runs:
+        r = run(out)
         print(json.dumps({k: v for k, v in r.items() if k != "events"}), flush=True)
         results.append(r)
     (out / "results.json").write_text(json.dumps(results, indent=1))
     ok = all(r["pass"] for r in results)
-    print("PASS" if ok else "FAIL", f"({sum(r['pass'] for r in results)}/{len(results)} landing paths)")
+    print("PASS" if ok else "FAIL", f"({sum(r['pass'] for r in results)}/{len(results)} {unit})")
     return 0 if ok else 1
 
 

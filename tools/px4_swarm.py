@@ -37,7 +37,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
-from px4_conformance import EARTH_R_M, Truth, estimate_error, start_px4, stop  # noqa: E402 - the same plumbing
+from px4_conformance import EARTH_R_M, Truth, estimate_error, run_all, start_px4, stop  # noqa: E402 - same plumbing
 from pymavlink import mavutil  # noqa: E402
 
 REF_LL = (47.397742, 8.545594)  # SIH's default home: the swarm frame's origin here
@@ -192,12 +192,24 @@ class Fleet:
         self.gcs.close()
 
 
-def _after_exit(fleet: Fleet, res: dict) -> None:
-    """The 30 s after every process exited: no vehicle rises, PX4 says disarmed."""
+def _ended(fleet: Fleet, res: dict, work: Path, procs: list[subprocess.Popen], name: str, t0: float,
+           t_in_air_s: float) -> list[dict]:
+    """Once every process has exited: exit codes, separation and PX4's estimate error (from ``t_in_air_s`` after
+    ``t0`` to 10 s before now) on the truth, each process's summary (``<name><i>.json``), then the 30 s after
+    the exits (no vehicle rises, PX4 says disarmed). Returns the summaries."""
+    t_end = time.monotonic()
+    res["exit_codes"] = [p.wait() for p in procs]
+    res["separation"] = separation(fleet.truths, t0, t_end)
+    res["estimate_error"] = fleet.record(work, t0, t0 + t_in_air_s, t_end - 10.0)
+    reps = [_summary(work / f"{name}{i + 1}.json") for i in range(len(procs))]
+    res["missed_pct"] = [(r.get("ticks") or {}).get("missed_pct") for r in reps]
+    res["armed_at_exit"] = [r.get("armed_at_exit") for r in reps]
+    res["phase_at_exit"] = [r.get("phase") for r in reps]
     t_exit = time.monotonic()
     fleet.wait(30.0)
     res["max_alt_after_exit_m"] = round(fleet.max_alt_m(t_exit), 3)
     res["px4_armed_after"] = {str(k): v for k, v in sorted(fleet.gcs.armed.items())}
+    return reps
 
 
 def _summary(path: Path) -> dict:
@@ -289,15 +301,7 @@ def part_daemons(build: Path, out: Path, swarmd: str) -> dict:
                 a.wait(60)
             except subprocess.TimeoutExpired:
                 a.kill()
-        t_end = time.monotonic()
-        res["exit_codes"] = [a.wait() for a in agents]
-        res["separation"] = separation(fleet.truths, t0, t_end)
-        res["estimate_error"] = fleet.record(work, t0, t0 + 15.0, t_end - 10.0)
-        reps = [_summary(work / f"agent{i + 1}.json") for i in range(len(spawns))]
-        res["missed_pct"] = [(r.get("ticks") or {}).get("missed_pct") for r in reps]
-        res["armed_at_exit"] = [r.get("armed_at_exit") for r in reps]
-        res["phase_at_exit"] = [r.get("phase") for r in reps]
-        _after_exit(fleet, res)
+        _ended(fleet, res, work, agents, "agent", t0, t_in_air_s=15.0)
         res["pass"] = bool(
             res["separation"]["min_m"] is not None and res["separation"]["min_m"] >= D_SAFE_M
             and len(res["missions"]) == 2 and all(m["ended"] and m["outcomes"] == ["complete"] for m in res["missions"])
@@ -350,23 +354,15 @@ def part_swap(build: Path, out: Path, swarmd: str, relay: bool = True) -> dict:
 
         t0 = time.monotonic()
         fleet.wait(150.0, until=lambda: all(f.poll() is not None for f in flies), step=relay_step)
-        t_end = time.monotonic()
         for f in flies:
             if f.poll() is None:
                 f.kill()
                 res["error"] = "swarmd fly did not exit within 150 s"
-        res["exit_codes"] = [f.wait() for f in flies]
-        res["separation"] = separation(fleet.truths, t0, t_end)
-        res["estimate_error"] = fleet.record(work, t0, t0 + 8.0, t_end - 10.0)
-        reps = [_summary(work / f"fly{i + 1}.json") for i in range(len(spawns))]
-        res["missed_pct"] = [(r.get("ticks") or {}).get("missed_pct") for r in reps]
+        reps = _ended(fleet, res, work, flies, "fly", t0, t_in_air_s=8.0)
         res["reached_s"] = [r.get("reached_s") for r in reps]
-        res["armed_at_exit"] = [r.get("armed_at_exit") for r in reps]
-        res["phase_at_exit"] = [r.get("phase") for r in reps]
         ends = [np.array(t.ned[-1][1:3]) for t in fleet.truths]
         res["end_to_goal_m"] = [round(float(np.linalg.norm(ends[i] - np.array(origins[1 - i]))), 2)
                                 for i in range(len(spawns))]
-        _after_exit(fleet, res)
         res["pass"] = bool(
             res["separation"]["min_m"] is not None and res["separation"]["min_m"] >= D_SAFE_M
             and res["exit_codes"] == [0, 0] and res["armed_at_exit"] == [False, False]
@@ -405,18 +401,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"px4_swarm: unknown part {bad[0] if bad else '(none)'!r}; choose from {','.join(PARTS)}",
               file=sys.stderr)
         return 2
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for name in parts:
-        r = part_swap(build, out, args.swarmd, relay=False) if name == "swap" and args.swap_blind \
-            else PARTS[name](build, out, args.swarmd)
-        print(json.dumps(r), flush=True)
-        results.append(r)
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    ok = all(r["pass"] for r in results)
-    print("PASS" if ok else "FAIL", f"({sum(r['pass'] for r in results)}/{len(results)} parts)")
-    return 0 if ok else 1
+    def run(name: str):
+        if name == "swap" and args.swap_blind:
+            return lambda out: part_swap(build, out, args.swarmd, relay=False)
+        return lambda out: PARTS[name](build, out, args.swarmd)
+
+    return run_all(Path(args.out), [run(name) for name in parts], "parts")
 
 
 if __name__ == "__main__":
