@@ -30,6 +30,7 @@ import casadi as ca
 import numpy as np
 
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES, model
+from flight import quaternion as quat
 from flight.airframe import SIH_QUADX, Airframe
 from flight.compiled import compiled
 from flight.hpipm_direct import STATUS, DirectQp
@@ -459,8 +460,7 @@ class EcbfNmpc:
             # sideways, the vehicle must tilt back before it can slow down. Without that growth a vehicle tilted
             # while its estimated speed sat at the cap (PX4's wanders by 0.1-0.3 m/s on the ground) had no
             # feasible plan: MIN_STEP on most failing crawl ticks on the simulator's px4-sih profile
-            q = x_meas[QUAT]
-            cos_tilt = max(1.0 - 2.0 * (q[1] * q[1] + q[2] * q[2]), 0.1)  # R33
+            cos_tilt = max(float(quat.body_z_ned(x_meas[QUAT])[2]), 0.1)  # R33
             grow = self.af.gravity_mps2 * math.sqrt(1.0 - cos_tilt * cos_tilt) / cos_tilt * cfg.dt_s
             cap = _ramped_cap(v_planar_max_mps, float(np.max(np.abs(x_meas[VEL][:2]))) + grow,
                               self._v_t_s - cfg.dt_s)
