@@ -30,6 +30,7 @@ non-cooperative from then on).
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass
@@ -51,9 +52,12 @@ class LandStage(enum.Enum):
 @dataclass(frozen=True)
 class LandingConfig:
     descent_speed_mps: float = 0.5  # above the crawl
-    # the touchdown speed, whatever the estimate's height bias. On PX4 SIH the true descent ran up to 0.28 m/s
-    # faster than the estimate said (0.53 m/s true at a 0.25 m/s crawl), and the default gusts add ~0.15
-    crawl_speed_mps: float = 0.2
+    # the touchdown speed, whatever the estimate's height bias. The true speed is this minus the height error's
+    # rate (PX4 SIH: |rate| p99 0.19 m/s over 1 s), and touching down is likelier where the vehicle sinks faster;
+    # the gusts add a sideways part. On 80 px4-sih landings (validation seeds 1000-1079) the true speed at
+    # touchdown passed 0.5 m/s in 16 at 0.2 m/s, 10 at 0.15 (1 of them vertically), the touchdown ~2 s later
+    # (docs/flight.md#landing)
+    crawl_speed_mps: float = 0.15
     vertical_budget_m: float = 0.8  # the estimator's vertical error the landing must tolerate
     crawl_margin_m: float = 0.4  # the crawl starts this far above estimated ground + budget
     floor_margin_m: float = 0.7  # and never aims lower than estimated ground - budget - this
@@ -89,6 +93,12 @@ class LandingConfig:
     # barrier it could not meet sideways bought sideways acceleration with thrust: the crawl bobbed +-0.7 m/s
     # a few decimetres above the ground and touched down at 0.6-0.7 m/s (the beacon-delay stress scenario)
     crawl_climb_max_mps: float = 0.1
+    # the crawl's reference never runs more than this below the estimate: a crawl held back (a barrier, a gust,
+    # the failure ladder braking) had run 1.6 m ahead and the vehicle then caught up at the plan's down-speed
+    # bound, touching down at 0.8 m/s (the simulator's px4-sih profile). Above contact_lag_m, so that on the
+    # ground a descent is still commanded. On 80 px4-sih landings (before the crawl's speed and the velocity
+    # observer were changed): 18 touched down over 0.5 m/s with it, 21 with a 1 m leash
+    crawl_leash_m: float = 0.25
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
@@ -113,6 +123,9 @@ class LandingConfig:
                              "and contact_lag_m in (0, 1] m")
         if not 0.1 <= self.fall_speed_mps <= 2.0:
             raise ValueError("landing.fall_speed_mps must be in [0.1, 2] m/s")
+        if not self.contact_lag_m < self.crawl_leash_m <= 1.0:
+            raise ValueError("landing.crawl_leash_m must be in (contact_lag_m, 1] m (on the ground the crawl must "
+                             "still be asked to go down)")
         if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
             raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
 
@@ -211,6 +224,23 @@ class Crawl:
         acc = np.zeros((n, 3))
         acc[:, 2] = a
         return p, vel, acc
+
+    def leashed(self, now_s: float, z_ned_m: float, leash_m: float) -> Crawl:
+        """This crawl, or where it has run more than ``leash_m`` below ``z_ned_m`` (the estimate), the same crawl
+        started later so that it is ``leash_m`` below now: a vehicle held back (a barrier, a gust, the failure
+        ladder) then follows at the crawl's speed instead of catching up at the plan's down-speed bound."""
+        t = max(now_s - self.start_s, 0.0)
+        target = z_ned_m + leash_m
+        if float(self._z(np.array([t]))[0][0]) <= target:
+            return self
+        lo, hi = 0.0, t  # z is non-decreasing in t: bisect for z(t') = target
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            if float(self._z(np.array([mid]))[0][0]) > target:
+                hi = mid
+            else:
+                lo = mid
+        return dataclasses.replace(self, start_s=now_s - lo)
 
     def reached_floor(self, now_s: float) -> bool:
         return bool(self._z(np.array([now_s - self.start_s]))[0][0] >= self.floor_z_ned_m)

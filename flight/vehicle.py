@@ -517,6 +517,11 @@ class FlightSession:
             return []
         if L.stage is LandStage.HANDOVER:
             return self._maybe_hand_over(now_s, neighbours, swarm_now_s)
+        if L.stage is LandStage.CRAWL and L.crawl is not None:
+            held = L.crawl.leashed(now_s, float(st.pos_ned_m[2]), lc.crawl_leash_m)
+            if held is not L.crawl:
+                L.crawl = held
+                self.ctrl.set_reference(held)
         p_ref, v_ref, _ = self.ctrl.reference.sample(now_s)
         # asked to go down: the reference descends, or it waits below the estimate (at its floor, with the
         # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)

@@ -8,7 +8,7 @@ velocity, so a bias became a forced true motion: a crawl that had to keep an est
 
 A second-order observer of the position's own rate:
     p_hat' = (v - b) + k1 (p - p_hat),    b' = -k2 (p - p_hat)
-so that b converges to the mean of v - dp/dt over about 1/omega: the part of the velocity estimate that the
+so that b converges to the mean of v - dp/dt over about 2/omega: the part of the velocity estimate that the
 position does not follow. ``corrected(v)`` = v - b. A position jump (an EKF reset) would pull b for a
 second; the position-fault check (flight.position_fault) catches jumps before they reach here.
 """
@@ -19,7 +19,13 @@ import math
 
 import numpy as np
 
-OMEGA_RADPS = 0.8  # critically damped: b settles in ~5 s, slower than PX4's velocity noise, faster than a landing
+# critically damped; the corrected velocity is the raw one above ~0.5 Hz and the position's rate below. At 0.8
+# rad/s (b settling in ~5 s) the px4-sih profile's own vertical speed error (std 0.2 m/s, 3 s correlated) outran
+# it: a crawl's true vertical speed wandered with std 0.14 m/s (0.07 on the mocap profile) and the failure
+# ladder braked a crawl 0.7 m up on a speed 0.4 m/s off. 3 rad/s: 0.12 m/s at 100 Hz, and at the laptop
+# swarm's 20 Hz px4-sih touchdowns of at most 0.69 m/s (12 seeds; 0.89 at 0.8 rad/s). Faster is not better at
+# 20 Hz: at 6 rad/s the position's noise came through (0.98 m/s; on the mocap profile 0.81 against 0.62)
+OMEGA_RADPS = 3.0
 BIAS_MAX_MPS = 1.0  # more than this is not a bias but a fault (left to the position-fault check)
 
 

@@ -51,14 +51,19 @@ class EstimatorProfile:
     # speed wandered by 0.22-0.25 m/s (std, > 3 s correlated) while the vehicle sat on the ground
     vel_sigma_d_mps: float = 0.0
     vel_tau_s: float = 3.0
+    # the vertical bias's rate correlation time where it differs from the horizontal ones (None: rate_tau_s)
+    rate_tau_d_s: float | None = None
 
 
 # "mocap": only the white noise of RealismConfig (a motion-capture-like estimate, the paper's flights).
 # "px4-sih": fitted to PX4 v1.16 SIH's EKF2 against SIH ground truth (docs/px4.md, tools/px4_conformance.py).
 ESTIMATOR_PROFILES = {
     "mocap": EstimatorProfile(0.0, 0.0, 1.0, 1.0),
+    # The vertical rate's correlation time, 3 s, is fitted to the height error's 1-s rate on 12 PX4 SIH logs
+    # (docs/simulator.md): |rate| p50/p95/p99 0.04/0.15/0.19 m/s there, 0.05/0.15/0.20 here (at 1.5 s as the
+    # horizontal axes, where it fits: 0.07/0.21/0.27, the height wandered faster than PX4's does)
     "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.30, bias_tau_s=4.0, rate_tau_s=1.5,
-                                vel_sigma_d_mps=0.2, vel_tau_s=3.0),
+                                vel_sigma_d_mps=0.2, vel_tau_s=3.0, rate_tau_d_s=3.0),
 }
 
 
@@ -71,8 +76,11 @@ class EstimatorDrift:
         self.p = profile
         self._rng = rng
         sig_b = np.array([profile.bias_sigma_ne_m, profile.bias_sigma_ne_m, profile.bias_sigma_d_m])
-        tb, tr = profile.bias_tau_s, profile.rate_tau_s
-        self.sigma_rate = sig_b / (tb * math.sqrt(tr / (tb + tr)))
+        tb = profile.bias_tau_s
+        tr = np.array([profile.rate_tau_s, profile.rate_tau_s,
+                       profile.rate_tau_s if profile.rate_tau_d_s is None else profile.rate_tau_d_s])
+        self._rate_tau_s = tr
+        self.sigma_rate = sig_b / (tb * np.sqrt(tr / (tb + tr)))
         self.enabled = bool(np.any(sig_b > 0))
         self.bias = rng.standard_normal((n, 3)) * sig_b if self.enabled else np.zeros((n, 3))
         # the rate's stationary std given the bias: start it from its own marginal
@@ -94,9 +102,9 @@ class EstimatorDrift:
             return
         if self._vel is not None:
             self._vel.step(dt_s)
-        a = math.exp(-dt_s / self.p.rate_tau_s)
+        a = np.exp(-dt_s / self._rate_tau_s)
         noise = self._rng.standard_normal(self.rate.shape)
-        self.rate = a * self.rate + self.sigma_rate * math.sqrt(1.0 - a * a) * noise
+        self.rate = a * self.rate + self.sigma_rate * np.sqrt(1.0 - a * a) * noise
         self.bias = self.bias + (self.rate - self.bias / self.p.bias_tau_s) * dt_s  # not the velocity's own error
 
 

@@ -8,7 +8,8 @@ For each landing path (``--land-after``, Ctrl-C = SIGINT, SIGTERM) it starts a f
 PX4's default parameters, runs ``swarmd fly --set-px4-params swarm --goto 2,0,2``, and asserts:
 the command exits 0 with the vehicle disarmed in its summary; PX4's HEARTBEAT says disarmed; the SIH
 ground truth (HIL_STATE_QUATERNION on UDP 19410) never rises above 0.2 m in the 30 s after the exit
-(no failsafe re-take-off); the true touchdown speed. Results go to ``--out/results.json``.
+(no failsafe re-take-off); the true downward speed at touchdown is at most 0.5 m/s. Results go to
+``--out/results.json``.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from pymavlink import mavutil  # noqa: E402
 
 TRUTH_PORT = 19410
 EARTH_R_M = 6371000.0
+TOUCHDOWN_MAX_MPS = 0.5  # the true (SIH) downward speed at touchdown a landing path may have (issue: every path)
 
 
 class Estimate:
@@ -215,6 +217,7 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
         res["landing_s"] = round(t_done - t_land, 2) if t_land is not None and t_done is not None else None
         res["pass"] = (res.get("exit_code") == 0 and res["armed_at_exit"] is False and res["px4_armed_after"] is False
                        and res["phase"] == "landed" and res["max_alt_after_exit_m"] < 0.2 and res["max_alt_m"] > 1.5
+                       and res["touchdown_mps"] is not None and res["touchdown_mps"] <= TOUCHDOWN_MAX_MPS
                        and "error" not in res)
     finally:
         stop(px4)

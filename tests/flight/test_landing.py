@@ -106,7 +106,9 @@ def test_landing_finds_the_ground_with_px4s_wandering_vertical_speed(nmpc, seed)
 def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
     """The laptop swarm's rate (20 Hz, 10 nodes) with the simulator's latency and noise, gusts off. Landing
     speed bounds that bound the plan from stage 2 only, at the crawl speed itself, made a limit cycle here
-    (the crawl's true vertical speed swinging +-0.5 m/s, std 0.24 m/s, touchdown 0.62 m/s on this seed)."""
+    (the crawl's true vertical speed swinging +-0.5 m/s, std 0.24 m/s, touchdown 0.62 m/s on this seed). The
+    landing's velocity-bias observer at 3 rad/s lets a little of the position's noise into the crawl: std 0.16
+    m/s here, 0.12 at 0.8 rad/s (flight/velocity_bias.py)."""
     from flight.controller import ControllerConfig
     from flight.nmpc import NmpcConfig
 
@@ -131,7 +133,7 @@ def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
             break
     assert done and s.phase is Phase.LANDED
     crawl = np.array(vz[30:])  # after the 1.5 s blend from the descent's speed
-    assert crawl.std() < 0.15 and crawl.max() < 0.5, (crawl.std(), crawl.max())
+    assert crawl.std() < 0.18 and crawl.max() < 0.5, (crawl.std(), crawl.max())
     assert h.world.max_touchdown_speed_mps[0] <= 0.5, h.world.max_touchdown_speed_mps
 
 
@@ -223,6 +225,43 @@ def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
     assert abs(a[0, 2]) < 1e-9 and c.reached_floor(100.0) and not c.reached_floor(11.0)
 
 
+def test_a_crawl_held_back_waits_for_its_vehicle_at_the_leash():
+    c = Crawl.plan(10.0, [1.0, 2.0, -2.0], 0.2, 0.2, floor_z_ned_m=1.5)
+    assert c.leashed(11.0, -2.0, 0.25) is c  # 0.2 m below the vehicle: within the leash
+    held = c.leashed(20.0, -2.0, 0.25)  # the reference 1.8 m below a vehicle that stayed at -2.0
+    p, v, _ = held.sample(np.array([20.0, 21.0]))
+    assert p[0, 2] == pytest.approx(-1.75, abs=1e-6) and v[0, 2] == pytest.approx(0.2)
+    assert p[1, 2] == pytest.approx(-1.55, abs=1e-6)  # and goes on at the crawl's speed
+    assert held.floor_z_ned_m == c.floor_z_ned_m and np.all(held.p0_ned_m == c.p0_ned_m)
+
+
+def test_the_crawl_reference_stays_within_its_leash_on_px4s_estimate(nmpc):
+    """px4-sih seed 1036: the crawl was held up ~0.7 m (the failure ladder braked on a velocity 0.4 m/s off)
+    and without the leash its reference ran 1.6 m below the vehicle, which then caught up at the plan's
+    down-speed bound and touched down at 0.8 m/s."""
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": True, "realism.seed": 1036,
+                                                    "realism.estimator": "px4-sih"})
+    h = LoopbackFlight(cfg, nmpc=nmpc.clone())
+    s = h.sessions[0]
+    assert h.takeoff(2.0)
+    h.run_for(3.0)
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    ahead = []
+    for _ in range(int(40 / h.tick_s)):
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if s.landing_stage is LandStage.CRAWL:
+            ahead.append(float(s.ctrl.reference.sample(h.now_s)[0][0, 2] - s.link.state.pos_ned_m[2]))
+        if done:
+            break
+    assert done and not h.world.commanders[0].armed
+    assert len(ahead) > 100 and max(ahead) <= s.cfg.landing.crawl_leash_m + 0.05
+
+
 def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(nmpc):
     """The session hands the crawl's bounds from its landing config to the controller while it crawls, and
     none in flight: a climb, a sideways dash or a 30 deg tilt stays open to a vehicle in the air."""
@@ -249,7 +288,8 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
 
 
 @pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 0.9},
-                                 {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0}])
+                                 {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0},
+                                 {"crawl_leash_m": 0.05}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)

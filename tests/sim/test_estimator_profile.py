@@ -24,6 +24,20 @@ def test_px4_sih_profile_statistics_match_the_measurements():
     assert 0.6 <= np.percentile(v, 99) <= 0.9  # PX4 SIH: up to 0.83 m
 
 
+def test_px4_sih_height_error_changes_as_slowly_as_pxs():
+    """The height error's rate over 1 s, which a landing's true speed inherits (an estimate held on a crawl at
+    0.2 m/s sinks at 0.2 minus this): |rate| p50/p95/p99 0.04/0.15/0.19 m/s on 12 PX4 SIH logs
+    (tools/px4_swarm.py); with the horizontal axes' 1.5 s rate correlation it was 0.07/0.21/0.27."""
+    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 500, np.random.default_rng(5))
+    z = []
+    for _ in range(3000):
+        d.step(0.01)
+        z.append(d.bias[:, 2].copy())
+    z = np.array(z)
+    r = np.abs(z[100:] - z[:-100])  # over 1 s
+    assert 0.03 <= np.median(r) <= 0.06 and 0.12 <= np.percentile(r, 95) <= 0.18 and np.percentile(r, 99) <= 0.23
+
+
 def test_mocap_profile_adds_no_bias():
     d = EstimatorDrift(ESTIMATOR_PROFILES["mocap"], 4, np.random.default_rng(0))
     d.step(1.0)
