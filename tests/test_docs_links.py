@@ -54,3 +54,11 @@ def test_nothing_points_outside_the_repository():
     hits = [str(p.relative_to(ROOT)) for p in files(".md", ".py", ".toml", ".service", "")
             if p.is_file() and outside in p.read_text(errors="ignore")]
     assert not hits, f"files pointing outside the repository: {hits}"
+
+
+def test_docs_label_history_by_date_not_by_work_period():
+    """docs/design.md §8: measurement history is dated; a work period's number means nothing to a reader."""
+    period = re.compile(r"\bsession [0-9]", re.I)
+    hits = [f"{p.relative_to(ROOT)}:{i}" for p in [*files(".md")] if "docs" in p.parts or p.name == "README.md"
+            for i, line in enumerate(p.read_text().splitlines(), 1) if period.search(line)]
+    assert not hits, f"work-period labels in the docs: {hits}"
