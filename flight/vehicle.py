@@ -192,6 +192,7 @@ class FlightSession:
             self._event(now_s, "refused", f"takeoff altitude {alt_m} m outside [0.5, 120] m")
             return False
         self._takeoff_alt_m = alt_m
+        self.velocity_bias.reset()  # a new flight learns its own bias (nothing carried over from the last landing)
         self._go(now_s, Phase.STREAMING, f"takeoff to {alt_m:.1f} m requested")
         return True
 
@@ -351,12 +352,15 @@ class FlightSession:
         if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.armed and not st.offboard:
             self._go(now_s, Phase.EXTERNAL, f"PX4 left OFFBOARD (mode {st.main_mode}/{st.sub_mode}); not retaking")
             ph = self.phase
-        if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and st.stamp_s != self._checked_stamp_s and \
+        # the velocity-bias observer runs from the take-off request on, so that it has learnt the bias on the ground
+        # (PX4's vertical speed read 0.2-0.4 m/s off there) before the controller flies on it
+        if ph in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING, Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and \
+                st.stamp_s != self._checked_stamp_s and \
                 self.landing_stage not in (LandStage.SPOOL_DOWN, LandStage.ON_GROUND):
             self._checked_stamp_s = st.stamp_s
             self.velocity_bias.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps)
-            if self.estimate_check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps,
-                                          still_possible=self.landing_stage is LandStage.CRAWL):
+            if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and self.estimate_check.update(
+                    st.stamp_s, st.pos_ned_m, st.vel_ned_mps, still_possible=self.landing_stage is LandStage.CRAWL):
                 out += self._on_position_fault(now_s)
                 ph = self.phase
         if ph in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING):
@@ -474,11 +478,14 @@ class FlightSession:
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
             self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
             x = st.state_vector()
-            if self.phase is Phase.LANDING:
-                # the landing's speed bounds hold the true speed only on a velocity that agrees with the position
-                # (PX4's ran 0.3-0.6 m/s off while its position stood still: the crawl flew sideways at up to
-                # 0.65 m/s to keep an estimated -0.4 m/s within +-0.25)
-                x[VEL_SLICE] = self.velocity_bias.corrected(st.vel_ned_mps)
+            # the controller flies on a velocity that agrees with the position (flight/velocity_bias.py). The speed
+            # bounds act on it: the landing's (PX4's velocity ran 0.3-0.6 m/s off while its position stood still,
+            # and the crawl flew sideways at up to 0.65 m/s to keep an estimated -0.4 m/s within +-0.25), and in
+            # flight the sink limiter's and its envelope, which on a phantom sink raised the thrust: on the px4-sih
+            # profile at 20 Hz vehicles strayed up to 0.75 m from their own estimated altitude and ten-drone
+            # missions stopped completing (fig5 validation seeds 1000-1009: circle 0/10, zone 1/10; 6/10 and 7/10
+            # on this velocity; mocap 9/10, 10/10 before and 10/10, 10/10 after)
+            x[VEL_SLICE] = self.velocity_bias.corrected(st.vel_ned_mps)
             sp = self.ctrl.tick(now_s, x, st.stamp_s, neighbours, swarm_now_s, budget_s)
             return sp, self._send(now_s, sp)
         except Exception as e:  # SetpointError included: nothing escapes a control tick

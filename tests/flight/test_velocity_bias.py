@@ -48,3 +48,18 @@ def test_a_landing_on_a_biased_velocity_estimate_stays_where_it_began(nmpc):
     assert run_lifecycle(h, life, 40.0) and s.phase is Phase.LANDED
     drift = np.linalg.norm(h.world.truth.pos_ned_m[0, :2] - start)
     assert drift < 0.3, drift
+
+
+def test_in_flight_a_phantom_sink_does_not_lift_the_vehicle(nmpc):
+    """PX4's vertical speed estimate can read a sink the position does not show (0.2-0.4 m/s on SIH). The sink
+    limiter, judging the sink on that speed, raised the thrust and the vehicle climbed away from its own
+    estimated altitude; on the simulator's px4-sih profile ten-drone missions then stopped completing. The
+    controller flies on the velocity held to the position, from take-off on."""
+    h, s = fly(nmpc, realism=False)
+    h.world.endpoints[0].est_vel_bias_ned_mps = np.array([0.0, 0.0, 0.4])  # "sinking at 0.4 m/s"
+    h.run_for(3.0)
+    alts = []
+    for _ in range(int(5.0 / h.tick_s)):
+        h.step()
+        alts.append((s.ground_z_ned_m or 0.0) - s.link.state.pos_ned_m[2])
+    assert s.phase is Phase.FLYING and max(abs(a - 2.0) for a in alts) < 0.15, (min(alts), max(alts))
