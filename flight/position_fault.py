@@ -165,7 +165,11 @@ class VelocityDescent:
         self._t_s = now_s
         self.height_m -= float(v[2]) * dt
         err = np.array([0.0, 0.0, self.speeds_mps[1] if self.crawling else self.speeds_mps[0]]) - v
-        self._int_z = float(np.clip(self._int_z + err[2] * dt, -0.5, 0.5))
+        # on the ground the contact test needs the thrust at 0.6 x hover or less, a command of >= 3.9 m/s^2 down;
+        # with the integral bounded at 0.5 (3 m/s^2) the crawl's speed error had to supply the rest, which it did
+        # at 0.2 m/s (4.2) but not at 0.15 (3.9): a vehicle sat armed on the ground (the estimate-jump stress
+        # test). Down, the bound is 1.0 (6 m/s^2), as in the failure ladder's braking descent
+        self._int_z = float(np.clip(self._int_z + err[2] * dt, -0.5, 1.0))
         a = c.speed_gain_per_s * err
         a[2] += c.speed_integral_per_s2 * self._int_z
         h = float(np.linalg.norm(a[:2]))
