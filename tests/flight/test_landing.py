@@ -50,6 +50,14 @@ def run_lifecycle(h, life, seconds):
     return False
 
 
+def request_land(h, s) -> FlightLifecycle:
+    """A stop request through the session's lifecycle, its datagrams delivered: the landing begins."""
+    life = FlightLifecycle(s, exit_when_landed=False)
+    for d in life.request_stop(h.now_s, "test"):
+        h.world.receive(0, d, h.now_s)
+    return life
+
+
 def drift(h, bias_ned_m: np.ndarray, over_s: float) -> None:
     """The estimate's error grows to ``bias_ned_m`` over ``over_s``, as PX4's drifts between take-off and landing
     (a step would be a jump: a position fault, flight.position_fault)."""
@@ -67,9 +75,7 @@ def test_landing_completes_on_px4s_detector_with_the_estimate_biased(nmpc, bias_
     off by +-0.8 m vertically since take-off; true touchdown <= 0.5 m/s."""
     h, s = fly(nmpc)
     drift(h, np.array([0.0, 0.0, bias_down_m]), 4.0)
-    life = FlightLifecycle(s, exit_when_landed=False)
-    for d in life.request_stop(h.now_s, "test"):
-        h.world.receive(0, d, h.now_s)
+    life = request_land(h, s)
     assert run_lifecycle(h, life, 40.0), (s.phase, s.landing_stage)
     assert s.phase is Phase.LANDED and s.neighbour_mode() is NeighbourMode.DOWN
     assert h.world.max_touchdown_speed_mps[0] <= 0.5, h.world.max_touchdown_speed_mps
@@ -93,9 +99,7 @@ def test_landing_finds_the_ground_with_px4s_wandering_vertical_speed(nmpc, seed)
     assert h.takeoff(2.0)
     h.run_for(3.0)
     s = h.sessions[0]
-    life = FlightLifecycle(s, exit_when_landed=False)
-    for d in life.request_stop(h.now_s, "test"):
-        h.world.receive(0, d, h.now_s)
+    life = request_land(h, s)
     assert run_lifecycle(h, life, 40.0), (s.phase, s.landing_stage)
     texts = [e.text for e in s.take_events()]
     assert any("ground contact" in t for t in texts) and not any("PX4's Land" in t for t in texts)
@@ -118,9 +122,7 @@ def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
     s = h.sessions[0]
     assert h.takeoff(2.0)
     h.run_for(4.0)
-    life = FlightLifecycle(s, exit_when_landed=False)
-    for d in life.request_stop(h.now_s, "test"):
-        h.world.receive(0, d, h.now_s)
+    life = request_land(h, s)
     vz, done = [], False
     for _ in range(int(30 / h.tick_s)):
         h.step()
@@ -245,9 +247,7 @@ def test_the_crawl_reference_stays_within_its_leash_on_px4s_estimate(nmpc):
     s = h.sessions[0]
     assert h.takeoff(2.0)
     h.run_for(3.0)
-    life = FlightLifecycle(s, exit_when_landed=False)
-    for d in life.request_stop(h.now_s, "test"):
-        h.world.receive(0, d, h.now_s)
+    life = request_land(h, s)
     ahead = []
     for _ in range(int(40 / h.tick_s)):
         h.step()
@@ -270,9 +270,7 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
     lc = s.cfg.landing
     h.run_for(0.5)
     assert (c.v_up_max_mps, c.v_planar_max_mps, c.tilt_max_deg) == (math.inf, math.inf, math.inf)
-    life = FlightLifecycle(s, exit_when_landed=False)
-    for d in life.request_stop(h.now_s, "test"):
-        h.world.receive(0, d, h.now_s)
+    life = request_land(h, s)
     seen = set()
     for _ in range(int(30 / h.tick_s)):
         crawling = s.landing_stage is LandStage.CRAWL  # the stage this tick is flown in
