@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 
 from flight.neighbours import NeighbourMode, NeighbourState
 from transport import keys
@@ -44,6 +45,7 @@ class BeaconNeighbourSource:
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
         self._heard: dict[int, frozenset[int]] = {}  # what each neighbour said it hears, with its newest beacon
+        self._cleared_s: dict[int, float] = {}  # vehicles cleared as down, and when (swarm clock)
         self._bound = clock_bound_s
         self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
 
@@ -66,7 +68,10 @@ class BeaconNeighbourSource:
             if b.stamp_s > t_swarm_s + FUTURE_TOLERANCE_S + self._bound():
                 self.rejected.add("future_stamp", t_swarm_s, f"vehicle {b.vehicle_id}")
                 continue
-            if b.seq <= self._seq.get(b.vehicle_id, -1) and b.stamp_s <= self._latest[b.vehicle_id].stamp_s:
+            if b.stamp_s <= self._cleared_s.get(b.vehicle_id, -math.inf):
+                continue  # from before an operator cleared it as down
+            last = self._latest.get(b.vehicle_id)
+            if last is not None and b.seq <= self._seq.get(b.vehicle_id, -1) and b.stamp_s <= last.stamp_s:
                 continue  # older than what we have (reordered)
             mode = NeighbourMode(b.mode) if b.mode in NeighbourMode._value2member_map_ else NeighbourMode.UNKNOWN
             if verdict is not None and b.vehicle_id in verdict.skewed_peers and mode is NeighbourMode.MISSION:
@@ -89,8 +94,10 @@ class BeaconNeighbourSource:
         """The ids a neighbour said, in its newest beacon, that it hears."""
         return self._heard.get(vehicle_id, frozenset())
 
-    def forget(self, vehicle_id: int) -> None:
-        """Liveliness reported the vehicle gone."""
-        self._latest.pop(vehicle_id, None)
-        self._seq.pop(vehicle_id, None)
+    def clear(self, vehicle_id: int, t_swarm_s: float) -> bool:
+        """The vehicle is known to be down (an operator's clear, docs/design.md §9): it stops being an obstacle.
+        Only a beacon stamped after ``t_swarm_s`` brings it back (it was alive after all); its older beacons, late
+        or replayed, do not. False if it was not known."""
+        self._cleared_s[vehicle_id] = t_swarm_s
         self._heard.pop(vehicle_id, None)
+        return self._latest.pop(vehicle_id, None) is not None

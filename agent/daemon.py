@@ -192,19 +192,22 @@ class Agent:
                 c = decode(payload, expected=Command)
             except (WireError, ValueError):
                 continue
-            if c.target_id not in (-1, self.cfg.id) or self._cmd_seen.get(c.sender, -1) >= c.seq:
+            about_other = c.command == "clear"  # every daemon hears a clear; its target is the vehicle cleared
+            if (not about_other and c.target_id not in (-1, self.cfg.id)) or self._cmd_seen.get(c.sender, -1) >= c.seq:
                 continue  # not ours, or a repeat (commands are idempotent and re-sent)
             if self.authority.admit(c, t_sw) is not None:
                 continue  # unsigned, forged, replayed or stale (counted and logged)
             self._cmd_seen[c.sender] = c.seq
-            self.command(now_s, c.command, c.sender)
+            self.command(now_s, c.command, c.sender, target_id=c.target_id)
 
     # --- commands (Zenoh, signals) -------------------------------------------------------------------
-    def command(self, now_s: float, cmd: str, sender: str = "local") -> list[bytes]:
+    def command(self, now_s: float, cmd: str, sender: str = "local", *, target_id: int = -1) -> list[bytes]:
         self.last_command = f"{cmd} from {sender}"[:64]
         self._event(now_s, "command", self.last_command)
         out: list[bytes] = []
-        if cmd == "hold":
+        if cmd == "clear":
+            self._clear(now_s, target_id, sender)
+        elif cmd == "hold":
             self.held_by_command = True
             self.session.hold(now_s)
         elif cmd == "land":
@@ -215,6 +218,18 @@ class Agent:
             out = self.session.estop(now_s)
         self._pending += out
         return out
+
+    def _clear(self, now_s: float, vehicle_id: int, sender: str) -> None:
+        """An operator says ``vehicle_id`` is down (docs/design.md §9): it stops being an obstacle here, so the
+        goals it blocked can be covered and its silence holds nobody, until a newer beacon of its own."""
+        if vehicle_id == -1:
+            self._event(now_s, "refused", f"clear from {sender}: it names no vehicle")
+        elif vehicle_id == self.cfg.id:
+            self._event(now_s, "refused", f"clear from {sender} names this vehicle, which is running: ignored")
+        elif self.neighbours.clear(vehicle_id, self.clock()):
+            self._event(now_s, "neighbour", f"vehicle {vehicle_id} cleared as down by {sender}: no longer an obstacle")
+        else:
+            self._event(now_s, "neighbour", f"vehicle {vehicle_id} cleared by {sender}, but it was not known here")
 
     # --- the tick ------------------------------------------------------------------------------------
     def tick(self, now_s: float) -> list[bytes]:

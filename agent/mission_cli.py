@@ -116,11 +116,17 @@ def command_main(argv: list[str]) -> int:
     from transport import keys
     from transport.wire import COMMANDS, Command, encode
 
-    p = argparse.ArgumentParser(prog="swarmd command", description="send hold, land or estop to a running swarm")
+    p = argparse.ArgumentParser(
+        prog="swarmd command", description="send hold, land or estop to a running swarm; or clear a vehicle that is "
+        "known to be down (on the ground, or out of the area), so that the others stop avoiding it")
     p.add_argument("command", choices=COMMANDS)
-    p.add_argument("--target", type=int, default=-1, help="vehicle id (default: every vehicle)")
+    p.add_argument("--target", type=int, default=-1,
+                   help="vehicle id (default: every vehicle); for clear, the vehicle that is down (required)")
     _common(p)
     args = p.parse_args(argv)
+    if args.command == "clear" and args.target < 1:
+        print("swarmd command: clear needs --target, the id of the vehicle that is down", file=sys.stderr)
+        return 2
     try:
         signer = _signer(args)
         bus = _session(args)
@@ -144,7 +150,9 @@ def command_main(argv: list[str]) -> int:
                         acked.add(i)
                         last_new = time.monotonic()
                 time.sleep(0.05)
-            if args.target in acked or (args.target == -1 and last_new and time.monotonic() - last_new > 1.5):
+            addressed_all = args.target == -1 or args.command == "clear"  # a clear is heard by every daemon
+            if (args.target in acked and not addressed_all) or \
+                    (addressed_all and last_new and time.monotonic() - last_new > 1.5):
                 break  # the target answered, or no new vehicle for 1.5 s
     finally:
         sub.close()

@@ -86,7 +86,7 @@ class RoundNode:
             if vid != self.id:
                 self.liveliness_events.append((t_sw, vid, kind.decode()))
                 if kind == b"delete":
-                    self.neighbours.forget(vid)
+                    self.neighbours.clear(vid, t_sw)
 
     async def _sleep(self, next_beacon_s: float, next_round_sw_s: float) -> None:
         """Wait for the next thing to do: a fixed poll, or (callback bridge) a message, a beacon,

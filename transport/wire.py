@@ -33,7 +33,8 @@ MAX_STR = 64
 MAX_INFO_ITEMS = 32
 MAX_ID = 65535
 MAX_SIG_BYTES = 128
-COMMANDS = ("hold", "land", "estop")
+# clear: the target vehicle is known to be down (addressed to every daemon, about the target: docs/design.md §9)
+COMMANDS = ("hold", "land", "estop", "clear")
 
 
 class WireError(ValueError):

@@ -201,6 +201,32 @@ def test_the_survivor_of_two_holds_and_its_mission_still_ends_at_the_time_limit(
     assert lp.phase(0) is Phase.FLYING
 
 
+def test_an_operators_clear_releases_the_survivor_and_the_goal_the_dead_vehicle_held():
+    """docs/design.md §9: a silent vehicle stays an obstacle until it is known to be down. The operator's
+    ``clear`` says so: the survivor stops holding for it, no longer avoids it, and covers what it can; a clear
+    that names no vehicle, or the receiver itself, changes nothing."""
+    lp = AgentLoop([(5.0, 5.0), (5.0, 12.0)])
+    lp.mission([(9.0, 5.0)], time_limit_s=60.0)  # one goal: whoever is free covers it
+    assert lp.run(30.0, until=lambda: lp.phase(0) is Phase.FLYING and lp.phase(1) is Phase.FLYING)
+    lp.alive[1] = False  # vehicle 2's daemon dies; its vehicle is on the simulator's failsafe
+    lp.agents[1].close()
+    assert lp.run(10.0, until=lambda: lp.agents[0].silence_hold is not None)
+    assert 2 in lp.agents[0].neighbours.latest()
+    lp.command(-1, "clear")
+    lp.command(1, "clear")
+    lp.run(1.0)
+    assert 2 in lp.agents[0].neighbours.latest() and lp.agents[0].silence_hold is not None
+    refused = lp.events(0, "refused")
+    assert any("names no vehicle" in t for t in refused) and any("names this vehicle" in t for t in refused)
+    lp.command(2, "clear")
+    assert lp.run(2.0, until=lambda: lp.agents[0].silence_hold is None)
+    assert 2 not in lp.agents[0].neighbours.latest()
+    assert any("vehicle 2 cleared as down by test" in t for t in lp.events(0, "neighbour"))
+    assert any("mission resumed" in t for t in lp.events(0, "silence"))
+    assert lp.run(40.0, until=lambda: lp.agents[0].mission_done)
+    assert lp.agents[0].report.outcome == "complete"
+
+
 @pytest.mark.parametrize("offset_s, takes_off", [(0.0, True), (0.05, False)])
 def test_takeoff_waits_for_a_clock_sample_and_refuses_a_large_offset(offset_s, takes_off):
     lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)])

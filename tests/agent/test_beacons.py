@@ -27,5 +27,24 @@ def test_neighbour_source_over_beacons_rejects_bad_ones():
     assert set(latest) == {3}
     assert latest[3].pos_ned_m == (1.1, 2.0, -2.0) and latest[3].mode is NeighbourMode.FALLBACK
     assert src.rejected.counts == {"future_stamp": 1, "id_mismatch": 1, "malformed": 1, "non_finite": 1}
-    src.forget(3)
+    assert src.clear(3, 100.1) and not src.clear(8, 100.1)
     assert src.latest() == {}
+
+
+def test_a_cleared_vehicle_stays_cleared_until_it_beacons_again():
+    """An operator's clear (docs/design.md §9): the vehicle stops being an obstacle; its own older beacons, late or
+    replayed, do not bring it back, and one stamped after the clear does (it was alive after all)."""
+    hub = "beacons-clear"
+    a = open_backend(SessionConfig(backend="memory", hub=hub))
+    b = open_backend(SessionConfig(backend="memory", hub=hub))
+    src = BeaconNeighbourSource(b, "s1", own_id=1)
+    pub = BeaconPublisher(a, "s1", 2)
+    pub.publish(100.0, (1.0, 2.0, -2.0), (0.0, 0.0, 0.0), NeighbourMode.MISSION)
+    assert src.poll(100.0) == 1 and 2 in src.latest()
+    assert src.clear(2, 105.0)
+    assert 2 not in src.latest() and src.heard_by(2) == frozenset()
+    late = BeaconPublisher(a, "s1", 2)  # a restarted daemon's sequence starts again; the stamp decides
+    late.publish(104.9, (1.0, 2.0, -2.0), (0.0, 0.0, 0.0), NeighbourMode.MISSION)
+    assert src.poll(105.1) == 0 and 2 not in src.latest()
+    late.publish(105.2, (1.5, 2.0, -2.0), (0.0, 0.0, 0.0), NeighbourMode.MISSION)
+    assert src.poll(105.3) == 1 and src.latest()[2].pos_ned_m == (1.5, 2.0, -2.0)
