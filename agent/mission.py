@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,33 +161,99 @@ def check_spacing(goals_ne_m: np.ndarray, what: str, min_m: float = MIN_GOAL_SPA
                                f"d_eff + 2c = {min_m:.2f} m cannot all be covered at once")
 
 
+@dataclass(frozen=True)
+class TaskType:
+    """A registered task: a shape of goals built from a spec. ``params``: the spec keys it reads beside the ones
+    every stage has (``STAGE_KEYS``); any other key is refused, so a misspelt one is an error, not a default."""
+
+    name: str
+    summary: str  # one line, for --help
+    params: tuple[str, ...]
+    build: Callable[[dict, int, str, float], np.ndarray]  # (spec, goals, where, spacing_m) -> (G, 2) north, east
+
+
+STAGE_KEYS = ("task", "goals", "time_limit_s")
+
+
+def _circle_goals(spec: dict, n: int, where: str, spacing_m: float) -> np.ndarray:
+    center = spec.get("center_ne_m", (10.0, 10.0))
+    if len(center) != 2:
+        raise MissionError(f"{where}.center_ne_m: expected [north, east]")
+    return circle(n, tuple(center), spec.get("radius_m"), spacing_m=spacing_m)
+
+
+def _zone_goals(spec: dict, n: int, where: str, spacing_m: float) -> np.ndarray:
+    if "polygon_ne_m" in spec and "rect_ne_m" in spec:
+        raise MissionError(f"{where}: give polygon_ne_m or rect_ne_m, not both")
+    if "polygon_ne_m" in spec:
+        poly = spec["polygon_ne_m"]
+    else:
+        r = spec.get("rect_ne_m", (4.0, 4.0, 16.0, 16.0))
+        if len(r) != 4 or r[0] >= r[2] or r[1] >= r[3]:
+            raise MissionError(f"{where}.rect_ne_m: expected [north_min, east_min, north_max, east_max]")
+        poly = [(r[0], r[1]), (r[2], r[1]), (r[2], r[3]), (r[0], r[3])]
+    return zone(n, poly)
+
+
+def _file_goals(spec: dict, n: int, where: str, spacing_m: float) -> np.ndarray:
+    return goals_from_file(spec.get("path", ""))
+
+
+# the registry: the launcher, `swarmd mission` and the tests read it; a sequence is a list of these
+TASKS: dict[str, TaskType] = {t.name: t for t in (
+    TaskType("circle", "goals evenly on a circle (formation)", ("center_ne_m", "radius_m"), _circle_goals),
+    TaskType("zone", "goals spread evenly over a polygon or rectangle (coverage)", ("polygon_ne_m", "rect_ne_m"),
+             _zone_goals),
+    TaskType("file", "goals read from a JSON or CSV file of (north, east) pairs", ("path",), _file_goals),
+)}
+SEQUENCE = "sequence"  # stages of registered tasks, one after another
+
+
+def parse_task_params(items: list[str], task: str) -> dict:
+    """``KEY=VALUE`` strings from a command line (VALUE as JSON, else as text) into a task's spec, checked
+    against the task's registered parameters: ``radius_m=6``, ``center_ne_m=[0, 0]``, ``path=goals.csv``."""
+    t = TASKS.get(task)
+    out: dict = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise MissionError(f"--param {item!r}: expected KEY=VALUE")
+        if t is None or key not in t.params:
+            known = ", ".join(t.params) if t is not None else "none (a sequence's stages carry their own)"
+            raise MissionError(f"--param {key}: not a parameter of task {task!r} (its parameters: {known})")
+        try:
+            out[key] = json.loads(text)
+        except ValueError:
+            out[key] = text
+    return out
+
+
+def task_help() -> str:
+    """One line per registered task, with its parameters (for --help)."""
+    return "; ".join(f"{t.name}: {t.summary} ({', '.join(t.params)})" for t in TASKS.values())
+
+
 def stage_from_spec(spec: dict, n_agents: int, where: str, spacing_m: float = MIN_GOAL_SPACING_M) -> Stage:
-    """One shape from a mapping: ``{task = "circle" | "zone" | "file", ...}``; ``spacing_m``: d_eff + 2c of the
-    swarm's flight stack (larger with a less accurate estimator)."""
-    task = spec.get("task")
+    """One shape from a mapping: ``{task = <a registered task>, goals, time_limit_s, <its params>}``;
+    ``spacing_m``: d_eff + 2c of the swarm's flight stack (larger with a less accurate estimator)."""
+    name = spec.get("task")
+    t = TASKS.get(name) if isinstance(name, str) else None
+    if t is None:
+        raise MissionError(f"{where}.task: must be one of {', '.join(TASKS)}, got {name!r}")
+    unknown = sorted(set(spec) - set(STAGE_KEYS) - set(t.params))
+    if unknown:
+        known = ", ".join(STAGE_KEYS[1:] + t.params)
+        raise MissionError(f"{where}.{unknown[0]}: not a parameter of task {name!r} (its parameters: {known})")
     n = int(spec.get("goals", n_agents))
     limit = float(spec.get("time_limit_s", 60.0))
     if not limit > 0:
         raise MissionError(f"{where}.time_limit_s: must be > 0")
     if n < 1:
         raise MissionError(f"{where}.goals: need at least one goal")
-    if task == "circle":
-        g = circle(n, tuple(spec.get("center_ne_m", (10.0, 10.0))), spec.get("radius_m"), spacing_m=spacing_m)
-    elif task == "zone":
-        if "polygon_ne_m" in spec:
-            poly = spec["polygon_ne_m"]
-        else:
-            r = spec.get("rect_ne_m", (4.0, 4.0, 16.0, 16.0))
-            if len(r) != 4 or r[0] >= r[2] or r[1] >= r[3]:
-                raise MissionError(f"{where}.rect_ne_m: expected [north_min, east_min, north_max, east_max]")
-            poly = [(r[0], r[1]), (r[2], r[1]), (r[2], r[3]), (r[0], r[3])]
-        g = zone(n, poly)
-    elif task == "file":
-        g = goals_from_file(spec.get("path", ""))
-    else:
-        raise MissionError(f"{where}.task: must be circle, zone or file, got {task!r}")
+    g = t.build(spec, n, where, spacing_m)
     check_spacing(g, where, spacing_m)
-    return Stage(task, np.asarray(g, dtype=float), limit)
+    return Stage(name, np.asarray(g, dtype=float), limit)
 
 
 def goals_from_file(path: str | Path) -> np.ndarray:
@@ -212,10 +279,10 @@ def goals_from_file(path: str | Path) -> np.ndarray:
 def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_limit_s: float = 60.0,
                    mission_id: str = "m1", stages: list[dict] | None = None, spacing_m: float = MIN_GOAL_SPACING_M,
                    vehicles: tuple[int, ...] = (), **spec) -> MissionPlan:
-    """``task``: circle, zone, file, or sequence (``stages``: a list of shape specs)."""
+    """``task``: a registered task (``TASKS``), or ``sequence`` (``stages``: a list of task specs)."""
     if not 0.5 <= altitude_m <= 120.0:
         raise MissionError(f"mission altitude {altitude_m} m outside [0.5, 120] m")
-    if task == "sequence":
+    if task == SEQUENCE:
         if not stages:
             raise MissionError("sequence: needs a non-empty list of stages")
         st = tuple(stage_from_spec({"time_limit_s": time_limit_s, **s}, n_agents, f"stages[{k}]", spacing_m)

@@ -60,12 +60,14 @@ def _statuses(sub) -> dict[int, dict]:
 
 
 def mission_main(argv: list[str]) -> int:
-    from agent.mission import MissionError, parse_vehicles, plan_from_task
+    from agent.mission import TASKS, MissionError, parse_task_params, parse_vehicles, plan_from_task, task_help
     from transport import keys
     from transport.wire import encode
 
     p = argparse.ArgumentParser(prog="swarmd mission", description=__doc__.split("\n\n")[0])
-    p.add_argument("--task", required=True, choices=["circle", "zone", "file"])
+    p.add_argument("--task", required=True, choices=list(TASKS), help=task_help())
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a task parameter, VALUE as JSON (e.g. radius_m=6, 'center_ne_m=[0, 0]'); repeatable")
     p.add_argument("--agents", type=int, required=True, help="swarm size (goals for circle and zone)")
     p.add_argument("--goals-file", default="")
     p.add_argument("--time-limit", type=float, default=60.0)
@@ -76,8 +78,10 @@ def mission_main(argv: list[str]) -> int:
                         "of them lands after its join timeout (default: membership not checked)")
     _common(p)
     args = p.parse_args(argv)
-    kw = {"path": args.goals_file} if args.task == "file" else {}
     try:
+        kw = parse_task_params(args.param, args.task)
+        if args.task == "file" and args.goals_file:
+            kw["path"] = args.goals_file
         plan = plan_from_task(args.task, args.agents, altitude_m=args.altitude, time_limit_s=args.time_limit,
                               mission_id=args.id or f"m-{int(time.time())}",
                               vehicles=parse_vehicles(args.vehicles, "--vehicles"), **kw)

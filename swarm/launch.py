@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.config import JOIN_TIMEOUT_S
-from agent.mission import COVERAGE_M, MissionError, MissionPlan, plan_from_task
+from agent.mission import COVERAGE_M, SEQUENCE, TASKS, MissionError, MissionPlan, plan_from_task, task_help
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.link import OFFBOARD_LOSS_MAX_S
@@ -71,6 +71,8 @@ class LaunchConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= 50:
             raise ValueError("--agents must be in [1, 50]")
+        if self.task not in (*TASKS, SEQUENCE):
+            raise ValueError(f"--task must be one of {', '.join((*TASKS, SEQUENCE))}")
         if self.planner not in ("auto", "gatp", "hungarian"):
             raise ValueError("--planner must be auto, gatp or hungarian")
         if self.planner_wake not in ("arrival", "tick"):
@@ -447,7 +449,7 @@ def plan_mission(cfg: LaunchConfig) -> MissionPlan:
     kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
     if cfg.task == "file":
         kw["path"] = cfg.goals_file
-    if cfg.task == "sequence":
+    if cfg.task == SEQUENCE:
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
     # the same id on every host: a daemon takes the first copy and ignores the others
     return plan_from_task(cfg.task, cfg.agents, mission_id=f"{cfg.task}-{cfg.agents}-s{cfg.seed}",
@@ -632,7 +634,8 @@ def _range(text: str) -> tuple[int, int]:
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="swarmd launch", description=__doc__.split("\n\n")[0])
     p.add_argument("--agents", type=int, default=10)
-    p.add_argument("--task", default="circle", choices=["circle", "zone", "sequence", "file"])
+    p.add_argument("--task", default="circle", choices=[*TASKS, SEQUENCE],
+                   help=f"{task_help()}; {SEQUENCE}: circle, then zone")
     p.add_argument("--goals-file", default="", help="for --task file: JSON [[n, e], ...] or CSV n,e lines")
     p.add_argument("--seed", type=int, default=0, help="spawn layout and realism noise")
     p.add_argument("--rate-hz", type=float, default=20.0, help="control rate (20 Hz fits 10 agents on 2 cores)")

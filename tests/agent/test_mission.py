@@ -5,6 +5,8 @@ import pytest
 
 from agent.mission import (
     MIN_GOAL_SPACING_M,
+    SEQUENCE,
+    TASKS,
     MissionError,
     MissionPlan,
     MissionProgress,
@@ -12,6 +14,7 @@ from agent.mission import (
     circle,
     default_circle_radius_m,
     goals_from_file,
+    parse_task_params,
     plan_from_task,
     zone,
 )
@@ -108,3 +111,50 @@ def test_a_mission_names_its_vehicles_on_the_wire_and_bad_lists_are_refused():
     m.params["vehicles"] = "1,two"
     with pytest.raises(MissionError, match="vehicles"):
         MissionPlan.from_wire(m)
+
+
+def _example_spec(task: str, tmp_path) -> dict:
+    """One spec per registered task, every parameter given; a task registered without one fails the test below."""
+    if task == "file":
+        f = tmp_path / "goals.json"
+        f.write_text(json.dumps([[0.0, 0.0], [0.0, 3.0], [3.0, 0.0], [3.0, 3.0]]))
+        return {"path": str(f)}
+    return {"circle": {"center_ne_m": [0.0, 5.0], "radius_m": 5.0},
+            "zone": {"rect_ne_m": [0.0, 0.0, 8.0, 8.0]}}[task]
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_every_registered_task_builds_a_flyable_plan_and_refuses_unknown_parameters(task, tmp_path):
+    spec = _example_spec(task, tmp_path)
+    assert set(spec) <= set(TASKS[task].params)
+    plan = plan_from_task(task, 4, time_limit_s=20.0, **spec)
+    (st,) = plan.stages
+    assert st.task == task and st.goals_ne_m.shape == (4, 2) and st.time_limit_s == 20.0
+    check_spacing(st.goals_ne_m, task)
+    back = MissionPlan.from_wire(decode(encode(plan.to_wire(1, 0.0))))  # as every daemon receives it
+    assert np.allclose(back.stages[0].goals_ne_m, st.goals_ne_m) and back.stages[0].task == task
+    seq = plan_from_task(SEQUENCE, 4, stages=[{"task": task, **spec}, {"task": task, **spec}])
+    assert [s.task for s in seq.stages] == [task, task]
+    with pytest.raises(MissionError, match=f"{task}.radius: not a parameter of task '{task}'"):
+        plan_from_task(task, 4, radius=3.0, **spec)  # a misspelt parameter is an error, not a silent default
+
+
+def test_task_parameters_from_the_command_line_are_checked_against_the_registry():
+    assert parse_task_params(["radius_m=6", "center_ne_m=[1, 2]"], "circle") == {"radius_m": 6,
+                                                                                  "center_ne_m": [1, 2]}
+    assert parse_task_params(["path=goals.csv"], "file") == {"path": "goals.csv"}
+    with pytest.raises(MissionError, match="not a parameter of task 'zone'"):
+        parse_task_params(["radius_m=6"], "zone")
+    with pytest.raises(MissionError, match="expected KEY=VALUE"):
+        parse_task_params(["radius_m"], "circle")
+
+
+def test_swarmd_mission_refuses_a_bad_task_parameter_in_one_line():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "agent.cli", "mission", "--task", "circle", "--agents", "4",
+                        "--param", "radius=3"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip() == ("swarmd mission: --param radius: not a parameter of task 'circle' "
+                                "(its parameters: center_ne_m, radius_m)")
