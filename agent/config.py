@@ -8,7 +8,7 @@ Unknown keys and bad values are refused with the key path and the reason
     [link]        connect = "serial:///dev/ttyAMA0:921600", origin_ned_m = [0, 4, 0]
     [transport]   listen = ["tcp/0.0.0.0:7447"], connect = [...], multicast_scouting = false
     [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1
-    [control]     rate_hz = 100, nodes = 15, qp_interface = "riccati"
+    [control]     rate_hz = 100, nodes = 15, horizon_s = 1.5, qp_interface = "riccati"
     [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0, join_timeout_s = 30
 """
 
@@ -23,6 +23,7 @@ from agent.configtree import ConfigError, build, load_toml
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import parse_px4_params
+from flight.nmpc import NmpcConfig
 from flight.safety import SafetyConfig
 
 
@@ -130,7 +131,9 @@ class PlannerSection:
 @dataclass(frozen=True)
 class ControlSection:
     rate_hz: float = 100.0
-    nodes: int = 15
+    # the NMPC's shooting nodes and horizon: their defaults and ranges are flight.nmpc.NmpcConfig's
+    nodes: int = NmpcConfig.nodes
+    horizon_s: float = NmpcConfig.horizon_s
     output: Literal["attitude", "rates"] = "attitude"
     # riccati: swarmd's own IPM in one C call; direct: hpipm in one C call; casadi: CasADi's conic
     qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
@@ -139,10 +142,16 @@ class ControlSection:
     def __post_init__(self) -> None:
         if not 20 <= self.rate_hz <= 250:
             raise ValueError("rate_hz must be in [20, 250]")
-        if not 5 <= self.nodes <= 40:
-            raise ValueError("nodes must be in [5, 40]")
+        try:
+            self.nmpc()
+        except ValueError as e:
+            raise ValueError(str(e).removeprefix("nmpc.")) from None
         if not 0.5 <= self.fence_margin_m <= 100:
             raise ValueError("fence_margin_m must be in [0.5, 100] m")
+
+    def nmpc(self) -> NmpcConfig:
+        """The NMPC this section asks for (everything else at NmpcConfig's defaults)."""
+        return NmpcConfig(nodes=self.nodes, horizon_s=self.horizon_s, qp_interface=self.qp_interface)
 
 
 JOIN_TIMEOUT_S = 30.0  # the daemon's and the launcher's (swarmd launch --join-timeout) default

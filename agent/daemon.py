@@ -38,7 +38,6 @@ from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
 from flight.link import LinkConfig, Px4Link
 from flight.neighbours import NeighbourMode
-from flight.nmpc import NmpcConfig
 from flight.runner import VehicleRunner
 from flight.safety import SafetyConfig
 from flight.vehicle import FlightSession, Phase
@@ -556,8 +555,7 @@ def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:
     ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
                                              safety=SafetyConfig.for_estimator(cfg.safety.estimator,
                                                                                cfg.safety.estimate_error_m),
-                                             nmpc=NmpcConfig(nodes=cfg.control.nodes,
-                                                             qp_interface=cfg.control.qp_interface),
+                                             nmpc=cfg.control.nmpc(),
                                              fence_lo_ned_m=lo, fence_hi_ned_m=hi), nmpc=nmpc)
     link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
                               signing_key_hex=cfg.link.signing_key_hex, set_params=cfg.link.px4_params))

@@ -86,8 +86,13 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--alt must be in [0.5, 120] m")
         if not 20 <= args.rate_hz <= 250:
             raise ValueError("--rate-hz must be in [20, 250]")
-        if args.nodes is not None and not 5 <= args.nodes <= 40:
-            raise ValueError("--nodes must be in [5, 40]")
+        if args.nodes is not None:
+            from flight.nmpc import NmpcConfig  # its range, the one place it is written
+
+            try:
+                NmpcConfig(nodes=args.nodes)
+            except ValueError as e:
+                raise ValueError(f"--{str(e).removeprefix('nmpc.')}") from None
     except (LinkUrlError, ValueError) as e:
         return _fail(str(e))
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO,

@@ -25,6 +25,8 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
     ("colour = 1", "agent.colour: unknown key"),
     ("id = 0", "agent: id must be in [1, 250]"),
     ("[control]\nrate_hz = 1000", "agent.control: rate_hz must be in [20, 250]"),
+    ("[control]\nnodes = 100", "agent.control: nodes must be in [3, 60]"),
+    ("[control]\nhorizon_s = 9", "agent.control: horizon_s must be in [0.2, 5]"),
     ('[link]\nconnect = "tcp://x:1"', "agent.link: connect:"),
     ("id = ", "not valid TOML"),
     ('[planner]\nkind = "magic"', "agent.planner.kind: must be one of"),
@@ -300,3 +302,17 @@ def test_a_300_ms_gatp_inference_does_not_hold_the_control_loop(rig, tmp_path):
     assert pl["kind"] == "gatp" and pl["off_loop"] and pl["errors"] == 0 and pl["rounds"] >= 3, pl
     assert pl["tick_ms_max"] >= 900.0 and pl["busy_ticks"] > 50, pl  # the worker did wait 3 x 300 ms a round
     assert ticks["late"] <= 5 and ticks["missed_pct"] < 1.0, ticks
+
+
+def test_the_control_sections_nmpc_defaults_and_ranges_are_the_nmpcs_own():
+    """One source per default: the daemon's [control] nodes and horizon default to NmpcConfig's and are checked by
+    it; horizon_s is settable from the TOML and reaches the controller."""
+    from agent.config import ControlSection, load_agent_config
+    from agent.daemon import flight_session
+    from flight.nmpc import NmpcConfig
+
+    assert (ControlSection().nodes, ControlSection().horizon_s) == (NmpcConfig().nodes, NmpcConfig().horizon_s)
+    cfg = load_agent_config(None, **{"control.horizon_s": 2.0, "control.nodes": 12})
+    assert cfg.control.nmpc() == NmpcConfig(nodes=12, horizon_s=2.0)
+    s = flight_session(cfg)
+    assert (s.ctrl.cfg.nmpc.nodes, s.ctrl.cfg.nmpc.horizon_s) == (12, 2.0)
