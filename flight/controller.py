@@ -181,6 +181,7 @@ class FlightController:
         self._last_ok_s = -math.inf
         self._last_tick_s: float | None = None
         self._last_thrust_n = airframe.mass_kg * airframe.gravity_mps2
+        self._motor_thrust_n = self._last_thrust_n  # what the motors give now (the observer's model of them)
         self._brake_hold: np.ndarray | None = None
         self._offset = np.zeros(3)
         self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
@@ -381,7 +382,8 @@ class FlightController:
         if np.isfinite(age) and age >= 0:  # predict the position to now at constant velocity
             x[POS] += x[VEL] * (age + cfg.telemetry_latency_s)
         # the observer sees the thrust commanded on the previous tick
-        a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - self._last_thrust_n / af.mass_kg * quat.body_z_ned(
+        thrust_n = self._motor_thrust_over(elapsed)
+        a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - thrust_n / af.mass_kg * quat.body_z_ned(
             x[QUAT]) - af.drag_linear_n_per_mps / af.mass_kg * x[VEL]
         d_hat = self.observer.update(x[VEL], a_model, elapsed)
         # the persistent part of the disturbance (a hover thrust that is not the configured one, steady lift):
@@ -439,6 +441,18 @@ class FlightController:
             self.stats["fallback_ticks"] += 1
         self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
         return sp
+
+    def _motor_thrust_over(self, elapsed_s: float) -> float:
+        """The thrust the motors gave, on average, since the last tick: the command sent then, through the
+        motors' first-order lag (the airframe's time constant) from where they were."""
+        tau = self.af.motor_time_constant_s
+        t0, tc = self._motor_thrust_n, self._last_thrust_n
+        if not (elapsed_s > 0.0 and elapsed_s <= 0.2) or tau <= 0.0:
+            self._motor_thrust_n = tc
+            return tc
+        e = math.exp(-elapsed_s / tau)
+        self._motor_thrust_n = tc + (t0 - tc) * e
+        return tc + (t0 - tc) * tau / elapsed_s * (1.0 - e)
 
     def fault_setpoint(self, now_s: float, state_vec: np.ndarray) -> Setpoint:
         """An internal error in this tick (docs/design.md §9): a failed solve for the ladder, and its braking fallback

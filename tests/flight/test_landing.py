@@ -111,8 +111,8 @@ def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
     """The laptop swarm's rate (20 Hz, 10 nodes) with the simulator's latency and noise, gusts off. Landing
     speed bounds that bound the plan from stage 2 only, at the crawl speed itself, made a limit cycle here
     (the crawl's true vertical speed swinging +-0.5 m/s, std 0.24 m/s, touchdown 0.62 m/s on this seed). The
-    landing's velocity-bias observer at 3 rad/s lets a little of the position's noise into the crawl: std 0.16
-    m/s here, 0.12 at 0.8 rad/s (flight/velocity_bias.py)."""
+    disturbance observer, modelling the thrust as commanded with no motor lag, rang with the loop at its own
+    bandwidth (8 rad/s at 20 Hz): std 0.16 m/s here; with the motors' lag in its model, 0.09."""
     from flight.controller import ControllerConfig
     from flight.nmpc import NmpcConfig
 
@@ -135,7 +135,7 @@ def test_a_20_hz_crawl_holds_its_speed_without_a_vertical_limit_cycle():
             break
     assert done and s.phase is Phase.LANDED
     crawl = np.array(vz[30:])  # after the 1.5 s blend from the descent's speed
-    assert crawl.std() < 0.18 and crawl.max() < 0.5, (crawl.std(), crawl.max())
+    assert crawl.std() < 0.12 and crawl.max() < 0.4, (crawl.std(), crawl.max())
     assert h.world.max_touchdown_speed_mps[0] <= 0.5, h.world.max_touchdown_speed_mps
 
 
