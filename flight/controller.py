@@ -381,7 +381,8 @@ class FlightController:
         x = np.array(state_vec, dtype=float)
         if np.isfinite(age) and age >= 0:  # predict the position to now at constant velocity
             x[POS] += x[VEL] * (age + cfg.telemetry_latency_s)
-        # the observer sees the thrust commanded on the previous tick
+        # the observer sees the thrust commanded on the previous tick, as the motors' lag delivers it
+        # (docs/flight.md#observer-motor-lag)
         thrust_n = self._motor_thrust_over(elapsed)
         a_model = af.gravity_mps2 * np.array([0, 0, 1.0]) - thrust_n / af.mass_kg * quat.body_z_ned(
             x[QUAT]) - af.drag_linear_n_per_mps / af.mass_kg * x[VEL]
