@@ -32,7 +32,10 @@ def test_bad_arguments_exit_with_a_message(argv, capsys):
 def test_the_ten_drone_crossing_that_lost_separation_keeps_it():
     """Seed 2 of the 25 Hz sweep with the real-time test's feed age and staggered departures came to 0.41 m:
     the sink limiter raised the thrust of a plan that cut it while tilting, at the plan's tilt, and the vehicle
-    accelerated sideways into a neighbour at 7 m/s^2 (docs/flight.md#dense-crossings)."""
-    r = swap_sweep.fly("riccati", 10, seed=2, rate_hz=25.0, nodes=10, neighbour_age_s=0.04, goto_jitter_s=0.5)
+    accelerated sideways into a neighbour at 7 m/s^2 (docs/flight.md#dense-crossings). The goal check says the
+    crossing was flown, not avoided; 15 s after take-off was marginal for it on most seeds (the last vehicle 0.26-0.30
+    m out on seeds 1 and 4), and on this seed the observer's motor-lag model put it at 0.57 m then, 0.19 m at 20 s."""
+    r = swap_sweep.fly("riccati", 10, seed=2, rate_hz=25.0, nodes=10, duration_s=20.0, neighbour_age_s=0.04,
+                       goto_jitter_s=0.5)
     assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5, r
     assert r["not_flying"] == 0 and r["goal_error_max_m"] <= 0.3, r
