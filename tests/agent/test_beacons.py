@@ -6,11 +6,15 @@ from transport.backend import SessionConfig, open_backend
 from transport.wire import WIRE_VERSION
 
 
-def test_neighbour_source_over_beacons_rejects_bad_ones():
-    hub = "beacons-test"
+def _source_and_sender(hub: str, own_id: int):
+    """A neighbour source on swarm s1 and the backend another process publishes from."""
     a = open_backend(SessionConfig(backend="memory", hub=hub))
     b = open_backend(SessionConfig(backend="memory", hub=hub))
-    src = BeaconNeighbourSource(b, "s1", own_id=0)
+    return BeaconNeighbourSource(b, "s1", own_id=own_id), a
+
+
+def test_neighbour_source_over_beacons_rejects_bad_ones():
+    src, a = _source_and_sender("beacons-test", 0)
     pub = BeaconPublisher(a, "s1", 3)
     pub.publish(100.0, (1.0, 2.0, -2.0), (0.5, 0.0, 0.0), NeighbourMode.MISSION)
     pub.publish(100.05, (1.1, 2.0, -2.0), (0.5, 0.0, 0.0), NeighbourMode.FALLBACK)
@@ -34,10 +38,7 @@ def test_neighbour_source_over_beacons_rejects_bad_ones():
 def test_a_cleared_vehicle_stays_cleared_until_it_beacons_again():
     """An operator's clear (docs/design.md §9): the vehicle stops being an obstacle; its own older beacons, late or
     replayed, do not bring it back, and one stamped after the clear does (it was alive after all)."""
-    hub = "beacons-clear"
-    a = open_backend(SessionConfig(backend="memory", hub=hub))
-    b = open_backend(SessionConfig(backend="memory", hub=hub))
-    src = BeaconNeighbourSource(b, "s1", own_id=1)
+    src, a = _source_and_sender("beacons-clear", 1)
     pub = BeaconPublisher(a, "s1", 2)
     pub.publish(100.0, (1.0, 2.0, -2.0), (0.0, 0.0, 0.0), NeighbourMode.MISSION)
     assert src.poll(100.0) == 1 and 2 in src.latest()
