@@ -28,11 +28,12 @@ class BeaconPublisher:
         self.vehicle_id = vehicle_id
         self.seq = 0
 
-    def publish(self, stamp_s: float, pos_ned_m, vel_ned_mps, mode: NeighbourMode, heard=()) -> None:
+    def publish(self, stamp_s: float, pos_ned_m, vel_ned_mps, mode: NeighbourMode, heard=(),
+                alt_m: float | None = None) -> None:
         self.seq += 1
         self.backend.publish(self.key, encode(Beacon(self.vehicle_id, self.seq, stamp_s, tuple(map(float, pos_ned_m)),
                                                      tuple(map(float, vel_ned_mps)), int(mode),
-                                                     tuple(sorted(heard)))))
+                                                     tuple(sorted(heard)), alt_m)))
 
 
 class BeaconNeighbourSource:
@@ -45,6 +46,7 @@ class BeaconNeighbourSource:
         self._latest: dict[int, NeighbourState] = {}
         self._seq: dict[int, int] = {}
         self._heard: dict[int, frozenset[int]] = {}  # what each neighbour said it hears, with its newest beacon
+        self._alt_m: dict[int, float | None] = {}  # each neighbour's height above its own take-off ground, likewise
         self._cleared_s: dict[int, float] = {}  # vehicles cleared as down, and when (swarm clock)
         self._bound = clock_bound_s
         self.rejected = RejectCounter(f"vehicle {own_id} beacons", log)
@@ -80,6 +82,7 @@ class BeaconNeighbourSource:
                                                         t_swarm_s)
             self._seq[b.vehicle_id] = b.seq
             self._heard[b.vehicle_id] = frozenset(b.heard)
+            self._alt_m[b.vehicle_id] = b.alt_m
             n += 1
         return n
 
@@ -89,6 +92,10 @@ class BeaconNeighbourSource:
     def received_s(self) -> dict[int, float]:
         """When each neighbour's newest beacon arrived (swarm clock): a delayed beacon is late, not silent."""
         return {v: s.received_s for v, s in self._latest.items()}
+
+    def altitude_m(self, vehicle_id: int) -> float | None:
+        """A neighbour's height above its own take-off ground, from its newest beacon (None: it sent none)."""
+        return self._alt_m.get(vehicle_id)
 
     def heard_by(self, vehicle_id: int) -> frozenset[int]:
         """The ids a neighbour said, in its newest beacon, that it hears."""
@@ -100,4 +107,5 @@ class BeaconNeighbourSource:
         or replayed, do not. False if it was not known."""
         self._cleared_s[vehicle_id] = t_swarm_s
         self._heard.pop(vehicle_id, None)
+        self._alt_m.pop(vehicle_id, None)
         return self._latest.pop(vehicle_id, None) is not None

@@ -28,7 +28,7 @@ import numpy as np
 from agent.beacons import BeaconNeighbourSource, BeaconPublisher
 from agent.clock import ClockOffsetEstimator, SkewVerdict
 from agent.config import AgentConfig
-from agent.mission import MissionError, MissionPlan, MissionProgress, covered
+from agent.mission import COVERAGE_M, MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
 from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
 from agent.security import Authority
@@ -125,6 +125,22 @@ class Agent:
 
     def own_ne(self) -> np.ndarray:
         return np.asarray(self.session.state.pos_ned_m[:2], dtype=float)
+
+    def altitude_m(self, pos_ned_m) -> float:
+        """Height above this vehicle's own estimated take-off ground (what it flies the mission altitude on)."""
+        return float((self.session.ground_z_ned_m or 0.0) - pos_ned_m[2])
+
+    def robots_nea(self, t_sw: float) -> np.ndarray:
+        """This vehicle and its fresh neighbours as (north, east, height above own take-off ground), the
+        coverage rule's input (agent.mission.covered); a neighbour that sends no height is nan: it covers
+        nothing."""
+        own = self.session.state.pos_ned_m
+        rows = [(own[0], own[1], self.altitude_m(own))]
+        for j, s in self.neighbours.latest().items():
+            if t_sw - s.stamp_s <= BEACON_FRESH_S:
+                alt = self.neighbours.altitude_m(j)
+                rows.append((s.pos_ned_m[0], s.pos_ned_m[1], math.nan if alt is None else alt))
+        return np.array(rows, dtype=float)
 
     # --- inputs from the transport ------------------------------------------------------------------
     def _on_ping(self, key: str, payload: bytes) -> None:  # transport thread
@@ -249,7 +265,8 @@ class Agent:
                     # it may not see a neighbour, or its clock is off: the others take full responsibility
                     mode = NeighbourMode.FALLBACK
                 self.beacons.publish(t_sw - max(0.0, age_s), pos_ned_m, vel_ned_mps, mode,
-                                     fresh_ids(self.neighbours.received_s(), t_sw, self._stale_s))
+                                     fresh_ids(self.neighbours.received_s(), t_sw, self._stale_s),
+                                     self.altitude_m(pos_ned_m))
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
@@ -435,8 +452,7 @@ class Agent:
             if np.linalg.norm(clipped - sub) > 1e-6:
                 self._event(now_s, "subgoal", f"subgoal {sub.round(2).tolist()} clipped to the mission area")
             self.session.goto(now_s, np.array([clipped[0], clipped[1], ground - self.plan.altitude_m]))
-        robots = np.array([own] + list(peers.values()))
-        text = self.progress.update(t_sw, robots)
+        text = self.progress.update(t_sw, self.robots_nea(t_sw))
         if text:
             self._event(now_s, "mission", text)
         if self.progress.outcome:
@@ -454,7 +470,7 @@ class Agent:
         run, though every daemon had judged them covered), else where it can stop."""
         goals = self.progress.goals_ne_m
         k = int(np.argmin(np.linalg.norm(goals - own_ne_m, axis=1))) if len(goals) else -1
-        if self.progress.outcome == "complete" and k >= 0 and covered(goals[k:k + 1], own_ne_m[None])[0]:
+        if self.progress.outcome == "complete" and k >= 0 and np.linalg.norm(goals[k] - own_ne_m) < COVERAGE_M:
             ground = self.session.ground_z_ned_m or 0.0
             self.session.goto(now_s, np.array([goals[k, 0], goals[k, 1], ground - self.plan.altitude_m]))
         else:
@@ -466,7 +482,7 @@ class Agent:
         sp = s.last_setpoint
         info = {"phase": s.phase.value, "rung": sp.rung.value if sp else "-", "mode": int(s.neighbour_mode()),
                 "n_m": round(float(st.pos_ned_m[0]), 3), "e_m": round(float(st.pos_ned_m[1]), 3),
-                "alt_m": round(float((s.ground_z_ned_m or 0.0) - st.pos_ned_m[2]), 3),
+                "alt_m": round(self.altitude_m(st.pos_ned_m), 3),
                 "battery_pct": float(st.battery_remaining_pct) if st.battery_remaining_pct == st.battery_remaining_pct
                 else -1.0,
                 "clock_bound_ms": round(1e3 * self._clock_bound, 2), "neighbours": len(self.neighbours.latest()),

@@ -293,12 +293,26 @@ def plan_from_task(task: str, n_agents: int, *, altitude_m: float = 2.0, time_li
 
 
 # --- progress, the same rule in every daemon ------------------------------------------------------
-def covered(goals_ne_m: np.ndarray, robots_ne_m: np.ndarray, c_m: float = COVERAGE_M) -> np.ndarray:
-    """Per goal: some robot within c (horizontal distance; altitudes are the mission's)."""
-    if len(robots_ne_m) == 0:
+def goal_distances_m(goals_ne_m: np.ndarray, robots_nea_m: np.ndarray, altitude_m: float) -> np.ndarray:
+    """(goals, robots) 3-D distances from each goal, at the mission's altitude, to each robot given as
+    (north, east, height above its own take-off ground); a robot whose height is not known (nan) is at
+    infinity: it covers nothing (docs/design.md §6: coverage is judged in 3-D)."""
+    g = np.asarray(goals_ne_m, dtype=float).reshape(-1, 2)
+    r = np.asarray(robots_nea_m, dtype=float)
+    if r.ndim != 2 or r.shape[1] != 3:
+        raise ValueError(f"robots must be (n, 3) rows of north, east, height; got shape {r.shape}")
+    d_ne = g[:, None, :] - r[None, :, :2]
+    d_up = r[None, :, 2] - altitude_m
+    d = np.sqrt(np.einsum("grk,grk->gr", d_ne, d_ne) + d_up * d_up)
+    return np.where(np.isnan(d), np.inf, d)
+
+
+def covered(goals_ne_m: np.ndarray, robots_nea_m: np.ndarray, altitude_m: float,
+            c_m: float = COVERAGE_M) -> np.ndarray:
+    """Per goal: some robot within c in 3-D (``goal_distances_m``)."""
+    if len(robots_nea_m) == 0:
         return np.zeros(len(goals_ne_m), dtype=bool)
-    d = np.linalg.norm(np.asarray(goals_ne_m)[:, None, :] - np.asarray(robots_ne_m)[None, :, :2], axis=-1)
-    return d.min(axis=1) < c_m
+    return goal_distances_m(goals_ne_m, robots_nea_m, altitude_m).min(axis=1) < c_m
 
 
 class MissionProgress:
@@ -318,12 +332,13 @@ class MissionProgress:
     def goals_ne_m(self) -> np.ndarray:
         return self.plan.stages[min(self.stage, len(self.plan.stages) - 1)].goals_ne_m
 
-    def update(self, t_s: float, robots_ne_m: np.ndarray) -> str | None:
-        """Returns an event text when the stage changes or the mission ends."""
+    def update(self, t_s: float, robots_nea_m: np.ndarray) -> str | None:
+        """``robots_nea_m``: (north, east, height above own take-off ground) per robot (``covered``). Returns an
+        event text when the stage changes or the mission ends."""
         if self.outcome:
             return None
         st = self.plan.stages[self.stage]
-        cov = covered(st.goals_ne_m, robots_ne_m)
+        cov = covered(st.goals_ne_m, robots_nea_m, self.plan.altitude_m)
         if cov.all():
             self._all_since = t_s if self._all_since is None else self._all_since
         else:

@@ -340,8 +340,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                 break
             if now >= next_print:
                 next_print = now + 0.5
-                _print_progress(progress, now - t0, plan, mon.stage, mon.goals3, mon.pos, mon.live_min_m,
-                                mon.statuses, n)
+                _print_progress(progress, now - t0, mon)
             time.sleep(0.05)
     except KeyboardInterrupt:
         interrupted = True
@@ -512,8 +511,9 @@ def spawn_layout(cfg: LaunchConfig) -> np.ndarray:
     return spawn_points(cfg.agents, cfg.seed, min_m=max(1.6, d_eff_m(cfg) + 0.2))
 
 
-def _print_progress(out, t: float, plan, stage: int, goals3, pos, live_min: float, statuses: dict, n: int) -> None:
-    d = np.linalg.norm(goals3[stage][:, None, :] - pos[None], axis=-1).min(axis=1)
+def _print_progress(out, t: float, mon: MissionMonitor) -> None:
+    statuses, n, live_min = mon.statuses, mon.n, mon.live_min_m
+    cov = mon.covered_now()
     phases: dict[str, int] = {}
     for s in statuses.values():
         phases[s.get("phase", "?")] = phases.get(s.get("phase", "?"), 0) + 1
@@ -522,7 +522,8 @@ def _print_progress(out, t: float, plan, stage: int, goals3, pos, live_min: floa
     missing = [v for v in range(1, n + 1) if v not in statuses]
     if missing:
         ph += " (not heard: " + (",".join(map(str, missing[:8])) + (",..." if len(missing) > 8 else "")) + ")"
-    print(f"\r[launch] t {t:6.1f} s  goals {int((d < COVERAGE_M).sum()):2d}/{len(d)} (stage {stage + 1}/{len(goals3)})"
+    stage = f"stage {mon.stage + 1}/{len(mon.plan.stages)}"
+    print(f"\r[launch] t {t:6.1f} s  goals {int(cov.sum()):2d}/{len(cov)} ({stage})"
           f"  min sep {md_text:>7}  agents {len(statuses)}/{n} {ph}   ",
           end="", file=out, flush=True)
 

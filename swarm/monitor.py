@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent.config import JOIN_TIMEOUT_S
-from agent.mission import COVERAGE_M, MissionPlan
+from agent.mission import COVERAGE_M, MissionPlan, covered, goal_distances_m
 
 DOWN_PHASES = ("landed", "ready", "preflight_failed", "estop", "observe_only")
 AIRBORNE_PHASES = ("takeoff", "flying", "landing")
@@ -63,8 +63,6 @@ class MissionMonitor:
         self.judge_on_estimate = judge_on_estimate
         self.pos = np.array(spawn_pos_ned_m, dtype=float)  # ground truth, the swarm's (every host's share)
         self.est = self.pos.copy()  # each vehicle's own estimate (judge_on_estimate only)
-        self.goals3 = [np.column_stack([s.goals_ne_m, np.full(len(s.goals_ne_m), -plan.altitude_m)])
-                       for s in plan.stages]
         self.stage = 0
         self.statuses: dict[int, dict] = {}
         self.live_min_m = math.inf  # min separation over the truth fed in (20 Hz across hosts)
@@ -145,31 +143,39 @@ class MissionMonitor:
                 or now_s - self._landing_since > cfg.landing_timeout_s)
         return MonitorStep(send_land=land, stop=stop)
 
-    def _judged_estimate(self) -> np.ndarray:
-        """Each vehicle as it knows itself: its beacon's north and east, and the altitude above its own estimated
-        take-off ground that its status reports, which is what it flies to. An estimate's z carries the take-off
-        bias (PX4 SIH: -0.54 to +0.42 m on one stress run), so on z alone no goal was ever within c in 3-D
-        while every vehicle was within 0.11 m horizontally (docs/agent.md)."""
-        judged = self.est.copy()
+    def _judged(self) -> np.ndarray:
+        """Each vehicle as (north, east, height above its take-off ground), the coverage rule's input
+        (agent.mission.covered). On truth: the simulator's flat ground is z = 0. On the estimate: each vehicle as
+        it knows itself, its beacon's north and east and the height its status reports, which is what it flies
+        to. An estimate's z carries the take-off bias (PX4 SIH: -0.54 to +0.42 m on one stress run), so on z alone
+        no goal was ever within c in 3-D while every vehicle was within 0.11 m horizontally (docs/agent.md)."""
+        if not self.judge_on_estimate:
+            return np.column_stack([self.pos[:, :2], -self.pos[:, 2]])
+        judged = np.column_stack([self.est[:, :2], -self.est[:, 2]])
         for v, info in self.statuses.items():
             alt = info.get("alt_m")
             if 1 <= v <= self.n and info.get("phase") in AIRBORNE_PHASES and isinstance(alt, (int, float)) \
                     and math.isfinite(alt):
-                judged[v - 1, 2] = -float(alt)
+                judged[v - 1, 2] = float(alt)
         return judged
 
+    def covered_now(self) -> np.ndarray:
+        """Per goal of the current stage: covered now, by the rule the run is judged on."""
+        return covered(self.plan.stages[self.stage].goals_ne_m, self._judged(), self.plan.altitude_m)
+
     def _judge_coverage(self, t: float) -> None:
-        judged = self._judged_estimate() if self.judge_on_estimate else self.pos
-        d = np.linalg.norm(self.goals3[self.stage][:, None, :] - judged[None], axis=-1)
+        goals = self.plan.stages[self.stage].goals_ne_m
+        d = goal_distances_m(goals, self._judged(), self.plan.altitude_m)
         if not (d.min(axis=1) < COVERAGE_M).all():
             return
-        if self.stage + 1 < len(self.goals3):
+        if self.stage + 1 < len(self.plan.stages):
             self.stage += 1
             return
         self.covered_at = t
         # the true distance from each goal to the vehicle that covers it on the estimate
         who = d.argmin(axis=1)
-        true_d = np.linalg.norm(self.goals3[self.stage] - self.pos[who], axis=1)
+        truth = np.column_stack([self.pos[:, :2], -self.pos[:, 2]])
+        true_d = goal_distances_m(goals, truth, self.plan.altitude_m)[np.arange(len(goals)), who]
         self.truth_goal_distance_max_m = round(float(true_d.max()), 3)
 
     def _end_reason(self, now_s: float, t: float, agents_exited: int) -> str | None:
@@ -209,9 +215,10 @@ class MissionMonitor:
         lost mid-mission leaves goals uncovered, and the report names them), with the nearest one's distance."""
         if self.covered_at is not None or self.pos_at_end is None:
             return []
-        goals = self.goals3[-1]
-        d = np.linalg.norm(goals[:, None] - self.pos_at_end[None], axis=-1).min(axis=1)
-        return [{"goal": int(k), "ne_m": goals[k, :2].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
+        goals = self.plan.stages[-1].goals_ne_m
+        truth = np.column_stack([self.pos_at_end[:, :2], -self.pos_at_end[:, 2]])
+        d = goal_distances_m(goals, truth, self.plan.altitude_m).min(axis=1)
+        return [{"goal": int(k), "ne_m": goals[k].round(2).tolist(), "nearest_m": round(float(d[k]), 2)}
                 for k in np.flatnonzero(d >= COVERAGE_M)]
 
     def coverage(self) -> dict:

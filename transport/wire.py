@@ -5,9 +5,11 @@ keys. ``decode`` enforces limits (size, shapes, finite values, ranges, and that 
 vehicle id in the payload equals the id in the key) and raises :class:`WireError` with a
 ``kind`` the receiver counts; nothing malformed gets past it.
 
+hd: the ids the sender hears; al: its height above its own take-off ground (m).
+
 | type | body keys | stream |
 |---|---|---|
-| beacon | id, seq, t (swarm s), p (3 f, swarm NED m), v (3 f, m/s), mode; hd (ids heard, opt.) | 20 Hz beacon |
+| beacon | id, seq, t (swarm s), p (3 f, swarm NED m), v (3 f, m/s), mode; hd, al (optional) | 20 Hz beacon |
 | emb | id, round, layer, seq, t, h (F float32 as bytes) | GATP embeddings |
 | status | id, seq, t, state, info (small map) | health, telemetry |
 | ping / pong | id, seq, t, to; pong adds ts (ping's t), tr (receiver time) | clock offset, keyed `ping/<to>` |
@@ -52,9 +54,13 @@ class Beacon:
     vel_ned_mps: tuple[float, float, float]
     mode: int
     heard: tuple[int, ...] = ()  # the vehicles whose beacons the sender hears now (docs/design.md §9, silence)
+    # the sender's height above its own estimated take-off ground (None: not sent): coverage is judged in 3-D on
+    # it (docs/design.md §6); p's z carries the estimate's take-off bias, this does not
+    alt_m: float | None = None
 
 
 MAX_HEARD = 256
+MAX_ALT_M = 10000.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +138,8 @@ def encode(rec) -> bytes:
                 "v": list(map(float, rec.vel_ned_mps)), "mode": rec.mode}
         if rec.heard:
             body["hd"] = list(map(int, rec.heard))
+        if rec.alt_m is not None:
+            body["al"] = float(rec.alt_m)
     elif isinstance(rec, Embedding):
         body = {"id": rec.vehicle_id, "round": rec.round_id, "layer": rec.layer, "seq": rec.seq, "t": rec.stamp_s,
                 "h": np.ascontiguousarray(rec.h, dtype="<f4").tobytes()}
@@ -258,8 +266,11 @@ def _beacon(b: dict) -> Beacon:
         raise WireError("shape", f"'hd' must be a list of at most {MAX_HEARD} vehicle ids")
     if any(isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= MAX_ID for v in heard):
         raise WireError("range", "'hd' must hold vehicle ids")
+    alt_m = _get(b, "al", float) if "al" in b else None
+    if alt_m is not None and not -MAX_ALT_M <= alt_m <= MAX_ALT_M:
+        raise WireError("range", f"'al' {alt_m} m out of range")
     return Beacon(_vid(b), _get(b, "seq", int), _get(b, "t", float), _vec3(b, "p"), _vec3(b, "v"), mode,
-                  tuple(heard))
+                  tuple(heard), alt_m)
 
 
 def _embedding(b: dict) -> Embedding:

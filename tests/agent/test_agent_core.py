@@ -97,6 +97,26 @@ def test_takes_off_on_a_mission_flies_it_and_holds_when_complete():
     lp.run(5.0)
     err = np.linalg.norm(lp.fl.world.truth.pos_ned_m - [[8, 5, -2], [8, 9, -2]], axis=1)  # ground at z = 0
     assert err.max() < 0.1, err
+    # coverage was judged in 3-D: each daemon sees itself and its neighbour with the height its beacon carries
+    for i, a in enumerate(lp.agents):
+        robots = a.robots_nea(lp.fl.now_s)
+        assert robots.shape == (2, 3) and np.abs(robots[:, 2] - 2.0).max() < 0.1, robots
+        assert np.abs(robots[0, :2] - [[8, 5], [8, 9]][i]).max() < 0.1
+
+
+def test_a_stage_is_not_covered_by_a_vehicle_flying_over_its_goal():
+    """docs/design.md §6: within c in 3-D. Both vehicles on their goals horizontally, one 0.5 m above its
+    altitude (as the barrier leaves a vehicle that climbed over a neighbour): the daemons judged in 2-D before
+    and called the mission complete."""
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)])
+    lp.mission([(8.0, 5.0), (8.0, 9.0)], time_limit_s=25.0)
+    assert lp.run(20.0, until=lambda: all(lp.phase(i) is Phase.FLYING for i in range(2)))
+    high = lp.agents[1]
+    real_altitude = high.altitude_m
+    high.altitude_m = lambda pos_ned_m: real_altitude(pos_ned_m) + 0.5  # what it beacons: 0.5 m over its goal
+    lp.run(20.0, until=lambda: any(a.mission_done for a in lp.agents))
+    assert not any(a.mission_done for a in lp.agents)  # both daemons: vehicle 2 does not cover its goal
+    assert abs(lp.agents[0].robots_nea(lp.fl.now_s)[1, 2] - 2.5) < 0.1
 
 
 class ShortPlanner(HungarianPlanner):

@@ -84,16 +84,38 @@ def test_progress_advances_stages_on_coverage_and_times_out_naming_what_was_left
     plan = plan_from_task("sequence", 2, stages=[{"task": "circle", "goals": 2, "time_limit_s": 10},
                                                  {"task": "circle", "goals": 2, "radius_m": 6.0, "time_limit_s": 5}])
     pr = MissionProgress(plan, started_s=0.0, hold_s=1.0)
-    g0 = plan.stages[0].goals_ne_m
-    assert pr.update(1.0, g0 + 0.05) is None  # covered, but not yet held for 1 s
-    text = pr.update(2.1, g0 + 0.05)
+    at_alt = np.full((2, 1), plan.altitude_m)
+    g0 = np.hstack([plan.stages[0].goals_ne_m + 0.05, at_alt])
+    assert pr.update(1.0, g0) is None  # covered, but not yet held for 1 s
+    text = pr.update(2.1, g0)
     assert "stage 0" in text and "covered" in text and pr.stage == 1
-    away = np.array([[0.0, 0.0], [1.0, 1.0]])
+    away = np.array([[0.0, 0.0, 2.0], [1.0, 1.0, 2.0]])
     assert pr.update(5.0, away) is None
     text = pr.update(7.2, away)
     assert "timed out" in text and pr.outcome == "timeout"
     assert pr.stage_results[1]["uncovered_goals"] == [0, 1]
     assert pr.stage_results[0]["covered"] and pr.stage_results[0]["time_s"] == pytest.approx(1.0)
+
+
+def test_coverage_is_judged_in_3d_so_a_vehicle_over_its_goal_or_of_unknown_height_covers_nothing():
+    """docs/design.md §6: within c in 3-D. The daemons judged in 2-D before, and said a circle was complete
+    with vehicles 0.3-1.8 m above their goals (pushed up by the barrier), which the launcher's monitor then
+    never saw covered."""
+    from agent.mission import covered, goal_distances_m
+
+    goals = np.array([[0.0, 0.0], [3.0, 0.0]])
+    on = np.array([[0.05, 0.0, 2.0], [3.0, 0.1, 2.1]])
+    assert covered(goals, on, 2.0).all()
+    assert goal_distances_m(goals, on, 2.0)[1, 1] == pytest.approx(np.hypot(0.1, 0.1))
+    over = on + [0.0, 0.0, 0.25]  # horizontally on the goals, 0.25 m too high
+    assert not covered(goals, over, 2.0).any()
+    unknown = on.copy()
+    unknown[1, 2] = np.nan  # a neighbour that sent no height
+    assert covered(goals, unknown, 2.0).tolist() == [True, False]
+    assert not covered(goals, np.zeros((0, 3)), 2.0).any()
+    for flat in (on[:, :2], np.zeros((3, 2))):  # 2-D robots: refused, never judged horizontally by accident
+        with pytest.raises(ValueError, match="north, east, height"):
+            covered(goals, flat, 2.0)
 
 
 def test_a_mission_names_its_vehicles_on_the_wire_and_bad_lists_are_refused():

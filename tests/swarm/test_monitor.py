@@ -25,8 +25,10 @@ def test_active_at_altitude_then_covered_then_ends_and_lands_until_everyone_is_d
     assert m.active_at is None
     m.on_truth(list(enumerate(at_altitude(goals + 3.0))))  # at altitude, away from the goals
     assert not m.step(102.0, 0).ended and m.active_at == pytest.approx(2.0)
+    m.on_truth(list(enumerate(at_altitude(goals + 0.05, alt=2.25))))  # on the goals, 0.25 m too high: in 3-D, not
+    assert not m.step(103.0, 0).ended and m.covered_at is None and not m.covered_now().any()
     m.on_truth(list(enumerate(at_altitude(goals + 0.05))))
-    assert not m.step(104.0, 0).ended and m.covered_at == pytest.approx(4.0)
+    assert not m.step(104.0, 0).ended and m.covered_at == pytest.approx(4.0) and m.covered_now().all()
     s = m.step(106.5, 0)
     assert s.ended == "covered" and s.send_land and not s.stop
     assert not m.step(107.0, 0).send_land and m.step(108.6, 0).send_land  # repeated every 2 s

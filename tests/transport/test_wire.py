@@ -26,6 +26,7 @@ from transport.wire import (
 RECORDS = [
     Beacon(3, 17, 1700000000.25, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), 1),
     Beacon(3, 18, 1700000000.3, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), 1, (1, 2, 7)),  # with the ids it hears
+    Beacon(3, 19, 1700000000.35, (1.0, 2.0, -3.0), (0.1, 0.0, 0.0), 1, (), 2.45),  # and its height above ground
     Embedding(4, 120, 1, 9, 1700000000.5, np.arange(64, dtype=np.float32)),
     Status(2, 5, 12.0, "mission", {"clock_offset_bound_ms": 3.5, "armed": True}),
     Ping(1, 2, 3.0, 7),
@@ -67,6 +68,9 @@ def test_id_in_key_must_match_payload():
     ({"hd": list(range(300))}, "shape"),
     ({"hd": [1, -2]}, "range"),
     ({"hd": [1, True]}, "range"),
+    ({"al": float("nan")}, "non_finite"),
+    ({"al": 1e6}, "range"),
+    ({"al": "2.0"}, "malformed"),
 ])
 def test_bad_beacons(body_patch, kind):
     body = {"id": 3, "seq": 1, "t": 1.0, "p": [0.0, 0.0, 0.0], "v": [0.0, 0.0, 0.0], "mode": 1}
