@@ -206,10 +206,37 @@ class SecuritySection:
     # where the last accepted sequence number per operator is kept across restarts; "": the state directory
     # ($STATE_DIRECTORY, else ~/.local/state/swarmd)/replay-<swarm>-<id>.json
     replay_state: str = ""
+    # the swarm's TLS (``swarmd keys init`` / ``issue``, docs/security.md#transport): Zenoh over mutual TLS with
+    # this CA only, and on every link the access-control list (vehicle K puts only its own streams; missions and
+    # commands only from the operators named here). All three files or none; none: plain TCP, where anyone who
+    # reaches an endpoint is heard
+    ca_cert: str = ""
+    cert: str = ""
+    key: str = ""
+    tls_operators: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        from transport.pki import PkiError, common_name
+
         if not 1.0 <= self.window_s <= 3600.0:
             raise ValueError("window_s must be in [1, 3600] s")
+        given = [bool(self.ca_cert), bool(self.cert), bool(self.key)]
+        if any(given) and not all(given):
+            raise ValueError("ca_cert, cert and key: give all three (the swarm's TLS) or none")
+        if self.tls_operators and not all(given):
+            raise ValueError("tls_operators needs the swarm's TLS (ca_cert, cert, key)")
+        for name in self.tls_operators:
+            try:
+                common_name("x", "operator", name)
+            except PkiError as e:
+                raise ValueError(f"tls_operators: {e}") from None
+
+    @property
+    def tls_files(self):
+        """transport.pki.TlsFiles, or None without TLS."""
+        from transport.pki import TlsFiles
+
+        return TlsFiles(self.ca_cert, self.cert, self.key) if self.ca_cert else None
 
 
 @dataclass(frozen=True)
@@ -242,6 +269,15 @@ class AgentConfig:
             raise ValueError("altitude_m must be in [0.5, 120] m")
         if not math.isfinite(self.clock_offset_s) or abs(self.clock_offset_s) > 10:
             raise ValueError("clock_offset_s must be within +-10 s")
+        if self.security.tls_files is not None and self.transport.backend == "zenoh":
+            t = self.transport
+            plain = [e for e in t.listen + t.connect if not e.startswith("tls/")]
+            if plain:
+                raise ValueError(f"transport: endpoint {plain[0]!r} is not TLS; with [security] ca_cert, cert and "
+                                 "key every endpoint is tls/HOST:PORT")
+            if t.multicast_scouting:
+                raise ValueError("transport.multicast_scouting must be false with the swarm's TLS: list the peers' "
+                                 "tls/ endpoints")
 
     @property
     def sysid(self) -> int:

@@ -543,13 +543,33 @@ def open_transport(cfg: AgentConfig):
     from transport.backend import SessionConfig, open_backend
 
     t = cfg.transport
+    tls, acl = transport_security(cfg)
     backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
                                          multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
-                                         hub=cfg.swarm))
+                                         hub=cfg.swarm, tls=tls, acl_json=acl))
     # where it listens is what its peers are told: a loopback address here is unreachable from other hosts
     log.info("agent %d: transport %s, listening on %s, connecting to %s, multicast scouting %s", cfg.id, t.backend,
              ", ".join(t.listen) or "-", ", ".join(t.connect) or "-", "on" if t.multicast_scouting else "off")
+    if t.backend == "zenoh":
+        if tls is None:
+            log.warning("agent %d: Zenoh is plain TCP: any process that reaches an endpoint can put beacons and "
+                        "embeddings (docs/security.md#transport: [security] ca_cert, cert, key)", cfg.id)
+        else:
+            log.info("agent %d: Zenoh over mutual TLS with %s; ACL on every link; operators %s", cfg.id,
+                     cfg.security.ca_cert, ", ".join(cfg.security.tls_operators) or "none (no mission or command "
+                                                                                     "can reach this vehicle)")
     return impaired(cfg, backend, time.monotonic)
+
+
+def transport_security(cfg: AgentConfig) -> tuple[object | None, str]:
+    """The TLS files and the ACL this daemon's Zenoh runs with, checked to be this vehicle's on this swarm
+    (transport.pki.PkiError, one line naming the file and why: the daemon does not start half-secured).
+    (None, ""): plain TCP."""
+    from transport.pki import session_security
+
+    if cfg.transport.backend != "zenoh":
+        return None, ""
+    return session_security(cfg.security.tls_files, cfg.swarm, "vehicle", str(cfg.id), cfg.security.tls_operators)
 
 
 def impaired(cfg: AgentConfig, backend, clock):
@@ -587,7 +607,13 @@ def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
 async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False,
                     shutdown_trigger=None) -> int:
     """The daemon. ``shutdown_trigger``: an awaitable factory that replaces SIGINT/SIGTERM (tests, embedding)."""
-    backend = open_transport(cfg)
+    from transport.pki import PkiError
+
+    try:
+        backend = open_transport(cfg)
+    except PkiError as e:
+        print(f"swarmd agent: security: {e}", file=sys.stderr)
+        return 2
     try:
         planner = make_planner(cfg, backend)
         if cfg.planner.off_loop:  # the live loop flies while the planner thinks (the lockstep harness calls it inline)

@@ -1,8 +1,13 @@
-"""``swarmd keys``: the operator keys that sign missions and commands (docs/security.md).
+"""``swarmd keys``: the swarm's TLS certificates and the operator keys that sign missions and commands
+(docs/security.md).
 
-    swarmd keys operator --name alice --dir /etc/swarmd/operators   # alice.key (0600) and alice.pub
+    swarmd keys init --swarm lab --dir pki               # the swarm's CA: ca.pem, ca.key (0600: keep it offline)
+    swarmd keys issue --vehicle 3 --dir pki              # vehicle-3.pem, vehicle-3.key: [security] of drone 3
+    swarmd keys issue --operator alice --dir pki         # operator-alice.pem/.key: swarmd mission --tls-*
+    swarmd keys list --dir pki                           # who holds a certificate, and until when
+    swarmd keys operator --name alice --dir operators    # alice.key (0600) and alice.pub: signs what alice sends
 
-The private key stays with the operator (``swarmd mission --key``, ``swarmd command --key``); every drone
+The signing key stays with the operator (``swarmd mission --key``, ``swarmd command --key``); every drone
 lists the public key under ``[security] operator_keys``.
 """
 
@@ -15,13 +20,32 @@ import sys
 def main(argv: list[str]) -> int:
     from transport.signing import SigningKeyError, write_operator_key
 
-    p = argparse.ArgumentParser(prog="swarmd keys", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="swarmd keys", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter,
+                                epilog=__doc__.split("\n\n", 1)[1])
     sub = p.add_subparsers(dest="what", required=True)
-    op = sub.add_parser("operator", help="a new operator key pair")
+    init = sub.add_parser("init", help="the swarm's CA (TLS)")
+    init.add_argument("--swarm", required=True)
+    iss = sub.add_parser("issue", help="a TLS certificate and key from the swarm's CA")
+    who = iss.add_mutually_exclusive_group(required=True)
+    who.add_argument("--vehicle", type=int, help="a vehicle's id")
+    who.add_argument("--operator", help="an operator's name")
+    who.add_argument("--sim", action="store_true", help="the simulator (may put ground truth)")
+    iss.add_argument("--days", type=int, default=365, help="validity (default 365)")
+    lst = sub.add_parser("list", help="the certificates in the folder")
+    op = sub.add_parser("operator", help="a new operator signing key pair (Ed25519)")
     op.add_argument("--name", required=True, help="the operator's name, carried in every record it signs")
-    op.add_argument("--dir", default=".", help="where to write NAME.key and NAME.pub")
-    op.add_argument("--force", action="store_true", help="replace existing files")
+    for q in (init, iss, lst, op):
+        q.add_argument("--dir", default=".", help="the folder (default: here)")
+    for q in (init, iss, op):
+        q.add_argument("--force", action="store_true", help="replace existing files")
     a = p.parse_args(argv)
+    if a.what != "operator":
+        try:
+            return _pki(a)
+        except (ValueError, OSError) as e:  # PkiError, and a bad swarm or operator name: one line
+            print(f"swarmd keys: {e}", file=sys.stderr)
+            return 2
     try:
         priv, pub = write_operator_key(a.dir, a.name, force=a.force)
     except (SigningKeyError, OSError) as e:
@@ -29,4 +53,26 @@ def main(argv: list[str]) -> int:
         return 2
     print(f"swarmd keys: wrote {priv} (private, 0600: keep it with the operator) and {pub} (list it under "
           f"[security] operator_keys on every drone)")
+    return 0
+
+
+def _pki(a) -> int:
+    from transport import pki
+
+    if a.what == "init":
+        pem, key = pki.init_ca(a.dir, a.swarm, force=a.force)
+        print(f"swarmd keys: wrote {pem} (every peer's [security] ca_cert) and {key} (the CA's key, 0600: keep it "
+              f"offline, it issues every identity of swarm {a.swarm!r})")
+        return 0
+    if a.what == "issue":
+        if a.vehicle is not None:
+            files = pki.issue(a.dir, "vehicle", str(a.vehicle), days=a.days, force=a.force)
+        elif a.operator:
+            files = pki.issue(a.dir, "operator", a.operator, days=a.days, force=a.force)
+        else:
+            files = pki.issue(a.dir, "sim", days=a.days, force=a.force)
+        print(f"swarmd keys: wrote {files.cert} and {files.key} (0600), issued by {files.ca_cert}")
+        return 0
+    for row in pki.list_certificates(a.dir):
+        print(f"{row['file']:28s} {row['name']:40s} until {row['until']}{'  EXPIRED' if row['expired'] else ''}")
     return 0

@@ -18,11 +18,19 @@ import time
 
 def _session(args):
     from transport.backend import SessionConfig, open_backend
+    from transport.pki import TlsFiles, session_security
 
     if not (args.peer or args.listen or args.scout):
         raise ValueError("give --peer ENDPOINT (a daemon's or a router's), --listen, or --scout")
+    tls, acl = None, ""
+    given = [args.tls_ca, args.tls_cert, args.tls_key]
+    if any(given):
+        if not all(given):
+            raise ValueError("--tls-ca, --tls-cert and --tls-key: give all three (the swarm's TLS) or none")
+        # PkiError (a ValueError): one line naming the file; this process accepts the vehicles' own streams
+        tls, acl = session_security(TlsFiles(*given), args.swarm, "operator")
     return open_backend(SessionConfig(listen=tuple(args.listen), connect=tuple(args.peer),
-                                      multicast_scouting=args.scout, lease_ms=1000))
+                                      multicast_scouting=args.scout, lease_ms=1000, tls=tls, acl_json=acl))
 
 
 def _signer(args):
@@ -42,6 +50,9 @@ def _common(p: argparse.ArgumentParser, *, signs: bool = True) -> None:
     p.add_argument("--peer", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)")
     p.add_argument("--listen", action="append", default=[])
     p.add_argument("--scout", action="store_true", help="find the swarm by multicast scouting")
+    p.add_argument("--tls-ca", default="", help="the swarm's CA certificate (swarmd keys init), for a swarm on TLS")
+    p.add_argument("--tls-cert", default="", help="this operator's certificate (swarmd keys issue --operator)")
+    p.add_argument("--tls-key", default="", help="this operator's TLS private key")
     p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for acknowledgements")
 
 

@@ -190,11 +190,13 @@ async def beacons_only(backend, swarm: str, vehicle_id: int, hz: float, start_at
 
 
 def run_nodes(workdir, bundle, robots, goals, port: int, *, rounds: int = 2, extra=None, crashed=(),
-              timeout_s: float = 120.0, startup_s: float | None = None) -> tuple[list[dict], list[int]]:
+              timeout_s: float = 120.0, startup_s: float | None = None,
+              secured: bool = False) -> tuple[list[dict], list[int]]:
     """Run one ``python -m bench.round_node`` process per robot over Zenoh on 127.0.0.1 (node 0 listens
     on ``port``, the others connect to it), all starting on the same round boundary once every process
-    is up. ``extra(i, start_at) -> [args]`` adds per-node arguments. Returns the outputs of the nodes
-    not in ``crashed`` and every return code; a node that fails raises with its stderr."""
+    is up. ``extra(i, start_at) -> [args]`` adds per-node arguments. ``secured``: over mutual TLS with a
+    throwaway CA and the daemons' ACL (docs/security.md#transport). Returns the outputs of the nodes not in
+    ``crashed`` and every return code; a node that fails raises with its stderr."""
     import subprocess
     from pathlib import Path
 
@@ -204,12 +206,21 @@ def run_nodes(workdir, bundle, robots, goals, port: int, *, rounds: int = 2, ext
     n = len(robots)
     start_at = time.time() + (4.0 + 0.8 * n if startup_s is None else startup_s)
     procs = []
+    tls: dict[int, list[str]] = {}
+    if secured:
+        from transport.pki import init_ca, issue
+
+        init_ca(work / "pki", "test", days=1, force=True)
+        for i in range(n):
+            f = issue(work / "pki", "vehicle", str(i + 1), days=1, force=True)
+            tls[i] = ["--tls", f.ca_cert, f.cert, f.key]
+    scheme = "tls" if secured else "tcp"
     try:
         for i in range(n):
-            ep = ["--listen", f"tcp/127.0.0.1:{port}"] if i == 0 else ["--connect", f"tcp/127.0.0.1:{port}"]
+            ep = ["--listen", f"{scheme}/127.0.0.1:{port}"] if i == 0 else ["--connect", f"{scheme}/127.0.0.1:{port}"]
             cmd = [sys.executable, "-m", "bench.round_node", "--id", str(i), "--bundle", str(bundle), "--scenario",
                    str(scen), "--rounds", str(rounds), "--out", str(work / f"node{i}.json"), *ep,
-                   "--start-at", str(start_at), *(extra(i, start_at) if extra else [])]
+                   "--start-at", str(start_at), *tls.get(i, []), *(extra(i, start_at) if extra else [])]
             procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
         deadline = time.monotonic() + timeout_s
         for p in procs:
@@ -253,13 +264,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--beacons-only", type=float, metavar="HZ",
                    help="no rounds: beacons at HZ from --start-at for --duration s (benchmark)")
     p.add_argument("--duration", type=float, default=10.0)
+    p.add_argument("--tls", nargs=3, metavar=("CA", "CERT", "KEY"),
+                   help="the swarm's TLS with this node's vehicle certificate (its wire id is --id + 1, as vehicle "
+                        "ids start at 1), and the ACL a daemon enforces")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     scen = json.loads(open(args.scenario).read())
     robots, goals = np.array(scen["robots"]), np.array(scen["goals"])
-    backend = open_backend(SessionConfig(listen=tuple(args.listen), connect=tuple(args.connect), lease_ms=1000))
+    from transport.pki import TlsFiles, session_security
+
+    wire_id = args.id + 1 if args.tls else args.id
+    tls, acl = session_security(TlsFiles(*args.tls) if args.tls else None, args.swarm, "vehicle", str(wire_id))
+    backend = open_backend(SessionConfig(listen=tuple(args.listen), connect=tuple(args.connect), lease_ms=1000,
+                                         tls=tls, acl_json=acl))
     if args.beacons_only:
-        res = asyncio.run(beacons_only(backend, args.swarm, args.id, args.beacons_only,
+        res = asyncio.run(beacons_only(backend, args.swarm, wire_id, args.beacons_only,
                                        args.start_at if args.start_at is not None else time.time(), args.duration))
         with open(args.out, "w") as f:
             json.dump({"id": args.id, **res}, f)
@@ -268,10 +287,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.delay or args.jitter or args.loss:
         from transport.impair import Impaired, LinkImpairment
 
-        backend = Impaired(backend, args.id, {"emb": LinkImpairment(args.delay, args.jitter, args.loss)},
+        backend = Impaired(backend, wire_id, {"emb": LinkImpairment(args.delay, args.jitter, args.loss)},
                            time.monotonic, seed=args.seed)
     rt = GatpRuntime.load(args.bundle)
-    node = RoundNode(backend, args.swarm, args.id, rt, RoundConfig(period_s=args.period,
+    node = RoundNode(backend, args.swarm, wire_id, rt, RoundConfig(period_s=args.period,
                                                                    layer_deadline_s=args.deadline),
                      swarm_clock=lambda: time.time() + args.clock_offset, bridge=args.bridge)
     node.die_at_s = args.die_at

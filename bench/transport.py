@@ -9,6 +9,9 @@ paper's 26.04 ms is), one-way message latency (receiver's arrival minus sender's
 same clock), GATP inference per round, total round time, layer deadline misses, CPU per
 daemon and loop wake-ups per second.
 
+A last row runs the first bridge again over mutual TLS with the swarm's CA and the ACL every daemon
+enforces (docs/security.md#transport): what securing the transport costs, in the same run.
+
 Part 2: pose beacons alone at 10, 20 and 50 Hz, every daemon publishing its own and
 draining everyone's at that rate: CPU per daemon and the share of beacons delivered.
 """
@@ -30,7 +33,7 @@ def _q(values, p):
     return round(float(np.percentile(values, p)), 3) if len(values) else None
 
 
-def _rounds(bridge: str, args, bundle: str, port: int) -> dict:
+def _rounds(bridge: str, args, bundle: str, port: int, secured: bool = False) -> dict:
     from bench.round_node import run_nodes
 
     rng = np.random.default_rng(args.seed)
@@ -39,7 +42,7 @@ def _rounds(bridge: str, args, bundle: str, port: int) -> dict:
         out, _ = run_nodes(tmp, bundle, robots, goals, port, rounds=args.rounds,
                            timeout_s=60 + args.rounds * args.period * 2 + 2 * args.agents,
                            extra=lambda i, _: ["--bridge", bridge, "--period", str(args.period),
-                                               "--deadline", str(args.deadline)])
+                                               "--deadline", str(args.deadline)], secured=secured)
     layers = [s for node in out for r in node["results"] for s in r["layers"]]
     comm = [1e3 * s["comm_delay_s"] for s in layers]
     lat = [v for node in out for v in node["msg_latency_ms"]]
@@ -48,7 +51,8 @@ def _rounds(bridge: str, args, bundle: str, port: int) -> dict:
     cpu = [node["window"]["cpu_pct_of_core"] for node in out if node["window"]]
     wake = [node["window"]["wakeups_per_s"] for node in out if node["window"]]
     rejected = sum(sum(node["rejected"].values()) for node in out)
-    return {"bridge": bridge, "agents": args.agents, "rounds_per_agent": args.rounds,
+    return {"bridge": bridge, "transport": "TLS + ACL" if secured else "plain TCP", "agents": args.agents,
+            "rounds_per_agent": args.rounds,
             "rounds_completed": sum(len(node["results"]) for node in out), "layers": len(layers),
             "layers_full_fraction": round(float(np.mean([s["received"] == s["expected"] for s in layers])), 4),
             "layer_deadline_misses": int(sum(s["timed_out"] for s in layers)),
@@ -80,15 +84,15 @@ def _table(rounds: list[dict], beacons: list[dict]) -> str:
     f = lambda r, k: f"{r[k + '_median']} / {r[k + '_p99']}"
     lines = [f"GATP rounds, {rounds[0]['agents'] if rounds else '?'} daemons on this machine (median / p99; "
              "paper Table I on board beside)", "",
-             "| bridge | layers | full neighbour set | deadline misses | comm delay per layer (ms) "
+             "| bridge | transport | layers | full neighbour set | deadline misses | comm delay per layer (ms) "
              "| one-way message (ms) | inference per round (ms) | round time (ms) | CPU per daemon (% core) "
-             "| wake-ups/s |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "| wake-ups/s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rounds:
-        lines.append(f"| {r['bridge']} | {r['layers']} | {100 * r['layers_full_fraction']:.1f} % "
+        lines.append(f"| {r['bridge']} | {r['transport']} | {r['layers']} | {100 * r['layers_full_fraction']:.1f} % "
                      f"| {r['layer_deadline_misses']} | {f(r, 'comm_delay_ms')} | {f(r, 'msg_latency_ms')} "
                      f"| {f(r, 'inference_ms')} | {f(r, 'round_ms')} | {r['cpu_pct_of_core_per_daemon_median']} "
                      f"(max {r['cpu_pct_of_core_per_daemon_max']}) | {r['wakeups_per_s_median']} |")
-    lines.append(f"| paper (ROS 2, WiFi, on board) | | | | {PAPER['comm_delay_ms']} | | {PAPER['inference_ms']} "
+    lines.append(f"| paper (ROS 2, WiFi, on board) | | | | | {PAPER['comm_delay_ms']} | | {PAPER['inference_ms']} "
                  f"| {PAPER['round_ms']} | | |")
     lines += ["", "Pose beacons alone (each daemon publishes its own, drains everyone's at the same rate)", "",
               "| rate (Hz) | CPU per daemon, median (% core) | max | beacons delivered (worst daemon) |",
@@ -110,6 +114,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--period", type=float, default=0.5, help="planning period T_plan, s")
     p.add_argument("--deadline", type=float, default=0.1, help="layer deadline, s (docs/design.md §5 default)")
     p.add_argument("--bridges", default="poll,callback")
+    p.add_argument("--no-secured", action="store_true",
+                   help="skip the secured row (the first bridge again over mutual TLS with the daemons' ACL)")
     p.add_argument("--beacon-rates", default="10,20,50", help="Hz, comma separated")
     p.add_argument("--beacon-duration", type=float, default=15.0, help="measurement window per rate, s")
     p.add_argument("--bundle", help="model bundle (default: the shipped GATP-f1)")
@@ -139,11 +145,12 @@ def main(argv: list[str]) -> int:
     port = args.base_port
     rounds, beacons = [], []
     t0 = time.monotonic()
-    for b in bridges:
+    variants = [(b, False) for b in bridges] + ([] if args.no_secured else [(bridges[0], True)])
+    for b, secured in variants:
         eta = 6 + 0.8 * args.agents + args.rounds * args.period
-        print(f"[bench transport] rounds, bridge {b}: {args.agents} daemons x {args.rounds} rounds (~{eta:.0f} s)",
-              flush=True)
-        rounds.append(_rounds(b, args, str(bundle), port))
+        print(f"[bench transport] rounds, bridge {b}{', TLS + ACL' if secured else ''}: {args.agents} daemons x "
+              f"{args.rounds} rounds (~{eta:.0f} s)", flush=True)
+        rounds.append(_rounds(b, args, str(bundle), port, secured))
         port += 1
         r = rounds[-1]
         print(f"[bench transport]   comm delay per layer median {r['comm_delay_ms_median']} ms, p99 "

@@ -39,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
                        help="publish ground truth on Zenoh through this endpoint (repeatable), e.g. tcp/127.0.0.1:7447")
         s.add_argument("--truth-swarm", default="default", help="swarm namespace of the ground-truth key")
         s.add_argument("--truth-hz", type=float, default=20.0)
+        s.add_argument("--truth-tls", nargs=3, metavar=("CA", "CERT", "KEY"),
+                       help="the swarm's TLS for the ground-truth session: CA certificate, and the simulator's "
+                            "certificate and key (swarmd keys issue --sim)")
         s.add_argument("--truth-id", type=int, default=0, help="first vehicle id of this simulator (multi-host)")
         if name == "demo":
             s.add_argument("--alt", type=float, default=2.5, help="hover altitude, m (default 2.5)")
@@ -112,8 +115,10 @@ async def _publish_truth(server, args) -> None:
     from flight.neighbours import encode_truth_feed
     from transport import keys
     from transport.backend import SessionConfig, open_backend
+    from transport.pki import TlsFiles, session_security
 
-    bus = open_backend(SessionConfig(connect=tuple(args.truth_connect), lease_ms=1000))
+    tls, acl = session_security(TlsFiles(*args.truth_tls) if args.truth_tls else None, args.truth_swarm, "sim")
+    bus = open_backend(SessionConfig(connect=tuple(args.truth_connect), lease_ms=1000, tls=tls, acl_json=acl))
     key = keys.key(args.truth_swarm, "truth", args.truth_id)
     period = 1.0 / max(1.0, min(args.truth_hz, 200.0))
     try:
@@ -134,6 +139,14 @@ def main(argv: list[str]) -> int:
     except ConfigError as e:
         print(f"swarmd sim: config error: {e}", file=sys.stderr)
         return 2
+    if getattr(args, "truth_tls", None):
+        from transport.pki import PkiError, TlsFiles, session_security
+
+        try:
+            session_security(TlsFiles(*args.truth_tls), args.truth_swarm, "sim")
+        except PkiError as e:
+            print(f"swarmd sim: --truth-tls: {e}", file=sys.stderr)
+            return 2
     out = Path(args.out) if args.out else Path("runs") / (time.strftime("%Y%m%d-%H%M%S") + "-sim")
     try:
         rc, summary = asyncio.run(_serve(args, cfg, out))

@@ -66,7 +66,10 @@ class LaunchConfig:
     join_timeout_s: float = JOIN_TIMEOUT_S  # from the first take-off: one never heard by then lands the swarm
     netns: bool = False  # every daemon in its own network namespace on a bridge (root, Linux)
     partition: tuple[float, float, float] = ()  # (vehicle id, after the mission is active s, for s): --netns
-    insecure: bool = False  # missions and commands unsigned (by default a throwaway operator key signs them)
+    insecure: bool = False  # plain Zenoh and unsigned missions and commands (by default: TLS and signatures)
+    # a folder with the swarm's CA (swarmd keys init): hosts of one multi-host swarm share it; "": one host makes
+    # a throwaway CA in its run folder (with --peer and no CA, the transport is plain TCP: said in the summary)
+    pki: str = ""
 
     def __post_init__(self) -> None:
         if not 1 <= self.agents <= 50:
@@ -178,9 +181,10 @@ def resolve_planner(cfg: LaunchConfig) -> tuple[str, str, str]:
     return cfg.planner, bundle, cfg.planner
 
 
-def endpoint(addr: str, port: int) -> str:
-    """A Zenoh TCP locator (IPv6 addresses in brackets)."""
-    return f"tcp/[{addr}]:{port}" if ":" in addr else f"tcp/{addr}:{port}"
+def endpoint(addr: str, port: int, tls: bool = False) -> str:
+    """A Zenoh TCP (or TLS) locator (IPv6 addresses in brackets)."""
+    scheme = "tls" if tls else "tcp"
+    return f"{scheme}/[{addr}]:{port}" if ":" in addr else f"{scheme}/{addr}:{port}"
 
 
 def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None) -> dict:
@@ -202,6 +206,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     from swarm.peers import PeerProbe
     from transport import keys
     from transport.backend import SessionConfig, open_backend
+    from transport.pki import session_security
     from transport.wire import Beacon, Command, Status, WireError, decode, encode
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -234,10 +239,15 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     if not how.endswith("cached"):
         print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
               file=progress, flush=True)
-    bus = open_backend(SessionConfig(listen=(endpoint(addr, zp),), connect=tuple(cfg.peers), lease_ms=1000))
-    peers = PeerProbe(cfg.peers)
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     signer, security_text = _operator(cfg, out_dir, host)
+    tls, tls_text = _transport_pki(cfg, out_dir, local, host)
+    security_text += "; " + tls_text
+    on_tls = tls is not None
+    bus_tls, bus_acl = session_security(tls["operator"], cfg.swarm, "operator") if on_tls else (None, "")
+    bus = open_backend(SessionConfig(listen=(endpoint(addr, zp, on_tls),), connect=tuple(cfg.peers), lease_ms=1000,
+                                     tls=bus_tls, acl_json=bus_acl))
+    peers = PeerProbe(cfg.peers)
     print(f"[launch] security: {security_text}", file=progress, flush=True)
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
@@ -249,9 +259,10 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # the simulator is a process of its own: nothing the launcher does can stall its physics
     sim_log = open(out_dir / "sim.log", "w")
+    sim_tls = ["--truth-tls", tls["sim"].ca_cert, tls["sim"].cert, tls["sim"].key] if on_tls else []
     sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(sim_toml), "--out",
-                            str(out_dir / "sim"), "--quiet", "--truth-connect", endpoint(addr, zp),
-                            "--truth-swarm", cfg.swarm, "--truth-id", str(local[0])],
+                            str(out_dir / "sim"), "--quiet", "--truth-connect", endpoint(addr, zp, on_tls),
+                            "--truth-swarm", cfg.swarm, "--truth-id", str(local[0]), *sim_tls],
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
@@ -268,12 +279,12 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                     sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
                     "--connect", f"udpin://{mav_addr[vid]}:{b + 50 + k}",
                     "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
-                    "--listen", endpoint(daemon_addr[vid], zp + vid), "--peer", endpoint(addr, zp),
+                    "--listen", endpoint(daemon_addr[vid], zp + vid, on_tls), "--peer", endpoint(addr, zp, on_tls),
                     "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
                     "--summary", str(out_dir / f"agent{vid}.json")]
             if bundle:
                 args += ["--bundle", bundle]
-            cfg_path = _agent_toml(cfg, out_dir, vid, i, signer)
+            cfg_path = _agent_toml(cfg, out_dir, vid, i, signer, tls, host)
             if cfg_path:
                 args += ["--config", str(cfg_path)]
             log = open(out_dir / f"agent{vid}.log", "w")
@@ -381,7 +392,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
     # vehicles at every physics step (min_separation_m above)
     summary["min_separation_all_hosts_20hz_m"] = round(mon.live_min_m, 3) if math.isfinite(mon.live_min_m) else None
     summary["host_vehicles"] = [i + 1 for i in local]
-    summary["listen"] = endpoint(addr, zp)
+    summary["listen"] = endpoint(addr, zp, on_tls)
     summary["security"] = security_text
     summary["missing_vehicles"] = mon.missing()
     summary["peers"] = peers.report()
@@ -444,6 +455,22 @@ def _operator(cfg: LaunchConfig, out_dir: Path, host: str):
     return Signer.from_file(priv), f"missions and commands signed by a throwaway operator key ({pub})"
 
 
+def _transport_pki(cfg: LaunchConfig, out_dir: Path, local: list[int], host: str) -> tuple[dict | None, str]:
+    """This host's TLS for Zenoh (docs/security.md#transport): certificates for its vehicles, its operator and its
+    simulator in the run folder, from the swarm's CA (--pki) or a throwaway one. None: plain TCP (--insecure, or
+    other hosts joined without a shared CA)."""
+    from transport.pki import run_pki
+
+    if cfg.insecure:
+        return None, "Zenoh plain TCP (--insecure): any process that reaches it can put beacons and embeddings"
+    if cfg.peers and not cfg.pki:
+        return None, ("Zenoh plain TCP: hosts joined with --peer need one CA to share (--pki DIR, swarmd keys "
+                      "init); any process that reaches it can put beacons and embeddings")
+    files = run_pki(out_dir / "pki", cfg.swarm, [i + 1 for i in local], host, cfg.pki or None)
+    where = f"the swarm's CA in {cfg.pki}" if cfg.pki else f"a throwaway CA ({out_dir / 'pki' / 'ca.pem'})"
+    return files, f"Zenoh over mutual TLS with {where}, an ACL on every peer"
+
+
 def plan_mission(cfg: LaunchConfig) -> MissionPlan:
     kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
     if cfg.task == "file":
@@ -481,13 +508,19 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
     return tree
 
 
-def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int, signer=None) -> Path | None:
+def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int, signer=None, tls: dict | None = None,
+                host: str = "") -> Path | None:
     import tomli_w
 
     tree = agent_tree(cfg, vid, i)
     if signer is not None:  # trust this host's operator only; the replay state stays in the run folder
         tree["security"] = {"operator_keys": [str(out_dir / "keys" / f"{signer.name}.pub")],
                             "replay_state": str(out_dir / f"agent{vid}.replay.json")}
+    if tls is not None:  # the vehicle's certificate; missions and commands over the wire from this host's operator
+        f = tls[f"vehicle-{vid}"]
+        tree["security"] = {**tree.get("security", {}), "ca_cert": f.ca_cert, "cert": f.cert, "key": f.key,
+                            "tls_operators": [host]}
+        tree["transport"] = {**tree.get("transport", {}), "multicast_scouting": False}
     if not tree:
         return None
     p = out_dir / f"agent{vid}.toml"
@@ -671,8 +704,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("--netns", action="store_true",
                    help="every daemon in its own network namespace on a bridge, as on a field network (root)")
     p.add_argument("--insecure", action="store_true",
-                   help="unsigned missions and commands (by default a throwaway operator key in the run folder "
-                        "signs them and the daemons trust only it)")
+                   help="plain Zenoh and unsigned missions and commands (by default Zenoh runs over mutual TLS with "
+                        "a throwaway CA, and a throwaway operator key in the run folder signs what the launcher "
+                        "sends; the daemons trust only it)")
+    p.add_argument("--pki", default="", metavar="DIR",
+                   help="the swarm's CA folder (swarmd keys init): every host of a multi-host swarm gives the same "
+                        "one, so that they join over TLS")
     p.add_argument("--partition", default="", metavar="VEHICLE:AFTER_S:DURATION_S",
                    help="with --netns: take the vehicle's link down AFTER_S into the mission for DURATION_S")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
@@ -686,9 +723,13 @@ def main(argv: list[str]) -> int:
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
                            join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition),
-                           insecure=a.insecure)
+                           insecure=a.insecure, pki=a.pki)
         plan_mission(cfg)
         resolve_planner(cfg)
+        if cfg.pki:
+            from transport.pki import check_ca
+
+            check_ca(cfg.pki, cfg.swarm)  # PkiError (a ValueError): one line naming the file
     except (ValueError, MissionError) as e:
         print(f"swarmd launch: {e}", file=sys.stderr)
         return 2

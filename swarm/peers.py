@@ -1,8 +1,9 @@
 """Is each ``--peer`` reachable? A TCP probe of every peer endpoint, on a thread, so a launcher that waits for
 another host can say in one line which peer it cannot reach and why, instead of hovering blind.
 
-Only ``tcp/HOST:PORT`` endpoints are probed (Zenoh's other links have no cheap connect test); the probe opens
-and closes a TCP connection, which the peer's Zenoh listener drops as an incomplete handshake.
+Only ``tcp/HOST:PORT`` and ``tls/HOST:PORT`` endpoints are probed (Zenoh's other links have no cheap connect
+test); the probe opens and closes a TCP connection, which the peer's Zenoh listener drops as an incomplete
+handshake.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ PROBE_TIMEOUT_S = 1.0
 
 
 def parse_tcp(ep: str) -> tuple[str, int] | None:
-    """``tcp/10.0.0.1:7447`` or ``tcp/[::1]:7447`` to (host, port); None for anything else."""
-    if not ep.startswith("tcp/"):
+    """``tcp/10.0.0.1:7447``, ``tls/10.0.0.1:7447`` or ``tcp/[::1]:7447`` to (host, port); None for anything
+    else (TLS runs over TCP: the same connect test)."""
+    if not ep.startswith(("tcp/", "tls/")):
         return None
     host, _, port = ep[4:].rpartition(":")
     try:
@@ -46,7 +48,7 @@ class PeerProbe:
                 continue
             hp = parse_tcp(ep)
             if hp is None:
-                why = "not probed (only tcp/ endpoints are)"
+                why = "not probed (only tcp/ and tls/ endpoints are)"
             else:
                 try:
                     self._connect(hp, timeout=PROBE_TIMEOUT_S).close()

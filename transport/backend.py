@@ -31,12 +31,24 @@ class SessionConfig:
     multicast_scouting: bool = False  # True for a real WiFi swarm without known endpoints
     lease_ms: int = 3000  # shortened lease: a dead peer's liveliness token vanishes within it
     hub: str = "default"  # memory backend: sessions with the same hub name see each other
+    # mutual TLS with the swarm's own CA (transport.pki.TlsFiles), and the access-control list (JSON) that this
+    # peer enforces on what it receives; None: plain TCP, anyone who reaches the endpoint is heard
+    tls: object | None = None
+    acl_json: str = ""
 
     def __post_init__(self) -> None:
         if self.backend not in ("zenoh", "memory"):
             raise ValueError(f"backend must be 'zenoh' or 'memory', got {self.backend!r}")
         if not 200 <= self.lease_ms <= 60000:
             raise ValueError("lease_ms must be in [200, 60000]")
+        if self.tls is not None and self.backend == "zenoh":
+            for which, eps in (("listen", self.listen), ("connect", self.connect)):
+                plain = [e for e in eps if not e.startswith("tls/")]
+                if plain:
+                    raise ValueError(f"{which} endpoint {plain[0]!r} is not TLS: with the swarm's TLS every endpoint "
+                                     "is tls/HOST:PORT (docs/security.md#transport)")
+            if self.multicast_scouting:
+                raise ValueError("multicast scouting with TLS: give the peers' tls/ endpoints instead")
 
 
 class Subscription(Protocol):
@@ -296,6 +308,7 @@ class MemoryBackend:
 
 # --- zenoh -------------------------------------------------------------------------------
 CONNECT_RETRY_MAX_MS = 2000
+TLS_ANY_PORT = "tls/0.0.0.0:0"
 
 
 def zenoh_config(cfg: SessionConfig):
@@ -304,8 +317,15 @@ def zenoh_config(cfg: SessionConfig):
     c = zenoh.Config()
     c.insert_json5("mode", '"peer"')
     c.insert_json5("scouting/multicast/enabled", "true" if cfg.multicast_scouting else "false")
-    if cfg.listen:
-        c.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    listen = list(cfg.listen)
+    if cfg.tls is not None and not listen:
+        # with the ACL every message is judged by the link it arrives on, so each pair of peers needs a link of
+        # its own: one relayed by a third peer arrives under the relay's certificate and is refused. Zenoh's
+        # gossip opens each pair's link from one side only, so a peer nobody can connect to missed about half
+        # its neighbours (an observer heard 2 of 3 daemons): it listens, on an ephemeral port
+        listen = [TLS_ANY_PORT]
+    if listen:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
     if cfg.connect:
         c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
     c.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
@@ -313,6 +333,12 @@ def zenoh_config(cfg: SessionConfig):
     # data resumes within ~2 s of its session coming back: with Zenoh's default (4 s) a 8 s outage took 3.1 s
     c.insert_json5("connect/retry", json.dumps({"period_init_ms": 1000, "period_max_ms": CONNECT_RETRY_MAX_MS,
                                                  "period_increase_factor": 2.0}))
+    if cfg.tls is not None:
+        from transport.pki import tls_json
+
+        c.insert_json5("transport/link/tls", json.dumps(tls_json(cfg.tls)))
+    if cfg.acl_json:
+        c.insert_json5("access_control", cfg.acl_json)
     return c
 
 

@@ -38,6 +38,12 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
     ("[safety]\nbattery_land_pct = 120", "battery_land_pct must be in [0, 100)"),
     ('[safety]\nestimator = "px4-sih"\nestimate_error_m = 0.2', "below the 'px4-sih' estimator's measured p99"),
     ('[link]\nset_px4_params = "COM_OBL_RC_ACT"', "is not NAME=VALUE"),
+    ('[security]\nca_cert = "ca.pem"\ncert = "v.pem"', "give all three (the swarm's TLS) or none"),
+    ('[security]\ntls_operators = ["alice"]', "tls_operators needs the swarm's TLS"),
+    ('[transport]\nconnect = ["tcp/127.0.0.1:7447"]\n[security]\nca_cert = "c"\ncert = "v"\nkey = "k"',
+     "endpoint 'tcp/127.0.0.1:7447' is not TLS"),
+    ('[transport]\nmulticast_scouting = true\n[security]\nca_cert = "c"\ncert = "v"\nkey = "k"',
+     "multicast_scouting must be false with the swarm's TLS"),
 ])
 def test_a_bad_config_file_gives_one_clear_error_line(tmp_path, capsys, text, message):
     f = tmp_path / "drone.toml"
@@ -46,6 +52,25 @@ def test_a_bad_config_file_gives_one_clear_error_line(tmp_path, capsys, text, me
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
     assert err[0].startswith("swarmd agent: config error:")
+
+
+def test_a_daemon_with_another_vehicles_or_a_missing_certificate_does_not_start(tmp_path):
+    """docs/security.md#transport: it never starts half-secured, or as someone else; one line naming the file."""
+    from transport import pki
+
+    pki.init_ca(tmp_path, "lab")
+    v3 = pki.issue(tmp_path, "vehicle", "3")
+    for cert, key, why in ((v3.cert, v3.key, "vehicle-3.pem: this is swarmd.lab.vehicle.3's certificate, not "
+                                            "swarmd.lab.vehicle.4"),
+                           (str(tmp_path / "gone.pem"), v3.key, "gone.pem: no such file")):
+        f = tmp_path / "drone.toml"
+        f.write_text(f'id = 4\nswarm = "lab"\n[transport]\nconnect = ["tls/127.0.0.1:1"]\n[security]\n'
+                     f'ca_cert = "{v3.ca_cert}"\ncert = "{cert}"\nkey = "{key}"\n')
+        p = subprocess.run([sys.executable, "-m", "agent.daemon", "--config", str(f)], capture_output=True,
+                           text=True, timeout=60)
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and why in lines[0], p.stderr
+        assert lines[0].startswith("swarmd agent: security:")
 
 
 def test_missing_file_and_missing_bundle_are_one_line_errors_without_a_traceback(tmp_path):
@@ -316,3 +341,28 @@ def test_the_control_sections_nmpc_defaults_and_ranges_are_the_nmpcs_own():
     assert cfg.control.nmpc() == NmpcConfig(nodes=12, horizon_s=2.0)
     s = flight_session(cfg)
     assert (s.ctrl.cfg.nmpc.nodes, s.ctrl.cfg.nmpc.horizon_s) == (12, 2.0)
+
+
+def test_the_operator_clis_refuse_tls_material_that_is_not_an_operators_in_one_line(tmp_path):
+    from transport import pki
+
+    pki.init_ca(tmp_path, "lab")
+    v3 = pki.issue(tmp_path, "vehicle", "3")
+    cases = [(["--tls-cert", v3.cert], "give all three"),
+             (["--tls-ca", v3.ca_cert, "--tls-cert", v3.cert, "--tls-key", v3.key], "not an operator's"),
+             (["--tls-ca", v3.ca_cert, "--tls-cert", v3.key, "--tls-key", v3.key], "not a PEM certificate")]
+    for extra, why in cases:
+        p = subprocess.run([sys.executable, "-m", "agent.cli", "command", "land", "--swarm", "lab", "--peer",
+                            "tls/127.0.0.1:1", *extra], capture_output=True, text=True, timeout=60, env=ENV)
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2 and len(lines) == 1 and why in lines[0], p.stderr
+
+
+@pytest.mark.parametrize("name", ["drone-serial.example.toml", "drone-udp.example.toml"])
+def test_the_shipped_drone_examples_load(name):
+    from pathlib import Path
+
+    from agent.config import load_agent_config
+
+    cfg = load_agent_config(Path(__file__).resolve().parents[2] / "deploy" / name)
+    assert cfg.swarm and cfg.security.tls_files is None  # plain until the operator adds the swarm's keys

@@ -1,4 +1,5 @@
-"""``swarmd bench transport --quick``: real processes over Zenoh, both bridges, beacons; and bad input."""
+"""``swarmd bench transport --quick``: real processes over Zenoh, both bridges, the secured transport, beacons;
+and bad input."""
 
 import json
 import os
@@ -12,7 +13,8 @@ def test_quick_transport_benchmark_measures_both_bridges_and_beacons(tmp_path, c
     assert main(["--quick", "--base-port", str(port), "--out", str(out)]) == 0
     res = json.loads((out / "transport.json").read_text())
     assert res["machine"]["cores"] == os.cpu_count()
-    assert [r["bridge"] for r in res["rounds"]] == ["poll", "callback"]
+    assert [(r["bridge"], r["transport"]) for r in res["rounds"]] == [
+        ("poll", "plain TCP"), ("callback", "plain TCP"), ("poll", "TLS + ACL")]  # secured beside plain, one run
     for r in res["rounds"]:
         assert r["rounds_completed"] == 4 * 4  # every daemon finished every round
         assert r["layers"] == 4 * 4 * 2
@@ -25,7 +27,8 @@ def test_quick_transport_benchmark_measures_both_bridges_and_beacons(tmp_path, c
     (b,) = res["beacons"]
     assert b["hz"] == 10 and b["delivered_fraction_min"] >= 0.8 and b["cpu_pct_of_core_per_daemon_median"] > 0
     table = (out / "transport.md").read_text()
-    assert "| poll |" in table and "| callback |" in table and "26.04" in table
+    assert "| poll | plain TCP |" in table and "| callback |" in table and "| poll | TLS + ACL |" in table
+    assert "26.04" in table
     assert "bridge callback" in capsys.readouterr().out  # progress is shown
 
 

@@ -33,6 +33,9 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     assert s["physics_steps"] > 5000
     # secured by default: the daemons trusted only this run's operator key, which signed the mission and lands
     assert s["security"].startswith("missions and commands signed by a throwaway operator key")
+    # and Zenoh over mutual TLS with a throwaway CA, the ACL on every peer (docs/security.md#transport)
+    assert "Zenoh over mutual TLS" in s["security"] and s["listen"].startswith("tls/"), s["security"]
+    assert "Zenoh over mutual TLS" in (tmp_path / "agent1.log").read_text()
     r1 = json.loads((tmp_path / "agent1.json").read_text())
     assert r1["secured"] and r1["mission"] == s["mission"]["id"]
     assert any(e["text"] == "land from launch-1" for e in r1["events"])
@@ -96,7 +99,17 @@ def test_ctrl_c_lands_every_vehicle_then_stops_daemons_and_simulator_without_orp
     p = subprocess.Popen([sys.executable, "-m", "agent.cli", "launch", "--agents", "3", "--task", "zone",
                           "--time-limit", "60", "--base-port", str(base), "--out", str(tmp_path)],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV, start_new_session=True)
-    bus = open_backend(SessionConfig(connect=(f"tcp/127.0.0.1:{base + 150}",), lease_ms=1000))
+    # the run is on TLS with its throwaway CA: this observer joins with the run's operator certificate (a
+    # plain TCP observer is not let in: tests/transport/test_pki.py)
+    from transport.pki import TlsFiles, session_security
+
+    pki = tmp_path / "pki"
+    files = TlsFiles(str(pki / "ca.pem"), str(pki / "operator-launch-1.pem"), str(pki / "operator-launch-1.key"))
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not (pki / "sim.key").exists():
+        time.sleep(0.2)
+    tls, acl = session_security(files, "launch", "operator")
+    bus = open_backend(SessionConfig(connect=(f"tls/127.0.0.1:{base + 150}",), lease_ms=1000, tls=tls, acl_json=acl))
     sub = bus.subscribe(keys.all_of("launch", "status"), capacity=1024)
     flying: set[int] = set()
     end = time.monotonic() + 90
@@ -127,7 +140,12 @@ def test_ctrl_c_lands_every_vehicle_then_stops_daemons_and_simulator_without_orp
 def _two_hosts(tmp_path, offset_s: float, base: int, layout=None) -> tuple[dict, dict]:
     """Hosts A (vehicles 1-2) and B (3-4, joining A): on one loopback, or with ``layout`` in two network
     namespaces on a bridge, each with its own stack and address (the field's case)."""
-    common = [sys.executable, "-m", "agent.cli", "launch", "--agents", "4", "--task", "circle", "--time-limit", "40"]
+    from transport.pki import init_ca
+
+    # the two hosts share the swarm's CA (docs/security.md#transport), so they join over TLS
+    init_ca(tmp_path / "ca", "launch")
+    common = [sys.executable, "-m", "agent.cli", "launch", "--agents", "4", "--task", "circle", "--time-limit", "40",
+              "--pki", str(tmp_path / "ca")]
     ns_a, ns_b, addr_a, addr_b = [], [], "127.0.0.1", "127.0.0.1"
     if layout is not None:
         va, vb = layout.vehicles
@@ -136,7 +154,7 @@ def _two_hosts(tmp_path, offset_s: float, base: int, layout=None) -> tuple[dict,
                           "--out", str(tmp_path / "a")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
     b = subprocess.Popen([*ns_b, *common, "--host-vehicles", "3-4", "--base-port", str(base + 200), "--listen-addr",
-                          addr_b, "--peer", f"tcp/{addr_a}:{base + 150}", "--clock-offset", str(offset_s),
+                          addr_b, "--peer", f"tls/{addr_a}:{base + 150}", "--clock-offset", str(offset_s),
                           "--out", str(tmp_path / "b")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=ENV, start_new_session=True)
     try:
@@ -163,8 +181,10 @@ def test_two_launch_hosts_fly_one_mission_and_bound_their_clocks(tmp_path):
         sa, sb = _two_hosts(tmp_path / "ten", 0.010, base, layout)
     finally:
         netns.destroy(layout)
-    assert sb["listen"] == f"tcp/{layout.addr(154)}:{base + 350}" and sb["peers"] == {
-        f"tcp/{layout.addr(153)}:{base + 150}": "reachable"}
+    # across two network stacks over TLS with the shared CA (docs/security.md#transport)
+    assert sb["listen"] == f"tls/{layout.addr(154)}:{base + 350}" and sb["peers"] == {
+        f"tls/{layout.addr(153)}:{base + 150}": "reachable"}
+    assert all("Zenoh over mutual TLS with the swarm's CA" in s["security"] for s in (sa, sb)), sb["security"]
     for s in (sa, sb):
         assert s["violation_steps"] == 0 and s["min_separation_all_hosts_20hz_m"] >= 0.5, s
         assert s["all_covered"], s["end_reason"]  # coverage from the union of both hosts' ground truth

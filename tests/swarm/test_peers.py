@@ -8,6 +8,7 @@ from swarm.peers import PeerProbe, parse_tcp
 def test_parse_tcp_endpoints():
     assert parse_tcp("tcp/10.0.0.1:7447") == ("10.0.0.1", 7447)
     assert parse_tcp("tcp/[::1]:7447") == ("::1", 7447)
+    assert parse_tcp("tls/10.0.0.1:7447") == ("10.0.0.1", 7447)  # TLS runs over TCP
     assert parse_tcp("udp/10.0.0.1:7447") is None and parse_tcp("tcp/host") is None
 
 
