@@ -32,6 +32,22 @@ def swarm_pki(tmp_path_factory):
     return files
 
 
+def _until_heard(sub, senders, timeout_s=20.0):
+    """Each (session, key) warm-up message reaches ``sub`` (TLS handshakes take a while on a loaded host), then
+    the subscription is emptied; the counted phase starts on links that are up."""
+    waiting = dict(senders)
+    end = time.monotonic() + timeout_s
+    while waiting and time.monotonic() < end:
+        for s, key in list(waiting.items()):
+            s.publish(key, b"warm-up")
+        time.sleep(0.2)
+        seen = {k for k, p in sub.drain() if p == b"warm-up"}
+        waiting = {s: k for s, k in waiting.items() if k not in seen}
+    assert not waiting, f"never heard {sorted(waiting.values())} within {timeout_s} s"
+    time.sleep(0.3)
+    sub.drain()
+
+
 def _session(port, files, *, listen=False, operators=("alice",)):
     ep = (f"tls/127.0.0.1:{port}",)
     acl = json.dumps(pki.acl_with_operators("lab", operators))
@@ -59,7 +75,7 @@ def test_only_the_swarms_certificates_connect_and_each_puts_only_what_its_role_m
                                                      "verify_name_on_connect": False}))
     tls_no_cert = zenoh.open(c)
     try:
-        time.sleep(1.5)
+        _until_heard(got, [(v3, "swarmd/lab/status/3"), (alice, "swarmd/lab/cmd/0"), (sim, "swarmd/lab/truth/0")])
         for _ in range(5):
             v3.publish("swarmd/lab/beacon/3", b"v3 own beacon")
             v3.publish("swarmd/lab/ping/4", b"v3 ping to 4")
@@ -93,7 +109,8 @@ def test_an_operator_not_named_on_the_vehicle_cannot_command_it_but_hears_it(swa
     alice = _session(port, swarm_pki["alice"])
     hears = alice.subscribe("swarmd/lab/**")
     try:
-        time.sleep(1.5)
+        _until_heard(hears, [(v4, "swarmd/lab/status/4")])
+        got.drain()
         for _ in range(5):
             alice.publish("swarmd/lab/cmd/0", b"alice command")
             v4.publish("swarmd/lab/status/4", b"v4 status")
@@ -172,14 +189,16 @@ def test_every_peer_hears_every_daemon_in_a_mesh_even_one_that_only_connects(swa
     daemons = [sess(base + k, files[f"vehicle-{k}"], "vehicle", str(k)) for k in (1, 2, 3)]
     observer = sess(None, files["operator"], "operator")  # connects only
     subs = [s.subscribe("swarmd/lab/status/*") for s in (launcher, observer, *daemons)]
+    heard = [set() for _ in subs]
     try:
-        time.sleep(4.0)
-        for _ in range(10):
+        end = time.monotonic() + 12.0  # links form within a few seconds; the missing ones never did
+        while time.monotonic() < end and not all(h == {"1", "2", "3"} for h in heard):
             for k, d in zip((1, 2, 3), daemons):
                 d.publish(f"swarmd/lab/status/{k}", b"up")
             time.sleep(0.1)
-        time.sleep(0.5)
-        heard = [sorted({k.rsplit("/", 1)[1] for k, _ in s.drain()}) for s in subs]
+            for h, s in zip(heard, subs):
+                h.update(k.rsplit("/", 1)[1] for k, _ in s.drain())
+        heard = [sorted(h) for h in heard]
     finally:
         for s in (observer, *daemons, launcher):
             s.close()
