@@ -291,9 +291,11 @@ def check(files: TlsFiles, swarm: str, *, now: dt.datetime | None = None) -> Ide
     ca_of = ca_swarm(ca)
     if ca_of != swarm:
         raise PkiError(f"{files.ca_cert}: this CA is swarm {ca_of!r}'s, not {swarm!r}'s")
+    from cryptography.exceptions import InvalidSignature
+
     try:
         cert.verify_directly_issued_by(ca)
-    except (ValueError, TypeError, Exception) as e:  # InvalidSignature and friends
+    except (InvalidSignature, ValueError, TypeError) as e:
         raise PkiError(f"{files.cert}: not issued by the CA in {files.ca_cert} ({e.__class__.__name__})") from None
     if cert.public_key().public_numbers() != key.public_key().public_numbers():
         raise PkiError(f"{files.key}: not the key of {files.cert}")

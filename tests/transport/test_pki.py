@@ -76,20 +76,17 @@ def test_only_the_swarms_certificates_connect_and_each_puts_only_what_its_role_m
     tls_no_cert = zenoh.open(c)
     try:
         _until_heard(got, [(v3, "swarmd/lab/status/3"), (alice, "swarmd/lab/cmd/0"), (sim, "swarmd/lab/truth/0")])
+        attempts = [  # (who, key, payload): what each may and may not put into vehicle 4
+            (v3.publish, "beacon/3", b"v3 own beacon"), (v3.publish, "ping/4", b"v3 ping to 4"),
+            (v3.publish, "beacon/4", b"v3 spoofs 4"), (v3.publish, "cmd/0", b"v3 command"),
+            (v3.publish, "mission/0", b"v3 mission as 0"), (alice.publish, "cmd/0", b"alice command"),
+            (alice.publish, "beacon/3", b"alice beacon"), (sim.publish, "truth/0", b"sim truth"),
+            (sim.publish, "cmd/0", b"sim command"), (rogue_ca.publish, "beacon/3", b"rogue CA"),
+            (rogue_ca.publish, "cmd/0", b"rogue CA command"), (no_cert.publish, "cmd/0", b"no certificate"),
+            (tls_no_cert.put, "cmd/0", b"TLS, no certificate")]
         for _ in range(5):
-            v3.publish("swarmd/lab/beacon/3", b"v3 own beacon")
-            v3.publish("swarmd/lab/ping/4", b"v3 ping to 4")
-            v3.publish("swarmd/lab/beacon/4", b"v3 spoofs 4")
-            v3.publish("swarmd/lab/cmd/0", b"v3 command")
-            v3.publish("swarmd/lab/mission/0", b"v3 mission as 0")
-            alice.publish("swarmd/lab/cmd/0", b"alice command")
-            alice.publish("swarmd/lab/beacon/3", b"alice beacon")
-            sim.publish("swarmd/lab/truth/0", b"sim truth")
-            sim.publish("swarmd/lab/cmd/0", b"sim command")
-            rogue_ca.publish("swarmd/lab/beacon/3", b"rogue CA")
-            rogue_ca.publish("swarmd/lab/cmd/0", b"rogue CA command")
-            no_cert.publish("swarmd/lab/cmd/0", b"no certificate")
-            tls_no_cert.put("swarmd/lab/cmd/0", b"TLS, no certificate")
+            for put, key, payload in attempts:
+                put(f"swarmd/lab/{key}", payload)
             time.sleep(0.1)
         time.sleep(0.5)
         heard = Counter(p for _, p in got.drain())
