@@ -64,10 +64,11 @@ class ImpairSection:
     burst_len: float = 0.0  # mean loss-burst length in messages (Gilbert-Elliott); 0: i.i.d. loss
     duplicate: float = 0.0  # probability a message is delivered twice
     duplicate_delay_s: float = 0.0  # the copy's lag behind the original (a replay, when long)
+    emb_delay_s: float = 0.0  # the delay study's D/2, added on ``emb`` (whether or not emb is in ``streams``)
 
     def __post_init__(self) -> None:
-        if self.delay_s < 0 or self.jitter_s < 0 or not 0 <= self.loss < 1:
-            raise ValueError("delay_s and jitter_s must be >= 0 and loss in [0, 1)")
+        if self.delay_s < 0 or self.jitter_s < 0 or not 0 <= self.loss < 1 or not 0 <= self.emb_delay_s <= 10:
+            raise ValueError("delay_s and jitter_s must be >= 0, emb_delay_s in [0, 10] s and loss in [0, 1)")
         bad = [s for s in self.streams if s not in ("emb", "beacon", "status", "mission", "cmd")]
         if bad:
             raise ValueError(f"streams: unknown stream {bad[0]!r}")
@@ -79,9 +80,15 @@ class ImpairSection:
         return LinkImpairment(self.delay_s, self.jitter_s, self.loss, burst_len=self.burst_len,
                               duplicate=self.duplicate, duplicate_delay_s=self.duplicate_delay_s)
 
+    def rules(self) -> dict:
+        """Per-stream rules (transport.impair.stream_rules); empty when nothing is impaired."""
+        from transport.impair import stream_rules
+
+        return stream_rules(self.rule(), self.streams, self.emb_delay_s)
+
     @property
     def active(self) -> bool:
-        return self.delay_s > 0 or self.jitter_s > 0 or self.loss > 0 or self.duplicate > 0
+        return bool(self.rules())
 
 
 @dataclass(frozen=True)

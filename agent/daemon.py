@@ -580,8 +580,7 @@ def impaired(cfg: AgentConfig, backend, clock):
         return backend
     from transport.impair import Impaired
 
-    rule = t.impair.rule()
-    return Impaired(backend, cfg.id, {s: rule for s in t.impair.streams}, clock, seed=t.impair.seed)
+    return Impaired(backend, cfg.id, t.impair.rules(), clock, seed=t.impair.seed)
 
 
 def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:

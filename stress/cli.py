@@ -71,7 +71,9 @@ def _summary(sc, results: dict[str, dict]) -> dict:
     for c in cells:
         b = base.get(c["task"])
         c["increase_over_d0"] = paired_relative_increase(b, c.pop("_entered")) if b and c["delay_total_s"] else None
-    return {"scenario": sc.name, "compute": sc.compute, "agents": sc.agents, "rate_hz": sc.control.rate_hz,
+    live = any(r.get("mode") == "live" for r in results.values())
+    return {"scenario": sc.name, "mode": "live" if live else "harness", "compute": "live" if live else sc.compute,
+            "agents": sc.agents, "rate_hz": sc.control.rate_hz,
             "time_limit_s": sc.time_limit_s, "timeline": [e.__dict__ for e in sc.timeline], "cells": cells}
 
 
@@ -105,9 +107,10 @@ def _table(s: dict) -> str:
         for c in s["cells"]:
             lines.append(f"| {c['task']} | {c['delay_total_s']:g} | {what} | {f(c['fault_height_loss_max_m'])} | "
                          f"{c['fault_touched_ground']} |")
+    how = "Live: the real daemons and simulator as processes, over Zenoh, on the wall clock" \
+        if s.get("mode") == "live" else f"Lockstep harness, compute = {s['compute']!r}"
     note = (f"\n\n{s['agents']} drones, control {s['rate_hz']:g} Hz, time limit {s['time_limit_s']:g} s; a run that "
-            "never covers enters as the time limit. Lockstep harness, compute = "
-            f"{s['compute']!r}")
+            f"never covers enters as the time limit. {how}")
     if s["compute"] == "zero":
         note += " (computation takes no simulated time: a debugging figure, not a reported one)"
     return "\n".join(lines) + note + "."
@@ -155,7 +158,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("scenario", nargs="?", help="a shipped scenario's name (see --list) or a TOML file")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scenario key")
     p.add_argument("--seeds", type=int, help="seeds per cell (the scenario's `seeds`)")
-    p.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="worker processes (default: every core)")
+    p.add_argument("--jobs", type=int, help="harness worker processes (default: every core); live runs fly one "
+                   "at a time")
+    p.add_argument("--live", action="store_true", help="fly each run as a real launch (daemons, simulator, Zenoh) "
+                   "on the wall clock, faults acting on the processes and the network (stress/live.py)")
+    p.add_argument("--no-netns", action="store_true", help="--live on loopback even as root (by default a root "
+                   "live run puts every daemon in its own network namespace)")
     p.add_argument("--out", help="run folder (default ./runs/stress-<scenario>-<timestamp>); reused: resumes")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument("--fit-compute", metavar="LAUNCH_RUN", help="fit a compute profile from a swarmd launch run "
@@ -186,13 +194,34 @@ def main(argv: list[str]) -> int:
     except ConfigError as e:
         print(f"swarmd stress: {e}", file=sys.stderr)
         return 2
-    if a.jobs < 1:
+    mode = "live" if a.live else "harness"
+    netns = False
+    if a.live:
+        from stress.live import check_live, netns_available
+
+        netns = netns_available() and not a.no_netns
+        try:
+            check_live(sc, netns)
+        except ConfigError as e:
+            print(f"swarmd stress: {e}", file=sys.stderr)
+            return 2
+        if a.jobs not in (None, 1):
+            print("swarmd stress: --live flies one run at a time (a run is a whole swarm on this machine): drop "
+                  "--jobs", file=sys.stderr)
+            return 2
+    jobs = 1 if a.live else (a.jobs if a.jobs is not None else os.cpu_count() or 1)
+    if jobs < 1:
         print("swarmd stress: --jobs must be >= 1", file=sys.stderr)
         return 2
-    out = Path(a.out) if a.out else Path("runs") / f"stress-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = Path(a.out) if a.out else Path("runs") / f"stress-{sc.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     runs = out / "runs"
+    prev = out / "scenario.json"
+    if prev.exists() and json.loads(prev.read_text()).get("mode", "harness") != mode:
+        print(f"swarmd stress: {out} holds {json.loads(prev.read_text()).get('mode', 'harness')} runs; give "
+              f"another --out for {mode} runs", file=sys.stderr)
+        return 2
     runs.mkdir(parents=True, exist_ok=True)
-    (out / "scenario.json").write_text(json.dumps(_as_dict(sc), indent=1) + "\n")
+    prev.write_text(json.dumps({**_as_dict(sc), "mode": mode, "netns": netns}, indent=1) + "\n")
     results: dict[str, dict] = {}
     todo = []
     for task, delay in sc.cells():
@@ -204,25 +233,37 @@ def main(argv: list[str]) -> int:
             else:
                 todo.append((sc, task, delay, seed))
     total = len(todo) + len(results)
+    how = (f"live, {'a network namespace per daemon' if netns else 'loopback'}, one run at a time" if a.live
+           else f"{jobs} worker(s)")
     print(f"[stress] {sc.name}: {len(sc.cells())} cells x {len(sc.seed_list)} seeds = {total} runs "
-          f"({len(results)} already done), {a.jobs} worker(s), run folder {out}", flush=True)
+          f"({len(results)} already done), {how}, run folder {out}", flush=True)
     t0 = time.monotonic()
     interrupted = False
+    stop = {"n": 0}
 
     def on_term(signum, frame):  # systemctl stop, kill: the same as Ctrl-C (the summary of what is done)
-        raise KeyboardInterrupt
+        stop["n"] += 1
+        if not a.live or stop["n"] > 1:  # a live run lands its swarm first; a second signal does not wait
+            raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    if a.live:
+        signal.signal(signal.SIGINT, on_term)
+    results_iter = _live_results(todo, out, netns, lambda: stop["n"] > 0) if a.live else _results(todo, jobs)
     try:
-        for k, (name, r) in enumerate(_results(todo, a.jobs), 1):
+        for k, (name, r) in enumerate(results_iter, 1):
+            if r is None:  # a live run interrupted: its swarm landed, and it is not a result
+                raise KeyboardInterrupt
             (runs / f"{name}.json").write_text(json.dumps(r, indent=1) + "\n")
             results[name] = r
             el = time.monotonic() - t0
             eta = el / k * (len(todo) - k)
             flag = "" if r["violation_steps"] == 0 else f"  VIOLATIONS {r['violation_steps']}"
             covered = f"covered in {r['coverage_time_s']:.2f} s" if r["all_covered"] else "not covered"
-            print(f"[stress] {len(results)}/{total} {name}: {covered}, "
-                  f"min sep {r['min_separation_m']:.2f} m, {r['speed_x_real_time']:.1f}x real time  "
+            sep = "no separation measured" if r["min_separation_m"] is None else \
+                f"min sep {r['min_separation_m']:.2f} m"
+            speed = "live" if r.get("mode") == "live" else f"{r['speed_x_real_time']:.1f}x real time"
+            print(f"[stress] {len(results)}/{total} {name}: {covered}, {sep}, {speed}  "
                   f"(elapsed {el:.0f} s, ETA {eta:.0f} s){flag}", flush=True)
     except KeyboardInterrupt:
         interrupted = True
@@ -237,7 +278,20 @@ def main(argv: list[str]) -> int:
     print(f"[stress] results in {out}/summary.json, summary.md" + (", fig5.png" if plotted else ""))
     if interrupted:
         return 130
-    return 0 if all(r["violation_steps"] == 0 for r in results.values()) else 1
+    # a violation, or a vehicle the simulator still had armed when a live run ended, fails the suite
+    return 0 if all(r["violation_steps"] == 0 and not r.get("armed_at_end_unexpected") for r in results.values()) else 1
+
+
+def _live_results(todo: list, out: Path, netns: bool, stop_flag):
+    """(name, result or None when interrupted) as live runs finish, one at a time."""
+    from stress.live import run_one_live
+
+    for sc, task, delay, seed in todo:
+        name = _run_name(task, delay, seed)
+        print(f"[stress] flying {name} live (launch folder {out / 'live' / name})", flush=True)
+        yield name, run_one_live(sc, task, delay, seed, out / "live" / name, netns=netns, stop_flag=stop_flag)
+        if stop_flag():
+            return
 
 
 def _results(todo: list, jobs: int):

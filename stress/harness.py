@@ -41,7 +41,7 @@ from swarm.launch import LaunchConfig, agent_tree, plan_mission, sim_tree, spawn
 from swarm.monitor import MissionMonitor
 from transport import keys
 from transport.backend import MemoryBackend
-from transport.impair import Impaired, LinkImpairment
+from transport.impair import Impaired, LinkImpairment, stream_rules
 from transport.wire import Beacon, Command, Status, WireError, decode, encode
 
 SWARM = "stress"
@@ -67,12 +67,7 @@ def launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int) -> L
 
 
 def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:
-    net = sc.network
-    rules = {}
-    for s in set(net.streams) | ({"emb"} if emb_delay_s else set()):
-        d = emb_delay_s if s == "emb" else 0.0
-        rules[s] = net.rule(d) if s in net.streams else LinkImpairment(delay_s=d)
-    return {s: r for s, r in rules.items() if r.delay_s or r.jitter_s or r.loss or r.duplicate}
+    return stream_rules(sc.network.rule(0.0), sc.network.streams, emb_delay_s)
 
 
 class LockstepSwarm:

@@ -20,13 +20,13 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
-from agent.config import JOIN_TIMEOUT_S
+from agent.config import JOIN_TIMEOUT_S, ImpairSection
 from agent.mission import COVERAGE_M, SEQUENCE, TASKS, MissionError, MissionPlan, plan_from_task, task_help
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
@@ -53,6 +53,8 @@ class LaunchConfig:
     swarm: str = "launch"
     base_port: int = 15000  # MAVLink, feed and Zenoh ports are allocated from here
     emb_delay_s: float = 0.0  # the delay study: one-way delay on embeddings
+    # more receive-side impairment in every daemon (swarmd stress --live: the scenario's network section)
+    impair: ImpairSection = field(default_factory=ImpairSection)
     layer_deadline_s: float = DEFAULT_DEADLINE_S
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
     qp_interface: str = DEFAULT_QP_INTERFACE  # control.qp_interface of every daemon (docs/flight.md#solver)
@@ -187,20 +189,49 @@ def endpoint(addr: str, port: int, tls: bool = False) -> str:
     return f"{scheme}/[{addr}]:{port}" if ":" in addr else f"{scheme}/{addr}:{port}"
 
 
-def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None) -> dict:
-    """Fly the run; with --netns the namespaces are built first and removed on every way out."""
+class LaunchControl:
+    """What a fault timeline may do to a running launch (``swarmd stress --live``): signal a vehicle's daemon,
+    cut the network between two parties of the --netns bridge. ``None`` for a party is the root namespace:
+    the simulator (MAVLink) and the launcher (Zenoh)."""
+
+    def __init__(self, procs: dict[int, subprocess.Popen], layout) -> None:
+        self._procs, self.layout = procs, layout
+
+    def signal(self, vid: int, sig: int) -> bool:
+        """False when the daemon is gone already."""
+        proc = self._procs[vid]
+        if proc.poll() is not None:
+            return False
+        proc.send_signal(sig)
+        return True
+
+    def cut(self, a: int | None, b: int | None, cut: bool) -> None:
+        from swarm import netns
+
+        if self.layout is None:
+            raise RuntimeError("cutting a link needs --netns")
+        addr = lambda v: self.layout.bridge_addr if v is None else self.layout.addr(v)  # noqa: E731
+        netns.cut_route(self.layout, a, addr(b), cut)
+        netns.cut_route(self.layout, b, addr(a), cut)
+
+
+def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_flag=None, faults=None) -> dict:
+    """Fly the run; with --netns the namespaces are built first and removed on every way out.
+
+    ``faults``: a fault timeline (``stress.live.LiveTimeline``): ``step(t_s, monitor, control)`` each loop,
+    ``release(control)`` before the daemons are stopped, ``report()`` merged into the summary."""
     if not cfg.netns:
-        return _fly(cfg, out_dir, None, progress, stop_flag)
+        return _fly(cfg, out_dir, None, progress, stop_flag, faults)
     from swarm import netns
 
     layout = netns.create([i + 1 for i in cfg.local])
     try:
-        return _fly(cfg, out_dir, layout, progress, stop_flag)
+        return _fly(cfg, out_dir, layout, progress, stop_flag, faults)
     finally:
         netns.destroy(layout)
 
 
-def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
+def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=None) -> dict:
     from swarm import netns
     from swarm.monitor import MonitorConfig
     from swarm.peers import PeerProbe
@@ -272,6 +303,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                          cfg=MonitorConfig(join_timeout_s=cfg.join_timeout_s))
     cut = {"down_at": None, "up_at": None}  # --partition: when the link went down and came back (s after t0)
     interrupted = False
+    control = None
     try:
         for k, i in enumerate(local):
             vid = i + 1
@@ -280,6 +312,10 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                     "--connect", f"udpin://{mav_addr[vid]}:{b + 50 + k}",
                     "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
                     "--listen", endpoint(daemon_addr[vid], zp + vid, on_tls), "--peer", endpoint(addr, zp, on_tls),
+                    # and every local daemon started before it: a configured endpoint is retried (Zenoh's connect
+                    # retry, at most 4 s apart) after a link is lost, where a peer learnt by gossip is not (a
+                    # healed partition took 30 s to rejoin on gossip alone: docs/stress.md#live)
+                    *[x for w in local[:k] for x in ("--peer", endpoint(daemon_addr[w + 1], zp + w + 1, on_tls))],
                     "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
                     "--summary", str(out_dir / f"agent{vid}.json")]
             if bundle:
@@ -290,6 +326,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
             log = open(out_dir / f"agent{vid}.log", "w")
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                                  preexec_fn=_die_with_parent))
+        control = LaunchControl({i + 1: p for i, p in zip(local, agents.procs)}, layout)
         mission_rec = plan.to_wire(int(time.time() * 1000), time.time())  # sequence numbers grow across runs
         if signer is not None:
             mission_rec = signer.sign(mission_rec)
@@ -335,6 +372,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
                 print(f"\n[launch] {line}", file=progress, flush=True)
             if layout and cfg.partition and mon.active_at is not None:
                 _partition(cfg, layout, mon, cut, now - t0, progress, netns)
+            if faults is not None:
+                faults.step(now - t0, mon, control)
             was_active = mon.active_at is not None
             step = mon.step(now, agents_exited=sum(p.poll() is not None for p in agents.procs))
             ended = step.ended
@@ -360,6 +399,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
         if interrupted:
             print("\n[launch] interrupted: every vehicle lands under control, then the daemons stop", file=progress,
                   flush=True)
+        if faults is not None and control is not None:
+            faults.release(control)  # frozen daemons resumed, cut links healed: each lands its own vehicle
         agents.signal_all(signal.SIGTERM)  # a flying daemon lands under control before it exits
         clean = agents.wait(60.0)
         if not clean:
@@ -400,6 +441,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag) -> dict:
         summary["netns"] = {"bridge": layout.bridge_addr, "vehicles": {str(v): a for v, a in daemon_addr.items()}}
     if cfg.partition:
         summary["partition"] = {"vehicle": int(cfg.partition[0]), **cut}
+    if faults is not None:
+        summary.update(faults.report())
     # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
     if "active" in cpu_marks and "end" in cpu_marks:
         (w0, l0, s0), (w1, l1, s1) = cpu_marks["active"], cpu_marks["end"]
@@ -496,9 +539,10 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
         tree["clock_offset_s"] = offset
     if cfg.emb_delay_s or cfg.layer_deadline_s != DEFAULT_DEADLINE_S or cfg.planner_wake != "arrival":
         tree["planner"] = {"layer_deadline_s": cfg.layer_deadline_s, "wake": cfg.planner_wake}
-    if cfg.emb_delay_s:
-        tree["transport"] = {"multicast_scouting": False, "impair": {"delay_s": cfg.emb_delay_s, "streams": ["emb"],
-                                                                     "seed": cfg.seed * 100 + vid}}
+    if cfg.emb_delay_s or cfg.impair.active:
+        imp = {**asdict(cfg.impair), "streams": list(cfg.impair.streams), "emb_delay_s": cfg.emb_delay_s,
+               "seed": cfg.seed * 100 + vid}
+        tree["transport"] = {"multicast_scouting": False, "impair": imp}
     if cfg.qp_interface != DEFAULT_QP_INTERFACE:
         tree["control"] = {"qp_interface": cfg.qp_interface}
     if cfg.estimator != "mocap":

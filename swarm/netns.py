@@ -173,6 +173,19 @@ def set_link(layout: NetnsLayout, vid: int, up: bool) -> None:
         _run(["ip", "-n", layout.namespace(vid), "neigh", "flush", "dev", "eth0"], check=False)
 
 
+def cut_route(layout: NetnsLayout, vid: int | None, to_addr: str, cut: bool) -> None:
+    """Blackhole (or restore) ``to_addr`` as seen from vehicle ``vid``'s namespace (None: the root namespace,
+    where the simulator and the launcher are). Packets to it vanish, as beyond radio range; the links to
+    everyone else stay up. A cut both ways, in both namespaces, is a partition between two hosts of one
+    bridge (Zenoh peers do not relay for others, so a third peer does not bridge it)."""
+    where = ["ip"] if vid is None else ["ip", "-n", layout.namespace(vid)]
+    if cut:
+        _run([*where, "route", "replace", "blackhole", f"{to_addr}/32"])
+    else:
+        _run([*where, "route", "del", "blackhole", f"{to_addr}/32"], check=False)
+        _run([*where, "neigh", "flush", "dev", layout.bridge if vid is None else "eth0"], check=False)
+
+
 def exists(layout: NetnsLayout) -> list[str]:
     """The namespaces of ``layout`` that exist now (tests: nothing is left after a run)."""
     r = _run(["ip", "netns", "list"], check=False)

@@ -23,7 +23,7 @@ import heapq
 import itertools
 import math
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -57,6 +57,19 @@ class LinkImpairment:
         if self.loss >= 1:
             return 1.0
         return self.loss / (self.burst_len * (1.0 - self.loss))
+
+
+def stream_rules(rule: LinkImpairment, streams, emb_delay_s: float = 0.0) -> dict[str, LinkImpairment]:
+    """Per-stream rules: ``rule`` on ``streams``, and the delay study's ``emb_delay_s`` (the paper's D/2)
+    added on ``emb``. Streams left unimpaired are not in the result. The daemon's config and the lockstep
+    harness both build their rules here."""
+    out = {}
+    for s in set(streams) | ({"emb"} if emb_delay_s else set()):
+        extra = emb_delay_s if s == "emb" else 0.0
+        r = replace(rule, delay_s=rule.delay_s + extra) if s in streams else LinkImpairment(delay_s=extra)
+        if r.delay_s or r.jitter_s or r.loss or r.duplicate:
+            out[s] = r
+    return out
 
 
 class _ImpairedSub:

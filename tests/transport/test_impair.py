@@ -132,3 +132,26 @@ def test_a_cut_link_shows_its_tokens_gone_after_the_lease_and_back_on_heal():
     assert live.drain() == []
     own.undeclare()
     assert live.drain() == [("swarmd/t/alive/2", b"delete")]
+
+
+def test_stream_rules_add_the_delay_studys_d_half_on_embeddings_only():
+    from transport.impair import LinkImpairment, stream_rules
+
+    base = LinkImpairment(delay_s=0.1, loss=0.3)
+    r = stream_rules(base, ("emb", "beacon"), emb_delay_s=0.2)
+    assert r["emb"].delay_s == pytest.approx(0.3) and r["emb"].loss == 0.3
+    assert r["beacon"] == base
+    # D/2 on embeddings even when the network rule is on other streams only; unimpaired streams are left out
+    r = stream_rules(LinkImpairment(loss=0.1), ("beacon",), emb_delay_s=0.2)
+    assert r["emb"] == LinkImpairment(delay_s=0.2) and set(r) == {"emb", "beacon"}
+    assert stream_rules(LinkImpairment(), ("emb", "status")) == {}
+
+
+def test_the_daemon_config_builds_its_rules_from_the_same_function():
+    from agent.config import ImpairSection
+
+    imp = ImpairSection(loss=0.2, streams=("beacon",), emb_delay_s=0.1)
+    assert imp.active and set(imp.rules()) == {"emb", "beacon"} and imp.rules()["emb"].delay_s == 0.1
+    assert not ImpairSection().active
+    with pytest.raises(ValueError, match="emb_delay_s"):
+        ImpairSection(emb_delay_s=-1.0)

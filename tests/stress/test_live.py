@@ -1,0 +1,184 @@
+"""``swarmd stress --live``: scenarios flown as real launches, faults on real processes and links.
+
+The end-to-end cases fly real daemons, the simulator and Zenoh on this machine (4 drones, about a minute
+each); the partition case needs root for its network namespaces (CI runs as root)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from stress.cli import main
+from stress.live import LiveTimeline, check_live
+from stress.scenario import load_scenario
+
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root (CI runs as root)")
+
+
+def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> str:
+    f = tmp_path / f"{name}.toml"
+    f.write_text(f'name = "{name}"\ntasks = ["circle"]\nagents = 4\nseeds = 1\ntime_limit_s = {time_limit_s}\n'
+                 + body)
+    return str(f)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["clock-skew", "--live"], "scenario.timeline[0].event: 'clock-skew' is harness-only"),
+    (["estimate-fault", "--live"], "scenario.timeline[0].event: 'estimate-freeze' is harness-only"),
+    (["smoke", "--live", "--set", "network.range_m=20"], "scenario.network.range_m: radio range is harness-only"),
+    (["partition", "--live", "--no-netns"], "a live partition cuts a real link, which needs network namespaces"),
+    (["link-loss", "--live", "--no-netns"], "a live link-loss cuts a real link"),
+    (["smoke", "--live", "--jobs", "2"], "--live flies one run at a time"),
+])
+def test_what_a_live_run_cannot_do_is_refused_in_one_line(args, says, capsys, tmp_path):
+    assert main([*args, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1, err
+    assert not (tmp_path / "o" / "runs").exists()  # nothing started
+
+
+def test_live_and_harness_runs_never_mix_in_one_folder(capsys, tmp_path):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "scenario.json").write_text(json.dumps({"mode": "harness"}))
+    assert main(["smoke", "--live", "--out", str(out)]) == 2
+    assert "holds harness runs" in capsys.readouterr().err
+
+
+class _Control:
+    """Records what the timeline asks of a launch (the adapter, swarm.launch.LaunchControl, acts)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple] = []
+
+    def signal(self, vid, sig):
+        self.calls.append(("signal", vid, sig))
+        return True
+
+    def cut(self, a, b, cut):
+        self.calls.append(("cut", a, b, cut))
+
+
+def test_the_timeline_acts_at_its_times_and_undoes_everything_on_release():
+    sc = load_scenario("partition", ["agents=4", "timeline=[{after_active_s = 1.0, event = 'partition', "
+                                     "side = [1], duration_s = 2.0}, {after_active_s = 1.5, event = 'freeze', "
+                                     "vehicle = 4, duration_s = 10.0}, {after_active_s = 2.0, event = 'kill', "
+                                     "vehicle = 3}, {after_active_s = 2.5, event = 'link-loss', vehicle = 2, "
+                                     "duration_s = 1.0}]"])
+    tl, ctl = LiveTimeline(sc.timeline, 4), _Control()
+    mon = SimpleNamespace(active_at=None, pos=np.array([[0.0, 0.0, -2.0]] * 4))
+    tl.step(5.0, mon, ctl)
+    assert ctl.calls == []  # nothing before the mission is active
+    mon.active_at = 10.0
+    tl.step(10.9, mon, ctl)
+    assert ctl.calls == []
+    tl.step(11.0, mon, ctl)  # the partition: vehicle 1 from each of the others, both ways inside cut()
+    assert ctl.calls == [("cut", 1, 2, True), ("cut", 1, 3, True), ("cut", 1, 4, True)]
+    tl.step(11.6, mon, ctl)  # the freeze, at 2.0 m
+    mon.pos[3, 2] = -1.7  # the frozen vehicle sinks
+    tl.step(12.0, mon, ctl)
+    assert ("signal", 4, signal.SIGSTOP) in ctl.calls and ("signal", 3, signal.SIGKILL) in ctl.calls
+    mon.pos[3, 2] = -1.5
+    tl.step(12.6, mon, ctl)  # link-loss of 2 (its namespace and the root's), and the heal at 13.0 not yet
+    assert ctl.calls[-1] == ("cut", 2, None, True)
+    tl.step(13.0, mon, ctl)
+    assert ctl.calls[-3:] == [("cut", 1, 2, False), ("cut", 1, 3, False), ("cut", 1, 4, False)]
+    ctl.calls.clear()
+    tl.release(ctl)  # the run ends with vehicle 4 frozen and 2's link cut: both undone before the daemons stop
+    assert sorted(ctl.calls, key=str) == sorted([("signal", 4, signal.SIGCONT), ("cut", 2, None, False)], key=str)
+    rep = tl.report()
+    assert rep["fault_height_loss_m"]["4"] == pytest.approx(0.5)
+    assert rep["fault_touched_ground"] == []
+    assert [e["event"] for e in rep["faults_injected"]] == ["partition", "freeze", "kill", "link-loss", "heal",
+                                                             "resume", "link-back"]
+
+
+def test_check_live_accepts_what_it_can_fly():
+    check_live(load_scenario("kill-one", []), netns=False)
+    check_live(load_scenario("freeze-one", []), netns=False)
+    check_live(load_scenario("partition", []), netns=True)
+    check_live(load_scenario("loss", []), netns=False)  # the daemons' own impairment wrapper
+
+
+def _run(tmp_path, scenario: str, *extra: str, reported: int = 4) -> dict:
+    out = tmp_path / "out"
+    rc = main([scenario, "--live", "--out", str(out), *extra])
+    (f,) = (out / "runs").glob("*.json")
+    r = json.loads(f.read_text())
+    assert rc == 0, r
+    assert r["mode"] == "live" and r["violation_steps"] == 0 and r["armed_at_end_unexpected"] == []
+    assert r["agents_reported"] == reported and r["physics_steps"] > 1000
+    assert "Live: the real daemons" in (out / "summary.md").read_text()
+    return r
+
+
+def _log_times(folder, pattern: str) -> list[float]:
+    from datetime import datetime
+
+    out = []
+    for f in sorted(folder.glob("agent*.log")):
+        for line in f.read_text().splitlines():
+            if pattern in line:
+                out.append(datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f").timestamp())
+    return out
+
+
+@needs_root
+def test_a_live_partition_cuts_the_halves_and_they_rejoin_within_seconds_of_the_heal(tmp_path):
+    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 2.0\nevent = "partition"\nside = [1, 2]\n'
+                        'duration_s = 8.0\n')
+    r = _run(tmp_path, f)
+    assert r["netns"] is True
+    events = [e["event"] for e in r["faults_injected"]]
+    assert events == ["partition", "heal"]
+    cut_at, heal_at = r["faults_injected"][0]["t_s"], r["faults_injected"][1]["t_s"]
+    assert heal_at - cut_at == pytest.approx(8.0, abs=0.3)
+    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    holds = _log_times(folder, "silence: holding")
+    resumed = _log_times(folder, "silence: every silent neighbour heard again")
+    assert len(holds) >= 4 and len(resumed) >= 4  # every daemon found its half cut off, and came back
+    # after the heal each half hears the other again within seconds: the daemons reconnect on their configured
+    # endpoints (on gossip alone this took 30 s)
+    assert max(resumed) - min(holds) < 8.0 + 5.0, (min(holds), max(resumed))
+    assert r["all_covered"], r["end_reason"]
+
+
+def test_a_live_freeze_and_kill_leave_no_vehicle_falling_or_armed(tmp_path):
+    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 2.0\nevent = "freeze"\nvehicle = 2\nduration_s = 3.0\n'
+                        '[[timeline]]\nafter_active_s = 3.0\nevent = "kill"\nvehicle = 4\n',
+              time_limit_s=15)  # the killed vehicle's goal is never covered: the mission ends on its limit
+    r = _run(tmp_path, f, "--no-netns", reported=3)
+    assert r["netns"] is False
+    assert [e["event"] for e in r["faults_injected"]] == ["freeze", "kill", "resume"]
+    # neither faulted vehicle touches the ground (docs/faults.md rows 1 and 2). The loss is counted from the
+    # fault's instant, so it includes a descent the vehicle was in, the last setpoint's 0.4 m budget and the
+    # gusts in PX4's Hold (the harness: up to 0.8 m; 0.92 m here once, for a vehicle sinking at 0.5 m/s)
+    assert r["fault_touched_ground"] == [] and max(r["fault_height_loss_m"].values()) < 1.5, r["fault_height_loss_m"]
+    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    # the killed daemon wrote no summary; the others kept its vehicle as an obstacle
+    assert not (folder / "agent4.json").exists()
+    assert _log_times(folder, "vehicle 4 left (liveliness)")
+
+
+def test_ctrl_c_on_a_live_run_lands_the_swarm_and_records_no_result(tmp_path):
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "stress", "smoke", "--live", "--no-netns",
+                          "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    launch = out / "live" / "circle-D0-s2000" / "launch.log"
+    end = time.monotonic() + 120
+    while time.monotonic() < end and "goals" not in (launch.read_text() if launch.exists() else ""):
+        time.sleep(0.5)
+    time.sleep(8.0)  # in the air
+    p.send_signal(signal.SIGINT)
+    text, _ = p.communicate(timeout=150)
+    assert p.returncode == 130, text[-2000:]
+    assert list((out / "runs").glob("*.json")) == []  # an interrupted run is not a result
+    sim = json.loads((out / "live" / "circle-D0-s2000" / "sim" / "summary.json").read_text())
+    assert [s["armed"] for s in sim["final_state"]] == [False] * 3  # every vehicle landed and disarmed
