@@ -314,7 +314,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                     "--listen", endpoint(daemon_addr[vid], zp + vid, on_tls), "--peer", endpoint(addr, zp, on_tls),
                     # and every local daemon started before it: a configured endpoint is retried (Zenoh's connect
                     # retry, at most 4 s apart) after a link is lost, where a peer learnt by gossip is not (a
-                    # healed partition took 30 s to rejoin on gossip alone: docs/stress.md#live)
+                    # healed partition took 30 s to rejoin on gossip alone: docs/stress.md#live-runs)
                     *[x for w in local[:k] for x in ("--peer", endpoint(daemon_addr[w + 1], zp + w + 1, on_tls))],
                     "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
                     "--summary", str(out_dir / f"agent{vid}.json")]
