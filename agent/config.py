@@ -101,6 +101,9 @@ class TransportSection:
     beacon_hz: float = 20.0
     status_hz: float = 2.0
     ping_hz: float = 1.0
+    # the viewer's debug topic (subgoal, predicted path, planner graph: docs/viewing.md); 0: off. Zenoh sends it
+    # only where a viewer subscribes
+    debug_hz: float = 5.0
     impair: ImpairSection = field(default_factory=ImpairSection)
 
     def __post_init__(self) -> None:
@@ -109,6 +112,8 @@ class TransportSection:
         for name in ("beacon_hz", "status_hz", "ping_hz"):
             if not 0.1 <= getattr(self, name) <= 100:
                 raise ValueError(f"{name} must be in [0.1, 100]")
+        if not (self.debug_hz == 0 or 0.1 <= self.debug_hz <= 20):
+            raise ValueError("debug_hz must be 0 (off) or in [0.1, 20]")
         if self.backend == "zenoh" and not (self.listen or self.connect or self.multicast_scouting):
             raise ValueError("a zenoh session needs listen or connect endpoints, or multicast_scouting = true")
 

@@ -42,7 +42,7 @@ from flight.runner import VehicleRunner
 from flight.safety import SafetyConfig
 from flight.vehicle import FlightSession, Phase
 from transport import keys
-from transport.wire import Command, Mission, Ping, Pong, Status, WireError, decode, encode
+from transport.wire import MAX_PATH, Command, Debug, Mission, Ping, Pong, Status, WireError, decode, encode
 
 log = logging.getLogger("swarmd.agent")
 BEACON_FRESH_S = 1.0
@@ -105,8 +105,10 @@ class Agent:
         self.mission_done = False
         self.held_by_command = False
         self.join_failed: list[int] = []  # the mission's vehicles never heard when the join timeout landed us
-        self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0, "telemetry": TELEMETRY_LOG_S}
-        self._seq = {"status": 0, "mission": 0}
+        self._next = {"beacon": 0.0, "status": 0.0, "ping": 0.0, "mission": 0.0, "telemetry": TELEMETRY_LOG_S,
+                      "debug": 0.0}
+        self._seq = {"status": 0, "mission": 0, "debug": 0}
+        self.subgoal_ne_m: np.ndarray | None = None  # the last subgoal flown (the viewer's debug topic)
         self._last_refusal: str | None = None
         self._cmd_seen: dict[str, int] = {}
         self.last_command: str = ""
@@ -290,6 +292,9 @@ class Agent:
         if now_s >= self._next["status"]:
             self._next["status"] = now_s + 1.0 / self.cfg.transport.status_hz
             self._publish_status(t_sw)
+        if self.cfg.transport.debug_hz and now_s >= self._next["debug"]:
+            self._next["debug"] = now_s + 1.0 / self.cfg.transport.debug_hz
+            self._publish_debug(t_sw)
         if now_s >= self._next["telemetry"]:
             self._next["telemetry"] = now_s + TELEMETRY_LOG_S
             if self.planner.stats.rounds:
@@ -452,6 +457,7 @@ class Agent:
             if np.linalg.norm(clipped - sub) > 1e-6:
                 self._event(now_s, "subgoal", f"subgoal {sub.round(2).tolist()} clipped to the mission area")
             self.session.goto(now_s, np.array([clipped[0], clipped[1], ground - self.plan.altitude_m]))
+            self.subgoal_ne_m = clipped
         text = self.progress.update(t_sw, self.robots_nea(t_sw))
         if text:
             self._event(now_s, "mission", text)
@@ -503,6 +509,19 @@ class Agent:
         self._seq["status"] += 1
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))
+
+    def _publish_debug(self, t_sw: float) -> None:
+        """The viewer's debug record, after the control tick: what this vehicle flies towards and plans."""
+        last = self.session.ctrl.last if self.session.flying else None
+        path = last.x_traj[:MAX_PATH, :3] if last is not None and last.ok else np.zeros((0, 3))
+        if not np.all(np.isfinite(path)):
+            path = np.zeros((0, 3))
+        sub = None if self.subgoal_ne_m is None else (float(self.subgoal_ne_m[0]), float(self.subgoal_ne_m[1]))
+        self._seq["debug"] += 1
+        self.backend.publish(keys.key(self.cfg.swarm, "debug", self.cfg.id),
+                             encode(Debug(self.cfg.id, self._seq["debug"], t_sw, sub, path,
+                                          tuple(self.planner.last_neighbours),
+                                          round(1e3 * last.solve_s, 3) if last is not None else -1.0)))
 
     def close(self) -> None:
         self._token.undeclare()

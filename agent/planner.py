@@ -141,6 +141,7 @@ class HungarianPlanner:
         self.stats = PlanStats()
         self._last_round: int | None = None
         self.inbox = None  # nothing arrives: only the round boundary wakes this planner
+        self.last_neighbours: tuple[int, ...] = ()  # no communication graph: every peer's position, no messages
 
     def next_event_s(self, now_s: float, t_swarm_s: float) -> float:
         """When (local monotonic) this planner next has work: the next round boundary."""
@@ -194,6 +195,7 @@ class GatpPlanner:
         self.stats = PlanStats()
         self._started: set[int] = set()
         self._own_at_start: dict[int, np.ndarray] = {}
+        self.last_neighbours: tuple[int, ...] = ()  # the M neighbours of the last round started (the viewer's graph)
 
     def _publish(self, msgs: list[Embedding]) -> None:
         for m in msgs:
@@ -213,6 +215,7 @@ class GatpPlanner:
             self._started.add(rid)
             self._started = {r for r in self._started if r > rid - 8}
             obs, nb = round_inputs(self.spec, self.runtime.info.neighbours, own_ne_m, peers_ne_m, goals_ne_m)
+            self.last_neighbours = tuple(int(j) for j in nb if j >= 0)
             self._own_at_start[rid] = np.asarray(own_ne_m, dtype=float).copy()
             self._publish(self.engine.start_round(rid, obs, nb, now_s, t_swarm_s))
         feed_embeddings(self._sub, self.engine, self.id, self.runtime.info.features, self.rejected, now_s)
@@ -318,6 +321,10 @@ class OffLoopPlanner:
         if self._ready is not None:
             return now_s
         return self._inner.next_event_s(now_s, t_swarm_s)
+
+    @property
+    def last_neighbours(self) -> tuple[int, ...]:
+        return self._inner.last_neighbours  # a tuple the worker replaces whole: safe to read from the loop
 
     def as_dict(self) -> dict:
         return {"off_loop": True, "busy_ticks": self.busy_ticks, "errors": self.errors,

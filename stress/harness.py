@@ -102,7 +102,7 @@ class LockstepSwarm:
             tree.pop("transport", None)  # the harness's own network below
             tree = {**tree, "id": vid, "swarm": SWARM,
                     "link": {"origin_ned_m": [float(spawn[i][0]), float(spawn[i][1]), 0.0]},
-                    "transport": {"backend": "memory"},
+                    "transport": {"backend": "memory", "debug_hz": 0.0},  # no viewer in the harness
                     "control": {**tree.get("control", {}), "rate_hz": sc.control.rate_hz, "nodes": sc.control.nodes},
                     "planner": {**tree.get("planner", {}), "kind": kind, "bundle": sc.bundle, "wake": "tick"}}
             cfg = build(AgentConfig, tree, "agent")

@@ -72,8 +72,14 @@ class LaunchConfig:
     # a folder with the swarm's CA (swarmd keys init): hosts of one multi-host swarm share it; "": one host makes
     # a throwaway CA in its run folder (with --peer and no CA, the transport is plain TCP: said in the summary)
     pki: str = ""
+    # the live Foxglove view (docs/viewing.md): "" off, else HOST:PORT to serve it on (loopback unless said)
+    foxglove: str = ""
 
     def __post_init__(self) -> None:
+        if self.foxglove:
+            from swarm.view import parse_bind
+
+            parse_bind(self.foxglove)  # one line naming the bad address
         if not 1 <= self.agents <= 50:
             raise ValueError("--agents must be in [1, 50]")
         if self.task not in (*TASKS, SEQUENCE):
@@ -238,7 +244,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     from transport import keys
     from transport.backend import SessionConfig, open_backend
     from transport.pki import session_security
-    from transport.wire import Beacon, Command, Status, WireError, decode, encode
+    from transport.wire import Beacon, Command, Debug, Status, WireError, decode, encode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = plan_mission(cfg)
@@ -280,6 +286,11 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                                      tls=bus_tls, acl_json=bus_acl))
     peers = PeerProbe(cfg.peers)
     print(f"[launch] security: {security_text}", file=progress, flush=True)
+    view, view_text = _open_view(cfg, out_dir, n)
+    if view_text:
+        print(f"[launch] {view_text}", file=progress, flush=True)
+    debug_sub = bus.subscribe(keys.all_of(cfg.swarm, "debug"), capacity=1024)
+    debug: dict = {}  # vehicle id -> its latest Debug record (the view's subgoals, paths and graph)
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
     # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know (each
@@ -297,6 +308,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
     t0 = time.monotonic()
+    t0_wall_ns = time.time_ns()
     c_start = time.process_time()
     truth_t, truth_p = [], []
     mon = MissionMonitor(plan, n, local, spawn_ne_to_ned(spawn), t0, judge_on_estimate=on_estimate,
@@ -346,7 +358,18 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                     st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
                 except (WireError, ValueError):
                     continue
+                before = mon.statuses.get(st.vehicle_id, {}).get("phase")
                 mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
+                after = st.info.get("phase")
+                if view is not None and after != before:
+                    view.event(f"vehicle {st.vehicle_id}: {before or 'unheard'} -> {after}",
+                               warning=after in ("external", "failsafe"))
+            for key, payload in debug_sub.drain():
+                try:
+                    d = decode(payload, expected=Debug, key_id=keys.parse(key)[2])
+                except (WireError, ValueError):
+                    continue
+                debug[d.vehicle_id] = d
             for _key, payload in truth_sub.drain():
                 try:
                     _, states = decode_truth_feed(payload)
@@ -384,10 +407,14 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             if step.ended:
                 cpu_marks["end"] = (now, time.process_time(), _proc_cpu_s(sim.pid))
                 print(f"\n[launch] {ended}: landing every vehicle of this host", file=progress, flush=True)
+                if view is not None:
+                    view.event(f"{ended}: landing every vehicle of this host")
             if step.send_land:
                 _land(bus, keys, cfg.swarm, local, host, encode, Command, signer)
             if step.stop:
                 break
+            if view is not None:
+                view = _view_update(view, now - t0, mon, debug, cfg, progress)
             if now >= next_print:
                 next_print = now + 0.5
                 _print_progress(progress, now - t0, mon)
@@ -420,6 +447,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             netns.set_link(layout, int(cfg.partition[0]), True)
         status_sub.close()
         truth_sub.close()
+        debug_sub.close()
         bus.close()
         f = out_dir / "sim" / "summary.json"
         sim_summary = json.loads(f.read_text()) if f.exists() else {}
@@ -456,15 +484,75 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     tp = np.array(truth_p)
     np.savez_compressed(out_dir / "truth.npz", t_s=np.array(truth_t), pos_ned_m=tp)
+    if view is not None:
+        try:
+            _view_close(view, out_dir, t0_wall_ns, summary)
+        except Exception as e:  # noqa: BLE001 - a report artifact must not lose the run's numbers
+            print(f"[launch] could not finish the MCAP log: {e}", file=progress)
     try:
-        from swarm.report import plot_trajectories, write_mcap
+        from swarm.report import plot_trajectories
 
         plot_trajectories(out_dir / "trajectories.png", tp, plan, summary)
-        write_mcap(out_dir / "run.mcap", out_dir)
-    except Exception as e:  # a report artifact must not lose the run's numbers
-        print(f"[launch] could not write the plot or the MCAP log: {e}", file=progress)
+    except Exception as e:  # noqa: BLE001 - a report artifact must not lose the run's numbers
+        print(f"[launch] could not write the plot: {e}", file=progress)
     _print_summary(progress, summary, out_dir)
     return summary
+
+
+def _open_view(cfg: LaunchConfig, out_dir: Path, n: int):
+    """The run's view: always its MCAP recording, and the live server with --foxglove. (None, why) if the Foxglove
+    SDK cannot start (the run flies on, without the MCAP)."""
+    from swarm.view import SwarmView, is_loopback, parse_bind
+
+    bind = parse_bind(cfg.foxglove) if cfg.foxglove else None
+    try:
+        view = SwarmView(n, out_dir / "run.mcap", bind, name=f"swarmd launch ({cfg.swarm})")
+    except Exception as e:  # noqa: BLE001 - a port in use, a folder not writable: the flight goes on
+        return None, f"no live view and no MCAP log: {e}"
+    if bind is None:
+        return view, ""
+    text = f"live view: Foxglove, open connection ws://{bind[0]}:{view.port} (read-only; docs/viewing.md)"
+    if not is_loopback(bind[0]):
+        text += f"; WARNING: served on {bind[0]}, not loopback: anyone who reaches it sees the swarm"
+    return view, text
+
+
+def _view_update(view, t_s: float, mon, debug: dict, cfg: LaunchConfig, progress):
+    """One view step; a view that raises is closed and dropped (said once), never the run."""
+    from swarm.view import ViewState
+
+    try:
+        stage = mon.plan.stages[mon.stage]
+        phases = {v: st.get("phase", "?") for v, st in mon.statuses.items()}
+        planner = {v: {"comm_ms_p50": st.get("comm_ms_p50"), "round_ms_p50": st.get("round_ms_p50")}
+                   for v, st in mon.statuses.items()}
+        view.update(t_s, ViewState(mon.pos, phases, stage.goals_ne_m, mon.covered_now(), mon.plan.altitude_m,
+                                   SafetyConfig.for_estimator(cfg.estimator).d_safe_m, d_eff_m(cfg), debug, planner,
+                                   mon.live_min_m))
+        return view
+    except Exception as e:  # noqa: BLE001
+        print(f"\n[launch] live view stopped ({type(e).__name__}: {e}); the run goes on", file=progress, flush=True)
+        view.close()
+        return None
+
+
+def _view_close(view, out_dir: Path, t0_wall_ns: int, summary: dict) -> None:
+    """The events only known at the end (the daemons' reports, the simulator's log), then close the MCAP. They are
+    stamped from the launch's start: each process counts its events from its own start, a moment later."""
+    events = out_dir / "sim" / "events.jsonl"
+    if events.exists():
+        for line in events.read_text().splitlines():
+            e = json.loads(line)
+            view.event(f"vehicle {e['id'] + 1}: {e['event']}", name="sim",
+                       log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel="/sim/events")
+    for rep in sorted(out_dir.glob("agent*.json")):
+        r = json.loads(rep.read_text())
+        for e in r.get("events", []):
+            view.event(f"{e['kind']}: {e['text']}", name=f"agent{r['id']}",
+                       log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel=f"/agent{r['id']}/events")
+    view.event(f"end: {summary['end_reason']}; min separation {summary['min_separation_m']} m, violations "
+               f"{summary['violation_steps']}")
+    view.close()
 
 
 def _partition(cfg: LaunchConfig, layout, mon, cut: dict, t: float, progress, netns) -> None:
@@ -754,6 +842,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--pki", default="", metavar="DIR",
                    help="the swarm's CA folder (swarmd keys init): every host of a multi-host swarm gives the same "
                         "one, so that they join over TLS")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default="", metavar="HOST:PORT",
+                   help="serve a live Foxglove view of the run (read-only; default 127.0.0.1:8765; another address "
+                        "than loopback must be given and is warned about): docs/viewing.md")
     p.add_argument("--partition", default="", metavar="VEHICLE:AFTER_S:DURATION_S",
                    help="with --netns: take the vehicle's link down AFTER_S into the mission for DURATION_S")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
@@ -767,7 +858,7 @@ def main(argv: list[str]) -> int:
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
                            join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition),
-                           insecure=a.insecure, pki=a.pki)
+                           insecure=a.insecure, pki=a.pki, foxglove=a.foxglove)
         plan_mission(cfg)
         resolve_planner(cfg)
         if cfg.pki:

@@ -29,7 +29,7 @@ from transport.keys import STREAMS, check_swarm
 MAX_VEHICLE_ID = 250  # the ACL names every vehicle id a swarm may have (agent.config: id in [1, 250])
 _OPERATOR = re.compile(r"^[A-Za-z0-9_.-]{1,32}$")  # the signing keys' operator names (transport.signing)
 # what vehicle K may put: its own streams under .../K; pings and pongs are keyed by their addressee
-VEHICLE_OWN_STREAMS = ("beacon", "emb", "status", "alive", "mission")
+VEHICLE_OWN_STREAMS = ("beacon", "emb", "status", "alive", "mission", "debug")
 VEHICLE_ADDRESSED_STREAMS = ("ping", "pong")
 OPERATOR_STREAMS = ("mission", "cmd")
 SIM_STREAMS = ("truth",)

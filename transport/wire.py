@@ -124,8 +124,25 @@ class Command:
     sig: bytes = b""  # the sender's Ed25519 signature (transport/signing.py); b"" unsigned
 
 
+@dataclass(frozen=True)
+class Debug:
+    """What a daemon shows a viewer (docs/viewing.md), a few times a second after its control tick: the subgoal it
+    flies, the NMPC's predicted positions over its horizon, and the neighbours its last planner round used."""
+
+    vehicle_id: int
+    seq: int
+    stamp_s: float
+    subgoal_ne_m: tuple[float, float] | None
+    path_ned_m: np.ndarray = field(compare=False)  # (k, 3), k <= MAX_PATH; empty when no plan
+    neighbours: tuple[int, ...] = ()
+    nmpc_ms: float = -1.0  # the last NMPC solve's time; -1: none
+
+
+MAX_PATH = 64  # predicted positions in a Debug record (the NMPC's horizon is 10-40 nodes)
+
+
 TYPES = {Beacon: "beacon", Embedding: "emb", Status: "status", Ping: "ping", Pong: "pong", Mission: "mission",
-         Command: "cmd"}
+         Command: "cmd", Debug: "debug"}
 
 
 def _pack(type_name: str, body: dict) -> bytes:
@@ -160,6 +177,12 @@ def encode(rec) -> bytes:
         body = {"id": rec.target_id, "seq": rec.seq, "t": rec.stamp_s, "cmd": rec.command, "from": rec.sender}
         if rec.sig:
             body["sig"] = bytes(rec.sig)
+    elif isinstance(rec, Debug):
+        body = {"id": rec.vehicle_id, "seq": rec.seq, "t": rec.stamp_s,
+                "path": np.ascontiguousarray(rec.path_ned_m, dtype="<f4").reshape(-1).tobytes(),
+                "nb": list(map(int, rec.neighbours)), "ms": float(rec.nmpc_ms)}
+        if rec.subgoal_ne_m is not None:
+            body["sg"] = [float(rec.subgoal_ne_m[0]), float(rec.subgoal_ne_m[1])]
     else:
         raise TypeError(f"not a wire record: {type(rec).__name__}")
     data = _pack(TYPES[type(rec)], body)
@@ -243,7 +266,7 @@ def decode(data: bytes, *, expected: type | None = None, key_id: int | str | Non
     if version != WIRE_VERSION:
         raise WireError("version", f"wire version {version!r}, this swarmd speaks {WIRE_VERSION}")
     decoders = {"beacon": _beacon, "emb": _embedding, "status": _status, "ping": _ping, "pong": _pong,
-                "mission": _mission, "cmd": _command}
+                "mission": _mission, "cmd": _command, "debug": _debug}
     if type_name not in decoders:
         raise WireError("type", f"unknown message type {type_name!r}")
     if expected is not None and TYPES[expected] != type_name:
@@ -284,6 +307,29 @@ def _embedding(b: dict) -> Embedding:
     if not 0 <= layer < 16:
         raise WireError("range", "layer out of range")
     return Embedding(_vid(b), _get(b, "round", int), layer, _get(b, "seq", int), _get(b, "t", float), h)
+
+
+def _debug(b: dict) -> Debug:
+    raw = b.get("path")
+    if not isinstance(raw, bytes) or len(raw) % 12 or len(raw) // 12 > MAX_PATH:
+        raise WireError("shape", f"'path' must be 0..{MAX_PATH} float32 (north, east, down) triples")
+    path = np.frombuffer(raw, dtype="<f4").astype(float).reshape(-1, 3)
+    if not np.all(np.isfinite(path)):
+        raise WireError("non_finite", "'path' holds non-finite values")
+    nb = b.get("nb")
+    if not isinstance(nb, list) or len(nb) > MAX_PATH or \
+            not all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= MAX_ID for x in nb):
+        raise WireError("malformed", f"'nb' must be at most {MAX_PATH} vehicle ids")
+    sg = None
+    if "sg" in b:
+        v = b["sg"]
+        if not isinstance(v, list) or len(v) != 2:
+            raise WireError("shape", "'sg' must be 2 numbers")
+        sg = _vec3({"sg": [*v, 0.0]}, "sg")[:2]
+    ms = _get(b, "ms", float)
+    if not -1.0 <= ms <= 1e5:
+        raise WireError("range", "'ms' out of range")
+    return Debug(_vid(b), _get(b, "seq", int), _get(b, "t", float), sg, path, tuple(nb), ms)
 
 
 def _status(b: dict) -> Status:

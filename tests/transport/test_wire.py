@@ -13,6 +13,7 @@ from transport.wire import (
     WIRE_VERSION,
     Beacon,
     Command,
+    Debug,
     Embedding,
     Mission,
     Ping,
@@ -33,6 +34,8 @@ RECORDS = [
     Pong(7, 2, 3.1, 1, 3.0, 3.05),
     Mission("m1", 1, 5.0, "circle", np.array([[1.0, 2.0], [3.0, 4.0]]), 2.0, 90.0, {"radius_m": 4.0}),
     Command(-1, 3, 9.0, "land", "operator"),
+    Debug(5, 1, 9.5, (3.5, -1.25), np.array([[1.0, 2.0, -2.0], [1.5, 2.0, -2.0]]), (2, 7), 0.75),
+    Debug(5, 2, 9.7, None, np.zeros((0, 3))),  # on the ground: no subgoal, no plan
 ]
 
 
@@ -109,7 +112,7 @@ def test_fuzzed_bytes_never_crash(data):
     except WireError as e:
         assert e.kind in {"malformed", "version", "type", "size", "shape", "non_finite", "range", "id_mismatch"}
     else:  # anything that decodes is a valid record
-        assert type(rec) in {Beacon, Embedding, Status, Ping, Pong, Mission, Command}
+        assert type(rec) in {Beacon, Embedding, Status, Ping, Pong, Mission, Command, Debug}
 
 
 _scalars = st.one_of(st.none(), st.booleans(), st.integers(-(2 ** 63), 2 ** 64 - 1), st.floats(), st.text(max_size=80),
@@ -119,10 +122,10 @@ _values = st.recursive(_scalars, lambda c: st.lists(c, max_size=5) | st.dictiona
 
 
 @settings(max_examples=300, deadline=None)
-@given(type_name=st.sampled_from(["beacon", "emb", "status", "ping", "pong", "mission", "cmd"]),
+@given(type_name=st.sampled_from(["beacon", "emb", "status", "ping", "pong", "mission", "cmd", "debug"]),
        body=st.dictionaries(st.sampled_from(["id", "seq", "t", "p", "v", "mode", "round", "layer", "h", "state",
                                              "info", "to", "ts", "tr", "mid", "task", "goals", "alt", "limit",
-                                             "params", "cmd", "from"]), _values, max_size=12))
+                                             "params", "cmd", "from", "path", "nb", "sg"]), _values, max_size=12))
 def test_fuzzed_structures_are_rejected_or_valid(type_name, body):
     try:
         rec = decode(msgpack.packb([WIRE_VERSION, type_name, body], use_bin_type=True))
@@ -144,3 +147,20 @@ def test_keys():
         keys.key("bad name", "beacon", 1)
     with pytest.raises(keys.KeyExprError):
         keys.parse("swarmd/alpha/nope/3")
+
+
+@pytest.mark.parametrize("patch, kind", [
+    ({"path": np.full(6, np.nan, "<f4").tobytes()}, "non_finite"),
+    ({"path": b"\x00" * 13}, "shape"),  # not whole (north, east, down) triples
+    ({"path": np.zeros(3 * 65, "<f4").tobytes()}, "shape"),  # longer than any horizon
+    ({"nb": [1, -2]}, "malformed"),
+    ({"nb": list(range(65))}, "malformed"),
+    ({"sg": [1.0, float("inf")]}, "non_finite"),
+    ({"sg": [1.0]}, "shape"),
+    ({"ms": -5.0}, "range"),
+])
+def test_bad_debug_records_are_rejected(patch, kind):
+    body = {"id": 5, "seq": 1, "t": 1.0, "path": b"", "nb": [], "ms": -1.0, **patch}
+    with pytest.raises(WireError) as e:
+        decode(msgpack.packb([WIRE_VERSION, "debug", body], use_bin_type=True))
+    assert e.value.kind == kind
