@@ -162,6 +162,8 @@ def main(argv: list[str]) -> int:
                    "at a time")
     p.add_argument("--live", action="store_true", help="fly each run as a real launch (daemons, simulator, Zenoh) "
                    "on the wall clock, faults acting on the processes and the network (stress/live.py)")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default="", metavar="HOST:PORT",
+                   help="--live: serve each run's live Foxglove view (docs/viewing.md)")
     p.add_argument("--no-netns", action="store_true", help="--live on loopback even as root (by default a root "
                    "live run puts every daemon in its own network namespace)")
     p.add_argument("--out", help="run folder (default ./runs/stress-<scenario>-<timestamp>); reused: resumes")
@@ -196,6 +198,10 @@ def main(argv: list[str]) -> int:
         return 2
     mode = "live" if a.live else "harness"
     netns = False
+    if a.foxglove and not a.live:
+        print("swarmd stress: --foxglove needs --live (the harness runs in simulated time; open a run's run.mcap "
+              "instead: docs/viewing.md)", file=sys.stderr)
+        return 2
     if a.live:
         from stress.live import check_live, netns_available
 
@@ -249,7 +255,8 @@ def main(argv: list[str]) -> int:
     signal.signal(signal.SIGTERM, on_term)
     if a.live:
         signal.signal(signal.SIGINT, on_term)
-    results_iter = _live_results(todo, out, netns, lambda: stop["n"] > 0) if a.live else _results(todo, jobs)
+    results_iter = _live_results(todo, out, netns, lambda: stop["n"] > 0, a.foxglove) if a.live \
+        else _results(todo, jobs)
     try:
         for k, (name, r) in enumerate(results_iter, 1):
             if r is None:  # a live run interrupted: its swarm landed, and it is not a result
@@ -282,14 +289,16 @@ def main(argv: list[str]) -> int:
     return 0 if all(r["violation_steps"] == 0 and not r.get("armed_at_end_unexpected") for r in results.values()) else 1
 
 
-def _live_results(todo: list, out: Path, netns: bool, stop_flag):
+def _live_results(todo: list, out: Path, netns: bool, stop_flag, foxglove: str = ""):
     """(name, result or None when interrupted) as live runs finish, one at a time."""
     from stress.live import run_one_live
 
     for sc, task, delay, seed in todo:
         name = _run_name(task, delay, seed)
-        print(f"[stress] flying {name} live (launch folder {out / 'live' / name})", flush=True)
-        yield name, run_one_live(sc, task, delay, seed, out / "live" / name, netns=netns, stop_flag=stop_flag)
+        view = f", live view ws://{foxglove}" if foxglove else ""
+        print(f"[stress] flying {name} live (launch folder {out / 'live' / name}{view})", flush=True)
+        yield name, run_one_live(sc, task, delay, seed, out / "live" / name, netns=netns, stop_flag=stop_flag,
+                                 foxglove=foxglove)
         if stop_flag():
             return
 

@@ -64,11 +64,13 @@ def load_profile(name: str) -> ComputeProfile:
 
 def fit_from_launch(run_dir: Path, name: str) -> ComputeProfile:
     """Average the agents' solved-tick quantiles of a ``swarmd launch`` run folder."""
+    from swarm.launch import agent_reports
+
     curves = []
-    for f in sorted(Path(run_dir).glob("agent*.json")):
+    for r in agent_reports(Path(run_dir)).values():
         try:
-            q = json.loads(f.read_text())["ticks"]["solved_tick_ms_quantiles"]
-        except (KeyError, ValueError, TypeError):
+            q = r["ticks"]["solved_tick_ms_quantiles"]
+        except (KeyError, TypeError):
             continue
         if q:
             curves.append({float(k): float(v) for k, v in q.items()})

@@ -131,21 +131,22 @@ class LiveTimeline:
                 "fault_touched_ground": sorted(v for v, d in self._alt.items() if d["touched_ground"])}
 
 
-def live_launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int, netns: bool):
+def live_launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int, netns: bool, foxglove: str = ""):
     from stress.harness import launch_config
 
     n = sc.network
     imp = ImpairSection(delay_s=n.delay_s, jitter_s=n.jitter_s, loss=n.loss, streams=n.streams, burst_len=n.burst_len,
                         duplicate=n.duplicate, duplicate_delay_s=n.duplicate_delay_s)
-    return replace(launch_config(sc, task, delay_total_s, seed), impair=imp, netns=netns, swarm="stress")
+    return replace(launch_config(sc, task, delay_total_s, seed), impair=imp, netns=netns, swarm="stress",
+                   foxglove=foxglove)
 
 
 def run_one_live(sc: Scenario, task: str, delay_total_s: float, seed: int, run_dir: Path, *, netns: bool,
-                 stop_flag=None) -> dict | None:
+                 stop_flag=None, foxglove: str = "") -> dict | None:
     """One live run; its launch folder is ``run_dir``. None when it was interrupted (not a result)."""
     from swarm.launch import run_launch
 
-    lc = live_launch_config(sc, task, delay_total_s, seed, netns)
+    lc = live_launch_config(sc, task, delay_total_s, seed, netns, foxglove)
     timeline = LiveTimeline(sc.timeline, sc.agents) if sc.timeline else None
     run_dir.mkdir(parents=True, exist_ok=True)
     with open(run_dir / "launch.log", "w") as log:

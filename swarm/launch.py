@@ -499,6 +499,16 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     return summary
 
 
+def agent_reports(run_dir: Path) -> dict[int, dict]:
+    """The daemons' reports in a launch run folder, by vehicle id: ``agent<id>.json``, not the replay state files
+    beside them (``agent<id>.replay.json``)."""
+    out = {}
+    for f in Path(run_dir).glob("agent*.json"):
+        if f.stem[5:].isdigit():
+            out[int(f.stem[5:])] = json.loads(f.read_text())
+    return dict(sorted(out.items()))
+
+
 def _open_view(cfg: LaunchConfig, out_dir: Path, n: int):
     """The run's view: always its MCAP recording, and the live server with --foxglove. (None, why) if the Foxglove
     SDK cannot start (the run flies on, without the MCAP)."""
@@ -539,20 +549,21 @@ def _view_update(view, t_s: float, mon, debug: dict, cfg: LaunchConfig, progress
 def _view_close(view, out_dir: Path, t0_wall_ns: int, summary: dict) -> None:
     """The events only known at the end (the daemons' reports, the simulator's log), then close the MCAP. They are
     stamped from the launch's start: each process counts its events from its own start, a moment later."""
-    events = out_dir / "sim" / "events.jsonl"
-    if events.exists():
-        for line in events.read_text().splitlines():
-            e = json.loads(line)
-            view.event(f"vehicle {e['id'] + 1}: {e['event']}", name="sim",
-                       log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel="/sim/events")
-    for rep in sorted(out_dir.glob("agent*.json")):
-        r = json.loads(rep.read_text())
-        for e in r.get("events", []):
-            view.event(f"{e['kind']}: {e['text']}", name=f"agent{r['id']}",
-                       log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel=f"/agent{r['id']}/events")
-    view.event(f"end: {summary['end_reason']}; min separation {summary['min_separation_m']} m, violations "
-               f"{summary['violation_steps']}")
-    view.close()
+    try:
+        events = out_dir / "sim" / "events.jsonl"
+        if events.exists():
+            for line in events.read_text().splitlines():
+                e = json.loads(line)
+                view.event(f"vehicle {e['id'] + 1}: {e['event']}", name="sim",
+                           log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel="/sim/events")
+        for vid, r in agent_reports(out_dir).items():
+            for e in r.get("events", []):
+                view.event(f"{e['kind']}: {e['text']}", name=f"agent{vid}",
+                           log_time_ns=t0_wall_ns + int(1e9 * max(e["t_s"], 0.0)), channel=f"/agent{vid}/events")
+        view.event(f"end: {summary['end_reason']}; min separation {summary['min_separation_m']} m, violations "
+                   f"{summary['violation_steps']}")
+    finally:
+        view.close()  # what was recorded stays readable whatever the reports held
 
 
 def _partition(cfg: LaunchConfig, layout, mon, cut: dict, t: float, progress, netns) -> None:

@@ -35,6 +35,7 @@ def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> 
     (["partition", "--live", "--no-netns"], "a live partition cuts a real link, which needs network namespaces"),
     (["link-loss", "--live", "--no-netns"], "a live link-loss cuts a real link"),
     (["smoke", "--live", "--jobs", "2"], "--live flies one run at a time"),
+    (["smoke", "--foxglove"], "--foxglove needs --live"),
 ])
 def test_what_a_live_run_cannot_do_is_refused_in_one_line(args, says, capsys, tmp_path):
     assert main([*args, "--out", str(tmp_path / "o")]) == 2

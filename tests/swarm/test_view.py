@@ -5,6 +5,7 @@ import asyncio
 import base64
 import json
 import os
+import re
 import socket
 import struct
 import subprocess
@@ -194,3 +195,17 @@ def test_a_live_launch_serves_the_scene_to_a_foxglove_websocket_client_and_recor
     counts = summ.statistics.channel_message_counts
     scene_id = next(i for i, c in summ.channels.items() if c.topic == "/scene")
     assert counts[scene_id] > 50  # recorded the whole run at 5 Hz, not rebuilt at the end
+
+
+def test_the_shipped_foxglove_layout_is_the_generated_one_and_shows_the_views_topics():
+    from pathlib import Path
+
+    from swarm.layout import layout_json
+    from swarm.view import METRICS_SCHEMA
+
+    shipped = (Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "swarmd.json").read_text()
+    assert shipped == layout_json()  # rewrite it with: python -m swarm.layout > deploy/foxglove/swarmd.json
+    text = json.dumps(json.loads(shipped))
+    fields = re.findall(r'"/metrics\.(\w+)"', text)  # every plotted field is one the view publishes
+    assert len(fields) == 6 and set(fields) <= set(METRICS_SCHEMA["properties"])
+    assert '"/events"' in text and '"world"' in text
