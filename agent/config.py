@@ -119,6 +119,19 @@ class TransportSection:
 
 
 @dataclass(frozen=True)
+class ViewSection:
+    """One drone's own live Foxglove view (docs/viewing.md): "" off, else HOST:PORT to serve it on."""
+
+    foxglove: str = ""
+
+    def __post_init__(self) -> None:
+        if self.foxglove:
+            from agent.view import parse_bind
+
+            parse_bind(self.foxglove)  # one line naming the bad address
+
+
+@dataclass(frozen=True)
 class PlannerSection:
     kind: Literal["gatp", "hungarian"] = "gatp"
     bundle: str = ""  # a model bundle folder; empty: the shipped GATP-f1
@@ -264,6 +277,7 @@ class AgentConfig:
     control: ControlSection = field(default_factory=ControlSection)
     safety: SafetySection = field(default_factory=SafetySection)
     security: SecuritySection = field(default_factory=SecuritySection)
+    view: ViewSection = field(default_factory=ViewSection)
 
     def __post_init__(self) -> None:
         from transport.keys import KeyExprError, check_swarm

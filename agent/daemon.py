@@ -510,18 +510,44 @@ class Agent:
         self.backend.publish(keys.key(self.cfg.swarm, "status", self.cfg.id),
                              encode(Status(self.cfg.id, self._seq["status"], t_sw, s.phase.value, info)))
 
-    def _publish_debug(self, t_sw: float) -> None:
-        """The viewer's debug record, after the control tick: what this vehicle flies towards and plans."""
+    def debug_record(self, t_sw: float) -> Debug:
+        """What this vehicle flies towards and plans: the viewer's debug record, and its own view's."""
         last = self.session.ctrl.last if self.session.flying else None
         path = last.x_traj[:MAX_PATH, :3] if last is not None and last.ok else np.zeros((0, 3))
         if not np.all(np.isfinite(path)):
             path = np.zeros((0, 3))
         sub = None if self.subgoal_ne_m is None else (float(self.subgoal_ne_m[0]), float(self.subgoal_ne_m[1]))
+        return Debug(self.cfg.id, self._seq["debug"], t_sw, sub, path, tuple(self.planner.last_neighbours),
+                     round(1e3 * last.solve_s, 3) if last is not None else -1.0)
+
+    def _publish_debug(self, t_sw: float) -> None:
+        """After the control tick (docs/viewing.md)."""
         self._seq["debug"] += 1
-        self.backend.publish(keys.key(self.cfg.swarm, "debug", self.cfg.id),
-                             encode(Debug(self.cfg.id, self._seq["debug"], t_sw, sub, path,
-                                          tuple(self.planner.last_neighbours),
-                                          round(1e3 * last.solve_s, 3) if last is not None else -1.0)))
+        self.backend.publish(keys.key(self.cfg.swarm, "debug", self.cfg.id), encode(self.debug_record(t_sw)))
+
+    def view_state(self, t_sw: float):
+        """This drone's own view (``swarmd agent --foxglove``): itself on its estimate, its neighbours on their
+        beacons (rows of vehicles not heard are nan), its plan, the goals as it judges them."""
+        from agent.mission import covered
+        from agent.view import ViewState
+
+        nb = self.neighbours.latest()
+        n = max([self.cfg.id, *nb])
+        pos = np.full((n, 3), np.nan)
+        pos[self.cfg.id - 1] = self.session.state.pos_ned_m
+        phases = {self.cfg.id: self.session.phase.value}
+        for j, st in nb.items():
+            pos[j - 1] = st.pos_ned_m
+            phases[j] = st.mode.name.lower().replace("_", "-")
+        plan = self.plan
+        goals = (self.progress.goals_ne_m if self.progress else plan.stages[0].goals_ne_m) if plan else np.zeros((0, 2))
+        alt = plan.altitude_m if plan else self.cfg.altitude_m
+        cov = covered(goals, self.robots_nea(t_sw), alt) if len(goals) else np.zeros(0, bool)
+        info = self.planner.stats.status_info()
+        safety = self.session.ctrl.cfg.safety
+        return ViewState(pos, phases, goals, cov, alt, safety.d_safe_m, self.session.ctrl.ecbf.d_eff_m,
+                         {self.cfg.id: self.debug_record(t_sw)},
+                         {self.cfg.id: {"comm_ms_p50": info["comm_ms_p50"], "round_ms_p50": info["round_ms_p50"]}})
 
     def close(self) -> None:
         self._token.undeclare()
@@ -622,6 +648,37 @@ def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
     return (n0 - m, e0 - m, -120.0), (n1 + m, e1 + m, 1e3)
 
 
+def _open_view(cfg: AgentConfig):
+    """``--foxglove``: this drone's own live view, or None (off, or its server could not start: logged; it flies on)."""
+    if not cfg.view.foxglove:
+        return None
+    from agent.view import SwarmView, is_loopback, parse_bind
+
+    host, port = parse_bind(cfg.view.foxglove)
+    try:
+        view = SwarmView(0, None, (host, port), name=f"swarmd agent {cfg.id} ({cfg.swarm})")
+    except Exception as e:  # noqa: BLE001 - a port in use: the drone flies without its view
+        log.error("agent %d: no live view on %s:%d (%s); flying without it", cfg.id, host, port, e)
+        return None
+    log.info("agent %d: live view: Foxglove, open connection ws://%s:%d (read-only)", cfg.id, host, view.port)
+    if not is_loopback(host):
+        log.warning("agent %d: the live view is served on %s, not loopback: anyone who reaches it sees the swarm",
+                    cfg.id, host)
+    return view
+
+
+def _view_step(view, agent: Agent, now_s: float, t_sw: float):
+    """One step of the drone's own view; a view that raises is closed and dropped (logged), never the flight."""
+    try:
+        if view.due(now_s):  # the state is built only when something is to be sent (20 Hz at most)
+            view.update(now_s, agent.view_state(t_sw))
+        return view
+    except Exception as e:  # noqa: BLE001
+        log.error("agent %d: live view stopped (%s: %s); flying on", agent.cfg.id, type(e).__name__, e)
+        view.close()
+        return None
+
+
 async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False,
                     shutdown_trigger=None) -> int:
     """The daemon. ``shutdown_trigger``: an awaitable factory that replaces SIGINT/SIGTERM (tests, embedding)."""
@@ -661,6 +718,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
 
     runner = VehicleRunner(cfg.link.connect, session, neighbours=_Nbrs(), rate_hz=cfg.control.rate_hz,
                            swarm_clock=clock)
+    view = _open_view(cfg)
     life = FlightLifecycle(session, exit_when_landed=False)
     state = {"ready_sent": False, "next_wd": 0.0, "took_control": False}
     t_start = time.monotonic()
@@ -672,7 +730,10 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         agent._event(time.monotonic() - t_start, "signal", f"stop requested ({reason}): landing under control")
 
     def on_tick(now: float) -> None:
+        nonlocal view
         runner.send(agent.tick(now))
+        if view is not None:  # after the tick's setpoint went out; at the view's own rates
+            view = _view_step(view, agent, now, clock())
         for e in session.take_events():
             agent._event(now - t_start, e.kind, e.text, logged=e.kind != "ladder")  # the flight stack logged it
         for t, text in life.events:
@@ -712,6 +773,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
         if ph_cpu["airborne"]:
             (a_t, a_c), (b_t, b_c) = ph_cpu["airborne"], ph_cpu["landed"] or (time.monotonic(), time.process_time())
             out["cpu"]["flying_core_pct"] = round(100.0 * (b_c - a_c) / max(b_t - a_t, 1e-9), 2)
+        if view is not None:
+            view.close()
         agent.close()
         backend.close()
         notify.close()
@@ -749,6 +812,8 @@ def main(argv: list[str] | None = None) -> int:
                         "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5")
     p.add_argument("--take-control", action="store_true",
                    help="take over a vehicle found flying at start (otherwise observe-only)")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                   help="serve this drone's own live Foxglove view (view.foxglove; read-only, loopback by default)")
     p.add_argument("--summary", help="write a JSON report here at exit")
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
@@ -756,7 +821,7 @@ def main(argv: list[str] | None = None) -> int:
                         stream=sys.stdout)
     over = {"id": args.id, "swarm": args.swarm, "link.connect": args.connect, "control.rate_hz": args.rate_hz,
             "control.nodes": args.nodes, "planner.kind": args.planner, "planner.bundle": args.bundle,
-            "link.set_px4_params": args.set_px4_params}
+            "link.set_px4_params": args.set_px4_params, "view.foxglove": args.foxglove}
     try:
         if args.origin:
             o = parse_point(args.origin, name="--origin")

@@ -77,7 +77,7 @@ class LaunchConfig:
 
     def __post_init__(self) -> None:
         if self.foxglove:
-            from swarm.view import parse_bind
+            from agent.view import parse_bind
 
             parse_bind(self.foxglove)  # one line naming the bad address
         if not 1 <= self.agents <= 50:
@@ -512,7 +512,7 @@ def agent_reports(run_dir: Path) -> dict[int, dict]:
 def _open_view(cfg: LaunchConfig, out_dir: Path, n: int):
     """The run's view: always its MCAP recording, and the live server with --foxglove. (None, why) if the Foxglove
     SDK cannot start (the run flies on, without the MCAP)."""
-    from swarm.view import SwarmView, is_loopback, parse_bind
+    from agent.view import SwarmView, is_loopback, parse_bind
 
     bind = parse_bind(cfg.foxglove) if cfg.foxglove else None
     try:
@@ -529,7 +529,7 @@ def _open_view(cfg: LaunchConfig, out_dir: Path, n: int):
 
 def _view_update(view, t_s: float, mon, debug: dict, cfg: LaunchConfig, progress):
     """One view step; a view that raises is closed and dropped (said once), never the run."""
-    from swarm.view import ViewState
+    from agent.view import ViewState
 
     try:
         stage = mon.plan.stages[mon.stage]

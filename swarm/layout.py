@@ -1,5 +1,5 @@
 """The Foxglove layout shipped for a swarmd run (``deploy/foxglove/swarmd.json``), built with foxglove-sdk's layout
-types from the view's topics (swarm/view.py): the 3D scene, coverage and separation, the planner's and the NMPC's
+types from the view's topics (agent/view.py): the 3D scene, coverage and separation, the planner's and the NMPC's
 timings, and the events. ``python -m swarm.layout > deploy/foxglove/swarmd.json`` rewrites the shipped file;
 ``tests/swarm/test_view.py`` checks that it is this one."""
 

@@ -1,4 +1,4 @@
-"""The run folder's trajectory plot. The MCAP log is recorded while the run goes (swarm/view.py)."""
+"""The run folder's trajectory plot. The MCAP log is recorded while the run goes (agent/view.py)."""
 
 from __future__ import annotations
 

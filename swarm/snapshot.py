@@ -19,8 +19,9 @@ import numpy as np
 
 
 def _scenes(mcap: Path):
-    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from mcap.reader import make_reader
+
+    from agent.view import protobuf_decoder
 
     scenes, metrics, decode = [], [], None
     with open(mcap, "rb") as f:
@@ -29,10 +30,7 @@ def _scenes(mcap: Path):
                 metrics.append(json.loads(msg.data))
                 continue
             if decode is None:
-                pool = descriptor_pool.DescriptorPool()
-                for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
-                    pool.Add(fd)
-                decode = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name)).FromString
+                decode = protobuf_decoder(schema.name, schema.data)
             scenes.append((msg.log_time, msg.data))
     return scenes, metrics, decode
 

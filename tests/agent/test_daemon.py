@@ -278,8 +278,18 @@ def _garbage(rng: np.random.Generator) -> bytes:
 
 
 def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path):
-    p = rig.daemon(0)
+    """... with its own live Foxglove view served and watched (swarmd agent --foxglove) throughout."""
+    import socket
+
+    from tests.foxglove_client import watch
+
+    with socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+    p = rig.daemon(0, extra=("--foxglove", f"127.0.0.1:{port}"))
     rig.wait_phase({"flying"}, 60, publish_mission=True)
+    seen = watch(port, lambda s: {"vehicle1", "goals", "path1", "subgoal1"} <= set(s["entities"]), 20.0)
+    assert len(seen["entities"]["path1"].lines[0].points) == 11 and not seen["info"].get("capabilities")
     time.sleep(3.0)  # at the goal, holding
     before = rig.poll_status()
     rng = np.random.default_rng(7)
@@ -303,7 +313,8 @@ def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path
     assert p.wait(60) == 0
     report = json.loads((tmp_path / "agent0.json").read_text())
     assert report["phase"] == "landed" and sum(report["neighbours_rejected"].values()) > 0
-    assert "Traceback" not in (tmp_path / "agent0.log").read_text()
+    log = (tmp_path / "agent0.log").read_text()
+    assert "Traceback" not in log and "live view: Foxglove, open connection" in log and "view stopped" not in log
     assert sent > 1000
 
 

@@ -1,5 +1,6 @@
 """The swarm as a person sees it: a Foxglove scene and plots, served live over Foxglove's WebSocket protocol and
-recorded into the run's MCAP as the run goes (docs/viewing.md).
+recorded into a run's MCAP as the run goes (docs/viewing.md). ``swarmd launch`` shows the whole swarm from ground
+truth; ``swarmd agent --foxglove`` shows one drone's own view (itself, the neighbours its beacons gave, its plan).
 
 Topics (stable; Foxglove's own schemas from ``foxglove-sdk``, protobuf-encoded, except ``/metrics``):
 
@@ -7,16 +8,17 @@ Topics (stable; Foxglove's own schemas from ``foxglove-sdk``, protobuf-encoded, 
   d_safe/2 in its mode's colour, the inflated d_eff/2 around it, a label), ``goals`` (green covered, red not),
   ``subgoal<i>`` (the subgoal it flies, and a line to it), ``path<i>`` (the NMPC's predicted positions over its
   horizon), ``graph`` (an edge to each of the neighbours its last GATP round used);
-- ``/vehicle<i>/pose`` (``foxglove.PoseInFrame``, 20 Hz): ground truth from the simulator's feed;
+- ``/vehicle<i>/pose`` (``foxglove.PoseInFrame``, 20 Hz): ground truth from the simulator's feed (the launcher),
+  or the beacons' estimates (a daemon);
 - ``/tf`` (``foxglove.FrameTransform``, 1 Hz): ``world`` (x east, y north, z up) to ``swarm_ned``;
-- ``/metrics`` (JSON, 2 Hz): goals covered, ground-truth separation (now and the run's minimum), the planner's
-  per-layer comm delay and round time, the NMPC step time (medians over the vehicles);
-- ``/events`` (``foxglove.Log``): the launcher's events and every phase change a status reports.
+- ``/metrics`` (JSON, 2 Hz): goals covered, separation (now and the minimum so far), the planner's per-layer comm
+  delay and round time, the NMPC step time (medians over the vehicles);
+- ``/events`` (``foxglove.Log``): events, and every phase change.
 
 :func:`scene_update` and :func:`metrics` are pure: a :class:`ViewState` in, messages out. :class:`SwarmView` is
 the thin adapter: a Foxglove context with its channels, the MCAP writer and, when asked, the WebSocket server.
 The server is read-only (no client publishing, services or parameters): it is never a command path, and the SDK
-keeps a bounded backlog per client, dropping the oldest, so a slow viewer costs the launcher nothing it waits on.
+keeps a bounded backlog per client, dropping the oldest, so a slow viewer costs nothing anyone waits on.
 """
 
 from __future__ import annotations
@@ -69,10 +71,12 @@ class ViewState:
 
 
 def separation_now_m(pos_ned_m: np.ndarray) -> float:
-    n = len(pos_ned_m)
+    """The smallest distance between two known vehicles (rows that are not finite are not known)."""
+    p = pos_ned_m[np.all(np.isfinite(pos_ned_m), axis=1)]
+    n = len(p)
     if n < 2:
         return math.inf
-    d = np.linalg.norm(pos_ned_m[:, None, :] - pos_ned_m[None, :, :], axis=-1)
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=-1)
     return float(np.min(d[np.triu_indices(n, 1)]))
 
 
@@ -103,8 +107,11 @@ def scene_update(s: ViewState):
         return SpherePrimitive(pose=pose(p), size=Vector3(x=d, y=d, z=d), color=colour(c))
 
     ents = []
+    known = np.all(np.isfinite(s.pos_ned_m), axis=1)
     for i, p in enumerate(s.pos_ned_m):
         vid = i + 1
+        if not known[i]:
+            continue
         phase = s.phases.get(vid, "?")
         c = PHASE_COLOURS.get(phase, OTHER_COLOUR)
         ents.append(SceneEntity(frame_id=FRAME, id=f"vehicle{vid}", spheres=[
@@ -117,7 +124,7 @@ def scene_update(s: ViewState):
         for g, ok in zip(s.goals_ne_m, s.covered)]))
     edges = []
     for vid, d in sorted(s.debug.items()):
-        if not 1 <= vid <= len(s.pos_ned_m):
+        if not (1 <= vid <= len(s.pos_ned_m) and known[vid - 1]):
             continue
         me = s.pos_ned_m[vid - 1]
         if d.subgoal_ne_m is not None:
@@ -134,7 +141,7 @@ def scene_update(s: ViewState):
                               points=[Point3(x=float(q[0]), y=float(q[1]), z=float(q[2])) for q in d.path_ned_m],
                               color=colour((0.2, 0.9, 0.9, 0.9)))]))
         for j in d.neighbours:
-            if 1 <= j <= len(s.pos_ned_m):
+            if 1 <= j <= len(s.pos_ned_m) and known[j - 1]:
                 q = s.pos_ned_m[j - 1]
                 edges += [Point3(x=float(me[0]), y=float(me[1]), z=float(me[2])),
                           Point3(x=float(q[0]), y=float(q[1]), z=float(q[2]))]
@@ -157,6 +164,17 @@ def metrics(s: ViewState, t_s: float) -> dict:
             "round_ms_p50": med([p.get("round_ms_p50") for p in s.planner.values()]),
             "nmpc_ms_p50": med([d.nmpc_ms for d in s.debug.values()]),
             "vehicles_flying": sum(ph == "flying" for ph in s.phases.values())}
+
+
+def protobuf_decoder(schema_name: str, file_descriptor_set: bytes):
+    """``bytes -> message`` for a channel's protobuf schema as Foxglove advertises it and MCAP stores it (readers of
+    a recording: swarm/snapshot.py, the tests)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for fd in descriptor_pb2.FileDescriptorSet.FromString(file_descriptor_set).file:
+        pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name)).FromString
 
 
 def parse_bind(text: str) -> tuple[str, int]:
@@ -190,7 +208,8 @@ class SwarmView:
 
         self.ctx = foxglove.Context()
         self.scene = SceneUpdateChannel("/scene", context=self.ctx)
-        self.poses = [PoseInFrameChannel(f"/vehicle{i + 1}/pose", context=self.ctx) for i in range(n)]
+        self._pose_channel = lambda vid: PoseInFrameChannel(f"/vehicle{vid}/pose", context=self.ctx)  # noqa: E731
+        self.poses = {i + 1: self._pose_channel(i + 1) for i in range(n)}  # more as more vehicles are heard
         self.tf = FrameTransformChannel("/tf", context=self.ctx)
         self.events = LogChannel("/events", context=self.ctx)
         self.metrics_ch = foxglove.Channel("/metrics", schema=METRICS_SCHEMA, message_encoding="json",
@@ -210,6 +229,10 @@ class SwarmView:
     def port(self) -> int | None:
         return None if self.server is None else self.server.port
 
+    def due(self, t_s: float) -> bool:
+        """Whether :meth:`update` at ``t_s`` would send anything."""
+        return t_s >= min(self._next.values())
+
     def update(self, t_s: float, s: ViewState) -> None:
         """Log what is due at ``t_s`` (seconds, any monotonic origin)."""
         from foxglove.messages import FrameTransform, Pose, PoseInFrame, Quaternion, Timestamp, Vector3
@@ -224,7 +247,10 @@ class SwarmView:
                                        rotation=Quaternion(x=h, y=h, z=0.0, w=0.0)))
         if t_s >= self._next["pose"]:
             self._next["pose"] = t_s + 1.0 / POSE_HZ
-            for ch, p in zip(self.poses, s.pos_ned_m):
+            for i, p in enumerate(s.pos_ned_m):
+                if not np.all(np.isfinite(p)):
+                    continue
+                ch = self.poses.get(i + 1) or self.poses.setdefault(i + 1, self._pose_channel(i + 1))
                 ch.log(PoseInFrame(timestamp=stamp, frame_id=FRAME, pose=Pose(
                     position=Vector3(x=float(p[0]), y=float(p[1]), z=float(p[2])),
                     orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0))))
