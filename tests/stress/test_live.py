@@ -150,36 +150,32 @@ def test_a_live_partition_cuts_the_halves_and_they_rejoin_within_seconds_of_the_
     assert r["all_covered"], r["end_reason"]
 
 
-def test_a_live_freeze_and_kill_leave_no_vehicle_falling_or_armed(tmp_path):
+def test_a_live_freeze_and_kill_then_ctrl_c_land_the_swarm_record_no_result_and_leave_no_vehicle_falling(tmp_path):
+    """Faults 1 and 2 live (SIGKILL, SIGSTOP/SIGCONT), then Ctrl-C on the stress run: the swarm lands under control,
+    the interrupted run is not a result, and only the vehicle whose daemon was killed is left armed (in PX4's Hold:
+    nobody is there to land it)."""
     f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 2.0\nevent = "freeze"\nvehicle = 2\nduration_s = 3.0\n'
-                        '[[timeline]]\nafter_active_s = 3.0\nevent = "kill"\nvehicle = 4\n',
-              time_limit_s=15)  # the killed vehicle's goal is never covered: the mission ends on its limit
-    r = _run(tmp_path, f, "--no-netns", reported=3)
-    assert r["netns"] is False
-    assert [e["event"] for e in r["faults_injected"]] == ["freeze", "kill", "resume"]
-    # neither faulted vehicle touches the ground (docs/faults.md rows 1 and 2). The loss is counted from the
-    # fault's instant, so it includes a descent the vehicle was in, the last setpoint's 0.4 m budget and the
-    # gusts in PX4's Hold (the harness: up to 0.8 m; 0.92 m here once, for a vehicle sinking at 0.5 m/s)
-    assert r["fault_touched_ground"] == [] and max(r["fault_height_loss_m"].values()) < 1.5, r["fault_height_loss_m"]
-    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
-    # the killed daemon wrote no summary; the others kept its vehicle as an obstacle
-    assert not (folder / "agent4.json").exists()
-    assert _log_times(folder, "vehicle 4 left (liveliness)")
-
-
-def test_ctrl_c_on_a_live_run_lands_the_swarm_and_records_no_result(tmp_path):
+                        '[[timeline]]\nafter_active_s = 3.0\nevent = "kill"\nvehicle = 4\n')
     out = tmp_path / "o"
-    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "stress", "smoke", "--live", "--no-netns",
-                          "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    p = subprocess.Popen([sys.executable, "-m", "agent.cli", "stress", f, "--live", "--no-netns", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    launch = out / "live" / "circle-D0-s2000" / "launch.log"
-    end = time.monotonic() + 120
-    while time.monotonic() < end and "goals" not in (launch.read_text() if launch.exists() else ""):
-        time.sleep(0.5)
-    time.sleep(8.0)  # in the air
+    folder = out / "live" / "circle-D0-s2000"
+    end = time.monotonic() + 150
+    while time.monotonic() < end and not _log_times(folder, "vehicle 4 left (liveliness)"):
+        time.sleep(0.5)  # the kill is seen by the others (at +3 s; the frozen vehicle resumes at +5 s)
+    time.sleep(3.0)
     p.send_signal(signal.SIGINT)
     text, _ = p.communicate(timeout=150)
     assert p.returncode == 130, text[-2000:]
     assert list((out / "runs").glob("*.json")) == []  # an interrupted run is not a result
-    sim = json.loads((out / "live" / "circle-D0-s2000" / "sim" / "summary.json").read_text())
-    assert [s["armed"] for s in sim["final_state"]] == [False] * 3  # every vehicle landed and disarmed
+    s = json.loads((folder / "summary.json").read_text())
+    assert s["violation_steps"] == 0 and s["end_reason"] == "interrupted"
+    assert [e["event"] for e in s["faults_injected"]] == ["freeze", "kill", "resume"]
+    # neither faulted vehicle touched the ground (docs/faults.md rows 1 and 2). The loss is counted from the
+    # fault's instant, so it includes a descent the vehicle was in, the last setpoint's 0.4 m budget and the
+    # gusts in PX4's Hold (the harness: up to 0.8 m; 0.92 m here once, for a vehicle sinking at 0.5 m/s)
+    assert s["fault_touched_ground"] == [] and max(s["fault_height_loss_m"].values()) < 1.5, s["fault_height_loss_m"]
+    sim = json.loads((folder / "sim" / "summary.json").read_text())
+    assert [st["armed"] for st in sim["final_state"]] == [False, False, False, True]
+    assert not (folder / "agent4.json").exists() and (folder / "agent2.json").exists()
