@@ -222,9 +222,9 @@ def main(argv: list[str]) -> int:
     out = Path(a.out) if a.out else Path("runs") / f"stress-{sc.name}-{mode}-{time.strftime('%Y%m%d-%H%M%S')}"
     runs = out / "runs"
     prev = out / "scenario.json"
-    if prev.exists() and json.loads(prev.read_text()).get("mode", "harness") != mode:
-        print(f"swarmd stress: {out} holds {json.loads(prev.read_text()).get('mode', 'harness')} runs; give "
-              f"another --out for {mode} runs", file=sys.stderr)
+    held = json.loads(prev.read_text()).get("mode", "harness") if prev.exists() else mode
+    if held != mode:
+        print(f"swarmd stress: {out} holds {held} runs; give another --out for {mode} runs", file=sys.stderr)
         return 2
     runs.mkdir(parents=True, exist_ok=True)
     prev.write_text(json.dumps({**_as_dict(sc), "mode": mode, "netns": netns}, indent=1) + "\n")

@@ -29,11 +29,11 @@ import numpy as np
 
 from agent.config import ImpairSection
 from agent.configtree import ConfigError
+from stress.harness import LINK_LOSS_WATCH_S
 from stress.scenario import EventSection, Scenario
 
 LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss")
 NETNS_EVENTS = ("partition", "link-loss")
-LINK_LOSS_WATCH_S = 3.0  # as the harness: the height is still watched this long after a link comes back
 GROUND_M = 0.05  # a faulted vehicle this low (truth, 20 Hz feed) has touched the ground
 
 
@@ -160,11 +160,9 @@ def result_of(sc: Scenario, task: str, delay_total_s: float, seed: int, s: dict,
     """A launch summary in the harness's run-result shape (stress.harness.LockstepSwarm.result)."""
     import json
 
-    ticks = []
-    for v in range(1, sc.agents + 1):
-        f = run_dir / f"agent{v}.json"
-        if f.exists():
-            ticks.append(json.loads(f.read_text())["ticks"])
+    from swarm.launch import agent_reports
+
+    ticks = [r["ticks"] for r in agent_reports(run_dir).values()]
     flying = sum(t["on_time"] + t["missed"] for t in ticks)
     f = run_dir / "sim" / "summary.json"
     sim = json.loads(f.read_text()) if f.exists() else {}

@@ -291,6 +291,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
         print(f"[launch] {view_text}", file=progress, flush=True)
     debug_sub = bus.subscribe(keys.all_of(cfg.swarm, "debug"), capacity=1024)
     debug: dict = {}  # vehicle id -> its latest Debug record (the view's subgoals, paths and graph)
+    view_radii = (SafetyConfig.for_estimator(cfg.estimator).d_safe_m, d_eff_m(cfg))  # d_safe, d_eff: drawn
     status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
     truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
     # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know (each
@@ -414,7 +415,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             if step.stop:
                 break
             if view is not None:
-                view = _view_update(view, now - t0, mon, debug, cfg, progress)
+                view = _view_update(view, now - t0, mon, debug, view_radii, progress)
             if now >= next_print:
                 next_print = now + 0.5
                 _print_progress(progress, now - t0, mon)
@@ -527,18 +528,20 @@ def _open_view(cfg: LaunchConfig, out_dir: Path, n: int):
     return view, text
 
 
-def _view_update(view, t_s: float, mon, debug: dict, cfg: LaunchConfig, progress):
+def _view_update(view, t_s: float, mon, debug: dict, radii: tuple[float, float], progress):
     """One view step; a view that raises is closed and dropped (said once), never the run."""
     from agent.view import ViewState
 
     try:
+        if not view.due(t_s):  # the state is built only when something is to be sent (20 Hz at most)
+            return view
         stage = mon.plan.stages[mon.stage]
         phases = {v: st.get("phase", "?") for v, st in mon.statuses.items()}
         planner = {v: {"comm_ms_p50": st.get("comm_ms_p50"), "round_ms_p50": st.get("round_ms_p50")}
                    for v, st in mon.statuses.items()}
+        d_safe_m, d_eff = radii
         view.update(t_s, ViewState(mon.pos, phases, stage.goals_ne_m, mon.covered_now(), mon.plan.altitude_m,
-                                   SafetyConfig.for_estimator(cfg.estimator).d_safe_m, d_eff_m(cfg), debug, planner,
-                                   mon.live_min_m))
+                                   d_safe_m, d_eff, debug, planner, mon.live_min_m))
         return view
     except Exception as e:  # noqa: BLE001
         print(f"\n[launch] live view stopped ({type(e).__name__}: {e}); the run goes on", file=progress, flush=True)

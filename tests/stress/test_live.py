@@ -107,14 +107,14 @@ def test_check_live_accepts_what_it_can_fly():
     check_live(load_scenario("loss", []), netns=False)  # the daemons' own impairment wrapper
 
 
-def _run(tmp_path, scenario: str, *extra: str, reported: int = 4) -> dict:
+def _run(tmp_path, scenario: str, *extra: str) -> dict:
     out = tmp_path / "out"
     rc = main([scenario, "--live", "--out", str(out), *extra])
     (f,) = (out / "runs").glob("*.json")
     r = json.loads(f.read_text())
     assert rc == 0, r
     assert r["mode"] == "live" and r["violation_steps"] == 0 and r["armed_at_end_unexpected"] == []
-    assert r["agents_reported"] == reported and r["physics_steps"] > 1000
+    assert r["agents_reported"] == 4 and r["physics_steps"] > 1000
     assert "Live: the real daemons" in (out / "summary.md").read_text()
     return r
 
