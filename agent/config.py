@@ -23,6 +23,7 @@ from agent.configtree import ConfigError, build, load_toml
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import parse_px4_params
+from flight.mavlink_io import read_signing_key
 from flight.nmpc import NmpcConfig
 from flight.safety import SafetyConfig
 
@@ -32,7 +33,10 @@ class LinkSection:
     connect: str = "udpin://127.0.0.1:14540"  # PX4 SITL's offboard port; serial:///dev/ttyX:921600 on a drone
     sysid: int = 0  # 0: the vehicle id
     origin_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the vehicle's EKF origin in the swarm frame
+    # MAVLink 2 signing with the vehicle's key (docs/flight.md#signing): 64 hex chars here, or better in a file
+    # only the daemon reads (signing_key_file); both empty: an unsigned link
     signing_key_hex: str = ""
+    signing_key_file: str = ""
     # PARAM_SET on the vehicle before arming, read back: "swarm" (COM_OBL_RC_ACT=5, COM_OF_LOSS_T=0.5) or
     # "NAME=VALUE,..."; empty: set nothing (the vehicle must already be configured: docs/px4.md)
     set_px4_params: str = ""
@@ -46,6 +50,12 @@ class LinkSection:
             parse_px4_params(self.set_px4_params)
         if not 0 <= self.sysid <= 250:
             raise ValueError("sysid must be in [0, 250] (0: the vehicle id)")
+        self.signing_key  # noqa: B018 (reads and checks the key now, not at link-up)
+
+    @property
+    def signing_key(self) -> str:
+        """The signing key as 64 hex chars, or empty."""
+        return read_signing_key(self.signing_key_hex, self.signing_key_file)
 
     @property
     def px4_params(self) -> tuple[tuple[str, float], ...]:

@@ -638,7 +638,7 @@ def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:
                                              nmpc=cfg.control.nmpc(),
                                              fence_lo_ned_m=lo, fence_hi_ned_m=hi), nmpc=nmpc)
     link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
-                              signing_key_hex=cfg.link.signing_key_hex, set_params=cfg.link.px4_params))
+                              signing_key_hex=cfg.link.signing_key, set_params=cfg.link.px4_params))
     return FlightSession(link, ctrl)
 
 
@@ -810,6 +810,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set-px4-params", metavar="swarm|NAME=VALUE,...",
                    help="PARAM_SET on the vehicle and read back before arming (link.set_px4_params); 'swarm' = "
                         "COM_OBL_RC_ACT=5,COM_OF_LOSS_T=0.5")
+    p.add_argument("--mavlink-key", metavar="FILE",
+                   help="sign the PX4 link with the vehicle's MAVLink 2 key in FILE (link.signing_key_file)")
     p.add_argument("--take-control", action="store_true",
                    help="take over a vehicle found flying at start (otherwise observe-only)")
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
@@ -821,7 +823,8 @@ def main(argv: list[str] | None = None) -> int:
                         stream=sys.stdout)
     over = {"id": args.id, "swarm": args.swarm, "link.connect": args.connect, "control.rate_hz": args.rate_hz,
             "control.nodes": args.nodes, "planner.kind": args.planner, "planner.bundle": args.bundle,
-            "link.set_px4_params": args.set_px4_params, "view.foxglove": args.foxglove}
+            "link.set_px4_params": args.set_px4_params, "view.foxglove": args.foxglove,
+            "link.signing_key_file": args.mavlink_key}
     try:
         if args.origin:
             o = parse_point(args.origin, name="--origin")

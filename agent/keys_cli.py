@@ -6,6 +6,9 @@
     swarmd keys issue --operator alice --dir pki         # operator-alice.pem/.key: swarmd mission --tls-*
     swarmd keys list --dir pki                           # who holds a certificate, and until when
     swarmd keys operator --name alice --dir operators    # alice.key (0600) and alice.pub: signs what alice sends
+    swarmd keys mavlink --vehicle 3 --dir keys           # mavlink-3.key (0600): drone 3's MAVLink 2 signing key
+    swarmd keys mavlink-install --key keys/mavlink-3.key --connect serial:///dev/ttyACM0:57600 --sysid 3
+                                                         # gives it to the vehicle (SETUP_SIGNING), then checks
 
 The signing key stays with the operator (``swarmd mission --key``, ``swarmd command --key``); every drone
 lists the public key under ``[security] operator_keys``.
@@ -35,11 +38,25 @@ def main(argv: list[str]) -> int:
     lst = sub.add_parser("list", help="the certificates in the folder")
     op = sub.add_parser("operator", help="a new operator signing key pair (Ed25519)")
     op.add_argument("--name", required=True, help="the operator's name, carried in every record it signs")
-    for q in (init, iss, lst, op):
+    mk = sub.add_parser("mavlink", help="a new MAVLink 2 signing key for a vehicle's flight link")
+    mk.add_argument("--vehicle", type=int, required=True, help="the vehicle's id")
+    inst = sub.add_parser("mavlink-install", help="give a vehicle its MAVLink signing key (SETUP_SIGNING)")
+    inst.add_argument("--key", required=True, help="the key file (swarmd keys mavlink)")
+    inst.add_argument("--connect", required=True, help="the vehicle's link: serial://DEV:BAUD (USB), udpin://...")
+    inst.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
+    inst.add_argument("--old-key", default="", help="the key the vehicle has now, if any (a change is signed)")
+    inst.add_argument("--timeout", type=float, default=10.0)
+    for q in (init, iss, lst, op, mk):
         q.add_argument("--dir", default=".", help="the folder (default: here)")
-    for q in (init, iss, op):
+    for q in (init, iss, op, mk):
         q.add_argument("--force", action="store_true", help="replace existing files")
     a = p.parse_args(argv)
+    if a.what in ("mavlink", "mavlink-install"):
+        try:
+            return _mavlink(a)
+        except (ValueError, OSError, TimeoutError) as e:  # LinkUrlError is a ValueError: one line each
+            print(f"swarmd keys: {e}", file=sys.stderr)
+            return 2
     if a.what != "operator":
         try:
             return _pki(a)
@@ -53,6 +70,30 @@ def main(argv: list[str]) -> int:
         return 2
     print(f"swarmd keys: wrote {priv} (private, 0600: keep it with the operator) and {pub} (list it under "
           f"[security] operator_keys on every drone)")
+    return 0
+
+
+def _mavlink(a) -> int:
+    from pathlib import Path
+
+    from flight.mavlink_io import read_signing_key, write_signing_key
+
+    if a.what == "mavlink":
+        path = Path(a.dir) / f"mavlink-{a.vehicle}.key"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_signing_key(path, force=a.force)
+        print(f"swarmd keys: wrote {path} (0600): give it to vehicle {a.vehicle} (swarmd keys mavlink-install) "
+              f"and to its daemon ([link] signing_key_file)")
+        return 0
+    import asyncio
+
+    from flight.io import LinkUrl
+    from flight.signing_setup import install_signing_key
+
+    key = read_signing_key("", a.key)
+    old = read_signing_key("", a.old_key) if a.old_key else ""
+    print("swarmd keys: " + asyncio.run(install_signing_key(LinkUrl.parse(a.connect), a.sysid, key, old,
+                                                             a.timeout)))
     return 0
 
 

@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--estimator", default="mocap", choices=sorted(ESTIMATE_P99_M),
                    help="the position estimate's error the barrier budgets (docs/flight.md#estimation): mocap "
                         "(a few cm) or px4-sih (PX4 EKF2 on GPS, 1.0 m p99)")
+    p.add_argument("--mavlink-key", default=None, metavar="FILE",
+                   help="sign the link with the vehicle's MAVLink 2 key in FILE, and take only signed frames from it")
     p.add_argument("--summary", default=None, help="write a JSON report here at exit")
     p.add_argument("--quiet", action="store_true", help="no live display")
     return p
@@ -66,11 +68,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from flight.io import LinkUrl, LinkUrlError
     from flight.link import parse_px4_params
+    from flight.mavlink_io import read_signing_key
     from flight.runner import parse_point
 
     try:
         url = LinkUrl.parse(args.connect)
         args.px4_params = parse_px4_params(args.set_px4_params) if args.set_px4_params else ()
+        args.signing_key = read_signing_key("", args.mavlink_key) if args.mavlink_key else ""
         origin = parse_point(args.origin, name="--origin")
         origin = origin + (0.0,) * (3 - len(origin))
         goto = parse_point(args.goto, name="--goto") if args.goto else None
@@ -124,7 +128,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
     ctrl = FlightController(ControllerConfig(**kw))
     # state at the control rate: a faster stream only costs parsing here and sending in PX4
     link = Px4Link(LinkConfig(sysid=args.sysid, origin_ned_m=tuple(origin), odometry_hz=args.rate_hz,
-                              set_params=args.px4_params))
+                              set_params=args.px4_params, signing_key_hex=args.signing_key))
     session = FlightSession(link, ctrl)
     feed = None
     if args.feed_port:

@@ -25,6 +25,7 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
+from flight.link import SIGNING_REFUSALS
 from flight.runner import VehicleRunner
 from flight.vehicle import FlightSession, Phase
 
@@ -153,5 +154,7 @@ def flight_report(runner: VehicleRunner, lifecycle: FlightLifecycle) -> dict:
             "preflight_problems": s.preflight_problems, "ticks": runner.stats.as_dict(),
             "faults": {"ticks": s.fault_ticks, "last": s.last_fault},
             "link_rejected": {k: v for k, v in s.link.counters.items() if k.startswith("non_finite")},
+            "link_signed": bool(s.link.cfg.signing_key_hex),
+            "link_signing_refused": {k: s.link.counters[k] for k in SIGNING_REFUSALS},
             "controller": dict(ctrl.stats, failed_by_status=dict(ctrl.failed_by_status)),
             "solver": ctrl.nmpc.how}

@@ -30,6 +30,7 @@ from flight.mavlink_io import (
     StreamParser,
     decode_px4_custom_mode,
     mavlink,
+    new_signing,
 )
 from flight.quaternion import rotate
 
@@ -44,6 +45,7 @@ CHECKED_PARAMS = ("COM_OBL_RC_ACT", "COM_OF_LOSS_T", "MPC_THR_HOVER")
 # since with attitude/thrust setpoints PX4 flies the last one until then (a frozen companion must not let the
 # vehicle sink). ``--set-px4-params swarm`` sets these by PARAM_SET and reads them back.
 SWARM_PX4_PARAMS = (("COM_OBL_RC_ACT", 5), ("COM_OF_LOSS_T", 0.5))
+SIGNING_REFUSALS = ("unsigned", "bad_signature", "replay", "stale_stream")  # the link's counters for them
 OFFBOARD_LOSS_MAX_S = 0.5  # the longest COM_OF_LOSS_T preflight accepts (attitude or rate setpoints)
 PARAM_SET_TRIES = 6
 
@@ -101,7 +103,9 @@ class LinkConfig:
     heartbeat_timeout_s: float = 1.5
     command_retry_s: float = 0.25
     command_retries: int = 8
-    signing_key_hex: str = ""  # 64 hex chars enable MAVLink 2 signing on outgoing frames
+    # 64 hex chars: MAVLink 2 signing both ways, the vehicle's key (docs/flight.md#signing): every frame out is
+    # signed, and from the vehicle only validly signed frames are taken (HEARTBEAT excepted, as PX4 does)
+    signing_key_hex: str = ""
     set_params: tuple[tuple[str, float], ...] = ()  # PARAM_SET at link-up, read back before preflight passes
 
     def __post_init__(self) -> None:
@@ -170,13 +174,12 @@ class _Pending:
 class Px4Link:
     def __init__(self, cfg: LinkConfig = LinkConfig()) -> None:
         self.cfg = cfg
-        self.enc = Encoder(cfg.sysid, COMPANION_COMPID)
-        if cfg.signing_key_hex:
-            self.enc.mav.signing.secret_key = bytes.fromhex(cfg.signing_key_hex)
-            self.enc.mav.signing.sign_outgoing = True
-            self.enc.mav.signing.link_id = 1
-        self.parser = DatagramParser()
-        self.stream_parser = StreamParser()
+        # one signing state for both directions: its timestamp starts at the wall clock (a restarted daemon is
+        # not a replay) and follows the newest one received
+        signing = new_signing(bytes.fromhex(cfg.signing_key_hex), 1) if cfg.signing_key_hex else None
+        self.enc = Encoder(cfg.sysid, COMPANION_COMPID, signing)
+        self.parser = DatagramParser(signing)
+        self.stream_parser = StreamParser(signing)
         self.state = VehicleState()
         self.params: dict[str, float | int] = {}
         self._origin = np.asarray(cfg.origin_ned_m, dtype=float)
@@ -201,13 +204,18 @@ class Px4Link:
         self._link_up = False
         self._events: list[LinkEvent] = []
         self._t0_s: float | None = None
-        self.counters = {"messages": 0, "bad_frames": 0, "foreign": 0, "setpoints": 0}
+        self.counters = {"messages": 0, "bad_frames": 0, "foreign": 0, "setpoints": 0, "signed_unchecked": 0,
+                         **dict.fromkeys(SIGNING_REFUSALS, 0)}
 
     # --- input ------------------------------------------------------------------------
     def receive(self, data: bytes, now_s: float, *, stream: bool = False) -> list[LinkEvent]:
         res = (self.stream_parser if stream else self.parser).parse(data)
         self.counters["bad_frames"] += res.bad_frames
+        for why, n in res.refused.items():
+            self.counters[why] += n
         for m in res.messages:
+            if self.parser.signing is None and m.get_header().incompat_flags & 1:
+                self.counters["signed_unchecked"] += 1  # the vehicle signs: it will refuse our unsigned frames
             self._handle(m, now_s)
         out, self._events = self._events, []
         return out
@@ -426,9 +434,27 @@ class Px4Link:
         cls = M.MAVLink_set_attitude_target_message
         args = (t_ms, self.cfg.sysid, 1, mask, [float(v) for v in q], float(rates[0]), float(rates[1]),
                 float(rates[2]), float(thrust))
-        if self.cfg.signing_key_hex:
-            return self.enc.pack(cls(*args))
         return self.enc.pack_fields(cls, *args)
+
+
+SIGNING_REFUSALS_MAX = 20  # frames refused for signing before preflight gives up (the streams send hundreds a second)
+
+
+def signing_problems(counters: dict[str, int], params_ready: bool) -> list[str]:
+    """Why a signed link cannot come up (docs/flight.md#signing): the vehicle's frames keep being refused."""
+    if params_ready:
+        return []
+    if counters.get("unsigned", 0) >= SIGNING_REFUSALS_MAX:
+        return [f"the vehicle's MAVLink frames are not signed ({counters['unsigned']} refused): give it the key "
+                "with SETUP_SIGNING (docs/flight.md#signing); PX4 v1.16.0 and older have no MAVLink signing"]
+    if counters.get("signed_unchecked", 0) >= SIGNING_REFUSALS_MAX:
+        return [f"the vehicle signs its MAVLink frames ({counters['signed_unchecked']} seen) and so refuses our "
+                "unsigned ones: give link.signing_key_file its key (docs/flight.md#signing)"]
+    bad = counters.get("bad_signature", 0) + counters.get("stale_stream", 0)
+    if bad >= SIGNING_REFUSALS_MAX:
+        return [f"the vehicle signs its MAVLink frames with another key ({bad} refused): link.signing_key_hex "
+                "must be the vehicle's key"]
+    return []
 
 
 def unsafe_params(params: dict[str, float | int]) -> list[str]:

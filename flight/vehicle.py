@@ -22,7 +22,7 @@ from flight.controller import FlightController, Setpoint
 from flight.counting import worth_logging
 from flight.ladder import Rung
 from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
-from flight.link import LandedState, Px4Link, mavlink, unsafe_params
+from flight.link import LandedState, Px4Link, mavlink, signing_problems, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.model import VEL as VEL_SLICE
 from flight.neighbours import NeighbourMode, NeighbourState
@@ -338,7 +338,10 @@ class FlightSession:
             self._on_link_event(ev, now_s)
         st = self.link.state
         ph = self.phase
-        if ph is Phase.PREFLIGHT and self.link.params_ready and self.link.streams_ready and self.state_fresh(now_s):
+        if ph is Phase.PREFLIGHT and (problems := signing_problems(self.link.counters, self.link.params_ready)):
+            self.preflight_problems = problems
+            self._go(now_s, Phase.PREFLIGHT_FAILED, problems[0])
+        elif ph is Phase.PREFLIGHT and self.link.params_ready and self.link.streams_ready and self.state_fresh(now_s):
             self.preflight_problems = [f"PARAM_SET {n} = {dict(self.link.cfg.set_params)[n]:g} not taken by PX4 "
                                        f"(reads {self.link.params.get(n)})" for n in self.link.param_set_failed]
             self.preflight_problems += unsafe_params(self.link.params)

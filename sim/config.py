@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from agent.configtree import ConfigError, build, load_toml
+from flight.mavlink_io import read_signing_key
 
 MAX_PORT = 65535
 
@@ -98,6 +99,10 @@ class SimConfig:
     spawn_ne_m: tuple[tuple[float, float], ...] = ()
     spawn_yaw_deg: float = 0.0
     first_sysid: int = 1  # vehicle i has MAVLink sysid first_sysid + i (a host simulating part of a swarm)
+    # every vehicle's MAVLink 2 signing key at boot, as PX4 keeps it from an earlier SETUP_SIGNING (64 hex chars);
+    # empty: no key until a SETUP_SIGNING sets one (docs/simulator.md#signing)
+    mavlink_signing_key_hex: str = ""
+    mavlink_signing_key_file: str = ""  # or the key in a file (64 hex chars)
     min_spawn_spacing_m: float = 1.0
     separation_threshold_m: float = 0.5  # d_safe: closer pairs count as violations
     drag: bool = True
@@ -131,8 +136,14 @@ class SimConfig:
             raise ValueError("spacings and thresholds must be positive")
         if not 0 < self.log_rate_hz <= 200:
             raise ValueError("log_rate_hz must be in (0, 200]")
+        self.mavlink_signing_key  # noqa: B018 (reads and checks the key now)
         self._check_ports()
         self._check_spawn()
+
+    @property
+    def mavlink_signing_key(self) -> str:
+        """Every vehicle's signing key at boot as 64 hex chars, or empty."""
+        return read_signing_key(self.mavlink_signing_key_hex, self.mavlink_signing_key_file)
 
     def port_ranges(self) -> dict[str, range]:
         n = self.vehicles

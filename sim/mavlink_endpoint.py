@@ -16,7 +16,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from flight.mavlink_io import FORCE_MAGIC, DatagramParser, Encoder, decode_px4_custom_mode, mavlink, px4_custom_mode
+from flight.mavlink_io import (
+    FORCE_MAGIC,
+    DatagramParser,
+    Encoder,
+    decode_px4_custom_mode,
+    mavlink,
+    new_signing,
+    px4_custom_mode,
+)
 from sim.commander import (
     ACCEPTED,
     CUSTOM_MODE,
@@ -94,6 +102,9 @@ class VehicleEndpoint:
         self.commander = commander
         self.encoder = Encoder(self.sysid, self.compid)
         self.parser = DatagramParser()
+        self.signing = None  # PX4's signing state: a key from the config (its key file) or a SETUP_SIGNING
+        if key := world.cfg.mavlink_signing_key:
+            self._set_signing(bytes.fromhex(key), None)
         self.bad = RejectCounter(f"vehicle {index} (sysid {self.sysid})", log)
         self.stats = {"rx_messages": 0, "tx_messages": 0}
         self._rng = rng
@@ -289,8 +300,37 @@ class VehicleEndpoint:
             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(w.now_s * 1e6))
 
     # --- incoming ------------------------------------------------------------------
+    def _set_signing(self, key: bytes | None, initial_timestamp: int | None) -> None:
+        """PX4 (mavlink_sign_control, after v1.16.0): with a key every outgoing frame is signed and only signed
+        frames are taken, HEARTBEAT and RADIO_STATUS excepted; the streams' timestamps outlive a key change."""
+        streams = self.signing.stream_timestamps if self.signing is not None else {}
+        if key is None:
+            self.signing = None
+        else:
+            self.signing = new_signing(key, 0)
+            if initial_timestamp:
+                self.signing.timestamp = initial_timestamp
+            self.signing.stream_timestamps = streams
+        self.parser.set_signing(self.signing)
+        self.encoder.set_signing(self.signing)
+
+    def _on_setup_signing(self, msg, now_s: float) -> None:
+        """A key, or the blank key that turns signing off. PX4 sends no reply. With signing on, this frame
+        reached here only signed (the parser refuses it unsigned), which is what PX4 asks to change a key."""
+        if not self._for_me(msg.target_system, msg.target_component):
+            return
+        key = bytes(msg.secret_key)
+        if not any(key) and msg.initial_timestamp == 0:
+            self._set_signing(None, None)
+            log.info("vehicle %d: MAVLink signing off (SETUP_SIGNING with the blank key)", self.index)
+        else:
+            self._set_signing(key, msg.initial_timestamp)
+            log.info("vehicle %d: MAVLink signing on (SETUP_SIGNING)", self.index)
+
     def receive(self, data: bytes, now_s: float) -> None:
         res = self.parser.parse(data)
+        for why, n in res.refused.items():  # unsigned, bad_signature, replay, stale_stream
+            self.bad.add(f"signing_{why}", now_s, f"{n} frame(s) refused")
         if res.bad_frames:
             self.bad.add("malformed_frame", now_s, f"{res.bad_frames} bad frame(s)")
         if res.truncated_bytes:
@@ -322,6 +362,8 @@ class VehicleEndpoint:
                     self._send_param(name, idx, now_s)
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
             self._on_param_set(msg, now_s)
+        elif mid == M.MAVLINK_MSG_ID_SETUP_SIGNING:
+            self._on_setup_signing(msg, now_s)
         elif mid == M.MAVLINK_MSG_ID_PING:
             if msg.target_system == 0 and msg.target_component == 0:  # a request: PX4 answers it to the sender
                 self._emit(now_s, M.MAVLink_ping_message(msg.time_usec, msg.seq, src[0], src[1]))

@@ -263,6 +263,9 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     daemon_addr = {i + 1: (layout.addr(i + 1) if layout else cfg.listen_addr) for i in local}
     mav_addr = {i + 1: (layout.addr(i + 1) if layout else "127.0.0.1") for i in local}
     hosts = {"host": layout.bridge_addr, "vehicle_hosts": [mav_addr[i + 1] for i in local]} if layout else {}
+    mav_key, mav_text = _mavlink_key(cfg, out_dir)
+    if mav_key is not None:  # the vehicles boot with it, as a PX4 keeps the key an earlier SETUP_SIGNING gave it
+        hosts["mavlink_signing_key_file"] = str(mav_key)
     sim_toml.write_text(tomli_w.dumps({"sim": {**sim_tree(cfg, spawn), **hosts}}))
     load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
@@ -279,7 +282,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
     signer, security_text = _operator(cfg, out_dir, host)
     tls, tls_text = _transport_pki(cfg, out_dir, local, host)
-    security_text += "; " + tls_text
+    security_text += "; " + tls_text + "; " + mav_text
     on_tls = tls is not None
     bus_tls, bus_acl = session_security(tls["operator"], cfg.swarm, "operator") if on_tls else (None, "")
     bus = open_backend(SessionConfig(listen=(endpoint(addr, zp, on_tls),), connect=tuple(cfg.peers), lease_ms=1000,
@@ -333,7 +336,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                     "--summary", str(out_dir / f"agent{vid}.json")]
             if bundle:
                 args += ["--bundle", bundle]
-            cfg_path = _agent_toml(cfg, out_dir, vid, i, signer, tls, host)
+            cfg_path = _agent_toml(cfg, out_dir, vid, i, signer, tls, host, mav_key)
             if cfg_path:
                 args += ["--config", str(cfg_path)]
             log = open(out_dir / f"agent{vid}.log", "w")
@@ -600,6 +603,19 @@ def _operator(cfg: LaunchConfig, out_dir: Path, host: str):
     return Signer.from_file(priv), f"missions and commands signed by a throwaway operator key ({pub})"
 
 
+def _mavlink_key(cfg: LaunchConfig, out_dir: Path) -> tuple[Path | None, str]:
+    """This run's throwaway MAVLink 2 signing key (docs/flight.md#signing): the simulated vehicles and their
+    daemons sign every frame with it and refuse the unsigned. None with --insecure."""
+    if cfg.insecure:
+        return None, "MAVLink unsigned (--insecure)"
+    from flight.mavlink_io import write_signing_key
+
+    path = out_dir / "keys" / "mavlink.key"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_signing_key(path, force=True)
+    return path, f"MAVLink 2 signed both ways with a throwaway key ({path})"
+
+
 def _transport_pki(cfg: LaunchConfig, out_dir: Path, local: list[int], host: str) -> tuple[dict | None, str]:
     """This host's TLS for Zenoh (docs/security.md#transport): certificates for its vehicles, its operator and its
     simulator in the run folder, from the swarm's CA (--pki) or a throwaway one. None: plain TCP (--insecure, or
@@ -655,10 +671,12 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
 
 
 def _agent_toml(cfg: LaunchConfig, out_dir: Path, vid: int, i: int, signer=None, tls: dict | None = None,
-                host: str = "") -> Path | None:
+                host: str = "", mav_key: Path | None = None) -> Path | None:
     import tomli_w
 
     tree = agent_tree(cfg, vid, i)
+    if mav_key is not None:
+        tree["link"] = {**tree.get("link", {}), "signing_key_file": str(mav_key)}
     if signer is not None:  # trust this host's operator only; the replay state stays in the run folder
         tree["security"] = {"operator_keys": [str(out_dir / "keys" / f"{signer.name}.pub")],
                             "replay_state": str(out_dir / f"agent{vid}.replay.json")}

@@ -377,3 +377,27 @@ def test_the_shipped_drone_examples_load(name):
 
     cfg = load_agent_config(Path(__file__).resolve().parents[2] / "deploy" / name)
     assert cfg.swarm and cfg.security.tls_files is None  # plain until the operator adds the swarm's keys
+
+
+def test_the_link_signing_key_is_read_from_its_file_and_refused_in_one_line(tmp_path):
+    """[link] signing_key_file: the key reaches the daemon's link; a missing or malformed file, or both forms at
+    once, is a config error naming it."""
+    from agent.config import load_agent_config
+    from agent.configtree import ConfigError
+    from agent.daemon import flight_session
+    from flight.mavlink_io import write_signing_key
+
+    key = write_signing_key(tmp_path / "mavlink.key")
+    assert (tmp_path / "mavlink.key").stat().st_mode & 0o777 == 0o600
+    cfg = load_agent_config(None, **{"link.signing_key_file": str(tmp_path / "mavlink.key")})
+    assert flight_session(cfg).link.cfg.signing_key_hex == key
+    (tmp_path / "bad.key").write_text("not hex\n")
+    for overrides, why in (({"link.signing_key_file": str(tmp_path / "none.key")}, "No such file"),
+                           ({"link.signing_key_file": str(tmp_path / "bad.key")}, "not 64 hex characters"),
+                           ({"link.signing_key_file": str(tmp_path / "mavlink.key"), "link.signing_key_hex": key},
+                            "not both")):
+        with pytest.raises(ConfigError) as e:
+            load_agent_config(None, **overrides)
+        assert why in str(e.value) and "link" in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(ValueError, match="exists"):
+        write_signing_key(tmp_path / "mavlink.key")

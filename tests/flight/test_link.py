@@ -8,7 +8,7 @@ import pytest
 
 from flight.io import LinkUrl, LinkUrlError, MavTransport
 from flight.link import LinkConfig, Px4Link, unsafe_params
-from flight.mavlink_io import Encoder, StreamParser, mavlink
+from flight.mavlink_io import DatagramParser, Encoder, StreamParser, mavlink
 
 M = mavlink
 
@@ -92,8 +92,89 @@ def test_signing_key_signs_outgoing_frames():
     link = Px4Link(LinkConfig(signing_key_hex=key))
     data = link.attitude_setpoint(0.0, np.array([1.0, 0, 0, 0]), 0.5)
     assert data[2] & 0x01  # MAVLINK_IFLAG_SIGNED
+    check = mavlink.MAVLink(None)  # pymavlink's own signature check accepts it
+    check.signing.secret_key = bytes.fromhex(key)
+    assert check.parse_buffer(data)[0].get_type() == "SET_ATTITUDE_TARGET" and check.signing.goodsig_count == 1
     with pytest.raises(ValueError):
         LinkConfig(signing_key_hex="abc")
+
+
+ATTQ = (mavlink.MAVLink_attitude_quaternion_message, 1, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, [0.0] * 4)
+NOW_UNIX_S = 1.8e9  # 2027
+
+
+def test_signed_frames_checked_as_px4_does_fast_and_robust_paths():
+    """The MAVLink C library's check (which PX4 runs), on the fast numeric path and on pymavlink's byte-wise
+    path (a string message): a frame once, never its replay, never another key's, never an unsigned one but
+    HEARTBEAT; without a key, signed frames pass unchecked as on PX4 v1.16."""
+    from flight.mavlink_io import new_signing
+
+    key = b"\x07" * 32
+    vehicle = Encoder(1, 1, new_signing(key, 0, NOW_UNIX_S))
+    rx = DatagramParser(new_signing(key, 1, NOW_UNIX_S))
+    fast, robust = vehicle.pack_fields(*ATTQ), vehicle.pack(mavlink.MAVLink_statustext_message(6, b"hello"))
+    for frame, name in ((fast, "ATTITUDE_QUATERNION"), (robust, "STATUSTEXT")):
+        first = rx.parse(frame)
+        assert [m.get_type() for m in first.messages] == [name] and not first.refused
+        again = rx.parse(frame)
+        assert again.messages == [] and again.refused == {"replay": 1} and again.bad_frames == 0
+    other = Encoder(1, 1, new_signing(b"\x08" * 32, 0, NOW_UNIX_S))
+    for frame in (other.pack_fields(*ATTQ), other.pack(mavlink.MAVLink_statustext_message(6, b"x"))):
+        assert rx.parse(frame).refused == {"bad_signature": 1}
+    plain = Encoder(1, 1)
+    assert rx.parse(plain.pack_fields(*ATTQ)).refused == {"unsigned": 1}
+    assert rx.parse(plain.pack(mavlink.MAVLink_statustext_message(6, b"x"))).refused == {"unsigned": 1}
+    hb = rx.parse(plain.pack(plain.mav.heartbeat_encode(2, 12, 0, 0, 0)))
+    assert [m.get_type() for m in hb.messages] == ["HEARTBEAT"] and not hb.refused  # PX4's allowlist
+    assert [m.get_type() for m in DatagramParser().parse(vehicle.pack_fields(*ATTQ)).messages] == [
+        "ATTITUDE_QUATERNION"]
+
+
+def test_a_forged_frame_does_not_lock_out_the_stream_and_restarts_are_not_replays():
+    """pymavlink records a stream's timestamp before it checks the signature; PX4 (the C library) does not. A
+    sender restarted later starts from the wall clock, so it is a new, later stream, not a replay; one whose
+    clock is more than a minute behind what the receiver has seen is refused (stale_stream)."""
+    from flight.mavlink_io import new_signing
+
+    key = b"\x09" * 32
+    rx = DatagramParser(new_signing(key, 1, NOW_UNIX_S))
+    good = Encoder(1, 1, new_signing(key, 0, NOW_UNIX_S))
+    assert rx.parse(good.pack_fields(*ATTQ)).messages
+    forged = bytearray(good.pack_fields(*ATTQ))
+    forged[-12:-6] = (2 ** 47).to_bytes(6, "little")  # a timestamp far ahead, with a signature that cannot match
+    assert rx.parse(bytes(forged)).refused == {"bad_signature": 1}
+    assert rx.parse(good.pack_fields(*ATTQ)).messages  # the stream goes on
+    restarted = Encoder(1, 1, new_signing(key, 0, NOW_UNIX_S + 5.0))
+    assert rx.parse(restarted.pack_fields(*ATTQ)).messages
+    behind = Encoder(1, 1, new_signing(key, 7, NOW_UNIX_S - 120.0))  # a new link id: a new stream
+    assert rx.parse(behind.pack_fields(*ATTQ)).refused == {"stale_stream": 1}
+
+
+def test_a_signed_link_tells_why_preflight_cannot_pass():
+    """A daemon with a key facing a vehicle that does not sign (PX4 v1.16, or no SETUP_SIGNING yet), or signs
+    with another key: preflight fails in one line, instead of waiting for parameters that never come."""
+    from flight.link import signing_problems
+    from flight.mavlink_io import new_signing
+
+    key = "0a" * 32
+    link = Px4Link(LinkConfig(signing_key_hex=key))
+    plain = Encoder(1, 1)
+    link.receive(plain.pack(plain.mav.heartbeat_encode(2, 12, 0, 0, 0)), 0.0)
+    assert link.state.heartbeat_s == 0.0  # HEARTBEAT passes unsigned, as on PX4
+    for k in range(25):
+        link.receive(plain.pack_fields(*ATTQ), 0.01 * k)
+    assert link.counters["unsigned"] == 25
+    assert "not signed" in signing_problems(link.counters, link.params_ready)[0]
+    other = Px4Link(LinkConfig(signing_key_hex=key))
+    wrong = Encoder(1, 1, new_signing(b"\x01" * 32, 0))
+    for _ in range(25):
+        other.receive(wrong.pack_fields(*ATTQ), 0.0)
+    assert "another key" in signing_problems(other.counters, other.params_ready)[0]
+    assert signing_problems(link.counters, True) == []  # parameters came: the link works
+    keyless = Px4Link(LinkConfig())
+    for _ in range(25):
+        keyless.receive(wrong.pack_fields(*ATTQ), 0.0)
+    assert "signs its MAVLink frames" in signing_problems(keyless.counters, keyless.params_ready)[0]
 
 
 def test_stream_parser_joins_frames_split_across_serial_reads():

@@ -21,6 +21,9 @@ CASES = [
     ({"vehicles": 2, "spawn_ne_m": [[0.0, 0.0], [0.5, 0.0]]}, "closer than min_spawn_spacing_m"),
     ({"vehicles": 2, "spawn_ne_m": [[0.0, 0.0]]}, "spawn_ne_m has 1 points for 2 vehicles"),
     ({"speed": 100.0}, "speed must be in"),
+    ({"mavlink_signing_key_hex": "abc"}, "signing key: not 64 hex characters"),
+    ({"mavlink_signing_key_file": "/nonexistent/mavlink.key"}, "signing key file /nonexistent/mavlink.key: No such"),
+    ({"mavlink_signing_key_hex": "00" * 32, "mavlink_signing_key_file": "k"}, "hex or its file, not both"),
 ]
 
 

@@ -439,3 +439,86 @@ def test_nan_command_parameters_mean_defaults_as_in_px4(one):
     c.command(31999, nan, nan)
     assert c.ack(31999) == M.MAV_RESULT_UNSUPPORTED
     assert sim.world.bad_input_counts().get("handler_error", 0) == 0
+
+
+
+def test_signing_as_px4_after_setup_signing(one):
+    """PX4's MAVLink signing (mavlink_sign_control, after v1.16.0), over UDP: a SETUP_SIGNING installs the key;
+    from then on the vehicle signs every frame and takes only validly signed ones (HEARTBEAT excepted): an
+    unsigned, replayed or wrongly keyed command gets no ACK and is counted; only a signed SETUP_SIGNING with the
+    blank key turns signing off."""
+    from flight.mavlink_io import Encoder, new_signing
+
+    sim, c = one
+    key = bytes(range(32))
+    assert not c.heartbeat().get_header().incompat_flags & 1  # no key at boot: unsigned, as PX4 v1.16
+    c.send(M.MAVLink_setup_signing_message(1, 1, list(key), 0))  # the first key is taken unsigned, as on PX4
+    time.sleep(0.3)
+    c.drain()
+    check = M.MAVLink(None)  # pymavlink's own check: the vehicle now signs with that key
+    check.signing.secret_key = key
+    check.robust_parsing = True
+    for _ in range(20):
+        check.parse_buffer(c.sock.recv(65536))
+    assert check.signing.goodsig_count >= 20 and check.signing.badsig_count == 0 and check.signing.reject_count == 0
+    c.command(31337)  # unsigned: refused, no ACK
+    assert c.ack(31337, timeout_s=0.5) is None
+    mine = new_signing(key, 2)
+    c.enc.set_signing(mine)
+    c.parser.set_signing(mine)
+    c.command(31337)
+    assert c.ack(31337) == M.MAV_RESULT_UNSUPPORTED  # signed: answered
+    c.command(31337)
+    assert c.ack(31337) == M.MAV_RESULT_UNSUPPORTED
+    with c.lock:
+        frame = c.enc.pack(M.MAVLink_command_long_message(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0))
+    c.send_raw(frame)
+    assert c.ack(31337) == M.MAV_RESULT_UNSUPPORTED
+    c.send_raw(frame)  # the same bytes again: a replay
+    assert c.ack(31337, timeout_s=0.5) is None
+    stranger = Encoder(255, 190, new_signing(b"\x05" * 32, 0))
+    c.send_raw(stranger.pack(M.MAVLink_command_long_message(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0)))
+    assert c.ack(31337, timeout_s=0.5) is None
+    c.send_raw(Encoder(255, 190).pack(M.MAVLink_setup_signing_message(1, 1, [0] * 32, 0)))  # unsigned blank key
+    time.sleep(0.2)
+    assert sim.world.endpoints[0].signing is not None
+    counts = sim.world.bad_input_counts()
+    assert counts["signing_unsigned"] == 2 and counts["signing_replay"] == 1 and counts["signing_bad_signature"] == 1
+    c.send(M.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))  # signed blank key: signing off
+    time.sleep(0.2)
+    assert sim.world.endpoints[0].signing is None
+    c.enc.set_signing(None)
+    c.parser.set_signing(None)
+    c.command(31337)
+    assert c.ack(31337) == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_a_vehicle_booting_with_a_key_flies_a_signed_daemon_link(sim_factory):
+    """``mavlink_signing_key_hex`` (the key PX4 keeps from an earlier SETUP_SIGNING): the daemon's own link
+    (flight.link.Px4Link) with that key reads its telemetry and gets its ACKs; the daemon without it is told why
+    in one line."""
+    from flight.link import LinkConfig, Px4Link, signing_problems
+
+    key = "5a" * 32
+    sim = sim_factory(vehicles=1, mavlink_signing_key_hex=key)
+    c = MavClient(sim.server.cfg)
+    try:
+        for link_key, works in ((key, True), ("", False)):
+            link = Px4Link(LinkConfig(sysid=1, signing_key_hex=link_key))
+            c.drain()
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 2.0 and not link.params_ready:
+                now = time.monotonic() - t0
+                for out in link.poll(now):
+                    c.send_raw(out)
+                try:
+                    link.receive(c.sock.recv(65536), now)
+                except TimeoutError:
+                    pass
+            assert link.params_ready is works
+            if works:
+                assert link.state.stamp_s > 0 and link.counters["unsigned"] == 0
+            else:
+                assert "signs its MAVLink frames" in signing_problems(link.counters, link.params_ready)[0]
+    finally:
+        c.close()

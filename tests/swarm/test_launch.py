@@ -36,8 +36,13 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     # and Zenoh over mutual TLS with a throwaway CA, the ACL on every peer (docs/security.md#transport)
     assert "Zenoh over mutual TLS" in s["security"] and s["listen"].startswith("tls/"), s["security"]
     assert "Zenoh over mutual TLS" in (tmp_path / "agent1.log").read_text()
+    # and every MAVLink frame signed, both ways, with a throwaway key (docs/flight.md#signing)
+    assert "MAVLink 2 signed both ways" in s["security"], s["security"]
     r1 = json.loads((tmp_path / "agent1.json").read_text())
     assert r1["secured"] and r1["mission"] == s["mission"]["id"]
+    assert r1["link_signed"] and not any(r1["link_signing_refused"].values()), r1["link_signing_refused"]
+    sim_bad = json.loads((tmp_path / "sim" / "summary.json").read_text())["bad_input"]
+    assert not [k for k in sim_bad if k.startswith("signing_")], sim_bad  # the vehicles refused no frame
     assert any(e["text"] == "land from launch-1" for e in r1["events"])
     assert s["all_covered"] and s["coverage_time_s"] is not None and s["uncovered_at_end"] == [], \
         {k: s[k] for k in ("end_reason", "uncovered_at_end", "mission_active_s", "wall_s")}
