@@ -249,6 +249,9 @@ class SecuritySection:
     cert: str = ""
     key: str = ""
     tls_operators: tuple[str, ...] = ()
+    # the swarm's deny list (``swarmd keys revoke``, docs/security.md#revocation), signed by one of operator_keys:
+    # the names in it are left out of the ACL and their vehicles' traffic is dropped. "": nothing revoked
+    revoked: str = ""
 
     def __post_init__(self) -> None:
         from transport.pki import PkiError, common_name
@@ -260,6 +263,8 @@ class SecuritySection:
             raise ValueError("ca_cert, cert and key: give all three (the swarm's TLS) or none")
         if self.tls_operators and not all(given):
             raise ValueError("tls_operators needs the swarm's TLS (ca_cert, cert, key)")
+        if self.revoked and not self.operator_keys:
+            raise ValueError("revoked needs operator_keys: the deny list is checked against an operator's signature")
         for name in self.tls_operators:
             try:
                 common_name("x", "operator", name)

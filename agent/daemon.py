@@ -585,10 +585,12 @@ def make_planner(cfg: AgentConfig, backend):
 
 
 def open_transport(cfg: AgentConfig):
+    from agent.security import deny_list
     from transport.backend import SessionConfig, open_backend
 
     t = cfg.transport
-    tls, acl = transport_security(cfg)
+    revoked = deny_list(cfg.security, cfg.swarm)
+    tls, acl = transport_security(cfg, revoked.names if revoked else ())
     backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
                                          multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
                                          hub=cfg.swarm, tls=tls, acl_json=acl))
@@ -603,10 +605,10 @@ def open_transport(cfg: AgentConfig):
             log.info("agent %d: Zenoh over mutual TLS with %s; ACL on every link; operators %s", cfg.id,
                      cfg.security.ca_cert, ", ".join(cfg.security.tls_operators) or "none (no mission or command "
                                                                                      "can reach this vehicle)")
-    return impaired(cfg, backend, time.monotonic)
+    return impaired(cfg, backend, time.monotonic, revoked.vehicle_ids if revoked else frozenset())
 
 
-def transport_security(cfg: AgentConfig) -> tuple[object | None, str]:
+def transport_security(cfg: AgentConfig, revoked=()) -> tuple[object | None, str]:
     """The TLS files and the ACL this daemon's Zenoh runs with, checked to be this vehicle's on this swarm
     (transport.pki.PkiError, one line naming the file and why: the daemon does not start half-secured).
     (None, ""): plain TCP."""
@@ -614,18 +616,22 @@ def transport_security(cfg: AgentConfig) -> tuple[object | None, str]:
 
     if cfg.transport.backend != "zenoh":
         return None, ""
-    return session_security(cfg.security.tls_files, cfg.swarm, "vehicle", str(cfg.id), cfg.security.tls_operators)
+    return session_security(cfg.security.tls_files, cfg.swarm, "vehicle", str(cfg.id), cfg.security.tls_operators,
+                            frozenset(revoked))
 
 
-def impaired(cfg: AgentConfig, backend, clock):
+def impaired(cfg: AgentConfig, backend, clock, revoked: frozenset[int] = frozenset()):
     """``backend`` behind the config's receive-side impairment (if any), timed by ``clock`` (the daemon's
-    monotonic clock; simulated time in the lockstep harness)."""
+    monotonic clock; simulated time in the lockstep harness). ``revoked`` vehicles' links are cut here, on
+    every stream and their liveliness (docs/security.md#revocation: defence in depth behind the ACL)."""
     t = cfg.transport
-    if not t.impair.active:
+    if not t.impair.active and not revoked:
         return backend
     from transport.impair import Impaired
 
-    return Impaired(backend, cfg.id, t.impair.rules(), clock, seed=t.impair.seed)
+    gate = (lambda sender, _receiver: sender not in revoked) if revoked else None
+    return Impaired(backend, cfg.id, t.impair.rules() if t.impair.active else {}, clock, seed=t.impair.seed,
+                    gate=gate)
 
 
 def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:
@@ -682,11 +688,9 @@ def _view_step(view, agent: Agent, now_s: float, t_sw: float):
 async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_control: bool = False,
                     shutdown_trigger=None) -> int:
     """The daemon. ``shutdown_trigger``: an awaitable factory that replaces SIGINT/SIGTERM (tests, embedding)."""
-    from transport.pki import PkiError
-
     try:
         backend = open_transport(cfg)
-    except PkiError as e:
+    except ValueError as e:  # PkiError, RevocationError, an operator key file: one line naming the file
         print(f"swarmd agent: security: {e}", file=sys.stderr)
         return 2
     try:

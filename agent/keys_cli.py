@@ -6,6 +6,8 @@
     swarmd keys issue --operator alice --dir pki         # operator-alice.pem/.key: swarmd mission --tls-*
     swarmd keys list --dir pki                           # who holds a certificate, and until when
     swarmd keys operator --name alice --dir operators    # alice.key (0600) and alice.pub: signs what alice sends
+    swarmd keys revoke --vehicle 3 --key alice.key --dir pki   # pki/revoked.json, signed: [security] revoked
+    swarmd keys rotate --dir pki                         # a new CA; every identity not revoked reissued
     swarmd keys mavlink --vehicle 3 --dir keys           # mavlink-3.key (0600): drone 3's MAVLink 2 signing key
     swarmd keys mavlink-install --key keys/mavlink-3.key --connect serial:///dev/ttyACM0:57600 --sysid 3
                                                          # gives it to the vehicle (SETUP_SIGNING), then checks
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def main(argv: list[str]) -> int:
@@ -38,6 +41,14 @@ def main(argv: list[str]) -> int:
     lst = sub.add_parser("list", help="the certificates in the folder")
     op = sub.add_parser("operator", help="a new operator signing key pair (Ed25519)")
     op.add_argument("--name", required=True, help="the operator's name, carried in every record it signs")
+    rv = sub.add_parser("revoke", help="add an identity to the swarm's deny list (revoked.json), signed")
+    whom = rv.add_mutually_exclusive_group(required=True)
+    whom.add_argument("--vehicle", type=int, help="a vehicle's id")
+    whom.add_argument("--operator", help="an operator's name (its TLS certificate)")
+    whom.add_argument("--sim", action="store_true", help="the simulator's certificate")
+    rv.add_argument("--key", required=True, help="the signing operator's key (swarmd keys operator)")
+    rot = sub.add_parser("rotate", help="a new CA: reissue every identity in the folder that is not revoked")
+    rot.add_argument("--days", type=int, default=365, help="validity of the reissued certificates (default 365)")
     mk = sub.add_parser("mavlink", help="a new MAVLink 2 signing key for a vehicle's flight link")
     mk.add_argument("--vehicle", type=int, required=True, help="the vehicle's id")
     inst = sub.add_parser("mavlink-install", help="give a vehicle its MAVLink signing key (SETUP_SIGNING)")
@@ -46,7 +57,7 @@ def main(argv: list[str]) -> int:
     inst.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     inst.add_argument("--old-key", default="", help="the key the vehicle has now, if any (a change is signed)")
     inst.add_argument("--timeout", type=float, default=10.0)
-    for q in (init, iss, lst, op, mk):
+    for q in (init, iss, lst, op, mk, rv, rot):
         q.add_argument("--dir", default=".", help="the folder (default: here)")
     for q in (init, iss, op, mk):
         q.add_argument("--force", action="store_true", help="replace existing files")
@@ -74,8 +85,6 @@ def main(argv: list[str]) -> int:
 
 
 def _mavlink(a) -> int:
-    from pathlib import Path
-
     from flight.mavlink_io import read_signing_key, write_signing_key
 
     if a.what == "mavlink":
@@ -114,6 +123,43 @@ def _pki(a) -> int:
             files = pki.issue(a.dir, "sim", days=a.days, force=a.force)
         print(f"swarmd keys: wrote {files.cert} and {files.key} (0600), issued by {files.ca_cert}")
         return 0
+    revoked_path = Path(a.dir) / "revoked.json"
+    if a.what in ("revoke", "rotate"):
+        return _revocation(a, pki, revoked_path)
+    revoked = _read_revoked(revoked_path).names if revoked_path.exists() else ()
     for row in pki.list_certificates(a.dir):
-        print(f"{row['file']:28s} {row['name']:40s} until {row['until']}{'  EXPIRED' if row['expired'] else ''}")
+        print(f"{row['file']:28s} {row['name']:40s} until {row['until']}{'  EXPIRED' if row['expired'] else ''}"
+              f"{'  REVOKED' if row['name'] in revoked else ''}")
+    return 0
+
+
+def _read_revoked(path):
+    from transport import revocation
+
+    return revocation.parse(path.read_text(), str(path))
+
+
+def _revocation(a, pki, path) -> int:
+    from transport import revocation
+    from transport.signing import Signer
+
+    swarm = pki.swarm_of(a.dir)
+    old = _read_revoked(path) if path.exists() else revocation.DenyList(swarm, 0, ())
+    if a.what == "rotate":
+        out = pki.rotate_ca(a.dir, frozenset(old.names), days=a.days)
+        print(f"swarmd keys: a new CA in {Path(a.dir) / 'ca.pem'}; reissued {', '.join(out['reissued']) or 'nothing'}"
+              f"{'; dropped (revoked) ' + ', '.join(out['dropped']) if out['dropped'] else ''}. Give every peer its "
+              f"new certificate with {out['bundle']} as its ca_cert; once all have moved, ca.pem alone (old "
+              f"certificates, revoked ones included, then no longer connect)")
+        return 0
+    if a.vehicle is not None:
+        name = pki.common_name(swarm, "vehicle", str(a.vehicle))
+    elif a.operator:
+        name = pki.common_name(swarm, "operator", a.operator)
+    else:
+        name = pki.common_name(swarm, "sim")
+    dl = revocation.sign(swarm, {*old.names, name}, old.seq + 1, Signer.from_file(a.key))
+    revocation.write(path, dl)
+    print(f"swarmd keys: {path} (sequence {dl.seq}, signed by {dl.operator}) revokes {', '.join(dl.names)}. Give it "
+          f"to every drone ([security] revoked) and restart their daemons; `swarmd keys rotate` ends it for good")
     return 0

@@ -19,6 +19,30 @@ def default_state_path(swarm: str, vehicle_id: int) -> Path:
     return Path(base.split(":")[0]) / f"replay-{swarm}-{vehicle_id}.json"
 
 
+def operator_public_keys(cfg: SecuritySection) -> dict:
+    """Operator name (the key file's stem) -> Ed25519 public key; ValueError in one line naming the file."""
+    keys = {}
+    for path in cfg.operator_keys:
+        try:
+            keys[Path(path).stem] = load_public_key(path)
+        except SigningKeyError as e:
+            raise ValueError(f"security.operator_keys: {e}") from None
+    return keys
+
+
+def deny_list(cfg: SecuritySection, swarm: str):
+    """The swarm's deny list (transport.revocation.DenyList), checked against the operators' keys, or None.
+    RevocationError (a ValueError, one line naming the file) if it is not signed by one of them."""
+    if not cfg.revoked:
+        return None
+    from transport import revocation
+
+    dl = revocation.load(cfg.revoked, swarm, operator_public_keys(cfg))
+    if dl.names:
+        log.info("revoked (%s, sequence %d, signed by %s): %s", cfg.revoked, dl.seq, dl.operator, ", ".join(dl.names))
+    return dl
+
+
 class Authority:
     """``admit(rec, now_s)`` is None when ``rec`` may be acted on, else why not (counted and logged). With no
     operator keys configured every record is admitted: the swarm is not authenticated (said once at start)."""
@@ -30,12 +54,7 @@ class Authority:
         self.state_path: Path | None = None
         if not cfg.operator_keys:
             return
-        keys = {}
-        for path in cfg.operator_keys:
-            try:
-                keys[Path(path).stem] = load_public_key(path)
-            except SigningKeyError as e:
-                raise ValueError(f"security.operator_keys: {e}") from None
+        keys = operator_public_keys(cfg)
         self.state_path = Path(cfg.replay_state) if cfg.replay_state else default_state_path(swarm, vehicle_id)
         self.verifier = Verifier(keys, window_s=cfg.window_s, last_seq=load_replay_state(self.state_path))
 

@@ -172,6 +172,11 @@ def _load_ca(folder: Path):
     return cert, ca_key
 
 
+def swarm_of(folder: str | Path) -> str:
+    """The swarm whose CA is in ``folder``; PkiError naming the file otherwise."""
+    return ca_swarm(_load_ca(Path(folder))[0])
+
+
 def check_ca(folder: str | Path, swarm: str) -> None:
     """The folder holds a CA (certificate and key) for ``swarm``; PkiError naming the file otherwise."""
     ca_of = ca_swarm(_load_ca(Path(folder))[0])
@@ -224,6 +229,33 @@ def issue(folder: str | Path, role: str, name: str = "", *, days: int = 365, for
     _write(kp, _key_pem(key), private=True, force=force)
     _write(pem, _cert_pem(cert), private=False, force=force)
     return TlsFiles(str(folder / "ca.pem"), str(pem), str(kp))
+
+
+def rotate_ca(folder: str | Path, revoked: frozenset[str] = frozenset(), *, days: int = 365) -> dict:
+    """A new CA for the swarm in ``folder``, and a new certificate from it for every identity that has one there
+    and is not ``revoked``; the old CA stays as ``ca-previous.pem`` and ``ca-bundle.pem`` holds both, for the
+    peers to trust while they move over (docs/security.md#rotation). Returns {"reissued": [...], "dropped": [...],
+    "bundle": path}."""
+    folder = Path(folder)
+    old_cert, _ = _load_ca(folder)
+    swarm = ca_swarm(old_cert)
+    rows = [r for r in list_certificates(folder) if r["file"] not in ("ca.pem", "ca-previous.pem", "ca-bundle.pem")]
+    idents = [(r["file"], parse_common_name(r["name"])) for r in rows]
+    idents = [(f, i) for f, i in idents if i is not None and i.swarm == swarm]
+    old_pem = (folder / "ca.pem").read_bytes()
+    init_ca(folder, swarm, force=True)
+    (folder / "ca-previous.pem").write_bytes(old_pem)
+    (folder / "ca-bundle.pem").write_bytes((folder / "ca.pem").read_bytes() + old_pem)
+    out: dict = {"reissued": [], "dropped": [], "bundle": str(folder / "ca-bundle.pem")}
+    for f, ident in idents:
+        if ident.common_name in revoked:
+            for suffix in (".pem", ".key"):  # its old certificate must not be mistaken for a current one
+                (folder / f).with_suffix(suffix).unlink(missing_ok=True)
+            out["dropped"].append(ident.common_name)
+            continue
+        issue(folder, ident.role, "" if ident.role == "sim" else ident.name, days=days, force=True)
+        out["reissued"].append(ident.common_name)
+    return out
 
 
 def run_pki(run_dir: str | Path, swarm: str, vehicles, operator: str, ca_folder: str | Path | None = None,
@@ -279,24 +311,32 @@ def check(files: TlsFiles, swarm: str, *, now: dt.datetime | None = None) -> Ide
         data = p.read_bytes()
         try:
             loaded[what] = (serialization.load_pem_private_key(data, password=None) if what == "key"
+                            else x509.load_pem_x509_certificates(data) if what == "CA certificate"
                             else x509.load_pem_x509_certificate(data))
         except (ValueError, TypeError):
             raise PkiError(f"{p}: not a PEM {'private key' if what == 'key' else 'certificate'}") from None
-    ca, cert, key = loaded["CA certificate"], loaded["certificate"], loaded["key"]
-    for what, path, c in (("CA certificate", files.ca_cert, ca), ("certificate", files.cert, cert)):
+    # the CA file may hold two CAs while the swarm moves to a new one (swarmd keys rotate: ca-bundle.pem)
+    cas, cert, key = loaded["CA certificate"], loaded["certificate"], loaded["key"]
+    for what, path, c in [*(("CA certificate", files.ca_cert, ca) for ca in cas), ("certificate", files.cert, cert)]:
         if now < c.not_valid_before_utc:
             raise PkiError(f"{path}: the {what} is not valid before {c.not_valid_before_utc:%Y-%m-%d %H:%M} UTC")
         if now > c.not_valid_after_utc:
             raise PkiError(f"{path}: the {what} expired on {c.not_valid_after_utc:%Y-%m-%d %H:%M} UTC")
-    ca_of = ca_swarm(ca)
-    if ca_of != swarm:
-        raise PkiError(f"{files.ca_cert}: this CA is swarm {ca_of!r}'s, not {swarm!r}'s")
+    for ca in cas:
+        ca_of = ca_swarm(ca)
+        if ca_of != swarm:
+            raise PkiError(f"{files.ca_cert}: this CA is swarm {ca_of!r}'s, not {swarm!r}'s")
     from cryptography.exceptions import InvalidSignature
 
-    try:
-        cert.verify_directly_issued_by(ca)
-    except (InvalidSignature, ValueError, TypeError) as e:
-        raise PkiError(f"{files.cert}: not issued by the CA in {files.ca_cert} ({e.__class__.__name__})") from None
+    issued = False
+    for ca in cas:
+        try:
+            cert.verify_directly_issued_by(ca)
+            issued = True
+        except (InvalidSignature, ValueError, TypeError):
+            pass
+    if not issued:
+        raise PkiError(f"{files.cert}: not issued by the CA in {files.ca_cert}")
     if cert.public_key().public_numbers() != key.public_key().public_numbers():
         raise PkiError(f"{files.key}: not the key of {files.cert}")
     cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
@@ -321,8 +361,9 @@ _DECLARATIONS = ["declare_subscriber", "declare_liveliness_subscriber", "livelin
                  "declare_queryable", "reply"]
 
 
-def acl_json(swarm: str, max_vehicle_id: int = MAX_VEHICLE_ID) -> dict:
-    """``access_control``, deny by default, judged on what this peer receives from each certificate name."""
+def acl_json(swarm: str, max_vehicle_id: int = MAX_VEHICLE_ID, revoked: frozenset[str] = frozenset()) -> dict:
+    """``access_control``, deny by default, judged on what this peer receives from each certificate name.
+    ``revoked`` names (transport.revocation) get no policy: nothing they put is delivered here."""
     check_swarm(swarm)
     root = f"swarmd/{swarm}"
     put = ["put", "delete"]
@@ -342,11 +383,14 @@ def acl_json(swarm: str, max_vehicle_id: int = MAX_VEHICLE_ID) -> dict:
     # link's protocol, so that a peer not named here (another host's operator) still receives; what each may put
     # into this peer is judged by its certificate's name
     subjects = [{"id": "swarm", "link_protocols": ["tls"]},
-                {"id": "operators", "cert_common_names": []},
-                {"id": "simulator", "cert_common_names": [common_name(swarm, "sim")]}]
-    policies = [{"rules": ["send", "declare"], "subjects": ["swarm"]},
-                {"rules": ["sim"], "subjects": ["simulator"]}]
+                {"id": "operators", "cert_common_names": []}]
+    policies = [{"rules": ["send", "declare"], "subjects": ["swarm"]}]
+    if common_name(swarm, "sim") not in revoked:
+        subjects.append({"id": "simulator", "cert_common_names": [common_name(swarm, "sim")]})
+        policies.append({"rules": ["sim"], "subjects": ["simulator"]})
     for k in range(1, max_vehicle_id + 1):
+        if common_name(swarm, "vehicle", str(k)) in revoked:
+            continue
         rules.append({"id": f"own-{k}", "messages": put + ["liveliness_token"], "flows": ["ingress"],
                       "permission": "allow", "key_exprs": [f"{root}/{s}/{k}" for s in VEHICLE_OWN_STREAMS]})
         subjects.append({"id": f"vehicle-{k}", "cert_common_names": [common_name(swarm, "vehicle", str(k))]})
@@ -355,10 +399,12 @@ def acl_json(swarm: str, max_vehicle_id: int = MAX_VEHICLE_ID) -> dict:
             "policies": policies}
 
 
-def acl_with_operators(swarm: str, operators: tuple[str, ...], max_vehicle_id: int = MAX_VEHICLE_ID) -> dict:
+def acl_with_operators(swarm: str, operators: tuple[str, ...], max_vehicle_id: int = MAX_VEHICLE_ID,
+                       revoked: frozenset[str] = frozenset()) -> dict:
     """The ACL with the operators who may put missions and commands, by name (``swarmd keys issue --operator``)."""
-    acl = acl_json(swarm, max_vehicle_id)
+    acl = acl_json(swarm, max_vehicle_id, revoked)
     ops = next(s for s in acl["subjects"] if s["id"] == "operators")
+    operators = tuple(o for o in operators if common_name(swarm, "operator", o) not in revoked)
     if operators:
         ops["cert_common_names"] = [common_name(swarm, "operator", o) for o in operators]
         acl["policies"].append({"rules": ["operator"], "subjects": ["operators"]})
@@ -368,7 +414,8 @@ def acl_with_operators(swarm: str, operators: tuple[str, ...], max_vehicle_id: i
 
 
 def session_security(files: TlsFiles | None, swarm: str, role: str, name: str | None = None,
-                     operators: tuple[str, ...] = ()) -> tuple[TlsFiles | None, str]:
+                     operators: tuple[str, ...] = (), revoked: frozenset[str] = frozenset()
+                     ) -> tuple[TlsFiles | None, str]:
     """What a process of ``role`` (and ``name``, if given) runs its Zenoh session with: its checked TLS files and
     the ACL it enforces (JSON), or (None, "") without TLS. PkiError: the files are not usable, or are another
     identity's (a daemon never starts half-secured, or as someone else)."""
@@ -381,4 +428,6 @@ def session_security(files: TlsFiles | None, swarm: str, role: str, name: str | 
         want = common_name(swarm, role, name) if name is not None else f"an {role}'s" if role[0] in "aeiou" \
             else f"a {role}'s"
         raise PkiError(f"{files.cert}: this is {ident.common_name}'s certificate, not {want}")
-    return files, json.dumps(acl_with_operators(swarm, operators))
+    if ident.common_name in revoked:
+        raise PkiError(f"{files.cert}: {ident.common_name} is revoked (the deny list): it may not join the swarm")
+    return files, json.dumps(acl_with_operators(swarm, operators, revoked=revoked))

@@ -113,6 +113,10 @@ class Signer:
     def from_file(cls, path: str | Path) -> Signer:
         return cls(Path(path).stem, load_private_key(path))
 
+    def sign_bytes(self, data: bytes) -> bytes:
+        """An Ed25519 signature over ``data`` (the deny list's canonical bytes: transport.revocation)."""
+        return self._key.sign(data)
+
     def sign(self, rec):
         rec = dataclasses.replace(rec, sender=self.name, sig=b"")
         return dataclasses.replace(rec, sig=self._key.sign(signing_bytes(rec)))
