@@ -215,6 +215,14 @@ def main(argv: list[str]) -> int:
             print("swarmd stress: --live flies one run at a time (a run is a whole swarm on this machine): drop "
                   "--jobs", file=sys.stderr)
             return 2
+    else:
+        from stress.harness import check_harness
+
+        try:
+            check_harness(sc)
+        except ConfigError as e:
+            print(f"swarmd stress: {e}", file=sys.stderr)
+            return 2
     jobs = 1 if a.live else (a.jobs if a.jobs is not None else os.cpu_count() or 1)
     if jobs < 1:
         print("swarmd stress: --jobs must be >= 1", file=sys.stderr)

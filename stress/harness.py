@@ -356,5 +356,19 @@ class LockstepSwarm:
         }
 
 
+LIVE_ONLY_EVENTS = ("insider",)  # a real process on the swarm's Zenoh: the harness has no network to put it on
+
+
+def check_harness(sc: Scenario) -> None:
+    """Refuse, in one line, what the lockstep harness cannot do."""
+    from agent.configtree import ConfigError
+
+    for k, e in enumerate(sc.timeline):
+        if e.event in LIVE_ONLY_EVENTS:
+            raise ConfigError(f"scenario.timeline[{k}].event: {e.event!r} is live-only (a real process on the "
+                              "swarm's Zenoh): run it with swarmd stress --live")
+
+
 def run_one(sc: Scenario, task: str, delay_total_s: float, seed: int, progress=None) -> dict:
+    check_harness(sc)
     return LockstepSwarm(sc, task, delay_total_s, seed).run(progress)

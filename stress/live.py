@@ -10,7 +10,10 @@ the cell's D/2 on embeddings). The fault timeline acts on the processes and the 
   side's namespace, both ways, so packets vanish as beyond radio range; the simulator's MAVLink and the
   launcher stay reachable to both sides (Zenoh peers do not relay for others);
 - ``link-loss`` (namespaces): the vehicle's namespace and the root namespace blackhole each other, so its
-  MAVLink link (and the launcher's Zenoh endpoint, on the same address) carries nothing either way.
+  MAVLink link (and the launcher's Zenoh endpoint, on the same address) carries nothing either way;
+- ``insider`` (live only): a process holding the vehicle's own swarm certificate (stress/insider.py) puts
+  malformed and oversized messages on every key at ``rate_hz`` for ``duration_s``, through the launcher's
+  Zenoh endpoint; the result counts what it sent and what the daemons refused.
 
 Events that change the simulator's estimator or a daemon's clock mid-flight (``estimate-*``,
 ``clock-skew``) and radio range (``network.range_m``) exist in the harness only; a live scenario that names
@@ -32,7 +35,7 @@ from agent.configtree import ConfigError
 from stress.harness import LINK_LOSS_WATCH_S
 from stress.scenario import EventSection, Scenario
 
-LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss")
+LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss", "insider")
 NETNS_EVENTS = ("partition", "link-loss")
 GROUND_M = 0.05  # a faulted vehicle this low (truth, 20 Hz feed) has touched the ground
 
@@ -66,6 +69,7 @@ class LiveTimeline:
         self._undo: list[tuple[float, str, tuple]] = []  # (at, what, args): resumes and heals still to come
         self._alt: dict[int, dict] = {}  # vehicle id -> start / min height, touched the ground
         self._watch_until: dict[int, float] = {}  # vehicle id -> watched until (s since the launch's start)
+        self.insiders: list[dict] = []  # each insider's own report (stress/insider.py), after release()
 
     def _pairs(self, side: tuple[int, ...]) -> list[tuple[int, int]]:
         return [(a, b) for a in side for b in range(1, self.n + 1) if b not in side]
@@ -82,6 +86,10 @@ class LiveTimeline:
                 self.log.append({**entry, "side": list(e.side)})
                 continue
             v = e.vehicle
+            if e.event == "insider":  # not a fault of the vehicle itself: nothing of its height to watch
+                ctl.insider(v, e.duration_s, e.rate_hz, len(self.log))
+                self.log.append({**entry, "vehicle": v, "rate_hz": e.rate_hz})
+                continue
             alt = -float(mon.pos[v - 1][2])
             self._alt[v] = {"start_alt_m": alt, "min_alt_m": alt, "touched_ground": False}
             self.log.append({**entry, "vehicle": v})
@@ -120,15 +128,18 @@ class LiveTimeline:
             self.log.append({"t_s": None if t_s is None else round(t_s, 3), "event": "link-back", "vehicle": args[0]})
 
     def release(self, ctl) -> None:
-        """Before the launcher stops the daemons: resume the frozen, heal the cut, so each can land its vehicle."""
+        """Before the launcher stops the daemons: resume the frozen, heal the cut, stop an insider, so each can
+        land its vehicle."""
         for item in self._undo:
             self._apply_undo(item, ctl, None)
         self._undo.clear()
+        self.insiders = ctl.stop_insiders()
 
     def report(self) -> dict:
         loss = {str(v): round(d["start_alt_m"] - d["min_alt_m"], 3) for v, d in self._alt.items()}
         return {"faults_injected": self.log, "fault_height_loss_m": loss,
-                "fault_touched_ground": sorted(v for v, d in self._alt.items() if d["touched_ground"])}
+                "fault_touched_ground": sorted(v for v, d in self._alt.items() if d["touched_ground"]),
+                "insiders": self.insiders}
 
 
 def live_launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int, netns: bool, foxglove: str = ""):
@@ -154,6 +165,15 @@ def run_one_live(sc: Scenario, task: str, delay_total_s: float, seed: int, run_d
     if s["end_reason"] == "interrupted":
         return None
     return result_of(sc, task, delay_total_s, seed, s, run_dir)
+
+
+def _refused(reports: dict) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in reports.values():
+        for part in ("neighbours_rejected", "operator_records_refused"):
+            for k, n in (r.get(part) or {}).items():
+                out[k] = out.get(k, 0) + int(n)
+    return dict(sorted(out.items()))
 
 
 def result_of(sc: Scenario, task: str, delay_total_s: float, seed: int, s: dict, run_dir: Path) -> dict:
@@ -188,6 +208,9 @@ def result_of(sc: Scenario, task: str, delay_total_s: float, seed: int, s: dict,
         "phases_at_end": list(s["agent_phases_at_end"].values()),
         "sim_time_s": s["wall_s"], "wall_s": s["wall_s"], "speed_x_real_time": 1.0,
         "faults_injected": s.get("faults_injected", []),
+        "insiders": s.get("insiders", []),
+        # what the daemons refused of what reached them (wire records, operator records): an insider's traffic
+        "daemons_refused": _refused(agent_reports(run_dir)),
         "fault_height_loss_m": s.get("fault_height_loss_m", {}),
         "fault_touched_ground": s.get("fault_touched_ground", []),
         "max_touchdown_mps": round(float(np.max(touch)), 3),

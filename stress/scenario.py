@@ -83,18 +83,24 @@ class EventSection:
     # link-loss: the MAVLink link between the daemon and its PX4 carries nothing either way for duration_s;
     # estimate-freeze: PX4 streams its estimator's last output from then on; estimate-jump: every position it
     # reports from then on is offset_m away (an estimator reset to a wrong place); clock-skew: the daemon's swarm
-    # clock steps by offset_s (an NTP step, a bad RTC)
-    event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump", "clock-skew"]
+    # clock steps by offset_s (an NTP step, a bad RTC); insider (live only): a process holding vehicle ``vehicle``'s
+    # swarm credential (a compromised drone) puts malformed and oversized messages on every key at rate_hz for
+    # duration_s (stress/insider.py)
+    event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump", "clock-skew",
+                   "insider"]
     vehicle: int = 0  # the vehicle id (1..agents) of a kill or freeze
     duration_s: float = 0.0
     side: tuple[int, ...] = ()  # a partition's one side (vehicle ids); the other side is everyone else
     offset_m: tuple[float, float, float] = (2.0, 0.0, 0.0)  # an estimate-jump's step (NED, m)
     offset_s: float = 0.0  # a clock-skew's step (s)
+    rate_hz: float = 1000.0  # an insider's messages per second
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.after_active_s <= 3600.0:
             raise ValueError("after_active_s must be in [0, 3600] s")
-        if self.event in ("freeze", "partition", "link-loss") and not 0.0 < self.duration_s <= 600.0:
+        if not 1.0 <= self.rate_hz <= 5000.0:
+            raise ValueError("rate_hz must be in [1, 5000]")
+        if self.event in ("freeze", "partition", "link-loss", "insider") and not 0.0 < self.duration_s <= 600.0:
             raise ValueError(f"a {self.event} needs duration_s in (0, 600] s")
         if not all(math.isfinite(c) and abs(c) <= 100.0 for c in self.offset_m):
             raise ValueError("offset_m must be three finite numbers within 100 m")

@@ -200,8 +200,43 @@ class LaunchControl:
     cut the network between two parties of the --netns bridge. ``None`` for a party is the root namespace:
     the simulator (MAVLink) and the launcher (Zenoh)."""
 
-    def __init__(self, procs: dict[int, subprocess.Popen], layout) -> None:
+    def __init__(self, procs: dict[int, subprocess.Popen], layout, *, out_dir: Path | None = None,
+                 swarm: str = "", endpoints=(), tls: dict | None = None, agents: int = 0) -> None:
         self._procs, self.layout = procs, layout
+        # for an insider: the launcher's and every local daemon's Zenoh endpoint (a peer does not relay for others)
+        self._out_dir, self._swarm, self._endpoints, self._tls, self._agents = out_dir, swarm, endpoints, tls, agents
+        self._insiders: list[tuple[subprocess.Popen, Path]] = []
+
+    def insider(self, vid: int, duration_s: float, rate_hz: float, seed: int) -> None:
+        """Start stress/insider.py with vehicle ``vid``'s certificate (None with --insecure: a plain process),
+        connected to the launcher's endpoint."""
+        k = len(self._insiders)
+        out = self._out_dir / f"insider{k}.json"
+        args = [sys.executable, "-m", "stress.insider", "--swarm", self._swarm,
+                *[x for ep in self._endpoints for x in ("--connect", ep)], "--vehicle", str(vid), "--agents",
+                str(self._agents), "--rate", str(rate_hz), "--duration", str(duration_s), "--seed", str(seed),
+                "--out", str(out)]
+        if self._tls is not None:
+            f = self._tls[f"vehicle-{vid}"]
+            args += ["--tls", f.ca_cert, f.cert, f.key]
+        log = open(self._out_dir / f"insider{k}.log", "w")
+        self._insiders.append((subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
+                                                preexec_fn=_die_with_parent), out))
+
+    def stop_insiders(self) -> list[dict]:
+        """Wait for each insider to finish its run (stopping one still going), and return their reports."""
+        import json
+
+        reports = []
+        for proc, out in self._insiders:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            reports.append(json.loads(out.read_text()) if out.exists() else {"error": f"no report ({proc.returncode})"})
+        self._insiders.clear()
+        return reports
 
     def signal(self, vid: int, sig: int) -> bool:
         """False when the daemon is gone already."""
@@ -342,7 +377,9 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             log = open(out_dir / f"agent{vid}.log", "w")
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                                  preexec_fn=_die_with_parent))
-        control = LaunchControl({i + 1: p for i, p in zip(local, agents.procs)}, layout)
+        zenoh_eps = [endpoint(addr, zp, on_tls), *(endpoint(daemon_addr[i + 1], zp + i + 1, on_tls) for i in local)]
+        control = LaunchControl({i + 1: p for i, p in zip(local, agents.procs)}, layout, out_dir=out_dir,
+                                swarm=cfg.swarm, tls=tls, agents=n, endpoints=zenoh_eps)
         mission_rec = plan.to_wire(int(time.time() * 1000), time.time())  # sequence numbers grow across runs
         if signer is not None:
             mission_rec = signer.sign(mission_rec)

@@ -36,6 +36,7 @@ def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> 
     (["link-loss", "--live", "--no-netns"], "a live link-loss cuts a real link"),
     (["smoke", "--live", "--jobs", "2"], "--live flies one run at a time"),
     (["smoke", "--foxglove"], "--foxglove needs --live"),
+    (["insider"], "scenario.timeline[0].event: 'insider' is live-only"),
 ])
 def test_what_a_live_run_cannot_do_is_refused_in_one_line(args, says, capsys, tmp_path):
     assert main([*args, "--out", str(tmp_path / "o")]) == 2
@@ -105,6 +106,7 @@ def test_check_live_accepts_what_it_can_fly():
     check_live(load_scenario("freeze-one", []), netns=False)
     check_live(load_scenario("partition", []), netns=True)
     check_live(load_scenario("loss", []), netns=False)  # the daemons' own impairment wrapper
+    check_live(load_scenario("insider", []), netns=False)
 
 
 def _run(tmp_path, scenario: str, *extra: str) -> dict:
@@ -179,3 +181,20 @@ def test_a_live_freeze_and_kill_then_ctrl_c_land_the_swarm_record_no_result_and_
     sim = json.loads((folder / "sim" / "summary.json").read_text())
     assert [st["armed"] for st in sim["final_state"]] == [False, False, False, True]
     assert not (folder / "agent4.json").exists() and (folder / "agent2.json").exists()
+
+
+def test_a_live_insider_with_a_vehicles_certificate_fuzzing_every_key_harms_nobody(tmp_path):
+    """Fault 7 live: a process holding vehicle 2's swarm certificate puts malformed and oversized messages on every
+    key at 1 kHz for 10 s. The ACL drops what that certificate may not put; the rest reaches the daemons' decoders,
+    which refuse and count it; every daemon flies on, covers and lands (no violation, nobody left armed)."""
+    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 1.0\nevent = "insider"\nvehicle = 2\nduration_s = 10.0\n'
+                        'rate_hz = 1000.0\n')
+    r = _run(tmp_path, f, "--no-netns")
+    (ins,) = r["insiders"]
+    assert ins["credential"] == "vehicle 2" and ins["sent"] >= 8000 and ins["rate_hz"] >= 800, ins
+    assert set(ins["by_stream"]) >= {"beacon", "emb", "status", "mission", "cmd", "truth"}, ins["by_stream"]
+    assert sum(r["daemons_refused"].values()) > 0, r["daemons_refused"]  # vehicle 2's own keys reached them
+    assert r["all_covered"] and set(r["phases_at_end"]) == {"landed"}, (r["end_reason"], r["phases_at_end"])
+    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    for log in folder.glob("agent*.log"):
+        assert "Traceback" not in log.read_text(), log
