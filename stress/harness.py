@@ -356,7 +356,9 @@ class LockstepSwarm:
         }
 
 
-LIVE_ONLY_EVENTS = ("insider",)  # a real process on the swarm's Zenoh: the harness has no network to put it on
+# an insider is a real process on the swarm's Zenoh, a hang needs a watchdog that restarts processes: the harness
+# has neither
+LIVE_ONLY_EVENTS = ("insider", "hang")
 
 
 def check_harness(sc: Scenario) -> None:
@@ -365,8 +367,8 @@ def check_harness(sc: Scenario) -> None:
 
     for k, e in enumerate(sc.timeline):
         if e.event in LIVE_ONLY_EVENTS:
-            raise ConfigError(f"scenario.timeline[{k}].event: {e.event!r} is live-only (a real process on the "
-                              "swarm's Zenoh): run it with swarmd stress --live")
+            raise ConfigError(f"scenario.timeline[{k}].event: {e.event!r} is live-only (real processes, a real "
+                              "watchdog): run it with swarmd stress --live")
 
 
 def run_one(sc: Scenario, task: str, delay_total_s: float, seed: int, progress=None) -> dict:

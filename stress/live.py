@@ -11,6 +11,9 @@ the cell's D/2 on embeddings). The fault timeline acts on the processes and the 
   launcher stay reachable to both sides (Zenoh peers do not relay for others);
 - ``link-loss`` (namespaces): the vehicle's namespace and the root namespace blackhole each other, so its
   MAVLink link (and the launcher's Zenoh endpoint, on the same address) carries nothing either way;
+- ``hang`` (live only): SIGSTOP and no SIGCONT; the launcher's watchdog (``swarmd launch --watchdog``, as
+  systemd's on a drone) aborts the daemon and starts it again, and the new daemon must find its vehicle in
+  PX4's hands and only observe;
 - ``insider`` (live only): a process holding the vehicle's own swarm certificate (stress/insider.py) puts
   malformed and oversized messages on every key at ``rate_hz`` for ``duration_s``, through the launcher's
   Zenoh endpoint; the result counts what it sent and what the daemons refused.
@@ -35,7 +38,8 @@ from agent.configtree import ConfigError
 from stress.harness import LINK_LOSS_WATCH_S
 from stress.scenario import EventSection, Scenario
 
-LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss", "insider")
+LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss", "insider", "hang")
+WATCHDOG_S = 2.0  # a run with a hang: the launcher's watchdog, the shipped unit's WatchdogSec
 NETNS_EVENTS = ("partition", "link-loss")
 GROUND_M = 0.05  # a faulted vehicle this low (truth, 20 Hz feed) has touched the ground
 
@@ -70,6 +74,8 @@ class LiveTimeline:
         self._alt: dict[int, dict] = {}  # vehicle id -> start / min height, touched the ground
         self._watch_until: dict[int, float] = {}  # vehicle id -> watched until (s since the launch's start)
         self.insiders: list[dict] = []  # each insider's own report (stress/insider.py), after release()
+        self._killed: set[int] = set()
+        self._hung: list[int] = []  # hung daemons: continued at release if the watchdog has not replaced them
 
     def _pairs(self, side: tuple[int, ...]) -> list[tuple[int, int]]:
         return [(a, b) for a in side for b in range(1, self.n + 1) if b not in side]
@@ -94,6 +100,7 @@ class LiveTimeline:
             self._alt[v] = {"start_alt_m": alt, "min_alt_m": alt, "touched_ground": False}
             self.log.append({**entry, "vehicle": v})
             if e.event == "kill":
+                self._killed.add(v)
                 if not ctl.signal(v, signal.SIGKILL):
                     self.log[-1]["note"] = "its daemon had exited already"
                 self._watch_until[v] = float("inf")
@@ -101,6 +108,10 @@ class LiveTimeline:
                 ctl.signal(v, signal.SIGSTOP)
                 self._undo.append((t_s + e.duration_s, "resume", (v,)))
                 self._watch_until[v] = t_s + e.duration_s
+            elif e.event == "hang":  # the watchdog ends it (swarm/supervisor.py); watched to the end
+                ctl.signal(v, signal.SIGSTOP)
+                self._hung.append(v)
+                self._watch_until[v] = float("inf")
             else:  # link-loss
                 ctl.cut(v, None, True)
                 self._undo.append((t_s + e.duration_s, "link-back", (v,)))
@@ -109,7 +120,9 @@ class LiveTimeline:
             self._undo.remove(item)
             self._apply_undo(item, ctl, t_s)
         for v, d in self._alt.items():
-            if t_s <= self._watch_until[v]:
+            # the swarm's own landing at the mission's end is not a fault's height loss: a vehicle whose daemon runs
+            # (resumed, restarted) lands then; a killed daemon's vehicle stays in PX4's Hold, and is watched on
+            if t_s <= self._watch_until[v] and (mon.pos_at_end is None or v in self._killed):
                 h = -float(mon.pos[v - 1][2])
                 d["min_alt_m"] = min(d["min_alt_m"], h)
                 d["touched_ground"] |= h <= GROUND_M
@@ -133,6 +146,8 @@ class LiveTimeline:
         for item in self._undo:
             self._apply_undo(item, ctl, None)
         self._undo.clear()
+        for v in self._hung:  # a daemon the watchdog started again is running: SIGCONT does nothing to it
+            ctl.signal(v, signal.SIGCONT)
         self.insiders = ctl.stop_insiders()
 
     def report(self) -> dict:
@@ -148,8 +163,9 @@ def live_launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int,
     n = sc.network
     imp = ImpairSection(delay_s=n.delay_s, jitter_s=n.jitter_s, loss=n.loss, streams=n.streams, burst_len=n.burst_len,
                         duplicate=n.duplicate, duplicate_delay_s=n.duplicate_delay_s)
+    hang = any(e.event == "hang" for e in sc.timeline)
     return replace(launch_config(sc, task, delay_total_s, seed), impair=imp, netns=netns, swarm="stress",
-                   foxglove=foxglove)
+                   foxglove=foxglove, watchdog_s=WATCHDOG_S if hang else 0.0)
 
 
 def run_one_live(sc: Scenario, task: str, delay_total_s: float, seed: int, run_dir: Path, *, netns: bool,

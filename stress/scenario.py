@@ -85,9 +85,10 @@ class EventSection:
     # reports from then on is offset_m away (an estimator reset to a wrong place); clock-skew: the daemon's swarm
     # clock steps by offset_s (an NTP step, a bad RTC); insider (live only): a process holding vehicle ``vehicle``'s
     # swarm credential (a compromised drone) puts malformed and oversized messages on every key at rate_hz for
-    # duration_s (stress/insider.py)
+    # duration_s (stress/insider.py); hang (live only): the daemon stops (SIGSTOP) and never resumes by itself:
+    # the launcher's watchdog, as systemd's on a drone, aborts it and starts it again (swarm/supervisor.py)
     event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump", "clock-skew",
-                   "insider"]
+                   "insider", "hang"]
     vehicle: int = 0  # the vehicle id (1..agents) of a kill or freeze
     duration_s: float = 0.0
     side: tuple[int, ...] = ()  # a partition's one side (vehicle ids); the other side is everyone else

@@ -74,8 +74,15 @@ class LaunchConfig:
     pki: str = ""
     # the live Foxglove view (docs/viewing.md): "" off, else HOST:PORT to serve it on (loopback unless said)
     foxglove: str = ""
+    # supervise the daemons as deploy/systemd/swarmd@.service does on a drone (WatchdogSec, Restart=on-failure):
+    # 0 off, else the watchdog in s (swarm/supervisor.py, docs/faults.md scenario 12)
+    watchdog_s: float = 0.0
 
     def __post_init__(self) -> None:
+        if self.watchdog_s:
+            from swarm.supervisor import WatchdogConfig
+
+            WatchdogConfig(watchdog_s=self.watchdog_s)
         if self.foxglove:
             from agent.view import parse_bind
 
@@ -153,6 +160,69 @@ def _die_with_parent() -> None:
     except (OSError, AttributeError):
         pass
     os.setsid()  # its own process session, as if start_new_session=True
+
+
+class _Supervisor:
+    """The adapter of swarm/supervisor.py: a notify socket per daemon, signals, restarts."""
+
+    def __init__(self, cfg: LaunchConfig, vids: list[int], t0: float) -> None:
+        import socket
+        import tempfile
+
+        from swarm.supervisor import Watchdog, WatchdogConfig
+
+        self.wd = Watchdog(WatchdogConfig(watchdog_s=cfg.watchdog_s), vids, 0.0)
+        self.t0 = t0
+        # a short path (AF_UNIX allows 107 bytes), a file not an abstract name: it crosses network namespaces
+        self.dir = Path(tempfile.mkdtemp(prefix="swarmd-notify-"))
+        self.socks: dict[int, socket.socket] = {}
+        for v in vids:
+            so = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+            so.bind(str(self.dir / f"{v}.sock"))
+            so.setblocking(False)
+            self.socks[v] = so
+        self.watchdog_usec = int(cfg.watchdog_s * 1e6)
+
+    def env(self, vid: int) -> dict:
+        return {"NOTIFY_SOCKET": str(self.dir / f"{vid}.sock"), "WATCHDOG_USEC": str(self.watchdog_usec)}
+
+    def step(self, now: float, agents: _Agents, control, starts: dict, local: list[int], out_dir: Path) -> None:
+        t = now - self.t0
+        for v, so in self.socks.items():
+            while True:
+                try:
+                    self.wd.message(v, so.recv(4096).decode(errors="replace"), t)
+                except BlockingIOError:
+                    break
+        procs = {i + 1: p for i, p in zip(local, agents.procs)}
+        for v, what in self.wd.step(t, {v: p.poll() for v, p in procs.items()}):
+            p = procs[v]
+            if what == "abort":
+                for sig in (signal.SIGABRT, signal.SIGCONT):  # systemd follows a kill signal with SIGCONT
+                    try:
+                        os.kill(p.pid, sig)
+                    except ProcessLookupError:
+                        pass
+            elif what == "kill":
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+            else:
+                args, env = starts[v]
+                log = open(out_dir / f"agent{v}.log", "a")
+                new = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
+                                       preexec_fn=_die_with_parent)
+                agents.procs[local.index(v - 1)] = new
+                if control is not None:
+                    control.replace(v, new)
+
+    def close(self) -> None:
+        import shutil
+
+        for so in self.socks.values():
+            so.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 class _Agents:
@@ -237,6 +307,10 @@ class LaunchControl:
             reports.append(json.loads(out.read_text()) if out.exists() else {"error": f"no report ({proc.returncode})"})
         self._insiders.clear()
         return reports
+
+    def replace(self, vid: int, proc: subprocess.Popen) -> None:
+        """Vehicle ``vid``'s daemon was started again (the supervisor)."""
+        self._procs[vid] = proc
 
     def signal(self, vid: int, sig: int) -> bool:
         """False when the daemon is gone already."""
@@ -355,6 +429,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     cut = {"down_at": None, "up_at": None}  # --partition: when the link went down and came back (s after t0)
     interrupted = False
     control = None
+    starts: dict[int, tuple[list[str], dict]] = {}  # vehicle id -> (argv, env): what the supervisor restarts
+    sup = _Supervisor(cfg, [i + 1 for i in local], t0) if cfg.watchdog_s else None
     try:
         for k, i in enumerate(local):
             vid = i + 1
@@ -374,8 +450,9 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             cfg_path = _agent_toml(cfg, out_dir, vid, i, signer, tls, host, mav_key)
             if cfg_path:
                 args += ["--config", str(cfg_path)]
+            starts[vid] = (args, dict(env, **(sup.env(vid) if sup else {})))
             log = open(out_dir / f"agent{vid}.log", "w")
-            agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
+            agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=starts[vid][1],
                                                  preexec_fn=_die_with_parent))
         zenoh_eps = [endpoint(addr, zp, on_tls), *(endpoint(daemon_addr[i + 1], zp + i + 1, on_tls) for i in local)]
         control = LaunchControl({i + 1: p for i, p in zip(local, agents.procs)}, layout, out_dir=out_dir,
@@ -438,6 +515,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                 _partition(cfg, layout, mon, cut, now - t0, progress, netns)
             if faults is not None:
                 faults.step(now - t0, mon, control)
+            if sup is not None:
+                sup.step(now, agents, control, starts, local, out_dir)
             was_active = mon.active_at is not None
             step = mon.step(now, agents_exited=sum(p.poll() is not None for p in agents.procs))
             ended = step.ended
@@ -484,6 +563,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                 sim.wait()
         sim_log.close()
         peers.close()
+        if sup is not None:
+            sup.close()
         if layout and cut["down_at"] is not None and cut["up_at"] is None:
             netns.set_link(layout, int(cfg.partition[0]), True)
         status_sub.close()
@@ -512,6 +593,8 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
         summary["partition"] = {"vehicle": int(cfg.partition[0]), **cut}
     if faults is not None:
         summary.update(faults.report())
+    if sup is not None:
+        summary.update(sup.wd.report())
     # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
     if "active" in cpu_marks and "end" in cpu_marks:
         (w0, l0, s0), (w1, l1, s1) = cpu_marks["active"], cpu_marks["end"]
@@ -914,6 +997,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default="", metavar="HOST:PORT",
                    help="serve a live Foxglove view of the run (read-only; default 127.0.0.1:8765; another address "
                         "than loopback must be given and is warned about): docs/viewing.md")
+    p.add_argument("--watchdog", type=float, default=0.0, metavar="S",
+                   help="supervise the daemons as the shipped systemd unit does: a daemon silent S seconds is aborted "
+                        "and started again (Restart=on-failure); default off")
     p.add_argument("--partition", default="", metavar="VEHICLE:AFTER_S:DURATION_S",
                    help="with --netns: take the vehicle's link down AFTER_S into the mission for DURATION_S")
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
@@ -927,7 +1013,7 @@ def main(argv: list[str]) -> int:
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
                            join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition),
-                           insecure=a.insecure, pki=a.pki, foxglove=a.foxglove)
+                           insecure=a.insecure, pki=a.pki, foxglove=a.foxglove, watchdog_s=a.watchdog)
         plan_mission(cfg)
         resolve_planner(cfg)
         if cfg.pki:

@@ -37,6 +37,7 @@ def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> 
     (["smoke", "--live", "--jobs", "2"], "--live flies one run at a time"),
     (["smoke", "--foxglove"], "--foxglove needs --live"),
     (["insider"], "scenario.timeline[0].event: 'insider' is live-only"),
+    (["hang-one"], "scenario.timeline[0].event: 'hang' is live-only"),
 ])
 def test_what_a_live_run_cannot_do_is_refused_in_one_line(args, says, capsys, tmp_path):
     assert main([*args, "--out", str(tmp_path / "o")]) == 2
@@ -66,6 +67,13 @@ class _Control:
     def cut(self, a, b, cut):
         self.calls.append(("cut", a, b, cut))
 
+    def insider(self, vid, duration_s, rate_hz, seed):
+        self.calls.append(("insider", vid, duration_s, rate_hz))
+
+    def stop_insiders(self):
+        self.calls.append(("stop_insiders",))
+        return [{"sent": 1}] if any(c[0] == "insider" for c in self.calls) else []
+
 
 def test_the_timeline_acts_at_its_times_and_undoes_everything_on_release():
     sc = load_scenario("partition", ["agents=4", "timeline=[{after_active_s = 1.0, event = 'partition', "
@@ -74,7 +82,7 @@ def test_the_timeline_acts_at_its_times_and_undoes_everything_on_release():
                                      "vehicle = 3}, {after_active_s = 2.5, event = 'link-loss', vehicle = 2, "
                                      "duration_s = 1.0}]"])
     tl, ctl = LiveTimeline(sc.timeline, 4), _Control()
-    mon = SimpleNamespace(active_at=None, pos=np.array([[0.0, 0.0, -2.0]] * 4))
+    mon = SimpleNamespace(active_at=None, pos=np.array([[0.0, 0.0, -2.0]] * 4), pos_at_end=None)
     tl.step(5.0, mon, ctl)
     assert ctl.calls == []  # nothing before the mission is active
     mon.active_at = 10.0
@@ -93,12 +101,33 @@ def test_the_timeline_acts_at_its_times_and_undoes_everything_on_release():
     assert ctl.calls[-3:] == [("cut", 1, 2, False), ("cut", 1, 3, False), ("cut", 1, 4, False)]
     ctl.calls.clear()
     tl.release(ctl)  # the run ends with vehicle 4 frozen and 2's link cut: both undone before the daemons stop
-    assert sorted(ctl.calls, key=str) == sorted([("signal", 4, signal.SIGCONT), ("cut", 2, None, False)], key=str)
+    assert sorted(ctl.calls, key=str) == sorted([("signal", 4, signal.SIGCONT), ("cut", 2, None, False),
+                                                 ("stop_insiders",)], key=str)
     rep = tl.report()
     assert rep["fault_height_loss_m"]["4"] == pytest.approx(0.5)
     assert rep["fault_touched_ground"] == []
     assert [e["event"] for e in rep["faults_injected"]] == ["partition", "freeze", "kill", "link-loss", "heal",
                                                              "resume", "link-back"]
+
+
+def test_a_hang_is_continued_at_release_and_the_swarms_own_landing_is_no_fault_but_a_killed_ones_hold_is():
+    sc = load_scenario("hang-one", ["agents=4", "timeline=[{after_active_s = 1.0, event = 'hang', vehicle = 2}, "
+                                    "{after_active_s = 1.0, event = 'kill', vehicle = 3}, {after_active_s = 1.0, "
+                                    "event = 'insider', vehicle = 4, duration_s = 5.0, rate_hz = 500.0}]"])
+    tl, ctl = LiveTimeline(sc.timeline, 4), _Control()
+    mon = SimpleNamespace(active_at=0.0, pos=np.array([[0.0, 0.0, -2.0]] * 4), pos_at_end=None)
+    tl.step(1.0, mon, ctl)
+    assert ("signal", 2, signal.SIGSTOP) in ctl.calls and ("insider", 4, 5.0, 500.0) in ctl.calls
+    mon.pos[1, 2], mon.pos[2, 2] = -1.8, -1.9
+    tl.step(2.0, mon, ctl)
+    mon.pos_at_end = mon.pos.copy()  # the mission ended: the swarm lands, vehicle 2's restarted daemon with it
+    mon.pos[1, 2], mon.pos[2, 2] = 0.0, -1.0
+    tl.step(3.0, mon, ctl)
+    tl.release(ctl)
+    assert ("signal", 2, signal.SIGCONT) in ctl.calls
+    rep = tl.report()
+    assert rep["fault_height_loss_m"] == {"2": pytest.approx(0.2), "3": pytest.approx(1.0)}
+    assert rep["fault_touched_ground"] == [] and rep["insiders"] == [{"sent": 1}]
 
 
 def test_check_live_accepts_what_it_can_fly():
@@ -198,3 +227,27 @@ def test_a_live_insider_with_a_vehicles_certificate_fuzzing_every_key_harms_nobo
     folder = tmp_path / "out" / "live" / "circle-D0-s2000"
     for log in folder.glob("agent*.log"):
         assert "Traceback" not in log.read_text(), log
+
+
+def test_a_live_hang_is_ended_by_the_watchdog_and_the_restarted_daemon_only_observes(tmp_path):
+    """Fault 12 live: vehicle 2's daemon stops (SIGSTOP) for good. The launcher's watchdog (the shipped systemd
+    unit's: WatchdogSec 2 s, Restart=on-failure) aborts it and starts it again; PX4's Hold keeps the vehicle in
+    the air meanwhile, and the new daemon finds it armed under PX4 and does not take it back; at the mission's end
+    the launcher's land goes to PX4 (NAV_LAND). Nobody is left armed; no violation. (The circle is not covered:
+    vehicle 2 holds where it hung.)"""
+    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 1.0\nevent = "hang"\nvehicle = 2\n', time_limit_s=20)
+    r = _run(tmp_path, f, "--no-netns")
+    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    s = json.loads((folder / "summary.json").read_text())
+    what = [(w["vehicle"], w["event"]) for w in s["watchdog"]]
+    assert what == [(2, "watchdog"), (2, "died"), (2, "restart")], s["watchdog"]
+    hung_at = next(e["t_s"] for e in r["faults_injected"] if e["event"] == "hang")
+    fired = s["watchdog"][0]["t_s"]
+    # WatchdogSec after the last ping, which came up to a ping interval (WatchdogSec / 4) before the hang
+    assert 1.4 <= fired - hung_at <= 4.0, (hung_at, fired)
+    assert s["restarts"] == {"2": 1}
+    assert r["fault_touched_ground"] == [] and r["fault_height_loss_m"]["2"] < 1.5, r["fault_height_loss_m"]
+    log = (folder / "agent2.log").read_text()
+    assert "boot -> observe_only (vehicle already armed at link-up" in log, log[-3000:]
+    assert s["agent_phases_at_end"]["2"] == "observe_only"  # it never took the vehicle back (PX4 landed it)
+    assert r["armed_at_end"] == [], r["armed_at_end"]
