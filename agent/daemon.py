@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 import math
+import signal
 import sys
 import time
 from collections import deque
@@ -584,28 +585,63 @@ def make_planner(cfg: AgentConfig, backend):
                        pc.spatial_horizon_m, wake=pc.wake)
 
 
-def open_transport(cfg: AgentConfig):
+@dataclass
+class DaemonTransport:
+    """The daemon's Zenoh: ``backend`` is what its parts use (behind the impairment and the revocation gate);
+    ``session`` can be restarted in flight with the [security] files read again (SIGHUP: ``reload``)."""
+
+    backend: object
+    session: object  # transport.backend.Resumable
+    revoked: set[int]  # the gate's revoked vehicles, updated in place on a reload
+
+
+def _session_config(cfg: AgentConfig):
+    """The Zenoh settings from the config and the files it names, read now: (SessionConfig, deny list or None).
+    ValueError (PkiError, RevocationError, a key file) in one line naming the file."""
     from agent.security import deny_list
-    from transport.backend import SessionConfig, open_backend
+    from transport.backend import SessionConfig
 
     t = cfg.transport
     revoked = deny_list(cfg.security, cfg.swarm)
     tls, acl = transport_security(cfg, revoked.names if revoked else ())
-    backend = open_backend(SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
-                                         multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms,
-                                         hub=cfg.swarm, tls=tls, acl_json=acl))
+    return SessionConfig(backend=t.backend, listen=t.listen, connect=t.connect,
+                         multicast_scouting=t.multicast_scouting, lease_ms=t.lease_ms, hub=cfg.swarm, tls=tls,
+                         acl_json=acl), revoked
+
+
+def open_transport(cfg: AgentConfig) -> DaemonTransport:
+    from transport.backend import Resumable
+
+    t = cfg.transport
+    sc, revoked = _session_config(cfg)
+    own = f"/{cfg.id}"
+    session = Resumable(sc, remote=lambda key: not key.endswith(own))  # its own beacons come back to it locally
     # where it listens is what its peers are told: a loopback address here is unreachable from other hosts
     log.info("agent %d: transport %s, listening on %s, connecting to %s, multicast scouting %s", cfg.id, t.backend,
              ", ".join(t.listen) or "-", ", ".join(t.connect) or "-", "on" if t.multicast_scouting else "off")
     if t.backend == "zenoh":
-        if tls is None:
+        if sc.tls is None:
             log.warning("agent %d: Zenoh is plain TCP: any process that reaches an endpoint can put beacons and "
                         "embeddings (docs/security.md#transport: [security] ca_cert, cert, key)", cfg.id)
         else:
             log.info("agent %d: Zenoh over mutual TLS with %s; ACL on every link; operators %s", cfg.id,
                      cfg.security.ca_cert, ", ".join(cfg.security.tls_operators) or "none (no mission or command "
                                                                                      "can reach this vehicle)")
-    return impaired(cfg, backend, time.monotonic, revoked.vehicle_ids if revoked else frozenset())
+    ids = set(revoked.vehicle_ids) if revoked else set()
+    gate_ids = ids if cfg.security.revoked else None  # a deny list configured: the gate, even while it is empty
+    return DaemonTransport(impaired(cfg, session, time.monotonic, gate_ids), session, ids)
+
+
+def reload_transport(cfg: AgentConfig, tr: DaemonTransport) -> str:
+    """SIGHUP: read the [security] files again (certificates, the deny list) and restart the Zenoh session with
+    them (docs/security.md#reload). ValueError, with the old session kept, if they are not usable now."""
+    sc, revoked = _session_config(cfg)
+    t0 = time.monotonic()
+    tr.session.restart(sc)
+    tr.revoked.clear()
+    tr.revoked.update(revoked.vehicle_ids if revoked else ())
+    return (f"Zenoh session restarted in {1e3 * (time.monotonic() - t0):.0f} ms with the [security] files read again"
+            f"; revoked: {', '.join(revoked.names) if revoked and revoked.names else 'none'}")
 
 
 def transport_security(cfg: AgentConfig, revoked=()) -> tuple[object | None, str]:
@@ -620,16 +656,17 @@ def transport_security(cfg: AgentConfig, revoked=()) -> tuple[object | None, str
                             frozenset(revoked))
 
 
-def impaired(cfg: AgentConfig, backend, clock, revoked: frozenset[int] = frozenset()):
+def impaired(cfg: AgentConfig, backend, clock, revoked: set[int] | frozenset[int] | None = None):
     """``backend`` behind the config's receive-side impairment (if any), timed by ``clock`` (the daemon's
     monotonic clock; simulated time in the lockstep harness). ``revoked`` vehicles' links are cut here, on
-    every stream and their liveliness (docs/security.md#revocation: defence in depth behind the ACL)."""
+    every stream and their liveliness (docs/security.md#revocation: defence in depth behind the ACL); the set
+    is read at every message, so a reload that changes it takes effect at once."""
     t = cfg.transport
-    if not t.impair.active and not revoked:
+    if not t.impair.active and revoked is None:
         return backend
     from transport.impair import Impaired
 
-    gate = (lambda sender, _receiver: sender not in revoked) if revoked else None
+    gate = (lambda sender, _receiver: sender not in revoked) if revoked is not None else None
     return Impaired(backend, cfg.id, t.impair.rules() if t.impair.active else {}, clock, seed=t.impair.seed,
                     gate=gate)
 
@@ -689,10 +726,11 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
                     shutdown_trigger=None) -> int:
     """The daemon. ``shutdown_trigger``: an awaitable factory that replaces SIGINT/SIGTERM (tests, embedding)."""
     try:
-        backend = open_transport(cfg)
+        transport = open_transport(cfg)
     except ValueError as e:  # PkiError, RevocationError, an operator key file: one line naming the file
         print(f"swarmd agent: security: {e}", file=sys.stderr)
         return 2
+    backend = transport.backend
     try:
         planner = make_planner(cfg, backend)
         if cfg.planner.off_loop:  # the live loop flies while the planner thinks (the lockstep harness calls it inline)
@@ -724,7 +762,11 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
                            swarm_clock=clock)
     view = _open_view(cfg)
     life = FlightLifecycle(session, exit_when_landed=False)
-    state = {"ready_sent": False, "next_wd": 0.0, "took_control": False}
+    state = {"ready_sent": False, "next_wd": 0.0, "took_control": False, "reload": False, "resume_watch": False}
+    try:  # SIGHUP (systemctl reload): the [security] files read again, the Zenoh session restarted in flight
+        asyncio.get_running_loop().add_signal_handler(signal.SIGHUP, state.__setitem__, "reload", True)
+    except (RuntimeError, ValueError, NotImplementedError):  # not the main thread (tests, embedding)
+        pass
     t_start = time.monotonic()
     ph_cpu = {"airborne": None, "landed": None}  # CPU from take-off to touchdown: the loop's own cost
 
@@ -736,6 +778,17 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     def on_tick(now: float) -> None:
         nonlocal view
         runner.send(agent.tick(now))
+        if state["reload"]:
+            state["reload"] = False
+            try:
+                agent._event(now - t_start, "reload", reload_transport(cfg, transport))
+                state["resume_watch"] = True
+            except (ValueError, OSError) as e:  # a bad new deny list or certificate: the old session flies on
+                agent._event(now - t_start, "reload", f"refused, the session kept as it was: {e}")
+        if state["resume_watch"] and transport.session.resumed_after_s is not None:
+            state["resume_watch"] = False
+            agent._event(now - t_start, "reload", f"data again {transport.session.resumed_after_s:.2f} s after the "
+                                                  "session restart")
         if view is not None:  # after the tick's setpoint went out; at the view's own rates
             view = _view_step(view, agent, now, clock())
         for e in session.take_events():

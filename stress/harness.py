@@ -358,7 +358,7 @@ class LockstepSwarm:
 
 # an insider is a real process on the swarm's Zenoh, a hang needs a watchdog that restarts processes: the harness
 # has neither
-LIVE_ONLY_EVENTS = ("insider", "hang")
+LIVE_ONLY_EVENTS = ("insider", "hang", "session-restart")
 
 
 def check_harness(sc: Scenario) -> None:

@@ -14,6 +14,8 @@ the cell's D/2 on embeddings). The fault timeline acts on the processes and the 
 - ``hang`` (live only): SIGSTOP and no SIGCONT; the launcher's watchdog (``swarmd launch --watchdog``, as
   systemd's on a drone) aborts the daemon and starts it again, and the new daemon must find its vehicle in
   PX4's hands and only observe;
+- ``session-restart`` (live only): SIGHUP to the daemon, which reads its [security] files again and restarts
+  its Zenoh session in flight; its log says when data came again;
 - ``insider`` (live only): a process holding the vehicle's own swarm certificate (stress/insider.py) puts
   malformed and oversized messages on every key at ``rate_hz`` for ``duration_s``, through the launcher's
   Zenoh endpoint; the result counts what it sent and what the daemons refused.
@@ -38,7 +40,7 @@ from agent.configtree import ConfigError
 from stress.harness import LINK_LOSS_WATCH_S
 from stress.scenario import EventSection, Scenario
 
-LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss", "insider", "hang")
+LIVE_EVENTS = ("kill", "freeze", "partition", "link-loss", "insider", "hang", "session-restart")
 WATCHDOG_S = 2.0  # a run with a hang: the launcher's watchdog, the shipped unit's WatchdogSec
 NETNS_EVENTS = ("partition", "link-loss")
 GROUND_M = 0.05  # a faulted vehicle this low (truth, 20 Hz feed) has touched the ground
@@ -95,6 +97,10 @@ class LiveTimeline:
             if e.event == "insider":  # not a fault of the vehicle itself: nothing of its height to watch
                 ctl.insider(v, e.duration_s, e.rate_hz, len(self.log))
                 self.log.append({**entry, "vehicle": v, "rate_hz": e.rate_hz})
+                continue
+            if e.event == "session-restart":  # the daemon restarts its own Zenoh session (agent.daemon)
+                ctl.signal(v, signal.SIGHUP)
+                self.log.append({**entry, "vehicle": v})
                 continue
             alt = -float(mon.pos[v - 1][2])
             self._alt[v] = {"start_alt_m": alt, "min_alt_m": alt, "touched_ground": False}

@@ -86,9 +86,10 @@ class EventSection:
     # clock steps by offset_s (an NTP step, a bad RTC); insider (live only): a process holding vehicle ``vehicle``'s
     # swarm credential (a compromised drone) puts malformed and oversized messages on every key at rate_hz for
     # duration_s (stress/insider.py); hang (live only): the daemon stops (SIGSTOP) and never resumes by itself:
-    # the launcher's watchdog, as systemd's on a drone, aborts it and starts it again (swarm/supervisor.py)
+    # the launcher's watchdog, as systemd's on a drone, aborts it and starts it again (swarm/supervisor.py);
+    # session-restart (live only): SIGHUP to the daemon, which restarts its Zenoh session in flight
     event: Literal["kill", "freeze", "partition", "link-loss", "estimate-freeze", "estimate-jump", "clock-skew",
-                   "insider", "hang"]
+                   "insider", "hang", "session-restart"]
     vehicle: int = 0  # the vehicle id (1..agents) of a kill or freeze
     duration_s: float = 0.0
     side: tuple[int, ...] = ()  # a partition's one side (vehicle ids); the other side is everyone else

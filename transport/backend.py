@@ -18,6 +18,7 @@ import asyncio
 import functools
 import json
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -416,3 +417,89 @@ class ZenohBackend:
         for s in self._subs:
             s.close()
         self._session.close()
+
+
+class _Rebound:
+    """A subscription (or token) of a :class:`Resumable` session: made again on every new session."""
+
+    def __init__(self, owner: Resumable, kind: str, args: tuple) -> None:
+        self._owner, self._kind, self._args = owner, kind, args
+        self._inner = None
+        self.bind()
+
+    def bind(self) -> None:
+        self._inner = getattr(self._owner.inner, self._kind)(*self._args)
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = self._inner.drain()
+        o = self._owner
+        if out and o.restarted_at is not None and o.resumed_after_s is None and any(map(o.remote, (k for k, _ in out))):
+            o.resumed_after_s = time.monotonic() - o.restarted_at  # the first peer's data on the new session
+        return out
+
+    def close(self) -> None:
+        if self in self._owner._bound:
+            self._owner._bound.remove(self)
+        (self._inner.undeclare if self._kind == "declare_token" else self._inner.close)()
+
+    undeclare = close
+
+    def __getattr__(self, name: str):  # what a subscription of the session itself offers (e.g. ``dropped``)
+        return getattr(self._inner, name)
+
+
+class Resumable:
+    """A session that can be closed and opened again in flight (``restart``), new settings included (a deny
+    list, rotated certificates), with every subscription, callback and liveliness token of it declared again on
+    the new one; the daemon's parts keep the objects they hold. What arrives between the two sessions is lost,
+    as on a link that drops (docs/faults.md scenario 13)."""
+
+    def __init__(self, cfg: SessionConfig, remote=lambda key: True) -> None:
+        """``remote(key)``: whether a message under ``key`` came from a peer (Zenoh also delivers a session's own
+        puts to its own subscribers), for ``resumed_after_s``."""
+        self.cfg = cfg
+        self.remote = remote
+        self.inner = open_backend(cfg)
+        self._bound: list[_Rebound] = []
+        self.restarts = 0
+        self.restarted_at: float | None = None  # monotonic time of the last restart
+        self.resumed_after_s: float | None = None  # from it to the first message drained on the new session
+
+    def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None:
+        self.inner.publish(key, payload, realtime=realtime)
+
+    def _bind(self, kind: str, *args) -> _Rebound:
+        r = _Rebound(self, kind, args)
+        self._bound.append(r)
+        return r
+
+    def subscribe(self, key_expr: str, capacity: int = 256) -> _Rebound:
+        return self._bind("subscribe", key_expr, capacity)
+
+    def subscribe_callback(self, key_expr: str, fn) -> _Rebound:
+        return self._bind("subscribe_callback", key_expr, fn)
+
+    def liveliness(self, key_expr: str, capacity: int = 256) -> _Rebound:
+        return self._bind("liveliness", key_expr, capacity)
+
+    def declare_token(self, key: str) -> _Rebound:
+        return self._bind("declare_token", key)
+
+    def restart(self, cfg: SessionConfig | None = None) -> None:
+        """Close the session and open one with ``cfg`` (default: the same settings). OSError if the new one cannot
+        open: then the old settings are opened again, so the daemon is never left without a session."""
+        self.inner.close()
+        try:
+            self.inner = open_backend(cfg or self.cfg)
+            self.cfg = cfg or self.cfg
+        except OSError:
+            self.inner = open_backend(self.cfg)
+            raise
+        finally:
+            for r in self._bound:
+                r.bind()
+            self.restarts += 1
+            self.restarted_at, self.resumed_after_s = time.monotonic(), None
+
+    def close(self) -> None:
+        self.inner.close()

@@ -38,6 +38,7 @@ def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> 
     (["smoke", "--foxglove"], "--foxglove needs --live"),
     (["insider"], "scenario.timeline[0].event: 'insider' is live-only"),
     (["hang-one"], "scenario.timeline[0].event: 'hang' is live-only"),
+    (["session-restart"], "scenario.timeline[0].event: 'session-restart' is live-only"),
 ])
 def test_what_a_live_run_cannot_do_is_refused_in_one_line(args, says, capsys, tmp_path):
     assert main([*args, "--out", str(tmp_path / "o")]) == 2
@@ -251,3 +252,18 @@ def test_a_live_hang_is_ended_by_the_watchdog_and_the_restarted_daemon_only_obse
     assert "boot -> observe_only (vehicle already armed at link-up" in log, log[-3000:]
     assert s["agent_phases_at_end"]["2"] == "observe_only"  # it never took the vehicle back (PX4 landed it)
     assert r["armed_at_end"] == [], r["armed_at_end"]
+
+
+def test_a_live_session_restart_resumes_data_within_seconds(tmp_path):
+    """Fault 13 live: SIGHUP to vehicle 2's daemon in flight; it restarts its Zenoh session (TLS, ACL) with its
+    [security] files read again, every subscription and its liveliness token declared again; its peers' data
+    arrives again within 5 s; the swarm covers and lands, no violation."""
+    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 1.0\nevent = "session-restart"\nvehicle = 2\n')
+    r = _run(tmp_path, f, "--no-netns")
+    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    report = json.loads((folder / "agent2.json").read_text())
+    texts = [e["text"] for e in report["events"] if e["kind"] == "reload"]
+    assert texts and texts[0].startswith("Zenoh session restarted in"), texts
+    again = [float(t.split()[2]) for t in texts if t.startswith("data again")]
+    assert again and again[0] < 5.0, texts
+    assert r["all_covered"] and set(r["phases_at_end"]) == {"landed"}, (r["end_reason"], r["phases_at_end"])

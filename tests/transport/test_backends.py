@@ -271,3 +271,51 @@ def test_a_restarted_peer_session_gets_data_again_within_5_s(down_s):
         sub.close()
         b.close()
         a.close()
+
+
+def test_a_resumable_session_restarts_in_flight_and_keeps_every_subscription_callback_and_token():
+    """The daemon's session (transport.backend.Resumable, SIGHUP): closed and opened again with its subscriptions,
+    callbacks and liveliness token declared again on the new one, the objects the daemon holds unchanged; data
+    flows again within 5 s. A restart whose new settings cannot open brings the old ones back (OSError)."""
+    from transport.backend import Resumable
+
+    port = next(_PORTS)
+    ep = f"tcp/127.0.0.1:{port}"
+    a = Resumable(SessionConfig(listen=(ep,), lease_ms=1000), remote=lambda k: not k.endswith("/a"))
+    b = open_backend(SessionConfig(connect=(ep,), lease_ms=1000))
+    try:
+        sub = a.subscribe("swarmd/t/beacon/*")
+        calls = []
+        cb = a.subscribe_callback("swarmd/t/ping/*", lambda k, p: calls.append(p))
+        a.declare_token("swarmd/t/alive/a")
+        live = b.liveliness("swarmd/t/alive/*")
+
+        def flows(timeout_s=5.0):
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                b.publish("swarmd/t/beacon/b", b"x")
+                b.publish("swarmd/t/ping/a", b"p")
+                time.sleep(0.1)
+                if sub.drain() and calls:
+                    return True
+            return False
+
+        assert flows()
+        assert ("swarmd/t/alive/a", b"put") in live.drain()
+        calls.clear()
+        t0 = time.monotonic()
+        a.restart()
+        assert flows() and time.monotonic() - t0 < 5.0
+        assert a.restarts == 1 and a.resumed_after_s is not None and a.resumed_after_s < 5.0
+        time.sleep(0.5)
+        kinds = [kind for k, kind in live.drain() if k == "swarmd/t/alive/a"]
+        assert kinds[-1] == b"put", kinds  # its token went with the old session and came back with the new
+        with pytest.raises(OSError):
+            a.restart(SessionConfig(listen=("tcp/256.0.0.1:1",), lease_ms=1000))
+        calls.clear()
+        assert flows() and a.cfg.listen == (ep,)  # the old settings, opened again
+        cb.close()
+        sub.close()
+    finally:
+        b.close()
+        a.close()

@@ -188,3 +188,41 @@ def test_swarmd_keys_revoke_and_rotate_and_a_daemon_refusing_a_bad_list(lab, tmp
                        text=True, timeout=60, env=env)
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2 and len(lines) == 1 and "does not verify" in lines[0], p.stderr
+
+
+def test_a_reload_takes_a_new_deny_list_in_flight(lab):
+    """SIGHUP's work (agent.daemon.reload_transport): the daemon reads its deny list again and restarts its
+    session; from then on vehicle 3 is not heard, with no restart of the daemon. A list it cannot verify is
+    refused and the session it had flies on."""
+    from agent.config import load_agent_config
+    from agent.daemon import open_transport, reload_transport
+
+    path = lab["tmp"] / "revoked.json"
+    revocation.write(path, revocation.sign("lab", [], 1, lab["signer"]))
+    port = next(_PORTS)
+    f4 = lab["files"][4]
+    cfg = load_agent_config(None, id=4, swarm="lab", **{
+        "security.ca_cert": f4.ca_cert, "security.cert": f4.cert, "security.key": f4.key,
+        "security.operator_keys": [str(lab["tmp"] / "ops" / "alice.pub")], "security.revoked": str(path),
+        "security.replay_state": str(lab["tmp"] / "replay.json"),
+        "transport.listen": [f"tls/127.0.0.1:{port}"], "transport.multicast_scouting": False})
+    tr = open_transport(cfg)
+    got = tr.backend.subscribe("swarmd/lab/beacon/*", capacity=1024)
+    v3 = _session(port, lab["files"][3])
+    try:
+        deadline = time.monotonic() + 20
+        while not _heard(got, [(v3, 3)], rounds=1) and time.monotonic() < deadline:
+            pass
+        assert _heard(got, [(v3, 3)])["swarmd/lab/beacon/3"] >= 14
+        revocation.write(path, revocation.sign("lab", [V3], 2, lab["signer"]))
+        assert "revoked: swarmd.lab.vehicle.3" in reload_transport(cfg, tr)
+        time.sleep(1.0)
+        got.drain()
+        assert _heard(got, [(v3, 3)])["swarmd/lab/beacon/3"] == 0
+        path.write_text(path.read_text().replace('"seq": 2', '"seq": 3'))  # tampered: not the operator's
+        with pytest.raises(revocation.RevocationError, match="does not verify"):
+            reload_transport(cfg, tr)
+        assert tr.session.restarts == 1 and 3 in tr.revoked  # the session and the list it had, kept
+    finally:
+        v3.close()
+        tr.session.close()
