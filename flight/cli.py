@@ -16,6 +16,7 @@ import asyncio
 import json
 import logging
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -195,7 +196,10 @@ async def _fly(args, url, origin, goto, fence) -> int:
                   f"{(sp.rung.value if sp else '-'):<8} solve {(sp.solve_s * 1e3 if sp else 0):5.2f} ms "
                   f"missed {runner.stats.missed}{'  ARMED' if st.armed else ''}", flush=True)
 
-    await run_lifecycle(runner, life, on_tick=on_tick, on_stop=on_stop)
+    # SIGHUP too: a terminal that goes (an SSH session dropped) lands the vehicle rather than killing the process
+    # mid-flight, which would leave the vehicle to PX4's offboard-loss failsafe
+    await run_lifecycle(runner, life, on_tick=on_tick, on_stop=on_stop,
+                        stop_signals=(signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
     if feed is not None:
         feed_transport.close()
     report.update(flight_report(runner, life))

@@ -102,9 +102,10 @@ class FlightLifecycle:
 async def run_lifecycle(runner: VehicleRunner, lifecycle: FlightLifecycle, *,
                         on_tick: Callable[[float], None] | None = None,
                         on_stop: Callable[[str], None] | None = None,
-                        shutdown_trigger: Callable[[], Awaitable[object]] | None = None) -> None:
+                        shutdown_trigger: Callable[[], Awaitable[object]] | None = None,
+                        stop_signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)) -> None:
     """Fly until the lifecycle says the process may end. ``on_stop(reason)`` runs when a stop is requested
-    (before the landing starts); ``shutdown_trigger``: an awaitable factory replacing SIGINT/SIGTERM."""
+    (before the landing starts); ``shutdown_trigger``: an awaitable factory replacing the stop signals."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
 
@@ -116,7 +117,7 @@ async def run_lifecycle(runner: VehicleRunner, lifecycle: FlightLifecycle, *,
     signals: list[signal.Signals] = []
     trigger_task = None
     if shutdown_trigger is None:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in stop_signals:
             loop.add_signal_handler(sig, request, f"signal {sig.name}")
             signals.append(sig)
     else:

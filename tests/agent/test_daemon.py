@@ -159,7 +159,7 @@ def rig(tmp_path):
     r.close()
 
 
-def test_notify_ready_and_watchdog_then_sigterm_lands_while_beaconing(rig, tmp_path):
+def test_notify_ready_and_watchdog_then_sighup_reloads_and_sigterm_lands_while_beaconing(rig, tmp_path):
     sock_path = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     sock.bind(sock_path)
@@ -179,7 +179,9 @@ def test_notify_ready_and_watchdog_then_sigterm_lands_while_beaconing(rig, tmp_p
     extend = [k for k, m in enumerate(got) if m.startswith("EXTEND_TIMEOUT_USEC=")]
     assert len(extend) == 2 and extend[0] == 0 and extend[1] < got.index("READY=1"), got
     rig.wait_phase({"flying"}, 60, publish_mission=True)
+    p.send_signal(signal.SIGHUP)  # systemctl reload: the session restarted in flight, the vehicle flies on
     time.sleep(2.0)
+    assert p.poll() is None and rig.poll_status()["phase"] == "flying"
     rig.beacons.drain()
     p.send_signal(signal.SIGTERM)
     modes, alts = [], []
@@ -194,6 +196,7 @@ def test_notify_ready_and_watchdog_then_sigterm_lands_while_beaconing(rig, tmp_p
     report = json.loads((tmp_path / "agent0.json").read_text())
     assert report["phase"] == "landed"
     assert any("stop requested" in e["text"] for e in report["events"])
+    assert any(e["kind"] == "reload" and e["text"].startswith("Zenoh session restarted") for e in report["events"])
     # it kept beaconing all the way down, flagged as landing
     assert modes.count(int(NeighbourMode.LANDING)) >= 20, modes[:10]
     assert max(alts) > 1.5 and min(alts) < 0.2

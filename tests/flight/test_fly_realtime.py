@@ -3,8 +3,10 @@
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -123,3 +125,34 @@ def test_fly_refuses_an_unsafe_vehicle(sim_factory, tmp_path):
     assert p.returncode == 3 and "COM_OBL_RC_ACT = 0" in p.stderr and "COM_OF_LOSS_T = 1 s" in p.stderr
     assert json.loads(out.read_text())["phase"] == "preflight_failed"
     assert not sim.world.commanders[0].armed
+
+
+def test_fly_over_a_signed_link_lands_on_sighup(sim_factory, tmp_path):
+    """`swarmd fly --mavlink-key` against a vehicle that holds that key (docs/flight.md#signing): it arms and
+    climbs with every frame signed both ways; a SIGHUP (the terminal gone) lands it and the process exits 0 with
+    the vehicle disarmed, instead of dying mid-air."""
+    from flight.mavlink_io import write_signing_key
+
+    key = write_signing_key(tmp_path / "mavlink.key")
+    sim = sim_factory(vehicles=1, mavlink_signing_key_hex=key)
+    out = tmp_path / "s.json"
+    p = subprocess.Popen([sys.executable, "-m", "flight.cli", "--connect",
+                          f"udpin://127.0.0.1:{sim.server.cfg.send_base_port}", "--set-px4-params", "swarm",
+                          "--mavlink-key", str(tmp_path / "mavlink.key"), "--alt", "1.5", "--summary", str(out),
+                          "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end and -sim.world.truth.pos_ned_m[0][2] < 1.2:
+            time.sleep(0.2)
+        assert -sim.world.truth.pos_ned_m[0][2] >= 1.2, "never climbed"
+        p.send_signal(signal.SIGHUP)
+        text, _ = p.communicate(timeout=90)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 0, text[-2000:]
+    s = json.loads(out.read_text())
+    assert s["phase"] == "landed" and s["armed_at_exit"] is False and s["link_signed"], s["phase"]
+    assert not any(s["link_signing_refused"].values()), s["link_signing_refused"]
+    assert not sim.world.commanders[0].armed
+    assert not [k for k in sim.world.bad_input_counts() if k.startswith("signing_")]  # every frame signed
