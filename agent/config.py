@@ -20,12 +20,23 @@ from pathlib import Path
 from typing import Any, Literal
 
 from agent.configtree import ConfigError, build, load_toml
-from agent.rounds import DEFAULT_DEADLINE_S
+from agent.rounds import DEFAULT_DEADLINE_S, RoundConfig
+from flight.controller import ControllerConfig
 from flight.io import LinkUrl, LinkUrlError
-from flight.link import parse_px4_params
+from flight.link import LinkConfig, parse_px4_params
 from flight.mavlink_io import read_signing_key
 from flight.nmpc import NmpcConfig
 from flight.safety import SafetyConfig
+
+
+def _derived():
+    """A config object the tree builds once from its own keys (in ``__post_init__``, with :func:`_hold`) and the
+    flight stack then uses as it is: one object, never a copy repacked at the use site. Not a TOML key."""
+    return field(init=False, repr=False, compare=False)
+
+
+def _hold(section, name: str, value) -> None:
+    object.__setattr__(section, name, value)  # frozen: set once, while the section is being built
 
 
 @dataclass(frozen=True)
@@ -154,9 +165,13 @@ class PlannerSection:
     off_loop: bool = True
     inject_inference_delay_s: float = 0.0  # fault injection only: every GATP inference this much slower
 
+    # the planner's round schedule, as agent.rounds runs it
+    rounds: RoundConfig = _derived()
+
     def __post_init__(self) -> None:
         if not 0.05 <= self.period_s <= 10 or not 0 < self.layer_deadline_s <= 10:
             raise ValueError("period_s must be in [0.05, 10] s and layer_deadline_s in (0, 10] s")
+        _hold(self, "rounds", RoundConfig(period_s=self.period_s, layer_deadline_s=self.layer_deadline_s))
         if not 0.5 <= self.spatial_horizon_m <= 50:
             raise ValueError("spatial_horizon_m must be in [0.5, 50] m")
         if not 0.0 <= self.inject_inference_delay_s <= 5.0:
@@ -173,20 +188,18 @@ class ControlSection:
     # riccati: swarmd's own IPM in one C call; direct: hpipm in one C call; casadi: CasADi's conic
     qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
     fence_margin_m: float = 2.0  # the geofence is the mission area plus this
+    # the NMPC this section asks for (everything else at NmpcConfig's defaults): the controller flies this object
+    nmpc: NmpcConfig = _derived()
 
     def __post_init__(self) -> None:
         if not 20 <= self.rate_hz <= 250:
             raise ValueError("rate_hz must be in [20, 250]")
         try:
-            self.nmpc()
+            _hold(self, "nmpc", NmpcConfig(nodes=self.nodes, horizon_s=self.horizon_s, qp_interface=self.qp_interface))
         except ValueError as e:
             raise ValueError(str(e).removeprefix("nmpc.")) from None
         if not 0.5 <= self.fence_margin_m <= 100:
             raise ValueError("fence_margin_m must be in [0.5, 100] m")
-
-    def nmpc(self) -> NmpcConfig:
-        """The NMPC this section asks for (everything else at NmpcConfig's defaults)."""
-        return NmpcConfig(nodes=self.nodes, horizon_s=self.horizon_s, qp_interface=self.qp_interface)
 
 
 JOIN_TIMEOUT_S = 30.0  # the daemon's and the launcher's (swarmd launch --join-timeout) default
@@ -195,7 +208,8 @@ JOIN_TIMEOUT_S = 30.0  # the daemon's and the launcher's (swarmd launch --join-t
 @dataclass(frozen=True)
 class SafetySection:
     battery_land_pct: float = 20.0
-    clock_offset_limit_s: float = 0.020  # docs/design.md §3: refuse take-off beyond it
+    # docs/design.md §3: refuse take-off beyond it; the barrier's radius budgets the same bound (barrier below)
+    clock_offset_limit_s: float = SafetyConfig.clock_offset_bound_s
     # in flight, this daemon's clock found beyond clock_offset_limit_s flies non-cooperative (FALLBACK); beyond
     # this it lands: half a planning period, past which its rounds no longer line up with the swarm's
     clock_skew_land_s: float = 0.25
@@ -212,9 +226,11 @@ class SafetySection:
     # neighbour's): 0 = that estimator's measured p99 (flight.safety.ESTIMATE_P99_M), the smallest allowed
     estimator: Literal["mocap", "px4-sih"] = "mocap"
     estimate_error_m: float = 0.0
+    # the barrier's settings (flight.safety), built from the keys above: the controller flies this object, so the
+    # clock bound it budgets is the one take-off is refused beyond
+    barrier: SafetyConfig = _derived()
 
     def __post_init__(self) -> None:
-        SafetyConfig.for_estimator(self.estimator, self.estimate_error_m)  # a budget below the floor: refused
         if not 0 <= self.battery_land_pct < 100:
             raise ValueError("battery_land_pct must be in [0, 100)")
         if not 0.001 <= self.clock_offset_limit_s <= 1.0:
@@ -227,6 +243,9 @@ class SafetySection:
             raise ValueError("join_timeout_s must be in [1, 600] s")
         if not 0.0 <= self.join_wait_s <= self.join_timeout_s:
             raise ValueError("join_wait_s must be in [0, join_timeout_s] s")
+        # a budget below the estimator's floor: refused here
+        _hold(self, "barrier", SafetyConfig.for_estimator(self.estimator, self.estimate_error_m,
+                                                          clock_offset_bound_s=self.clock_offset_limit_s))
 
 
 @dataclass(frozen=True)
@@ -293,6 +312,10 @@ class AgentConfig:
     safety: SafetySection = field(default_factory=SafetySection)
     security: SecuritySection = field(default_factory=SecuritySection)
     view: ViewSection = field(default_factory=ViewSection)
+    # what the flight stack is built from (agent.daemon.flight_session): the controller holds the sections' own
+    # NMPC and barrier objects, the link this vehicle's id, origin, key and the control rate as its odometry rate
+    controller: ControllerConfig = _derived()
+    link_config: LinkConfig = _derived()
 
     def __post_init__(self) -> None:
         from transport.keys import KeyExprError, check_swarm
@@ -319,6 +342,14 @@ class AgentConfig:
             if t.multicast_scouting:
                 raise ValueError("transport.multicast_scouting must be false with the swarm's TLS: list the peers' "
                                  "tls/ endpoints")
+        c = self.control
+        m = c.fence_margin_m
+        _hold(self, "controller", ControllerConfig(rate_hz=c.rate_hz, output=c.output, safety=self.safety.barrier,
+                                                   nmpc=c.nmpc, fence_lo_ned_m=(n0 - m, e0 - m, -120.0),
+                                                   fence_hi_ned_m=(n1 + m, e1 + m, 1e3)))
+        _hold(self, "link_config", LinkConfig(sysid=self.sysid, origin_ned_m=self.link.origin_ned_m,
+                                              odometry_hz=c.rate_hz, signing_key_hex=self.link.signing_key,
+                                              set_params=self.link.px4_params))
 
     @property
     def sysid(self) -> int:

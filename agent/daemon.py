@@ -34,13 +34,12 @@ from agent.notify import Notifier
 from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
 from agent.security import Authority
 from agent.silence import fresh_ids, silence_hold
-from flight.controller import ControllerConfig, FlightController
+from flight.controller import FlightController
 from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
-from flight.link import LinkConfig, Px4Link
+from flight.link import Px4Link
 from flight.neighbours import NeighbourMode
 from flight.runner import VehicleRunner
-from flight.safety import SafetyConfig
 from flight.vehicle import FlightSession, Phase
 from transport import keys
 from transport.wire import MAX_PATH, Command, Debug, Mission, Ping, Pong, Status, WireError, decode, encode
@@ -566,7 +565,6 @@ def make_planner(cfg: AgentConfig, backend):
     if pc.kind == "hungarian":
         return HungarianPlanner(cfg.id, pc.period_s, pc.spatial_horizon_m)
     from agent.gatp import GatpRuntime, shipped_bundle
-    from agent.rounds import RoundConfig
 
     bundle = Path(pc.bundle) if pc.bundle else shipped_bundle()
     if bundle is None:
@@ -580,9 +578,7 @@ def make_planner(cfg: AgentConfig, backend):
         log.warning("agent %d: fault injection: every GATP inference %.0f ms slower", cfg.id,
                     1e3 * pc.inject_inference_delay_s)
         rt = SlowedInference(rt, pc.inject_inference_delay_s)
-    return GatpPlanner(backend, cfg.swarm, cfg.id, rt, RoundConfig(period_s=pc.period_s,
-                                                                   layer_deadline_s=pc.layer_deadline_s),
-                       pc.spatial_horizon_m, wake=pc.wake)
+    return GatpPlanner(backend, cfg.swarm, cfg.id, rt, pc.rounds, pc.spatial_horizon_m, wake=pc.wake)
 
 
 @dataclass
@@ -672,23 +668,12 @@ def impaired(cfg: AgentConfig, backend, clock, revoked: set[int] | frozenset[int
 
 
 def flight_session(cfg: AgentConfig, nmpc=None) -> FlightSession:
-    """The daemon's vehicle: controller (NMPC, safety budget, geofence from the mission area) and PX4 link, as
-    the config says. ``nmpc``: a built solver to share (the lockstep harness clones one for every drone)."""
-    lo, hi = _area_fence(cfg)
-    ctrl = FlightController(ControllerConfig(rate_hz=cfg.control.rate_hz, output=cfg.control.output,
-                                             safety=SafetyConfig.for_estimator(cfg.safety.estimator,
-                                                                               cfg.safety.estimate_error_m),
-                                             nmpc=cfg.control.nmpc(),
-                                             fence_lo_ned_m=lo, fence_hi_ned_m=hi), nmpc=nmpc)
-    link = Px4Link(LinkConfig(sysid=cfg.sysid, origin_ned_m=cfg.link.origin_ned_m, odometry_hz=cfg.control.rate_hz,
-                              signing_key_hex=cfg.link.signing_key, set_params=cfg.link.px4_params))
-    return FlightSession(link, ctrl)
-
-
-def _area_fence(cfg: AgentConfig) -> tuple[tuple, tuple]:
-    n0, e0, n1, e1 = cfg.area_ne_m
-    m = cfg.control.fence_margin_m
-    return (n0 - m, e0 - m, -120.0), (n1 + m, e1 + m, 1e3)
+    """The daemon's vehicle: controller (NMPC, safety budget, geofence from the mission area) and PX4 link, flying
+    the config tree's own objects (``cfg.controller``, ``cfg.link_config``). ``nmpc``: a built solver to share (the
+    lockstep harness clones one for every drone); it must have been built from ``cfg.control.nmpc``."""
+    if nmpc is not None and nmpc.cfg != cfg.control.nmpc:
+        raise ValueError("flight_session: the shared solver was built for another NMPC config")
+    return FlightSession(Px4Link(cfg.link_config), FlightController(cfg.controller, nmpc=nmpc))
 
 
 def _open_view(cfg: AgentConfig):

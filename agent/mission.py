@@ -175,21 +175,42 @@ class TaskType:
 STAGE_KEYS = ("task", "goals", "time_limit_s")
 
 
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _numbers(spec: dict, key: str, where: str, default, count: int | None = None) -> tuple[float, ...]:
+    """``spec[key]`` as finite numbers (``count`` of them, or when None a list of [north, east] pairs, flattened),
+    else one line naming the key: parameters come from a command line or a file, never trusted."""
+    v = spec.get(key, default)
+    if count is None:
+        pairs = isinstance(v, (list, tuple)) and all(isinstance(p, (list, tuple)) and len(p) == 2 for p in v)
+        flat = [x for p in v for x in p] if pairs else None
+    else:
+        flat = v if isinstance(v, (list, tuple)) and len(v) == count else None
+    if flat is None or not all(map(_finite, flat)):
+        shape = f"{count} numbers" if count is not None else "a list of [north, east] pairs"
+        raise MissionError(f"{where}.{key}: expected {shape}, got {v!r}")
+    return tuple(float(x) for x in flat)
+
+
 def _circle_goals(spec: dict, n: int, where: str, spacing_m: float) -> np.ndarray:
-    center = spec.get("center_ne_m", (10.0, 10.0))
-    if len(center) != 2:
-        raise MissionError(f"{where}.center_ne_m: expected [north, east]")
-    return circle(n, tuple(center), spec.get("radius_m"), spacing_m=spacing_m)
+    center = _numbers(spec, "center_ne_m", where, (10.0, 10.0), 2)
+    radius = spec.get("radius_m")
+    if radius is not None and not (_finite(radius) and radius > 0):
+        raise MissionError(f"{where}.radius_m: expected a number > 0, got {radius!r}")
+    return circle(n, center, radius, spacing_m=spacing_m)
 
 
 def _zone_goals(spec: dict, n: int, where: str, spacing_m: float) -> np.ndarray:
     if "polygon_ne_m" in spec and "rect_ne_m" in spec:
         raise MissionError(f"{where}: give polygon_ne_m or rect_ne_m, not both")
     if "polygon_ne_m" in spec:
-        poly = spec["polygon_ne_m"]
+        flat = _numbers(spec, "polygon_ne_m", where, None)
+        poly = list(zip(flat[0::2], flat[1::2]))
     else:
-        r = spec.get("rect_ne_m", (4.0, 4.0, 16.0, 16.0))
-        if len(r) != 4 or r[0] >= r[2] or r[1] >= r[3]:
+        r = _numbers(spec, "rect_ne_m", where, (4.0, 4.0, 16.0, 16.0), 4)
+        if r[0] >= r[2] or r[1] >= r[3]:
             raise MissionError(f"{where}.rect_ne_m: expected [north_min, east_min, north_max, east_max]")
         poly = [(r[0], r[1]), (r[2], r[1]), (r[2], r[3]), (r[0], r[3])]
     return zone(n, poly)

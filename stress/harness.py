@@ -47,14 +47,14 @@ from transport.wire import Beacon, Command, Status, WireError, decode, encode
 SWARM = "stress"
 LINK_LOSS_WATCH_S = 3.0  # after a MAVLink link comes back, how long its vehicle's height is still watched
 _runs = itertools.count()
-_NMPC: dict[tuple, EcbfNmpc] = {}  # one build per process and solver shape; every drone flies a clone
+_NMPC: dict[NmpcConfig, EcbfNmpc] = {}  # one build per process and NMPC config; every drone flies a clone
 
 
-def _nmpc(sc: Scenario, airframe) -> EcbfNmpc:
-    key = (sc.control.nodes, sc.control.qp_interface)
-    if key not in _NMPC:
-        _NMPC[key] = EcbfNmpc(airframe, NmpcConfig(nodes=sc.control.nodes, qp_interface=sc.control.qp_interface))
-    return _NMPC[key].clone()
+def _nmpc(cfg: NmpcConfig, airframe) -> EcbfNmpc:
+    """A clone of the solver built for ``cfg`` (the drone's own ``control.nmpc``)."""
+    if cfg not in _NMPC:
+        _NMPC[cfg] = EcbfNmpc(airframe, cfg)
+    return _NMPC[cfg].clone()
 
 
 def launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int) -> LaunchConfig:
@@ -111,7 +111,7 @@ class LockstepSwarm:
                 be = Impaired(be, vid, rules, lambda: self.now_s, seed=seed * 100 + vid,
                               gate=self._link_up if gated else None, lease_s=cfg.transport.lease_ms / 1000.0)
                 self.links.append(be)
-            session = flight_session(cfg, nmpc=_nmpc(sc, self.world.airframe))
+            session = flight_session(cfg, nmpc=_nmpc(cfg.control.nmpc, self.world.airframe))
             self.sessions.append(session)
             self.agents.append(Agent(cfg, be, session, make_planner(cfg, be),
                                      swarm_clock=lambda i=i: self.now_s + self._clock_skew[i]))

@@ -27,7 +27,16 @@ from pathlib import Path
 import numpy as np
 
 from agent.config import JOIN_TIMEOUT_S, ImpairSection
-from agent.mission import COVERAGE_M, SEQUENCE, TASKS, MissionError, MissionPlan, plan_from_task, task_help
+from agent.mission import (
+    COVERAGE_M,
+    SEQUENCE,
+    TASKS,
+    MissionError,
+    MissionPlan,
+    parse_task_params,
+    plan_from_task,
+    task_help,
+)
 from agent.rounds import DEFAULT_DEADLINE_S
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.link import OFFBOARD_LOSS_MAX_S
@@ -42,6 +51,7 @@ class LaunchConfig:
     agents: int = 10
     task: str = "circle"
     goals_file: str = ""
+    task_params: tuple[str, ...] = ()  # KEY=VALUE, the task's registered parameters (swarmd launch --param)
     seed: int = 0
     rate_hz: float = 20.0  # 10 daemons on 2 cores: docs/agent.md#numbers
     nodes: int = 10
@@ -753,8 +763,9 @@ def _transport_pki(cfg: LaunchConfig, out_dir: Path, local: list[int], host: str
 
 
 def plan_mission(cfg: LaunchConfig) -> MissionPlan:
-    kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s}
-    if cfg.task == "file":
+    kw: dict = {"altitude_m": cfg.altitude_m, "time_limit_s": cfg.time_limit_s,
+                **parse_task_params(list(cfg.task_params), cfg.task)}
+    if cfg.task == "file" and cfg.goals_file:
         kw["path"] = cfg.goals_file
     if cfg.task == SEQUENCE:
         kw["stages"] = [{"task": "circle"}, {"task": "zone"}]
@@ -951,38 +962,42 @@ def _range(text: str) -> tuple[int, int]:
 
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="swarmd launch", description=__doc__.split("\n\n")[0])
-    p.add_argument("--agents", type=int, default=10)
-    p.add_argument("--task", default="circle", choices=[*TASKS, SEQUENCE],
+    L = LaunchConfig  # every default is the config's own
+    p.add_argument("--agents", type=int, default=L.agents)
+    p.add_argument("--task", default=L.task, choices=[*TASKS, SEQUENCE],
                    help=f"{task_help()}; {SEQUENCE}: circle, then zone")
     p.add_argument("--goals-file", default="", help="for --task file: JSON [[n, e], ...] or CSV n,e lines")
-    p.add_argument("--seed", type=int, default=0, help="spawn layout and realism noise")
-    p.add_argument("--rate-hz", type=float, default=20.0, help="control rate (20 Hz fits 10 agents on 2 cores)")
-    p.add_argument("--nodes", type=int, default=10)
-    p.add_argument("--planner", default="auto", choices=["auto", "gatp", "hungarian"])
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="a task parameter, VALUE as JSON (e.g. radius_m=6, 'center_ne_m=[10, 10]'), checked against "
+                        "the task's registered parameters; repeatable")
+    p.add_argument("--seed", type=int, default=L.seed, help="spawn layout and realism noise")
+    p.add_argument("--rate-hz", type=float, default=L.rate_hz, help="control rate (20 Hz fits 10 agents on 2 cores)")
+    p.add_argument("--nodes", type=int, default=L.nodes)
+    p.add_argument("--planner", default=L.planner, choices=["auto", "gatp", "hungarian"])
     p.add_argument("--bundle", default="")
-    p.add_argument("--time-limit", type=float, default=60.0)
-    p.add_argument("--altitude", type=float, default=2.0)
+    p.add_argument("--time-limit", type=float, default=L.time_limit_s)
+    p.add_argument("--altitude", type=float, default=L.altitude_m)
     p.add_argument("--no-realism", action="store_true")
-    p.add_argument("--base-port", type=int, default=15000)
+    p.add_argument("--base-port", type=int, default=L.base_port)
     p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
-    p.add_argument("--layer-deadline", type=float, default=DEFAULT_DEADLINE_S,
+    p.add_argument("--layer-deadline", type=float, default=L.layer_deadline_s,
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
-    p.add_argument("--planner-wake", default="arrival", choices=["arrival", "tick"],
+    p.add_argument("--planner-wake", default=L.planner_wake, choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
-    p.add_argument("--qp-interface", default=DEFAULT_QP_INTERFACE, choices=QP_INTERFACES,
+    p.add_argument("--qp-interface", default=L.qp_interface, choices=QP_INTERFACES,
                    help="the daemons' NMPC QP path: riccati (swarmd's own IPM, default), direct (hpipm) or "
                         "casadi (CasADi's conic) (docs/flight.md#solver)")
-    p.add_argument("--estimator", default="mocap", choices=sorted(ESTIMATE_P99_M),
+    p.add_argument("--estimator", default=L.estimator, choices=sorted(ESTIMATE_P99_M),
                    help="position-estimate error: mocap (a few cm, the paper's) or px4-sih (PX4 EKF2 on SIH: "
                         "~0.25 m wandering bias), in the simulator and in the daemons' barrier budget")
     p.add_argument("--host-vehicles", default="", metavar="FIRST-LAST",
                    help="run only these vehicle ids here (ids and the spawn layout are the whole swarm's)")
     p.add_argument("--peer", action="append", default=[], help="another launch host's Zenoh endpoint (repeatable)")
     p.add_argument("--clock-offset", type=float, default=0.0, help="added to this host's daemons' swarm clocks, s")
-    p.add_argument("--listen-addr", default=LaunchConfig.listen_addr, metavar="ADDR",
+    p.add_argument("--listen-addr", default=L.listen_addr, metavar="ADDR",
                    help="this host's address the other hosts reach (the launcher and its daemons listen on it); "
                         "default loopback: one host")
-    p.add_argument("--join-timeout", type=float, default=JOIN_TIMEOUT_S, metavar="S",
+    p.add_argument("--join-timeout", type=float, default=L.join_timeout_s, metavar="S",
                    help="a vehicle of the swarm never heard this long after the first take-off lands everyone "
                         "(exit 1, naming it)")
     p.add_argument("--netns", action="store_true",
@@ -1005,7 +1020,8 @@ def main(argv: list[str]) -> int:
     p.add_argument("--out", help="run folder (default ./runs/<timestamp>)")
     a = p.parse_args(argv)
     try:
-        cfg = LaunchConfig(agents=a.agents, task=a.task, goals_file=a.goals_file, seed=a.seed, rate_hz=a.rate_hz,
+        cfg = LaunchConfig(agents=a.agents, task=a.task, goals_file=a.goals_file, task_params=tuple(a.param),
+                           seed=a.seed, rate_hz=a.rate_hz,
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
                            emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,

@@ -352,9 +352,50 @@ def test_the_control_sections_nmpc_defaults_and_ranges_are_the_nmpcs_own():
 
     assert (ControlSection().nodes, ControlSection().horizon_s) == (NmpcConfig().nodes, NmpcConfig().horizon_s)
     cfg = load_agent_config(None, **{"control.horizon_s": 2.0, "control.nodes": 12})
-    assert cfg.control.nmpc() == NmpcConfig(nodes=12, horizon_s=2.0)
+    assert cfg.control.nmpc == NmpcConfig(nodes=12, horizon_s=2.0)
     s = flight_session(cfg)
     assert (s.ctrl.cfg.nmpc.nodes, s.ctrl.cfg.nmpc.horizon_s) == (12, 2.0)
+    from agent.configtree import ConfigError
+
+    with pytest.raises(ConfigError, match=r"agent\.control: nodes must be"):
+        load_agent_config(None, **{"control.nodes": 2})
+
+
+def test_the_agent_tree_holds_the_flight_and_round_configs_the_daemon_flies():
+    """One object, not copies that agree: the controller, its NMPC and barrier, the link and the planner's rounds
+    that a daemon builds are the config tree's own objects; and the take-off clock limit is the bound the barrier
+    budgets (they were two defaults that only agreed: a limit raised to 50 ms left the radius budgeting 20 ms)."""
+    from agent.config import SafetySection, load_agent_config
+    from agent.daemon import flight_session, make_planner
+    from flight.safety import SafetyConfig, design
+    from transport.backend import MemoryBackend
+
+    cfg = load_agent_config(None, **{"id": 3, "transport.backend": "memory", "planner.kind": "hungarian",
+                                     "safety.clock_offset_limit_s": 0.05, "safety.estimator": "px4-sih"})
+    s = flight_session(cfg)
+    assert s.ctrl.cfg is cfg.controller
+    assert s.ctrl.cfg.nmpc is cfg.control.nmpc and s.ctrl.cfg.safety is cfg.safety.barrier
+    assert s.link.cfg is cfg.link_config and cfg.link_config.sysid == 3
+    assert cfg.controller.rate_hz == cfg.control.rate_hz == cfg.link_config.odometry_hz
+    assert cfg.safety.barrier.clock_offset_bound_s == 0.05 and cfg.safety.barrier.estimator == "px4-sih"
+    assert SafetySection().clock_offset_limit_s == SafetyConfig().clock_offset_bound_s
+    wider = design(cfg.safety.barrier).d_eff_m - design(SafetyConfig.for_estimator("px4-sih")).d_eff_m
+    assert wider == pytest.approx(cfg.controller.v_max_mps * 0.03, abs=1e-6)  # 30 ms more at v_max
+    n0, e0, n1, e1 = cfg.area_ne_m
+    m = cfg.control.fence_margin_m
+    assert cfg.controller.fence_lo_ned_m[:2] == (n0 - m, e0 - m)
+    assert cfg.controller.fence_hi_ned_m[:2] == (n1 + m, e1 + m)
+
+    gatp = load_agent_config(None, **{"transport.backend": "memory", "planner.period_s": 0.4})
+    planner = make_planner(gatp, MemoryBackend("one-object-tree"))
+    assert planner.cfg is gatp.planner.rounds and planner.engine.cfg is gatp.planner.rounds
+    assert gatp.planner.rounds.period_s == 0.4
+    from types import SimpleNamespace
+
+    from flight.nmpc import NmpcConfig
+
+    with pytest.raises(ValueError, match="another NMPC config"):  # a shared solver must be the tree's NMPC
+        flight_session(cfg, nmpc=SimpleNamespace(cfg=NmpcConfig(nodes=8)))
 
 
 def test_the_operator_clis_refuse_tls_material_that_is_not_an_operators_in_one_line(tmp_path):

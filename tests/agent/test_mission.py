@@ -1,4 +1,5 @@
 import json
+import re
 
 import numpy as np
 import pytest
@@ -169,6 +170,24 @@ def test_task_parameters_from_the_command_line_are_checked_against_the_registry(
         parse_task_params(["radius_m=6"], "zone")
     with pytest.raises(MissionError, match="expected KEY=VALUE"):
         parse_task_params(["radius_m"], "circle")
+
+
+@pytest.mark.parametrize("task,spec,why", [
+    ("circle", {"radius_m": "x"}, "circle.radius_m: expected a number > 0, got 'x'"),
+    ("circle", {"radius_m": -2}, "circle.radius_m: expected a number > 0, got -2"),
+    ("circle", {"radius_m": True}, "circle.radius_m: expected a number > 0, got True"),
+    ("circle", {"center_ne_m": [1.0]}, "circle.center_ne_m: expected 2 numbers, got [1.0]"),
+    ("circle", {"center_ne_m": "ab"}, "circle.center_ne_m: expected 2 numbers, got 'ab'"),
+    ("zone", {"rect_ne_m": [0, 0, 10]}, "zone.rect_ne_m: expected 4 numbers, got [0, 0, 10]"),
+    ("zone", {"rect_ne_m": [0, 0, "a", 9]}, "zone.rect_ne_m: expected 4 numbers"),
+    ("zone", {"polygon_ne_m": [[0, 0], [9]]}, "zone.polygon_ne_m: expected a list of [north, east] pairs"),
+    ("zone", {"polygon_ne_m": [[0, 0], [9, 0], [9, float("inf")]]}, "zone.polygon_ne_m: expected a list"),
+])
+def test_a_task_parameter_of_the_wrong_shape_is_refused_naming_it(task, spec, why):
+    """Parameters come from a command line, a file or the wire: a wrong type is one MissionError naming the key,
+    never a TypeError from deep inside the shape's geometry."""
+    with pytest.raises(MissionError, match=re.escape(why)):
+        plan_from_task(task, 4, **spec)
 
 
 def test_swarmd_mission_refuses_a_bad_task_parameter_in_one_line():

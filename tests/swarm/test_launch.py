@@ -223,6 +223,18 @@ def test_launch_with_the_px4_estimator_widens_the_mission_and_spawn_spacing():
         LaunchConfig(agents=2, estimator="px4-sih", realism=False)
 
 
+def test_launch_task_parameters_reach_the_mission_every_daemon_is_sent():
+    """swarmd launch --param KEY=VALUE: the task registry's parameters, as for swarmd mission."""
+    import numpy as np
+
+    from swarm.launch import LaunchConfig, plan_mission
+
+    g = plan_mission(LaunchConfig(agents=6, task_params=("radius_m=6", "center_ne_m=[8, 9]"))).stages[0].goals_ne_m
+    assert np.allclose(np.linalg.norm(g - [8.0, 9.0], axis=1), 6.0)
+    z = plan_mission(LaunchConfig(agents=4, task="zone", task_params=("rect_ne_m=[0, 0, 6, 6]",))).stages[0]
+    assert z.goals_ne_m.min() >= 0.0 and z.goals_ne_m.max() <= 6.0
+
+
 @pytest.mark.parametrize("kw, message", [
     (dict(listen_addr="nope"), "--listen-addr 'nope': expected an IP address"),
     (dict(join_timeout_s=0.1), "--join-timeout must be in"),
@@ -239,6 +251,10 @@ def test_multi_host_settings_are_validated(kw, message):
 
 def test_bad_partition_and_an_address_this_host_lacks_are_one_line_errors(tmp_path):
     for args, text in ((["--partition", "2:x"], "--partition '2:x': expected VEHICLE:AFTER_S:DURATION_S"),
+                       (["--param", "radius=3"], "swarmd launch: --param radius: not a parameter of task 'circle' "
+                                                 "(its parameters: center_ne_m, radius_m)"),
+                       (["--task", "zone", "--param", "rect_ne_m=[0, 0, 9]"],
+                        "swarmd launch: zone.rect_ne_m: expected 4 numbers, got [0, 0, 9]"),
                        (["--listen-addr", "10.9.9.9", "--base-port", str(_free_base() + 60)],
                         "cannot open a Zenoh session")):
         p = subprocess.run([sys.executable, "-m", "agent.cli", "launch", "--agents", "2", "--out", str(tmp_path),
