@@ -12,7 +12,7 @@ import logging
 import math
 import struct
 from collections import deque
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -33,12 +33,10 @@ from sim.commander import (
     UNSUPPORTED,
     Commander,
     NavState,
+    Px4Params,
     nav_state_from_custom,
 )
 from transport.counters import RejectCounter
-
-if TYPE_CHECKING:
-    from sim.world import SimWorld
 
 log = logging.getLogger("swarmd.sim.mavlink")
 
@@ -93,17 +91,47 @@ def _i16(x: float) -> int:
     return int(min(max(x, -32767.0), 32767.0))
 
 
+class OwnVehicle(Protocol):
+    """What a vehicle's MAVLink endpoint sees of the world, and all it may change: its own vehicle only (the truth
+    its simulated sensors read, its estimator's error, its battery, its PX4 parameters), the world's clock, and
+    the two ways the autopilot acts on the world (the offboard setpoint, the arm event). sim/world.py gives each
+    endpoint one; the endpoint never holds the world, nor sees another vehicle."""
+
+    index: int
+    sysid: int
+    signing_key_hex: str  # the simulated PX4's signing key from its config ("": none until a SETUP_SIGNING)
+    params: Px4Params
+    telemetry_latency_s: float
+    pos_noise_m: float
+    vel_noise_mps: float
+    battery_cells: int
+
+    @property
+    def now_s(self) -> float: ...
+    def q_nb(self) -> np.ndarray: ...
+    def euler_rpy(self) -> np.ndarray: ...
+    def rates_frd(self) -> np.ndarray: ...
+    def local_pos_ned(self) -> np.ndarray: ...  # relative to its spawn point (its EKF origin), as PX4 reports
+    def vel_ned(self) -> np.ndarray: ...
+    def estimate_error(self) -> tuple[np.ndarray, np.ndarray]: ...  # the estimator profile's (position, velocity)
+    def battery(self) -> tuple[float, float, float, float]: ...  # remaining 0..1, voltage V, current A, used mAh
+    def home_local_ned(self) -> np.ndarray: ...
+    def local_to_geodetic(self, local_ned: np.ndarray) -> tuple[float, float, float]: ...
+    def set_offboard_setpoint(self, now_s: float, q: np.ndarray | None, rates: np.ndarray, thrust: float) -> None: ...
+    def on_armed(self) -> None: ...
+
+
 class VehicleEndpoint:
-    def __init__(self, world: SimWorld, index: int, commander: Commander, rng: np.random.Generator) -> None:
-        self.world = world
-        self.index = index
-        self.sysid = world.cfg.first_sysid + index
+    def __init__(self, vehicle: OwnVehicle, commander: Commander, rng: np.random.Generator) -> None:
+        self.vehicle = vehicle
+        index = self.index = vehicle.index
+        self.sysid = vehicle.sysid
         self.compid = M.MAV_COMP_ID_AUTOPILOT1
         self.commander = commander
         self.encoder = Encoder(self.sysid, self.compid)
         self.parser = DatagramParser()
         self.signing = None  # PX4's signing state: a key from the config (its key file) or a SETUP_SIGNING
-        if key := world.cfg.mavlink_signing_key:
+        if key := vehicle.signing_key_hex:
             self._set_signing(bytes.fromhex(key), None)
         self.bad = RejectCounter(f"vehicle {index} (sysid {self.sysid})", log)
         self.stats = {"rx_messages": 0, "tx_messages": 0}
@@ -114,8 +142,8 @@ class VehicleEndpoint:
         self._pose_cov = [math.nan] * 21
         self._vel_cov = [math.nan] * 21
         for k in (0, 6, 11):
-            self._pose_cov[k] = max(world.pos_noise_m, 1e-3) ** 2
-            self._vel_cov[k] = max(world.vel_noise_mps, 1e-3) ** 2
+            self._pose_cov[k] = max(vehicle.pos_noise_m, 1e-3) ** 2
+            self._vel_cov[k] = max(vehicle.vel_noise_mps, 1e-3) ** 2
         self._interval_s = {mid: 1.0 / hz for mid, hz in DEFAULT_STREAMS_HZ.items()}
         # spread first emissions so N vehicles do not all burst on the same tick
         phase = (index * 0.618034) % 1.0
@@ -142,7 +170,7 @@ class VehicleEndpoint:
         self._emit_bytes(now_s, self.encoder.pack(msg))
 
     def _emit_bytes(self, now_s: float, data: bytes) -> None:
-        self._queue.append((now_s + self.world.telemetry_latency_s, data))
+        self._queue.append((now_s + self.vehicle.telemetry_latency_s, data))
         self.stats["tx_messages"] += 1
 
     def poll(self, now_s: float) -> list[bytes]:
@@ -182,10 +210,10 @@ class VehicleEndpoint:
             self._next_due_s[msg_id] = math.inf
         elif interval_us == 0:
             self._interval_s[msg_id] = 1.0 / DEFAULT_STREAMS_HZ[msg_id]
-            self._next_due_s[msg_id] = self.world.now_s
+            self._next_due_s[msg_id] = self.vehicle.now_s
         elif interval_us > 0:
             self._interval_s[msg_id] = max(interval_us * 1e-6, STREAM_GRID_S)
-            self._next_due_s[msg_id] = self.world.now_s
+            self._next_due_s[msg_id] = self.vehicle.now_s
         else:
             return DENIED
         self._earliest_due_s = min(self._next_due_s.values())
@@ -200,44 +228,44 @@ class VehicleEndpoint:
     # --- telemetry builders ----------------------------------------------------------
     def _build(self, mid: int, now_s: float) -> bytes:
         """Pack one message; the high-rate streams take the fast numeric packer."""
-        w, i = self.world, self.index
+        v = self.vehicle
         t_ms = int(now_s * 1000) & 0xFFFFFFFF
         fast = self.encoder.pack_fields
         if mid == M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q, r = w.q_nb(i).tolist(), w.rates_frd(i).tolist()
+            q, r = v.q_nb().tolist(), v.rates_frd().tolist()
             return fast(M.MAVLink_attitude_quaternion_message, t_ms, *q, *r, _ZERO4)
         if mid == M.MAVLINK_MSG_ID_ATTITUDE:
-            return fast(M.MAVLink_attitude_message, t_ms, *w.euler_rpy(i).tolist(), *w.rates_frd(i).tolist())
+            return fast(M.MAVLink_attitude_message, t_ms, *v.euler_rpy().tolist(), *v.rates_frd().tolist())
         if mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            p, v = self._estimate()
-            return fast(M.MAVLink_local_position_ned_message, t_ms, *p.tolist(), *v.tolist())
+            p, vel = self._estimate()
+            return fast(M.MAVLink_local_position_ned_message, t_ms, *p.tolist(), *vel.tolist())
         if mid == M.MAVLINK_MSG_ID_ODOMETRY:
-            p, v = self._estimate()
+            p, vel = self._estimate()
             return fast(M.MAVLink_odometry_message, int(now_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED,
-                        *p.tolist(), w.q_nb(i).tolist(), *v.tolist(), *w.rates_frd(i).tolist(),
+                        *p.tolist(), v.q_nb().tolist(), *vel.tolist(), *v.rates_frd().tolist(),
                         self._pose_cov, self._vel_cov, 0, M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
         return self.encoder.pack(self._build_slow(mid, now_s))
 
     def _build_slow(self, mid: int, now_s: float):
-        w, i = self.world, self.index
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             return self._heartbeat()
         if mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
         if mid == M.MAVLINK_MSG_ID_SYS_STATUS:
             enabled = _SENSORS if self.commander.armed else _SENSORS & ~_CONTROL_SENSORS
-            remaining = w.battery.remaining()[i]
+            remaining, voltage_v, current_a, _ = self.vehicle.battery()
             health = _SENSORS if remaining > 0.1 else _SENSORS & ~M.MAV_SYS_STATUS_SENSOR_BATTERY
             return M.MAVLink_sys_status_message(
-                _SENSORS, enabled, health, 250, _u16(w.battery.voltage_v()[i] * 1000),
-                _i16(w.battery.current_a[i] * 100), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
+                _SENSORS, enabled, health, 250, _u16(voltage_v * 1000),
+                _i16(current_a * 100), int(round(remaining * 100)), 0, 0, 0, 0, 0, 0)
         if mid == M.MAVLINK_MSG_ID_BATTERY_STATUS:
-            b = w.battery
-            cells_mv = _u16(b.voltage_v()[i] / b.cells * 1000)
-            voltages = ([cells_mv] * b.cells + [65535] * 10)[:10]
+            remaining, voltage_v, current_a, used_mah = self.vehicle.battery()
+            cells = self.vehicle.battery_cells
+            cells_mv = _u16(voltage_v / cells * 1000)
+            voltages = ([cells_mv] * cells + [65535] * 10)[:10]
             return M.MAVLink_battery_status_message(
                 0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 32767, voltages,
-                _i16(b.current_a[i] * 100), int(b.consumed_mah[i]), -1, int(round(b.remaining()[i] * 100)))
+                _i16(current_a * 100), int(used_mah), -1, int(round(remaining * 100)))
         if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
             return self._home()
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -253,9 +281,10 @@ class VehicleEndpoint:
         wandering bias and its derivative (sim/realism.py), a test's fixed offset, the white noise."""
         if self.est_frozen is not None:
             return self.est_frozen
-        w, i = self.world, self.index
-        p = w.local_pos_ned(i) + w.est_drift.bias[i] + self.est_bias_ned_m
-        v = w.vel_ned(i) + w.est_drift.velocity_error[i] + self.est_vel_bias_ned_mps
+        w = self.vehicle
+        bias_m, vel_error_mps = w.estimate_error()
+        p = w.local_pos_ned() + bias_m + self.est_bias_ned_m
+        v = w.vel_ned() + vel_error_mps + self.est_vel_bias_ned_mps
         if w.pos_noise_m > 0 or w.vel_noise_mps > 0:
             if self._noise_k >= NOISE_BLOCK:
                 self._noise = self._rng.standard_normal((NOISE_BLOCK, 6))
@@ -292,9 +321,9 @@ class VehicleEndpoint:
         return M.MAV_LANDED_STATE_IN_AIR
 
     def _home(self):
-        w, i = self.world, self.index
-        home_local = w.home_local_ned(i)
-        lat, lon, alt = w.local_to_geodetic(i, home_local)
+        w = self.vehicle
+        home_local = w.home_local_ned()
+        lat, lon, alt = w.local_to_geodetic(home_local)
         return M.MAVLink_home_position_message(
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)), *map(float, home_local),
             [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(w.now_s * 1e6))
@@ -358,7 +387,7 @@ class VehicleEndpoint:
             self._on_param_read(msg, now_s)
         elif mid == M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_me(msg.target_system, msg.target_component):
-                for idx, name in enumerate(self.world.params[self.index].names()):
+                for idx, name in enumerate(self.vehicle.params.names()):
                     self._send_param(name, idx, now_s)
         elif mid == M.MAVLINK_MSG_ID_PARAM_SET:
             self._on_param_set(msg, now_s)
@@ -402,7 +431,7 @@ class VehicleEndpoint:
         if not 0.0 <= thrust <= 1.0:
             self.bad.add("thrust_out_of_range", now_s, f"thrust {thrust:.3g} clamped")
             thrust = min(max(thrust, 0.0), 1.0)
-        self.world.set_offboard_setpoint(self.index, now_s, q if use_att else None, rates, thrust)
+        self.vehicle.set_offboard_setpoint(now_s, q if use_att else None, rates, thrust)
 
     def _ack(self, command: int, result: int, src: tuple[int, int], now_s: float) -> None:
         self._emit(now_s, M.MAVLink_command_ack_message(command, result, 0, 0, src[0], src[1]))
@@ -428,7 +457,7 @@ class VehicleEndpoint:
             if p1 >= 0.5:
                 result = c.arm(now_s, force=force)
                 if result == ACCEPTED:
-                    self.world.on_armed(self.index)
+                    self.vehicle.on_armed()
             else:
                 result = c.disarm(now_s, force=force)
             self._ack(cmd, result, src, now_s)
@@ -470,7 +499,7 @@ class VehicleEndpoint:
             self._ack(cmd, UNSUPPORTED, src, now_s)
 
     def _send_param(self, name: str, index: int, now_s: float) -> None:
-        params = self.world.params[self.index]
+        params = self.vehicle.params
         value, ptype = params.wire_value(name)
         self._emit(now_s, M.MAVLink_param_value_message(name.encode(), value, ptype, len(params.names()), index))
 
@@ -482,7 +511,7 @@ class VehicleEndpoint:
     def _on_param_read(self, msg, now_s: float) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
-        params = self.world.params[self.index]
+        params = self.vehicle.params
         names = params.names()
         if msg.param_index >= 0:
             if msg.param_index < len(names):
@@ -499,7 +528,7 @@ class VehicleEndpoint:
     def _on_param_set(self, msg, now_s: float) -> None:
         if not self._for_me(msg.target_system, msg.target_component):
             return
-        params = self.world.params[self.index]
+        params = self.vehicle.params
         name = self._param_name(msg.param_id)
         if name not in params.names():
             self.bad.add("unknown_parameter", now_s, name)

@@ -91,8 +91,8 @@ class SimWorld:
                                           offboard_loss_s=cfg.offboard_loss_timeout_s,
                                           hover_thrust_norm=airframe.hover_thrust_norm) for _ in range(n)]
         self.commanders = [Commander(p) for p in self.params]
-        self.endpoints = [VehicleEndpoint(self, i, self.commanders[i], np.random.default_rng(seeds[i + 1]))
-                          for i in range(n)]
+        self.endpoints = [VehicleEndpoint(_OwnVehicle(self, i), self.commanders[i],
+                                          np.random.default_rng(seeds[i + 1])) for i in range(n)]
         # offboard setpoints
         self.sp_q = np.tile(quat.from_euler(0.0, 0.0, 0.0), (n, 1))
         self.sp_rates = np.zeros((n, 3))
@@ -381,3 +381,68 @@ class SimWorld:
 
 
 _CODE = {Control.OFF: 0, Control.IDLE: 1, Control.OFFBOARD: 2, Control.HOLD: 3, Control.LAND: 4}
+
+
+class _OwnVehicle:
+    """``sim.mavlink_endpoint.OwnVehicle``: vehicle ``index`` of ``world``, the only part of it its endpoint sees.
+    Everything is read at the call (the physics and the battery replace their arrays every step)."""
+
+    __slots__ = ("_w", "index", "sysid", "signing_key_hex", "params", "battery_cells")
+
+    def __init__(self, world: SimWorld, index: int) -> None:
+        self._w, self.index = world, index
+        self.sysid = world.cfg.first_sysid + index
+        self.signing_key_hex = world.cfg.mavlink_signing_key
+        self.params = world.params[index]
+        self.battery_cells = world.battery.cells
+
+    @property
+    def now_s(self) -> float:
+        return self._w.now_s
+
+    @property
+    def telemetry_latency_s(self) -> float:
+        return self._w.telemetry_latency_s
+
+    @property
+    def pos_noise_m(self) -> float:
+        return self._w.pos_noise_m
+
+    @property
+    def vel_noise_mps(self) -> float:
+        return self._w.vel_noise_mps
+
+    def q_nb(self) -> np.ndarray:
+        return self._w.q_nb(self.index)
+
+    def euler_rpy(self) -> np.ndarray:
+        return self._w.euler_rpy(self.index)
+
+    def rates_frd(self) -> np.ndarray:
+        return self._w.rates_frd(self.index)
+
+    def local_pos_ned(self) -> np.ndarray:
+        return self._w.local_pos_ned(self.index)
+
+    def vel_ned(self) -> np.ndarray:
+        return self._w.vel_ned(self.index)
+
+    def estimate_error(self) -> tuple[np.ndarray, np.ndarray]:
+        d = self._w.est_drift
+        return d.bias[self.index], d.velocity_error[self.index]
+
+    def battery(self) -> tuple[float, float, float, float]:
+        b, i = self._w.battery, self.index
+        return float(b.remaining()[i]), float(b.voltage_v()[i]), float(b.current_a[i]), float(b.consumed_mah[i])
+
+    def home_local_ned(self) -> np.ndarray:
+        return self._w.home_local_ned(self.index)
+
+    def local_to_geodetic(self, local_ned: np.ndarray) -> tuple[float, float, float]:
+        return self._w.local_to_geodetic(self.index, local_ned)
+
+    def set_offboard_setpoint(self, now_s: float, q: np.ndarray | None, rates: np.ndarray, thrust: float) -> None:
+        self._w.set_offboard_setpoint(self.index, now_s, q, rates, thrust)
+
+    def on_armed(self) -> None:
+        self._w.on_armed(self.index)

@@ -89,3 +89,18 @@ def test_the_simulator_package_is_the_simulator_only():
     """docs/design.md §2: launcher, benchmarks and harnesses live in swarm/, bench/ and stress/."""
     names = {p.stem for p in (ROOT / "sim").glob("*.py")}
     assert not {n for n in names if n.startswith(("bench", "launch")) or "harness" in n or "sweep" in n}, names
+
+
+def test_the_mavlink_endpoint_sees_only_its_own_vehicle():
+    """No circle between the world and its endpoints: sim.world builds them and hands each a narrow view of its own
+    vehicle (sim.mavlink_endpoint.OwnVehicle); the endpoint module never imports the world, not even for typing."""
+    endpoint = ROOT / "sim" / "mavlink_endpoint.py"
+    modules = {n.module for n in ast.walk(ast.parse(endpoint.read_text())) if isinstance(n, ast.ImportFrom)}
+    assert "sim.world" not in modules, modules
+    assert "SimWorld" not in endpoint.read_text()
+
+    from sim.config import SimConfig
+    from sim.world import SimWorld
+
+    ep = SimWorld(SimConfig(vehicles=2)).endpoints[1]
+    assert not hasattr(ep, "world") and ep.vehicle.index == 1 and ep.sysid == ep.vehicle.sysid
