@@ -31,22 +31,24 @@ from swarm.paper import PAPER_COVERAGE_S as PAPER_S
 from swarm.paper import PAPER_DELAY_PCT
 
 
-def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s: float = 0.0) -> dict:
+def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s: float = 0.0,
+         insecure: bool = False) -> dict:
     from swarm.launch import LaunchConfig, run_launch
 
     d, deadline = delay_settings(total_delay_s)
     cfg = LaunchConfig(agents=args.agents, task=task, seed=seed, rate_hz=args.rate_hz, nodes=args.nodes,
                        time_limit_s=args.time_limit, base_port=base, planner=args.planner, bundle=args.bundle,
                        planner_wake=args.planner_wake, emb_delay_s=d, layer_deadline_s=deadline,
-                       qp_interface=args.qp_interface)
+                       qp_interface=args.qp_interface, insecure=insecure)
     with tempfile.TemporaryDirectory() as tmp:
-        name = f"{task}-{seed}" + (f"-D{total_delay_s:g}" if total_delay_s else "")
+        name = f"{task}-{seed}" + (f"-D{total_delay_s:g}" if total_delay_s else "") + ("-plain" if insecure else "")
         out = keep / name if keep else Path(tmp)
         s = run_launch(cfg, out, progress=open(os.devnull, "w"))
     cores = os.cpu_count() or 1
     total = (s["total_cpu_pct_of_machine"] or 0.0) + ((s["simulator_cpu_pct_of_core"] or 0.0)
                                                        + s["launcher_cpu_pct_of_core"]) / cores
-    return {"task": task, "seed": seed, "total_delay_s": total_delay_s, "coverage_time_s": s["coverage_time_s"],
+    return {"task": task, "seed": seed, "total_delay_s": total_delay_s, "secured": not insecure,
+            "security": s["security"], "coverage_time_s": s["coverage_time_s"],
             "all_covered": s["all_covered"],
             "uncovered": s["uncovered_at_end"], "min_separation_m": s["min_separation_m"],
             "violation_steps": s["violation_steps"], "missed_ticks_pct_max": s["missed_ticks_pct_max"],
@@ -137,6 +139,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--keep", help="keep every run folder under this directory")
     p.add_argument("--point-mass-only", action="store_true",
                    help="only the planner's coverage time on each layout in the point-mass world (no flight stack)")
+    p.add_argument("--security", default="on", choices=["on", "both"],
+                   help="on: every launch secured (TLS, ACL, signed missions and MAVLink, the launcher's default); "
+                        "both: each seed flown secured and --insecure back to back (order alternating), paired")
+    p.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. first-seed + runs - 1")
     p.add_argument("--out", default="bench_results")
     args = p.parse_args(argv)
 
@@ -149,6 +155,8 @@ def main(argv: list[str]) -> int:
     tasks = [t for t in args.tasks.split(",") if t]
     if args.point_mass_only:
         return _point_mass_table(tasks, args)
+    if args.security == "both":
+        return _security_study(tasks, args, keep)
     if args.delays:
         try:
             delays = [float(x) for x in args.delays.split(",") if x.strip()]
@@ -158,7 +166,7 @@ def main(argv: list[str]) -> int:
             p.error("--delays must list values in [0, 5] s")
         return _delay_study(tasks, delays, args, keep)
     for task in tasks:
-        for seed in range(args.runs):
+        for seed in _seeds(args):
             r = _run(task, seed, args, args.base_port, keep)
             pm = _point_mass(task, seed, args)
             r["planner_point_mass_s"], r["planner_min_jerk_s"] = pm["planner_point_mass_s"], pm["planner_min_jerk_s"]
@@ -221,6 +229,71 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+
+
+def _seeds(args) -> range:
+    return range(args.first_seed, args.first_seed + args.runs)
+
+
+def _security_study(tasks: list[str], args, keep: Path | None) -> int:
+    """The secured launch against the plain one (--insecure) on the same seeds, each pair back to back with the
+    order alternating by seed, so that a drift of the host falls on both: the security issue's acceptance (the
+    secured swarm meets the plain one's criteria) and what security costs."""
+    from bench.cli import write_results
+    from stress.stats import paired_relative_increase, summarize
+
+    rows = []
+    for task in tasks:
+        for seed in _seeds(args):
+            for insecure in ((False, True) if seed % 2 == 0 else (True, False)):
+                r = _run(task, seed, args, args.base_port, keep, insecure=insecure)
+                rows.append(r)
+                print(f"[bench swarm] {task} seed {seed} {'plain' if insecure else 'secured'}: coverage "
+                      f"{r['coverage_time_s']} s, min sep {r['min_separation_m']:.2f} m, violations "
+                      f"{r['violation_steps']}, missed max {r['missed_ticks_pct_max']} %, CPU "
+                      f"{r['cpu_pct_of_machine']} % ({r['end_reason']})", flush=True)
+    lines = [f"{args.agents} agents, {args.rate_hz:g} Hz / {args.nodes} nodes, planner: {rows[0]['planner']}, "
+             f"seeds {args.first_seed}-{args.first_seed + args.runs - 1}, each flown secured and plain back to back; "
+             f"incomplete runs enter coverage time as the {args.time_limit:g} s limit", "",
+             "| task | launch | all covered | coverage time mean [95 % CI] (s) | min separation (m) | violation steps "
+             "| missed ticks max (%) | CPU of the machine mean [95 % CI] (%) |", "|---|---|---|---|---|---|---|---|"]
+    summary = {}
+    fmt = lambda v: "-" if v["mean"] is None else f"{v['mean']:.2f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"  # noqa: E731
+    for task in tasks:
+        for secured in (True, False):
+            rs = [r for r in rows if r["task"] == task and r["secured"] == secured]
+            ct = [r["coverage_time_s"] if r["coverage_time_s"] is not None else args.time_limit for r in rs]
+            cpu = [r["cpu_pct_of_machine"] for r in rs]
+            m = {"runs": len(rs), "all_covered": sum(r["all_covered"] for r in rs),
+                 "coverage_time_s": summarize(ct), "cpu_pct_of_machine": summarize(cpu),
+                 "min_separation_m": round(min(r["min_separation_m"] for r in rs), 3),
+                 "violation_steps": sum(r["violation_steps"] for r in rs),
+                 "missed_ticks_pct_max": max(r["missed_ticks_pct_max"] for r in rs)}
+            summary[f"{task}/{'secured' if secured else 'plain'}"] = m
+            lines.append(f"| {task} | {'secured' if secured else 'plain (--insecure)'} | {m['all_covered']} of "
+                         f"{m['runs']} | {fmt(m['coverage_time_s'])} | {m['min_separation_m']} | "
+                         f"{m['violation_steps']} | {m['missed_ticks_pct_max']} | {fmt(m['cpu_pct_of_machine'])} |")
+    pair = {}
+    for task in tasks:
+        ct = lambda r: r["coverage_time_s"] if r["coverage_time_s"] is not None else args.time_limit  # noqa: E731
+        side = lambda secured, f, task=task: {r["seed"]: f(r) for r in rows  # noqa: E731
+                                              if r["task"] == task and r["secured"] == secured}
+        pair[task] = {"coverage_time_pct": paired_relative_increase(side(False, ct), side(True, ct)),
+                      "cpu_pct": paired_relative_increase(side(False, lambda r: r["cpu_pct_of_machine"]),
+                                                          side(True, lambda r: r["cpu_pct_of_machine"]))}
+        lines.append(f"\n{task}, secured against plain, paired by seed: coverage time "
+                     f"{_pct_ci(pair[task]['coverage_time_pct'])}, CPU {_pct_ci(pair[task]['cpu_pct'])}")
+    table = "\n".join(lines)
+    name = args.name or "swarm_security"
+    out = write_results(args.out, name, {"runs": rows, "summary": summary, "paired": pair, "settings": vars(args)},
+                        table)
+    print(table)
+    print(f"[bench swarm] results in {out}/{name}.json")
+    return 0
+
+
+def _pct_ci(v: dict) -> str:
+    return "-" if v["pct"] is None else f"{v['pct']:+.1f} % [{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]"
 
 
 def _delay_study(tasks: list[str], delays: list[float], args, keep: Path | None) -> int:

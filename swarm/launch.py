@@ -356,6 +356,141 @@ def run_launch(cfg: LaunchConfig, out_dir: Path, *, progress=sys.stdout, stop_fl
         netns.destroy(layout)
 
 
+@dataclass(frozen=True)
+class _Addresses:
+    """Where each party of this host listens: the launcher (and the simulator's truth feed) on ``addr``; each
+    daemon's Zenoh on ``daemon[vid]`` and its MAVLink on ``mav[vid]``. Loopback, the --listen-addr, or with
+    --netns each daemon's namespace address on the bridge (MAVLink and Zenoh both cross it)."""
+
+    addr: str
+    daemon: dict[int, str]
+    mav: dict[int, str]
+    zenoh_port: int
+    tls: bool
+
+    def launcher(self) -> str:
+        return endpoint(self.addr, self.zenoh_port, self.tls)
+
+    def of(self, vid: int) -> str:
+        return endpoint(self.daemon[vid], self.zenoh_port + vid, self.tls)
+
+
+def _addresses(cfg: LaunchConfig, layout, tls: bool) -> _Addresses:
+    vids = [i + 1 for i in cfg.local]
+    return _Addresses(layout.bridge_addr if layout else cfg.listen_addr,
+                      {v: (layout.addr(v) if layout else cfg.listen_addr) for v in vids},
+                      {v: (layout.addr(v) if layout else "127.0.0.1") for v in vids}, cfg.base_port + 150, tls)
+
+
+def _write_sim_config(cfg: LaunchConfig, out_dir: Path, spawn: np.ndarray, layout, mav: dict[int, str],
+                      mav_key: Path | None) -> Path:
+    """sim.toml for this host's simulator, checked by the simulator's own loader (its message on a bad layout)."""
+    import tomli_w
+
+    hosts = {"host": layout.bridge_addr, "vehicle_hosts": [mav[i + 1] for i in cfg.local]} if layout else {}
+    if mav_key is not None:  # the vehicles boot with it, as a PX4 keeps the key an earlier SETUP_SIGNING gave it
+        hosts["mavlink_signing_key_file"] = str(mav_key)
+    sim_toml = out_dir / "sim.toml"
+    sim_toml.write_text(tomli_w.dumps({"sim": {**sim_tree(cfg, spawn), **hosts}}))
+    load_sim_config(str(sim_toml))
+    return sim_toml
+
+
+def _daemon_args(cfg: LaunchConfig, layout, at: _Addresses, spawn: np.ndarray, k: int, planner: str, bundle: str,
+                 out_dir: Path) -> list[str]:
+    """The command line of this host's k-th daemon (vehicle cfg.local[k] + 1)."""
+    local = cfg.local
+    i = local[k]
+    vid = i + 1
+    args = [*(layout.exec_prefix(vid) if layout else []),
+            sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
+            "--connect", f"udpin://{at.mav[vid]}:{cfg.base_port + 50 + k}",
+            "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
+            "--listen", at.of(vid), "--peer", at.launcher(),
+            # and every local daemon started before it: a configured endpoint is retried (Zenoh's connect retry, at
+            # most 4 s apart) after a link is lost, where a peer learnt by gossip is not (a healed partition took
+            # 30 s to rejoin on gossip alone: docs/stress.md#live-runs)
+            *[x for w in local[:k] for x in ("--peer", at.of(w + 1))],
+            "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
+            "--summary", str(out_dir / f"agent{vid}.json")]
+    return args + (["--bundle", bundle] if bundle else [])
+
+
+class _Feeds:
+    """The launcher's subscriptions on the swarm, drained into the monitor (and the view's events) every loop:
+    statuses, the daemons' debug records, every host's ground truth and, when coverage is judged on the estimate,
+    the beacons."""
+
+    def __init__(self, bus, swarm: str, on_estimate: bool) -> None:
+        from transport import keys
+
+        self.keys = keys
+        self.status = bus.subscribe(keys.all_of(swarm, "status"), capacity=4096)
+        self.debug_sub = bus.subscribe(keys.all_of(swarm, "debug"), capacity=1024)
+        self.truth = bus.subscribe(keys.all_of(swarm, "truth"), capacity=64)
+        # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know
+        # (each vehicle's own estimate, from its beacons), and the true distance is reported beside it
+        self.beacon = bus.subscribe(keys.all_of(swarm, "beacon"), capacity=4096) if on_estimate else None
+        self.debug: dict = {}  # vehicle id -> its latest Debug record (the view's subgoals, paths and graph)
+
+    def _records(self, sub, kind):
+        from transport.wire import WireError, decode
+
+        for key, payload in sub.drain():
+            try:
+                yield decode(payload, expected=kind, key_id=self.keys.parse(key)[2])
+            except (WireError, ValueError):
+                continue
+
+    def drain(self, mon: MissionMonitor, view) -> None:
+        from transport.wire import Beacon, Debug, Status
+
+        for st in self._records(self.status, Status):
+            before = mon.statuses.get(st.vehicle_id, {}).get("phase")
+            mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
+            after = st.info.get("phase")
+            if view is not None and after != before:
+                view.event(f"vehicle {st.vehicle_id}: {before or 'unheard'} -> {after}",
+                           warning=after in ("external", "failsafe"))
+        for d in self._records(self.debug_sub, Debug):
+            self.debug[d.vehicle_id] = d
+        for _key, payload in self.truth.drain():
+            try:
+                _, states = decode_truth_feed(payload)
+            except FeedError:
+                continue
+            # every host's simulator publishes its share; the swarm is the union (by vehicle index)
+            mon.on_truth([(st.vehicle_id, st.pos_ned_m) for st in states])
+        if self.beacon is not None:
+            for bcn in self._records(self.beacon, Beacon):
+                mon.on_estimate(bcn.vehicle_id, bcn.pos_ned_m)
+
+    def close(self) -> None:
+        for sub in (self.status, self.debug_sub, self.truth, self.beacon):
+            if sub is not None:
+                sub.close()
+
+
+def _stop_processes(agents: _Agents, sim: subprocess.Popen) -> tuple[bool, float | None]:
+    """SIGTERM every daemon (a flying one lands under control before it exits), SIGKILL what is left after 60 s,
+    then the simulator (it writes its summary: separation at every physics step). (all exited in time, the
+    simulator's CPU seconds)."""
+    agents.signal_all(signal.SIGTERM)
+    clean = agents.wait(60.0)
+    if not clean:
+        agents.signal_all(signal.SIGKILL)
+        agents.wait(5.0)
+    sim_cpu_s = _proc_cpu_s(sim.pid)
+    if sim.poll() is None:
+        sim.send_signal(signal.SIGTERM)
+        try:
+            sim.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(sim.pid, signal.SIGKILL)
+            sim.wait()
+    return clean, sim_cpu_s
+
+
 def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=None) -> dict:
     from swarm import netns
     from swarm.monitor import MonitorConfig
@@ -363,7 +498,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     from transport import keys
     from transport.backend import SessionConfig, open_backend
     from transport.pki import session_security
-    from transport.wire import Beacon, Command, Debug, Status, WireError, decode, encode
+    from transport.wire import Command, encode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     plan = plan_mission(cfg)
@@ -371,22 +506,13 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     n = cfg.agents
     local = cfg.local
     spawn = spawn_layout(cfg)
-    b = cfg.base_port
-    zp = b + 150
-    sim_toml = out_dir / "sim.toml"
-    import tomli_w
-
-    # where each party listens: the launcher (and this host's simulator) on listen_addr, or on the bridge with
-    # --netns, where every daemon has its namespace's own address (MAVLink and Zenoh both cross the bridge)
-    addr = layout.bridge_addr if layout else cfg.listen_addr
-    daemon_addr = {i + 1: (layout.addr(i + 1) if layout else cfg.listen_addr) for i in local}
-    mav_addr = {i + 1: (layout.addr(i + 1) if layout else "127.0.0.1") for i in local}
-    hosts = {"host": layout.bridge_addr, "vehicle_hosts": [mav_addr[i + 1] for i in local]} if layout else {}
+    host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
+    signer, security_text = _operator(cfg, out_dir, host)
+    tls, tls_text = _transport_pki(cfg, out_dir, local, host)
+    at = _addresses(cfg, layout, tls is not None)
     mav_key, mav_text = _mavlink_key(cfg, out_dir)
-    if mav_key is not None:  # the vehicles boot with it, as a PX4 keeps the key an earlier SETUP_SIGNING gave it
-        hosts["mavlink_signing_key_file"] = str(mav_key)
-    sim_toml.write_text(tomli_w.dumps({"sim": {**sim_tree(cfg, spawn), **hosts}}))
-    load_sim_config(str(sim_toml))  # refuse a bad layout here, with the simulator's own message
+    security_text += "; " + tls_text + "; " + mav_text
+    sim_toml = _write_sim_config(cfg, out_dir, spawn, layout, at.mav, mav_key)
     print(f"[launch] {n} agents, task {plan.stages[0].task if len(plan.stages) == 1 else 'sequence'} "
           f"({sum(len(s.goals_ne_m) for s in plan.stages)} goals), planner: {planner_text}, control "
           f"{cfg.rate_hz:g} Hz / {cfg.nodes} nodes, run folder {out_dir}", file=progress, flush=True)
@@ -398,35 +524,24 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     if not how.endswith("cached"):
         print(f"[launch] NMPC built ({how}) in {time.monotonic() - t_build:.1f} s; cached for the next runs",
               file=progress, flush=True)
-    host = f"launch-{local[0] + 1}"  # the command sender name: hosts must not shadow each other's sequence numbers
-    signer, security_text = _operator(cfg, out_dir, host)
-    tls, tls_text = _transport_pki(cfg, out_dir, local, host)
-    security_text += "; " + tls_text + "; " + mav_text
-    on_tls = tls is not None
-    bus_tls, bus_acl = session_security(tls["operator"], cfg.swarm, "operator") if on_tls else (None, "")
-    bus = open_backend(SessionConfig(listen=(endpoint(addr, zp, on_tls),), connect=tuple(cfg.peers), lease_ms=1000,
-                                     tls=bus_tls, acl_json=bus_acl))
+    bus_tls, bus_acl = session_security(tls["operator"], cfg.swarm, "operator") if tls is not None else (None, "")
+    bus = open_backend(SessionConfig(listen=(at.launcher(),), connect=tuple(cfg.peers), lease_ms=1000, tls=bus_tls,
+                                     acl_json=bus_acl))
     peers = PeerProbe(cfg.peers)
     print(f"[launch] security: {security_text}", file=progress, flush=True)
     view, view_text = _open_view(cfg, out_dir, n)
     if view_text:
         print(f"[launch] {view_text}", file=progress, flush=True)
-    debug_sub = bus.subscribe(keys.all_of(cfg.swarm, "debug"), capacity=1024)
-    debug: dict = {}  # vehicle id -> its latest Debug record (the view's subgoals, paths and graph)
     view_radii = (SafetyConfig.for_estimator(cfg.estimator).d_safe_m, d_eff_m(cfg))  # d_safe, d_eff: drawn
-    status_sub = bus.subscribe(keys.all_of(cfg.swarm, "status"), capacity=4096)
-    truth_sub = bus.subscribe(keys.all_of(cfg.swarm, "truth"), capacity=64)
-    # docs/design.md §6: with an estimator-error profile on, coverage is judged on what the swarm can know (each
-    # vehicle's own estimate, from its beacons), and the true distance is reported beside it
     on_estimate = cfg.estimator != "mocap"
-    beacon_sub = bus.subscribe(keys.all_of(cfg.swarm, "beacon"), capacity=4096) if on_estimate else None
+    feeds = _Feeds(bus, cfg.swarm, on_estimate)
     agents = _Agents()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     # the simulator is a process of its own: nothing the launcher does can stall its physics
     sim_log = open(out_dir / "sim.log", "w")
-    sim_tls = ["--truth-tls", tls["sim"].ca_cert, tls["sim"].cert, tls["sim"].key] if on_tls else []
+    sim_tls = ["--truth-tls", tls["sim"].ca_cert, tls["sim"].cert, tls["sim"].key] if tls is not None else []
     sim = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", "--config", str(sim_toml), "--out",
-                            str(out_dir / "sim"), "--quiet", "--truth-connect", endpoint(addr, zp, on_tls),
+                            str(out_dir / "sim"), "--quiet", "--truth-connect", at.launcher(),
                             "--truth-swarm", cfg.swarm, "--truth-id", str(local[0]), *sim_tls],
                            stdout=sim_log, stderr=subprocess.STDOUT, env=env, preexec_fn=_die_with_parent)
     cpu_marks: dict[str, tuple] = {}  # (wall, launcher CPU, simulator CPU) when the mission starts and ends
@@ -444,19 +559,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     try:
         for k, i in enumerate(local):
             vid = i + 1
-            args = [*(layout.exec_prefix(vid) if layout else []),
-                    sys.executable, "-m", "agent.daemon", "--id", str(vid), "--swarm", cfg.swarm,
-                    "--connect", f"udpin://{mav_addr[vid]}:{b + 50 + k}",
-                    "--origin", f"{spawn[i][0]:.4f},{spawn[i][1]:.4f},0",
-                    "--listen", endpoint(daemon_addr[vid], zp + vid, on_tls), "--peer", endpoint(addr, zp, on_tls),
-                    # and every local daemon started before it: a configured endpoint is retried (Zenoh's connect
-                    # retry, at most 4 s apart) after a link is lost, where a peer learnt by gossip is not (a
-                    # healed partition took 30 s to rejoin on gossip alone: docs/stress.md#live-runs)
-                    *[x for w in local[:k] for x in ("--peer", endpoint(daemon_addr[w + 1], zp + w + 1, on_tls))],
-                    "--rate-hz", str(cfg.rate_hz), "--nodes", str(cfg.nodes), "--planner", planner,
-                    "--summary", str(out_dir / f"agent{vid}.json")]
-            if bundle:
-                args += ["--bundle", bundle]
+            args = _daemon_args(cfg, layout, at, spawn, k, planner, bundle, out_dir)
             cfg_path = _agent_toml(cfg, out_dir, vid, i, signer, tls, host, mav_key)
             if cfg_path:
                 args += ["--config", str(cfg_path)]
@@ -464,9 +567,9 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             log = open(out_dir / f"agent{vid}.log", "w")
             agents.procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=starts[vid][1],
                                                  preexec_fn=_die_with_parent))
-        zenoh_eps = [endpoint(addr, zp, on_tls), *(endpoint(daemon_addr[i + 1], zp + i + 1, on_tls) for i in local)]
         control = LaunchControl({i + 1: p for i, p in zip(local, agents.procs)}, layout, out_dir=out_dir,
-                                swarm=cfg.swarm, tls=tls, agents=n, endpoints=zenoh_eps)
+                                swarm=cfg.swarm, tls=tls, agents=n,
+                                endpoints=[at.launcher(), *(at.of(i + 1) for i in local)])
         mission_rec = plan.to_wire(int(time.time() * 1000), time.time())  # sequence numbers grow across runs
         if signer is not None:
             mission_rec = signer.sign(mission_rec)
@@ -481,37 +584,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                 next_pub = now + 1.0
                 if not mon.mission_everywhere:
                     bus.publish(keys.key(cfg.swarm, "mission", 0), encode(mission_rec))
-            for key, payload in status_sub.drain():
-                try:
-                    st = decode(payload, expected=Status, key_id=keys.parse(key)[2])
-                except (WireError, ValueError):
-                    continue
-                before = mon.statuses.get(st.vehicle_id, {}).get("phase")
-                mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
-                after = st.info.get("phase")
-                if view is not None and after != before:
-                    view.event(f"vehicle {st.vehicle_id}: {before or 'unheard'} -> {after}",
-                               warning=after in ("external", "failsafe"))
-            for key, payload in debug_sub.drain():
-                try:
-                    d = decode(payload, expected=Debug, key_id=keys.parse(key)[2])
-                except (WireError, ValueError):
-                    continue
-                debug[d.vehicle_id] = d
-            for _key, payload in truth_sub.drain():
-                try:
-                    _, states = decode_truth_feed(payload)
-                except FeedError:
-                    continue
-                # every host's simulator publishes its share; the swarm is the union (by vehicle index)
-                mon.on_truth([(st.vehicle_id, st.pos_ned_m) for st in states])
-            if beacon_sub is not None:
-                for key, payload in beacon_sub.drain():
-                    try:
-                        bcn = decode(payload, expected=Beacon, key_id=keys.parse(key)[2])
-                    except (WireError, ValueError):
-                        continue
-                    mon.on_estimate(bcn.vehicle_id, bcn.pos_ned_m)
+            feeds.drain(mon, view)
             if sim.poll() is not None:
                 mon.end_reason = f"the simulator exited (code {sim.returncode}); see {out_dir / 'sim.log'}"
                 break
@@ -544,7 +617,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
             if step.stop:
                 break
             if view is not None:
-                view = _view_update(view, now - t0, mon, debug, view_radii, progress)
+                view = _view_update(view, now - t0, mon, feeds.debug, view_radii, progress)
             if now >= next_print:
                 next_print = now + 0.5
                 _print_progress(progress, now - t0, mon)
@@ -558,28 +631,14 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
                   flush=True)
         if faults is not None and control is not None:
             faults.release(control)  # frozen daemons resumed, cut links healed: each lands its own vehicle
-        agents.signal_all(signal.SIGTERM)  # a flying daemon lands under control before it exits
-        clean = agents.wait(60.0)
-        if not clean:
-            agents.signal_all(signal.SIGKILL)
-            agents.wait(5.0)
-        sim_cpu_s = _proc_cpu_s(sim.pid)
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGTERM)  # it writes its summary (separation at every physics step)
-            try:
-                sim.wait(20)
-            except subprocess.TimeoutExpired:
-                os.killpg(sim.pid, signal.SIGKILL)
-                sim.wait()
+        clean, sim_cpu_s = _stop_processes(agents, sim)
         sim_log.close()
         peers.close()
         if sup is not None:
             sup.close()
         if layout and cut["down_at"] is not None and cut["up_at"] is None:
             netns.set_link(layout, int(cfg.partition[0]), True)
-        status_sub.close()
-        truth_sub.close()
-        debug_sub.close()
+        feeds.close()
         bus.close()
         f = out_dir / "sim" / "summary.json"
         sim_summary = json.loads(f.read_text()) if f.exists() else {}
@@ -593,31 +652,41 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     # vehicles at every physics step (min_separation_m above)
     summary["min_separation_all_hosts_20hz_m"] = round(mon.live_min_m, 3) if math.isfinite(mon.live_min_m) else None
     summary["host_vehicles"] = [i + 1 for i in local]
-    summary["listen"] = endpoint(addr, zp, on_tls)
+    summary["listen"] = at.launcher()
     summary["security"] = security_text
     summary["missing_vehicles"] = mon.missing()
     summary["peers"] = peers.report()
     if layout:
-        summary["netns"] = {"bridge": layout.bridge_addr, "vehicles": {str(v): a for v, a in daemon_addr.items()}}
+        summary["netns"] = {"bridge": layout.bridge_addr, "vehicles": {str(v): a for v, a in at.daemon.items()}}
     if cfg.partition:
         summary["partition"] = {"vehicle": int(cfg.partition[0]), **cut}
     if faults is not None:
         summary.update(faults.report())
     if sup is not None:
         summary.update(sup.wd.report())
-    # the simulator's and the launcher's CPU while the mission flies (start-up and reports excluded)
-    if "active" in cpu_marks and "end" in cpu_marks:
-        (w0, l0, s0), (w1, l1, s1) = cpu_marks["active"], cpu_marks["end"]
+    summary.update(_cpu_shares(cpu_marks, (t0, c_start, 0.0), sim_cpu_s))
+    return _write_results(out_dir, summary, np.array(truth_t), np.array(truth_p), plan, view, t0_wall_ns, progress)
+
+
+def _cpu_shares(marks: dict[str, tuple], start: tuple, sim_cpu_s: float | None) -> dict:
+    """The simulator's and the launcher's CPU while the mission flew (start-up and reports excluded): ``marks``
+    holds (wall, launcher CPU, simulator CPU) at "active" and "end"; without both, from ``start`` to now."""
+    if "active" in marks and "end" in marks:
+        (w0, l0, s0), (w1, l1, s1) = marks["active"], marks["end"]
     else:
-        (w0, l0, s0), (w1, l1, s1) = (t0, c_start, 0.0), (time.monotonic(), time.process_time(), sim_cpu_s)
+        (w0, l0, s0), (w1, l1, s1) = start, (time.monotonic(), time.process_time(), sim_cpu_s)
     wall = max(w1 - w0, 1e-9)
-    summary["simulator_cpu_pct_of_core"] = round(100 * (s1 - s0) / wall, 1) if s0 is not None and s1 is not None \
-        else None
-    summary["launcher_cpu_pct_of_core"] = round(100 * (l1 - l0) / wall, 1)
+    return {"simulator_cpu_pct_of_core": round(100 * (s1 - s0) / wall, 1) if s0 is not None and s1 is not None
+            else None, "launcher_cpu_pct_of_core": round(100 * (l1 - l0) / wall, 1)}
+
+
+def _write_results(out_dir: Path, summary: dict, truth_t: np.ndarray, truth_p: np.ndarray, plan, view, t0_wall_ns,
+                   progress) -> dict:
+    """summary.json first (nothing after it may lose the run's numbers), then truth.npz, the MCAP's end and the
+    trajectory plot, then the summary printed. Returns the summary as written (plain JSON types)."""
     summary = json.loads(json.dumps(summary, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    tp = np.array(truth_p)
-    np.savez_compressed(out_dir / "truth.npz", t_s=np.array(truth_t), pos_ned_m=tp)
+    np.savez_compressed(out_dir / "truth.npz", t_s=truth_t, pos_ned_m=truth_p)
     if view is not None:
         try:
             _view_close(view, out_dir, t0_wall_ns, summary)
@@ -626,7 +695,7 @@ def _fly(cfg: LaunchConfig, out_dir: Path, layout, progress, stop_flag, faults=N
     try:
         from swarm.report import plot_trajectories
 
-        plot_trajectories(out_dir / "trajectories.png", tp, plan, summary)
+        plot_trajectories(out_dir / "trajectories.png", truth_p, plan, summary)
     except Exception as e:  # noqa: BLE001 - a report artifact must not lose the run's numbers
         print(f"[launch] could not write the plot: {e}", file=progress)
     _print_summary(progress, summary, out_dir)

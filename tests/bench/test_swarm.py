@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from bench.swarm import main
 
 
@@ -101,3 +103,35 @@ def test_delay_study_reuses_matching_no_delay_runs_and_refuses_others(tmp_path, 
               "--no-delay-from", str(tmp_path / "plain" / "swarm.json"), "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit, match="not a bench swarm result"):
         main(base + ["--delays", "0", "--no-delay-from", str(tmp_path / "nothing.json")])
+
+
+def test_security_study_pairs_each_seed_secured_and_plain_in_alternating_order(tmp_path, monkeypatch):
+    """--security both: every seed flown secured and --insecure back to back, the order alternating by seed; the
+    table has both launches per task and the paired relative difference (incomplete runs at the time limit)."""
+    import bench.swarm as bs
+
+    calls = []
+
+    def fake_run(task, seed, args, base, keep, total_delay_s=0.0, insecure=False):
+        calls.append((seed, insecure))
+        covered = not (insecure and seed == 6)
+        t = (11.0 if insecure else 12.1) + seed - 5
+        return {"task": task, "seed": seed, "secured": not insecure, "coverage_time_s": t if covered else None,
+                "all_covered": covered, "min_separation_m": 0.8 if insecure else 0.9, "violation_steps": 0,
+                "missed_ticks_pct_max": 1.0 if insecure else 2.0, "cpu_pct_of_machine": 50.0 if insecure else 55.0,
+                "end_reason": "covered", "planner": "GATP-f1"}
+
+    monkeypatch.setattr(bs, "_run", fake_run)
+    out = tmp_path / "out"
+    assert main(["--security", "both", "--runs", "2", "--first-seed", "5", "--tasks", "circle", "--time-limit", "40",
+                 "--out", str(out)]) == 0
+    assert calls == [(5, True), (5, False), (6, False), (6, True)]  # seed 5 odd: plain first
+    res = json.loads((out / "swarm_security.json").read_text())
+    sec, plain = res["summary"]["circle/secured"], res["summary"]["circle/plain"]
+    assert sec["all_covered"] == 2 and plain["all_covered"] == 1
+    assert sec["coverage_time_s"]["mean"] == pytest.approx(12.6) and plain["coverage_time_s"]["mean"] == 25.5  # 11, 40
+    cpu = res["paired"]["circle"]["cpu_pct"]
+    assert cpu["n"] == 2 and abs(cpu["pct"] - 10.0) < 1e-9
+    table = (out / "swarm_security.md").read_text()
+    assert "| circle | secured | 2 of 2 |" in table and "| circle | plain (--insecure) | 1 of 2 |" in table
+    assert "seeds 5-6" in table and "CPU +10.0 %" in table
