@@ -21,6 +21,7 @@ from typing import Any, Literal
 
 from agent.configtree import ConfigError, build, load_toml
 from agent.rounds import DEFAULT_DEADLINE_S, RoundConfig
+from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
 from flight.controller import ControllerConfig
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import LinkConfig, parse_px4_params
@@ -164,6 +165,9 @@ class PlannerSection:
     # (inline, a 300 ms GATP held the 25 Hz loop for whole rounds: docs/faults.md, scenario 15)
     off_loop: bool = True
     inject_inference_delay_s: float = 0.0  # fault injection only: every GATP inference this much slower
+    # the local terminal rule (agent/terminal.py, docs/planner.md#the-terminal-rule): a goal this close that no
+    # known neighbour is nearer to is taken; 0: the paper's planner
+    terminal_radius_m: float = DEFAULT_TERMINAL_RADIUS_M
 
     # the planner's round schedule, as agent.rounds runs it
     rounds: RoundConfig = _derived()
@@ -176,6 +180,8 @@ class PlannerSection:
             raise ValueError("spatial_horizon_m must be in [0.5, 50] m")
         if not 0.0 <= self.inject_inference_delay_s <= 5.0:
             raise ValueError("inject_inference_delay_s must be in [0, 5] s")
+        if not 0.0 <= self.terminal_radius_m <= 20.0:
+            raise ValueError("terminal_radius_m must be in [0, 20] m (0: off)")
 
 
 @dataclass(frozen=True)

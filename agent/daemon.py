@@ -34,6 +34,7 @@ from agent.notify import Notifier
 from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
 from agent.security import Authority
 from agent.silence import fresh_ids, silence_hold
+from agent.terminal import take_near_goal
 from flight.controller import FlightController
 from flight.ladder import Rung
 from flight.lifecycle import FlightLifecycle, flight_report, run_lifecycle
@@ -446,6 +447,8 @@ class Agent:
         own = self.own_ne()
         goals = (self.progress or MissionProgress(self.plan, t_sw)).goals_ne_m
         sub = self.planner.tick(now_s, t_sw, own, peers, goals)
+        if sub is not None and self.cfg.planner.kind == "gatp" and self.cfg.planner.terminal_radius_m > 0:
+            sub = take_near_goal(own, sub, peers, goals, self.cfg.planner.terminal_radius_m)
         if self.session.phase is not Phase.FLYING or self.held_by_command:
             return
         if self.progress is None:
@@ -634,10 +637,12 @@ def reload_transport(cfg: AgentConfig, tr: DaemonTransport) -> str:
     sc, revoked = _session_config(cfg)
     t0 = time.monotonic()
     tr.session.restart(sc)
-    tr.revoked.clear()
-    tr.revoked.update(revoked.vehicle_ids if revoked else ())
+    new = set(revoked.vehicle_ids if revoked else ())
+    tr.revoked.update(new)  # in place, added before any is removed: the gate never lets a still-revoked one through
+    tr.revoked.intersection_update(new)
     return (f"Zenoh session restarted in {1e3 * (time.monotonic() - t0):.0f} ms with the [security] files read again"
-            f"; revoked: {', '.join(revoked.names) if revoked and revoked.names else 'none'}")
+            f"; revoked: {', '.join(revoked.names) if revoked and revoked.names else 'none'}; "
+            f"{tr.session.dropped_while_down} messages not sent while it was down (all restarts)")
 
 
 def transport_security(cfg: AgentConfig, revoked=()) -> tuple[object | None, str]:
@@ -747,7 +752,8 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
                            swarm_clock=clock)
     view = _open_view(cfg)
     life = FlightLifecycle(session, exit_when_landed=False)
-    state = {"ready_sent": False, "next_wd": 0.0, "took_control": False, "reload": False, "resume_watch": False}
+    state = {"ready_sent": False, "next_wd": 0.0, "took_control": False, "reload": False, "reloading": None,
+             "resume_watch": False}
     try:  # SIGHUP (systemctl reload): the [security] files read again, the Zenoh session restarted in flight
         asyncio.get_running_loop().add_signal_handler(signal.SIGHUP, state.__setitem__, "reload", True)
     except (RuntimeError, ValueError, NotImplementedError):  # not the main thread (tests, embedding)
@@ -763,10 +769,15 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     def on_tick(now: float) -> None:
         nonlocal view
         runner.send(agent.tick(now))
-        if state["reload"]:
+        if state["reload"] and state["reloading"] is None:
             state["reload"] = False
+            # on a worker thread: closing and opening a session can take longer than PX4's offboard timeout on a
+            # busy host, and the control loop goes on meanwhile (transport.backend.Resumable.restart)
+            state["reloading"] = asyncio.get_running_loop().run_in_executor(None, reload_transport, cfg, transport)
+        if state["reloading"] is not None and state["reloading"].done():
+            fut, state["reloading"] = state["reloading"], None
             try:
-                agent._event(now - t_start, "reload", reload_transport(cfg, transport))
+                agent._event(now - t_start, "reload", fut.result())
                 state["resume_watch"] = True
             except (ValueError, OSError) as e:  # a bad new deny list or certificate: the old session flies on
                 agent._event(now - t_start, "reload", f"refused, the session kept as it was: {e}")

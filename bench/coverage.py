@@ -23,6 +23,7 @@ from sim.planning import (
     greedy_subgoals,
     random_scenario,
     rollout_coverage,
+    validation_seed,
 )
 
 T_FINAL_S = [10.0, 20.0, 30.0, 40.0]
@@ -44,11 +45,19 @@ def gatp_policy(runtime, s_p: float):
     return policy
 
 
-def evaluate(policy, n: int, scenarios: int, params: PlanningParams, progress=None) -> np.ndarray:
-    """Coverage fractions (scenarios, len(T_FINAL_S))."""
+def with_terminal_rule(policy, radius_m: float):
+    """``policy`` with the local terminal rule applied to its subgoals (agent/terminal.py)."""
+    from agent.terminal import swarm_terminal
+
+    return lambda pos, goals: swarm_terminal(pos, policy(pos, goals), goals, radius_m)
+
+
+def evaluate(policy, n: int, scenarios: int, params: PlanningParams, progress=None,
+             seeds=evaluation_seed) -> np.ndarray:
+    """Coverage fractions (scenarios, len(T_FINAL_S)) on the test scenarios (``seeds``: validation_seed to choose)."""
     out = []
     for k in range(scenarios):
-        starts, goals = random_scenario(n, np.random.default_rng(evaluation_seed(n, k)), params)
+        starts, goals = random_scenario(n, np.random.default_rng(seeds(n, k)), params)
         out.append(rollout_coverage(policy, starts, goals, T_FINAL_S, params))
         if progress:
             progress(k + 1)
@@ -122,6 +131,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--bundle", action="append", default=[], metavar="NAME=DIR",
                    help="evaluate this bundle (repeatable); default: the shipped bundles")
     p.add_argument("--quick", action="store_true", help="10 scenarios, N in {10, 50} (CI)")
+    p.add_argument("--terminal-radius", type=float, nargs="*", default=[], metavar="M",
+                   help="also evaluate each bundle with the local terminal rule at these radii (agent/terminal.py; "
+                        "docs/planner.md#the-terminal-rule), side by side with the paper's planner")
+    p.add_argument("--seed-set", default="test", choices=["test", "validation"],
+                   help="test: the reported scenarios; validation: disjoint ones, for choosing settings")
     p.add_argument("--out", default="bench_results")
     args = p.parse_args(argv)
     if args.quick:
@@ -136,9 +150,14 @@ def main(argv: list[str]) -> int:
     missing = [] if args.bundle else [a for a in ARCHS if a not in bundles]  # only for the shipped set
     from agent.gatp import GatpRuntime
 
+    if any(not 0 < r <= 20 for r in args.terminal_radius):
+        p.error("--terminal-radius values must be in (0, 20] m")
     for name, d in bundles.items():
         rt = GatpRuntime.load(d)
         planners[name] = (gatp_policy(rt, s_p), rt.info.architecture)
+        for r in args.terminal_radius:
+            planners[f"{name} + terminal rule {r:g} m"] = (with_terminal_rule(gatp_policy(rt, s_p), r), "")
+    seeds = validation_seed if args.seed_set == "validation" else evaluation_seed
     planners["expert (Hungarian)"] = (lambda pos, g: expert_subgoals(pos, g, s_p), "")
     planners["greedy (nearest goal)"] = (lambda pos, g: greedy_subgoals(pos, g, s_p), "")
     results: dict = {}
@@ -149,7 +168,7 @@ def main(argv: list[str]) -> int:
             def progress(k, name=name, n=n):
                 print(f"\r[bench coverage] {name:<22} N={n:<3} scenario {k}/{args.scenarios} "
                       f"({time.monotonic() - t0:.0f} s)", end="", flush=True)
-            cov[str(n)] = (100.0 * evaluate(policy, n, args.scenarios, params, progress).mean(axis=0)).tolist()
+            cov[str(n)] = (100.0 * evaluate(policy, n, args.scenarios, params, progress, seeds).mean(axis=0)).tolist()
         drop = cov["10"][-1] - cov["50"][-1] if "10" in cov and "50" in cov else None
         results[name] = {"architecture": arch, "coverage_pct": cov, "drop_10_50_at_40": drop,
                          "bundle": bundles.get(name)}
@@ -161,7 +180,8 @@ def main(argv: list[str]) -> int:
     note = ""
     if missing:
         note = "\n\nNo bundle for: " + ", ".join(missing) + " (not trained yet: no row rather than a made-up one)."
-    write_results(out, "coverage", {"scenarios": args.scenarios, "sizes": args.sizes, "t_final_s": T_FINAL_S,
+    write_results(out, "coverage", {"scenarios": args.scenarios, "seed_set": args.seed_set, "sizes": args.sizes,
+                                    "t_final_s": T_FINAL_S, "terminal_radius_m": args.terminal_radius,
                                     "results": results, "paper": {k: {"n10": {str(t): v for t, v in p["n10"].items()},
                                                                       "drop": p["drop_10_50_at_40"]}
                                                                   for k, p in PAPER.items()},

@@ -114,10 +114,16 @@ def time_to_cover_all(policy, starts: np.ndarray, goals: np.ndarray, params: Pla
 
 
 def evaluation_seed(n_robots: int, index: int) -> int:
-    """Evaluation scenarios use seeds disjoint from training (training seeds are < 2**31)."""
+    """Evaluation (test) scenarios use seeds disjoint from training (training seeds are < 2**31)."""
     return 2 ** 31 + 1000 * n_robots + index
 
 
+def validation_seed(n_robots: int, index: int) -> int:
+    """Validation scenarios, for choosing a planner's settings: disjoint from training and from the test
+    scenarios of ``evaluation_seed`` (which stay below 2**31 + 10**6 for up to 999 robots)."""
+    return 2 ** 31 + 10 ** 6 + 1000 * n_robots + index
+
+
 __all__ = ["PlanningParams", "random_scenario", "expert_subgoals", "greedy_subgoals", "rollout_coverage",
-           "hungarian_targets", "move_toward", "covered_fraction", "clamp_norm", "evaluation_seed",
+           "hungarian_targets", "move_toward", "covered_fraction", "clamp_norm", "evaluation_seed", "validation_seed",
            "time_to_cover_all"]

@@ -63,7 +63,8 @@ def launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int) -> L
     return LaunchConfig(agents=sc.agents, task=task, seed=seed, rate_hz=sc.control.rate_hz, nodes=sc.control.nodes,
                         planner=sc.planner, bundle=sc.bundle, time_limit_s=sc.time_limit_s, altitude_m=sc.altitude_m,
                         realism=sc.realism, emb_delay_s=d, layer_deadline_s=deadline, planner_wake="tick",
-                        qp_interface=sc.control.qp_interface, estimator=sc.estimator)
+                        qp_interface=sc.control.qp_interface, estimator=sc.estimator,
+                        terminal_radius_m=sc.terminal_radius_m)
 
 
 def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from agent.configtree import ConfigError, build, load_toml
+from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 STREAMS = ("emb", "beacon", "status", "mission", "cmd")
@@ -135,6 +136,8 @@ class Scenario:
     altitude_m: float = 2.0
     planner: Literal["gatp", "hungarian"] = "gatp"
     bundle: str = ""  # a GATP bundle folder; empty: the shipped GATP-f1
+    # the GATP planner's local terminal rule (agent/terminal.py); 0: the paper's planner
+    terminal_radius_m: float = DEFAULT_TERMINAL_RADIUS_M
     realism: bool = True
     estimator: Literal["mocap", "px4-sih"] = "mocap"
     # how long computation takes in simulated time: a profile measured in live daemons (stress/compute.py), or
@@ -159,6 +162,8 @@ class Scenario:
             raise ValueError("altitude_m must be in [0.5, 120] m")
         if self.estimator != "mocap" and not self.realism:
             raise ValueError("estimator 'px4-sih' needs realism = true")
+        if not 0.0 <= self.terminal_radius_m <= 20.0:
+            raise ValueError("terminal_radius_m must be in [0, 20] m (0: off)")
         bad = [v for e in self.timeline for v in e.vehicles if not 1 <= v <= self.agents]
         if bad:
             raise ValueError(f"timeline: vehicle {bad[0]} is not one of 1..{self.agents}")

@@ -38,6 +38,7 @@ from agent.mission import (
     task_help,
 )
 from agent.rounds import DEFAULT_DEADLINE_S
+from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
@@ -67,6 +68,7 @@ class LaunchConfig:
     impair: ImpairSection = field(default_factory=ImpairSection)
     layer_deadline_s: float = DEFAULT_DEADLINE_S
     planner_wake: str = "arrival"  # planner.wake of every daemon (docs/transport.md)
+    terminal_radius_m: float = DEFAULT_TERMINAL_RADIUS_M  # planner.terminal_radius_m of every daemon (0: off)
     qp_interface: str = DEFAULT_QP_INTERFACE  # control.qp_interface of every daemon (docs/flight.md#solver)
     # the simulator's estimator-error profile and the daemons' barrier budget for it (docs/flight.md#estimation)
     estimator: str = "mocap"
@@ -105,6 +107,8 @@ class LaunchConfig:
             raise ValueError("--planner must be auto, gatp or hungarian")
         if self.planner_wake not in ("arrival", "tick"):
             raise ValueError("--planner-wake must be arrival or tick")
+        if not 0.0 <= self.terminal_radius_m <= 20.0:
+            raise ValueError("--terminal-radius must be in [0, 20] m (0: off)")
         if self.estimator not in ESTIMATE_P99_M:
             raise ValueError(f"--estimator must be one of {', '.join(sorted(ESTIMATE_P99_M))}")
         if self.estimator != "mocap" and not self.realism:
@@ -857,6 +861,8 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
         tree["clock_offset_s"] = offset
     if cfg.emb_delay_s or cfg.layer_deadline_s != DEFAULT_DEADLINE_S or cfg.planner_wake != "arrival":
         tree["planner"] = {"layer_deadline_s": cfg.layer_deadline_s, "wake": cfg.planner_wake}
+    if cfg.terminal_radius_m != DEFAULT_TERMINAL_RADIUS_M:
+        tree["planner"] = {**tree.get("planner", {}), "terminal_radius_m": cfg.terminal_radius_m}
     if cfg.emb_delay_s or cfg.impair.active:
         imp = {**asdict(cfg.impair), "streams": list(cfg.impair.streams), "emb_delay_s": cfg.emb_delay_s,
                "seed": cfg.seed * 100 + vid}
@@ -1051,6 +1057,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--emb-delay", type=float, default=0.0, help="one-way delay on GATP embeddings, s")
     p.add_argument("--layer-deadline", type=float, default=L.layer_deadline_s,
                    help="how long a GATP layer waits for its neighbours, s (the delay study: delay + margin)")
+    p.add_argument("--terminal-radius", type=float, default=L.terminal_radius_m, metavar="M",
+                   help="the GATP planner's local terminal rule: a goal this close that no neighbour is nearer to "
+                        "is taken (docs/planner.md#the-terminal-rule); 0: the paper's planner")
     p.add_argument("--planner-wake", default=L.planner_wake, choices=["arrival", "tick"],
                    help="compute a GATP layer when its embeddings arrive (default) or at the next control tick")
     p.add_argument("--qp-interface", default=L.qp_interface, choices=QP_INTERFACES,
@@ -1094,7 +1103,8 @@ def main(argv: list[str]) -> int:
                            nodes=a.nodes, planner=a.planner, bundle=a.bundle, time_limit_s=a.time_limit,
                            altitude_m=a.altitude, realism=not a.no_realism, base_port=a.base_port,
                            emb_delay_s=a.emb_delay, layer_deadline_s=a.layer_deadline,
-                           planner_wake=a.planner_wake, qp_interface=a.qp_interface, estimator=a.estimator,
+                           planner_wake=a.planner_wake, terminal_radius_m=a.terminal_radius,
+                           qp_interface=a.qp_interface, estimator=a.estimator,
                            host_vehicles=_range(a.host_vehicles), peers=tuple(a.peer),
                            host_clock_offset_s=a.clock_offset, listen_addr=a.listen_addr,
                            join_timeout_s=a.join_timeout, netns=a.netns, partition=_partition_arg(a.partition),

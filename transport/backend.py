@@ -431,16 +431,22 @@ class _Rebound:
         self._inner = getattr(self._owner.inner, self._kind)(*self._args)
 
     def drain(self) -> list[tuple[str, bytes]]:
-        out = self._inner.drain()
         o = self._owner
+        with o._lock:
+            if o._down:  # between two sessions: nothing arrives
+                return []
+            out = self._inner.drain()
         if out and o.restarted_at is not None and o.resumed_after_s is None and any(map(o.remote, (k for k, _ in out))):
             o.resumed_after_s = time.monotonic() - o.restarted_at  # the first peer's data on the new session
         return out
 
     def close(self) -> None:
-        if self in self._owner._bound:
-            self._owner._bound.remove(self)
-        (self._inner.undeclare if self._kind == "declare_token" else self._inner.close)()
+        o = self._owner
+        with o._lock:
+            if self in o._bound:
+                o._bound.remove(self)
+            if not o._down:
+                (self._inner.undeclare if self._kind == "declare_token" else self._inner.close)()
 
     undeclare = close
 
@@ -452,7 +458,10 @@ class Resumable:
     """A session that can be closed and opened again in flight (``restart``), new settings included (a deny
     list, rotated certificates), with every subscription, callback and liveliness token of it declared again on
     the new one; the daemon's parts keep the objects they hold. What arrives between the two sessions is lost,
-    as on a link that drops (docs/faults.md scenario 13)."""
+    and what is published then is dropped and counted (``dropped_while_down``), as on a link that drops
+    (docs/faults.md scenario 13). ``restart`` may run on another thread while the owner's loop goes on publishing
+    and draining: closing and opening a session takes 0.1 s on a quiet host and much more on a busy one, which a
+    control loop must never wait for (a reload inline once held a 20 Hz loop past PX4's offboard timeout)."""
 
     def __init__(self, cfg: SessionConfig, remote=lambda key: True) -> None:
         """``remote(key)``: whether a message under ``key`` came from a peer (Zenoh also delivers a session's own
@@ -461,16 +470,24 @@ class Resumable:
         self.remote = remote
         self.inner = open_backend(cfg)
         self._bound: list[_Rebound] = []
+        self._lock = threading.Lock()
+        self._down = False  # between closing the old session and binding everything on the new one
+        self.dropped_while_down = 0
         self.restarts = 0
         self.restarted_at: float | None = None  # monotonic time of the last restart
         self.resumed_after_s: float | None = None  # from it to the first message drained on the new session
 
     def publish(self, key: str, payload: bytes, *, realtime: bool = False) -> None:
-        self.inner.publish(key, payload, realtime=realtime)
+        with self._lock:
+            if self._down:
+                self.dropped_while_down += 1
+                return
+            self.inner.publish(key, payload, realtime=realtime)
 
     def _bind(self, kind: str, *args) -> _Rebound:
-        r = _Rebound(self, kind, args)
-        self._bound.append(r)
+        with self._lock:
+            r = _Rebound(self, kind, args)
+            self._bound.append(r)
         return r
 
     def subscribe(self, key_expr: str, capacity: int = 256) -> _Rebound:
@@ -487,19 +504,33 @@ class Resumable:
 
     def restart(self, cfg: SessionConfig | None = None) -> None:
         """Close the session and open one with ``cfg`` (default: the same settings). OSError if the new one cannot
-        open: then the old settings are opened again, so the daemon is never left without a session."""
-        self.inner.close()
+        open: then the old settings are opened again (and should even they fail, the session stays down). The slow
+        part (close, open) holds no lock: publishing and draining meanwhile drop and return nothing."""
+        with self._lock:
+            self._down = True
+            old = self.inner
         try:
-            self.inner = open_backend(cfg or self.cfg)
-            self.cfg = cfg or self.cfg
-        except OSError:
-            self.inner = open_backend(self.cfg)
-            raise
+            old.close()
+            try:
+                new, refused = open_backend(cfg or self.cfg), None
+                self.cfg = cfg or self.cfg
+            except OSError as e:
+                # the old settings again; if even they cannot open, the session stays down (publishing counted as
+                # dropped, nothing arriving: the swarm sees this vehicle's beacons stop) and the error is raised
+                new, refused = open_backend(self.cfg), e
+            with self._lock:
+                self.inner = new
+                for r in self._bound:
+                    r.bind()
+                self._down = False
+            if refused is not None:
+                raise refused
         finally:
-            for r in self._bound:
-                r.bind()
-            self.restarts += 1
-            self.restarted_at, self.resumed_after_s = time.monotonic(), None
+            with self._lock:
+                self.restarts += 1
+                self.restarted_at, self.resumed_after_s = time.monotonic(), None
 
     def close(self) -> None:
-        self.inner.close()
+        with self._lock:
+            if not self._down:
+                self.inner.close()

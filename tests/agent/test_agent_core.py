@@ -150,6 +150,30 @@ def test_a_complete_mission_holds_on_the_goals_not_short_of_them():
     assert np.linalg.norm(lp.fl.world.truth.pos_ned_m[:, :2] - [[11, 5], [11, 9]], axis=1).max() < 0.1
 
 
+class StallPlanner(HungarianPlanner):
+    """Subgoals 0.6 m short of the assigned goal, outside c: the learned planner's end-game stall."""
+
+    def tick(self, now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m):
+        sub = super().tick(now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m)
+        if sub is None:
+            return None
+        goal = goals_ne_m[np.argmin(np.linalg.norm(goals_ne_m - sub, axis=1))]
+        away = (own_ne_m - goal) / max(np.linalg.norm(own_ne_m - goal), 1e-9)
+        return goal + 0.6 * away if np.linalg.norm(sub - goal) < 0.7 else sub
+
+
+def test_the_terminal_rule_takes_the_goal_a_stalled_planner_stops_short_of():
+    """planner.terminal_radius_m (agent/terminal.py): each daemon, 0.6 m short of the goal no neighbour is nearer to,
+    flies onto it and the mission completes; without the rule the stalled subgoals could never cover."""
+    lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)], config={"planner.kind": "gatp", "planner.terminal_radius_m": 1.0})
+    for i, a in enumerate(lp.agents):
+        a.planner = StallPlanner(i + 1, a.cfg.planner.period_s, a.cfg.planner.spatial_horizon_m)
+    lp.mission([(8.0, 5.0), (8.0, 9.0)], time_limit_s=30.0)
+    assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
+    assert [a.report.outcome for a in lp.agents] == ["complete", "complete"]
+    assert all(np.linalg.norm(a.subgoal_ne_m - g) < 1e-9 for a, g in zip(lp.agents, ([8.0, 5.0], [8.0, 9.0])))
+
+
 def test_hold_land_and_estop_commands():
     lp = AgentLoop([(5.0, 5.0), (5.0, 10.0)])
     lp.mission([(15.0, 5.0), (15.0, 10.0)])

@@ -235,6 +235,17 @@ def test_launch_task_parameters_reach_the_mission_every_daemon_is_sent():
     assert z.goals_ne_m.min() >= 0.0 and z.goals_ne_m.max() <= 6.0
 
 
+def test_the_terminal_rule_reaches_every_daemons_planner_and_bad_radii_are_refused():
+    from agent.config import load_agent_config
+    from swarm.launch import LaunchConfig, agent_tree
+
+    tree = agent_tree(LaunchConfig(agents=3, terminal_radius_m=1.5), 2, 1)
+    assert tree["planner"]["terminal_radius_m"] == 1.5
+    assert load_agent_config(None, **{"planner.terminal_radius_m": 1.5}).planner.terminal_radius_m == 1.5
+    with pytest.raises(ValueError, match="--terminal-radius must be in"):
+        LaunchConfig(agents=3, terminal_radius_m=-1.0)
+
+
 @pytest.mark.parametrize("kw, message", [
     (dict(listen_addr="nope"), "--listen-addr 'nope': expected an IP address"),
     (dict(join_timeout_s=0.1), "--join-timeout must be in"),

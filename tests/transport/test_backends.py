@@ -314,6 +314,20 @@ def test_a_resumable_session_restarts_in_flight_and_keeps_every_subscription_cal
             a.restart(SessionConfig(listen=("tcp/256.0.0.1:1",), lease_ms=1000))
         calls.clear()
         assert flows() and a.cfg.listen == (ep,)  # the old settings, opened again
+        # a restart on another thread while this one goes on publishing and draining, as the daemon's reload
+        # runs beside its control loop: nothing raises, what could not go out is counted, data flows again
+        import threading
+
+        worker = threading.Thread(target=a.restart)
+        worker.start()
+        while worker.is_alive():
+            a.publish("swarmd/t/beacon/a", b"a")
+            sub.drain()
+            time.sleep(0.001)
+        worker.join()
+        assert a.restarts == 3 and a.dropped_while_down >= 1
+        calls.clear()
+        assert flows()
         cb.close()
         sub.close()
     finally:
