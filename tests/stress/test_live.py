@@ -213,19 +213,28 @@ def test_a_live_freeze_and_kill_then_ctrl_c_land_the_swarm_record_no_result_and_
     assert not (folder / "agent4.json").exists() and (folder / "agent2.json").exists()
 
 
-def test_a_live_insider_with_a_vehicles_certificate_fuzzing_every_key_harms_nobody(tmp_path):
-    """Fault 7 live: a process holding vehicle 2's swarm certificate puts malformed and oversized messages on every
-    key at 1 kHz for 10 s. The ACL drops what that certificate may not put; the rest reaches the daemons' decoders,
-    which refuse and count it; every daemon flies on, covers and lands (no violation, nobody left armed)."""
+def test_a_live_insider_fuzzing_every_key_harms_nobody_and_a_reload_beside_it_resumes_within_seconds(tmp_path):
+    """Faults 7 and 13 live, in one flight. A process holding vehicle 2's swarm certificate puts malformed and
+    oversized messages on every key at 1 kHz for 10 s: the ACL drops what that certificate may not put; the rest
+    reaches the daemons' decoders, which refuse and count it. Meanwhile SIGHUP to vehicle 3's daemon: it restarts its
+    Zenoh session (TLS, ACL) with its [security] files read again, on a worker thread while its control loop goes on,
+    every subscription and its liveliness token declared again; its peers' data arrives again within 5 s. Every
+    daemon flies on, covers and lands (no violation, nobody left armed)."""
     f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 1.0\nevent = "insider"\nvehicle = 2\nduration_s = 10.0\n'
-                        'rate_hz = 1000.0\n')
+                        'rate_hz = 1000.0\n\n[[timeline]]\nafter_active_s = 2.0\nevent = "session-restart"\n'
+                        'vehicle = 3\n')
     r = _run(tmp_path, f, "--no-netns")
     (ins,) = r["insiders"]
     assert ins["credential"] == "vehicle 2" and ins["sent"] >= 8000 and ins["rate_hz"] >= 800, ins
     assert set(ins["by_stream"]) >= {"beacon", "emb", "status", "mission", "cmd", "truth"}, ins["by_stream"]
     assert sum(r["daemons_refused"].values()) > 0, r["daemons_refused"]  # vehicle 2's own keys reached them
-    assert r["all_covered"] and set(r["phases_at_end"]) == {"landed"}, (r["end_reason"], r["phases_at_end"])
     folder = tmp_path / "out" / "live" / "circle-D0-s2000"
+    report = json.loads((folder / "agent3.json").read_text())
+    texts = [e["text"] for e in report["events"] if e["kind"] == "reload"]
+    assert texts and texts[0].startswith("Zenoh session restarted in"), texts
+    again = [float(t.split()[2]) for t in texts if t.startswith("data again")]
+    assert again and again[0] < 5.0, texts
+    assert r["all_covered"] and set(r["phases_at_end"]) == {"landed"}, (r["end_reason"], r["phases_at_end"])
     for log in folder.glob("agent*.log"):
         assert "Traceback" not in log.read_text(), log
 
@@ -252,18 +261,3 @@ def test_a_live_hang_is_ended_by_the_watchdog_and_the_restarted_daemon_only_obse
     assert "boot -> observe_only (vehicle already armed at link-up" in log, log[-3000:]
     assert s["agent_phases_at_end"]["2"] == "observe_only"  # it never took the vehicle back (PX4 landed it)
     assert r["armed_at_end"] == [], r["armed_at_end"]
-
-
-def test_a_live_session_restart_resumes_data_within_seconds(tmp_path):
-    """Fault 13 live: SIGHUP to vehicle 2's daemon in flight; it restarts its Zenoh session (TLS, ACL) with its
-    [security] files read again, every subscription and its liveliness token declared again; its peers' data
-    arrives again within 5 s; the swarm covers and lands, no violation."""
-    f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 1.0\nevent = "session-restart"\nvehicle = 2\n')
-    r = _run(tmp_path, f, "--no-netns")
-    folder = tmp_path / "out" / "live" / "circle-D0-s2000"
-    report = json.loads((folder / "agent2.json").read_text())
-    texts = [e["text"] for e in report["events"] if e["kind"] == "reload"]
-    assert texts and texts[0].startswith("Zenoh session restarted in"), texts
-    again = [float(t.split()[2]) for t in texts if t.startswith("data again")]
-    assert again and again[0] < 5.0, texts
-    assert r["all_covered"] and set(r["phases_at_end"]) == {"landed"}, (r["end_reason"], r["phases_at_end"])

@@ -23,12 +23,14 @@ def _free_base() -> int:
 
 @pytest.mark.slow
 def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
+    """The main job, secured by default, with the delay study's impairment on (0.15 s on each embedding: the
+    callback bridge must not bypass it, so it shows as >= 150 ms per layer) and the swarm still covering."""
     from mcap.reader import make_reader
 
     from swarm.launch import LaunchConfig, run_launch
 
-    s = run_launch(LaunchConfig(agents=4, task="circle", time_limit_s=40, base_port=_free_base()), tmp_path,
-                   progress=open(os.devnull, "w"))
+    s = run_launch(LaunchConfig(agents=4, task="circle", time_limit_s=40, base_port=_free_base(), emb_delay_s=0.15,
+                                layer_deadline_s=0.25), tmp_path, progress=open(os.devnull, "w"))
     assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s  # ground truth, every physics step
     assert s["physics_steps"] > 5000
     # secured by default: the daemons trusted only this run's operator key, which signed the mission and lands
@@ -52,7 +54,8 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     assert s["missed_ticks_pct_max"] < 25.0
     # the GATP rounds' Table I, as the daemons measured it
     assert s["planner"].startswith("GATP") and s["planner_rounds_median"] > 0
-    assert 0 < s["planner_inference_ms_median"] < 100 and 0 < s["planner_comm_delay_ms_median"] < 150
+    assert 0 < s["planner_inference_ms_median"] < 100
+    assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
     assert 0 < s["planner_layers_full_fraction_min"] <= 1.0
     for f in ("summary.json", "trajectories.png", "run.mcap", "sim/summary.json", "agent1.log"):
         assert (tmp_path / f).stat().st_size > 0, f
@@ -61,20 +64,10 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     assert {"/vehicle1/pose", "/vehicle4/pose", "/agent1/events"} <= topics
 
 
-@pytest.mark.slow
-def test_launch_embedding_delay_reaches_the_rounds_of_the_daemons(tmp_path):
-    """The delay study's impairment acts on the daemons' rounds (the callback bridge must not bypass
-    it): 0.15 s on each embedding shows as >= 150 ms per layer, and the swarm still flies safely."""
-    from swarm.launch import LaunchConfig, run_launch
+def test_the_qp_interface_reaches_every_daemons_toml_and_a_bad_one_is_refused():
+    from swarm.launch import LaunchConfig, agent_tree
 
-    # the daemons also fly the second NMPC QP path here (CasADi's conic), through their TOML
-    s = run_launch(LaunchConfig(agents=3, task="circle", time_limit_s=30, base_port=_free_base() + 100,
-                                emb_delay_s=0.15, layer_deadline_s=0.25, qp_interface="casadi"), tmp_path,
-                   progress=open(os.devnull, "w"))
-    assert s["violation_steps"] == 0 and s["min_separation_m"] >= 0.5, s
-    assert s["planner_rounds_median"] > 0
-    assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
-    assert 'qp_interface = "casadi"' in (tmp_path / "agent1.toml").read_text()
+    assert agent_tree(LaunchConfig(agents=3, qp_interface="casadi"), 1, 0)["control"] == {"qp_interface": "casadi"}
     with pytest.raises(ValueError, match="qp-interface"):
         LaunchConfig(qp_interface="fast")
 
