@@ -7,7 +7,7 @@ Unknown keys and bad values are refused with the key path and the reason
     swarm = "lab"
     [link]        connect = "serial:///dev/ttyAMA0:921600", origin_ned_m = [0, 4, 0]
     [transport]   listen = ["tcp/0.0.0.0:7447"], connect = [...], multicast_scouting = false
-    [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1
+    [planner]     kind = "gatp", bundle = "", period_s = 0.5, layer_deadline_s = 0.1, terminal_radius_m = 0.5
     [control]     rate_hz = 100, nodes = 15, horizon_s = 1.5, qp_interface = "riccati"
     [safety]      battery_land_pct = 20, clock_offset_limit_s = 0.02, min_neighbours = 0, join_timeout_s = 30
 """
@@ -22,6 +22,7 @@ from typing import Any, Literal
 from agent.configtree import ConfigError, build, load_toml
 from agent.rounds import DEFAULT_DEADLINE_S, RoundConfig
 from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
+from agent.terminal import DEFAULT_STALL_M as DEFAULT_TERMINAL_STALL_M
 from flight.controller import ControllerConfig
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import LinkConfig, parse_px4_params
@@ -166,8 +167,10 @@ class PlannerSection:
     off_loop: bool = True
     inject_inference_delay_s: float = 0.0  # fault injection only: every GATP inference this much slower
     # the local terminal rule (agent/terminal.py, docs/planner.md#the-terminal-rule): a goal this close that no
-    # known neighbour is nearer to is taken; 0: the paper's planner
+    # known neighbour is nearer to is taken, and a robot the planner leaves standing (its subgoal within
+    # terminal_stall_m) on no goal takes an uncovered one; terminal_radius_m = 0: off, the paper's planner
     terminal_radius_m: float = DEFAULT_TERMINAL_RADIUS_M
+    terminal_stall_m: float = DEFAULT_TERMINAL_STALL_M
 
     # the planner's round schedule, as agent.rounds runs it
     rounds: RoundConfig = _derived()
@@ -180,8 +183,8 @@ class PlannerSection:
             raise ValueError("spatial_horizon_m must be in [0.5, 50] m")
         if not 0.0 <= self.inject_inference_delay_s <= 5.0:
             raise ValueError("inject_inference_delay_s must be in [0, 5] s")
-        if not 0.0 <= self.terminal_radius_m <= 20.0:
-            raise ValueError("terminal_radius_m must be in [0, 20] m (0: off)")
+        if not 0.0 <= self.terminal_radius_m <= 20.0 or not 0.0 <= self.terminal_stall_m <= 5.0:
+            raise ValueError("terminal_radius_m must be in [0, 20] m (0: off) and terminal_stall_m in [0, 5] m")
 
 
 @dataclass(frozen=True)

@@ -447,8 +447,9 @@ class Agent:
         own = self.own_ne()
         goals = (self.progress or MissionProgress(self.plan, t_sw)).goals_ne_m
         sub = self.planner.tick(now_s, t_sw, own, peers, goals)
-        if sub is not None and self.cfg.planner.kind == "gatp" and self.cfg.planner.terminal_radius_m > 0:
-            sub = take_near_goal(own, sub, peers, goals, self.cfg.planner.terminal_radius_m)
+        pc = self.cfg.planner
+        if sub is not None and pc.kind == "gatp" and pc.terminal_radius_m > 0:
+            sub = take_near_goal(own, sub, peers, goals, pc.terminal_radius_m, pc.terminal_stall_m, COVERAGE_M)
         if self.session.phase is not Phase.FLYING or self.held_by_command:
             return
         if self.progress is None:

@@ -282,7 +282,9 @@ def _security_study(tasks: list[str], args, keep: Path | None) -> int:
                       "cpu_pct": paired_relative_increase(side(False, lambda r: r["cpu_pct_of_machine"]),
                                                           side(True, lambda r: r["cpu_pct_of_machine"]))}
         lines.append(f"\n{task}, secured against plain, paired by seed: coverage time "
-                     f"{_pct_ci(pair[task]['coverage_time_pct'])}, CPU {_pct_ci(pair[task]['cpu_pct'])}")
+                     f"{_pct_ci(pair[task]['coverage_time_pct'])}, CPU {_pct_ci(pair[task]['cpu_pct'])}"
+                     + (f" (only {args.runs} pairs: a bootstrap CI on so few understates the spread)"
+                        if args.runs < 10 else ""))
     table = "\n".join(lines)
     name = args.name or "swarm_security"
     out = write_results(args.out, name, {"runs": rows, "summary": summary, "paired": pair, "settings": vars(args)},

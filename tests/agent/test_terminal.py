@@ -38,3 +38,23 @@ def test_two_robots_never_both_take_one_goal_and_each_keeps_its_own():
     assert np.array_equal(out[1], subs[1])  # the other keeps its subgoal (no other goal within 1 m)
     assert np.array_equal(out[2], GOALS[1])
     assert np.array_equal(swarm_terminal(pos, subs, GOALS, 0.0), subs)
+
+
+def test_an_idle_robot_on_no_goal_takes_the_uncovered_goal_its_matching_gives_it():
+    """The planner leaves it standing (subgoal on itself) 4 m from any goal, with goal 2 beyond what it observes:
+    it goes there; a robot standing on a goal stays; a robot the planner moves is left to the planner."""
+    own = np.array([4.0, 3.0])
+    peers = {2: np.array([0.05, 0.0]), 3: np.array([5.0, 0.1])}  # on goals 0 and 1
+    assert np.array_equal(take_near_goal(own, own.copy(), peers, GOALS, 0.5), GOALS[2])
+    moving = own + [1.0, 0.0]
+    assert take_near_goal(own, moving, peers, GOALS, 0.5) is moving
+    on_goal = np.array([5.1, 0.0])
+    assert np.array_equal(take_near_goal(on_goal, on_goal, {2: np.array([0.0, 0.0])}, GOALS, 0.5), GOALS[1])
+    assert take_near_goal(own, own, peers, GOALS, 0.0) is own  # off: the paper's planner
+
+
+def test_two_idle_robots_agree_on_who_takes_which_uncovered_goal():
+    pos = np.array([[9.0, 3.0], [4.0, 3.0], [0.0, 0.1]])  # two idle, one on goal 0
+    out = swarm_terminal(pos, pos.copy(), GOALS, 0.5)
+    assert np.array_equal(out[0], GOALS[2]) and np.array_equal(out[1], GOALS[1])  # nearest pairs first
+    assert np.array_equal(out[2], GOALS[0])
