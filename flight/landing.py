@@ -82,6 +82,11 @@ class LandingConfig:
     # thrust it is passed within a tenth of a second
     fall_speed_mps: float = 0.8
     px4_confirm_s: float = 6.0  # PX4 must report ON_GROUND this long after contact, else PX4 Land
+    # a crawl lasting this much longer than its plan needs from its start to its floor found no contact: the last
+    # resort (PX4's Land). The floor test alone could not end it on the ground: the leash keeps the reference just
+    # below an estimate that no longer descends, so a vehicle standing on the ground with its contact missed stayed
+    # armed at crawl thrust for good (a 10-vehicle run on a loaded host, 2026-12-24: 70 s, until it was killed)
+    crawl_overtime_s: float = 12.0
     disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
     handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
     crawl_tilt_max_deg: float = 15.0  # the crawl's tilt bound: it makes way sideways gently, never at 30 deg
@@ -115,6 +120,8 @@ class LandingConfig:
         if not 0.0 <= self.idle_thrust_norm <= PX4_MANTHR_MIN_DEFAULT:
             raise ValueError(f"landing.idle_thrust_norm must be in [0, {PX4_MANTHR_MIN_DEFAULT}] "
                              "(PX4's land detector needs thrust <= MPC_MANTHR_MIN + 0.01)")
+        if not 1.0 <= self.crawl_overtime_s <= 120.0:
+            raise ValueError("landing.crawl_overtime_s must be in [1, 120] s")
         if self.vertical_budget_m < 0 or self.crawl_margin_m <= 0 or self.floor_margin_m <= 0:
             raise ValueError("landing: vertical_budget_m >= 0, crawl_margin_m > 0 and floor_margin_m > 0")
         if not 0.0 < self.contact_thrust_ratio <= 0.7 or not 0.3 <= self.contact_s <= 5.0 \

@@ -77,6 +77,7 @@ class LandingProgress:
     contact_thrust_norm: float = 0.0
     disarm_sent_s: float = -math.inf
     blind: bool = False  # after a position fault: nothing the estimate says is used
+    crawl_deadline_s: float = math.inf  # no contact by then: the last resort (LandingConfig.crawl_overtime_s)
 
 
 @dataclass(frozen=True)
@@ -278,9 +279,11 @@ class FlightSession:
         st = self.link.state
         lc = self.cfg.landing
         ground = self._ground_z_now()
-        crawl = Crawl.plan(now_s, st.pos_ned_m, float(st.vel_ned_mps[2]), lc.crawl_speed_mps, lc.floor_z(ground))
+        floor = lc.floor_z(ground)
+        crawl = Crawl.plan(now_s, st.pos_ned_m, float(st.vel_ned_mps[2]), lc.crawl_speed_mps, floor)
         self.ctrl.set_reference(crawl)
-        self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl)
+        deadline = now_s + max(floor - float(st.pos_ned_m[2]), 0.0) / lc.crawl_speed_mps + lc.crawl_overtime_s
+        self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl, crawl_deadline_s=deadline)
         self._touchdown.reset()
         self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
                                       "the vehicle (the estimated height is not trusted)")
@@ -515,15 +518,19 @@ class FlightSession:
                                               or now_s >= self.ctrl.reference.end_s):
             self._start_crawl(now_s)
             return []
-        if L.stage is LandStage.CRAWL and L.crawl is not None and L.crawl.reached_floor(now_s) and \
-                st.pos_ned_m[2] >= L.crawl.floor_z_ned_m - 0.1:
-            # below every ground the budget allows and still not supported: hover, then PX4's Land
+        at_floor = L.stage is LandStage.CRAWL and L.crawl is not None and L.crawl.reached_floor(now_s) and \
+            st.pos_ned_m[2] >= L.crawl.floor_z_ned_m - 0.1
+        overtime = L.stage is LandStage.CRAWL and now_s >= L.crawl_deadline_s
+        if at_floor or overtime:
+            # below every ground the budget allows, or crawling far longer than the way down takes, and still not
+            # found supported: hover, then PX4's Land (which lands and disarms by its own detector)
             self._landing = LandingProgress(LandStage.HANDOVER)
             v = st.vel_ned_mps
             self.ctrl.set_subgoal(st.pos_ned_m + v * np.linalg.norm(v) / (2 * self.ctrl.cfg.brake_mps2), now_s,
                                   st.state_vector())
-            self._event(now_s, "landing", "no ground contact down to the floor of the crawl: braking to a hover "
-                                          "to hand over to PX4's Land")
+            why = "down to the floor of the crawl" if at_floor else \
+                f"after crawling {lc.crawl_overtime_s:g} s longer than the way to its floor takes"
+            self._event(now_s, "landing", f"no ground contact {why}: braking to a hover to hand over to PX4's Land")
             return []
         if L.stage is LandStage.HANDOVER:
             return self._maybe_hand_over(now_s, neighbours, swarm_now_s)

@@ -193,6 +193,22 @@ def test_no_contact_down_to_the_floor_hands_over_to_px4_land_from_a_hover(nmpc):
     assert any("last resort" in e.text for e in s.take_events())
 
 
+def test_a_crawl_whose_contact_is_never_found_hands_over_to_px4_land_in_bounded_time(nmpc):
+    """The vehicle stands on the ground and the contact test never fires (as on a loaded host, 2026-12-24: armed at
+    crawl thrust for 70 s until killed). The leash keeps the crawl's reference just below the estimate, so its floor
+    is never reached; the crawl's time bound ends it: PX4's Land takes the vehicle and disarms it."""
+    h, s = fly(nmpc, realism=False)
+    s._touchdown.update = lambda *a, **k: False  # the contact missed, whatever the vehicle does
+    life = request_land(h, s)
+    lc = s.cfg.landing
+    bound_s = (2.0 + lc.vertical_budget_m + lc.floor_margin_m) / lc.crawl_speed_mps + lc.crawl_overtime_s + 10.0
+    assert h.run_for(bound_s, lambda: s.phase is Phase.EXTERNAL), (s.phase, s.landing_stage)
+    assert run_lifecycle(h, life, 40.0)
+    texts = [e.text for e in s.take_events()]
+    assert any("longer than the way to its floor takes" in t for t in texts), texts
+    assert any("last resort" in t for t in texts), texts
+
+
 def test_stop_before_the_link_is_up_ends_at_once(nmpc):
     h = harness(realism=False)
     life = FlightLifecycle(h.sessions[0], exit_when_landed=False)
