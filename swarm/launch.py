@@ -426,9 +426,9 @@ class _Feeds:
     the beacons."""
 
     def __init__(self, bus, swarm: str, on_estimate: bool) -> None:
-        from transport import keys
+        from transport import keys, wire
 
-        self.keys = keys
+        self.keys, self.wire = keys, wire  # imported once, not in every 50 ms loop
         self.status = bus.subscribe(keys.all_of(swarm, "status"), capacity=4096)
         self.debug_sub = bus.subscribe(keys.all_of(swarm, "debug"), capacity=1024)
         self.truth = bus.subscribe(keys.all_of(swarm, "truth"), capacity=64)
@@ -438,25 +438,23 @@ class _Feeds:
         self.debug: dict = {}  # vehicle id -> its latest Debug record (the view's subgoals, paths and graph)
 
     def _records(self, sub, kind):
-        from transport.wire import WireError, decode
-
+        w = self.wire
         for key, payload in sub.drain():
             try:
-                yield decode(payload, expected=kind, key_id=self.keys.parse(key)[2])
-            except (WireError, ValueError):
+                yield w.decode(payload, expected=kind, key_id=self.keys.parse(key)[2])
+            except (w.WireError, ValueError):
                 continue
 
     def drain(self, mon: MissionMonitor, view) -> None:
-        from transport.wire import Beacon, Debug, Status
-
-        for st in self._records(self.status, Status):
+        w = self.wire
+        for st in self._records(self.status, w.Status):
             before = mon.statuses.get(st.vehicle_id, {}).get("phase")
             mon.on_status(st.vehicle_id, {"state": st.state, **st.info})
             after = st.info.get("phase")
             if view is not None and after != before:
                 view.event(f"vehicle {st.vehicle_id}: {before or 'unheard'} -> {after}",
                            warning=after in ("external", "failsafe"))
-        for d in self._records(self.debug_sub, Debug):
+        for d in self._records(self.debug_sub, w.Debug):
             self.debug[d.vehicle_id] = d
         for _key, payload in self.truth.drain():
             try:
@@ -466,7 +464,7 @@ class _Feeds:
             # every host's simulator publishes its share; the swarm is the union (by vehicle index)
             mon.on_truth([(st.vehicle_id, st.pos_ned_m) for st in states])
         if self.beacon is not None:
-            for bcn in self._records(self.beacon, Beacon):
+            for bcn in self._records(self.beacon, w.Beacon):
                 mon.on_estimate(bcn.vehicle_id, bcn.pos_ned_m)
 
     def close(self) -> None:

@@ -120,15 +120,20 @@ def test_a_stage_is_not_covered_by_a_vehicle_flying_over_its_goal():
 
 
 class ShortPlanner(HungarianPlanner):
-    """Subgoals that stop 0.15 m short of the assigned goal, inside c, as a learned planner's may."""
+    """Subgoals that stop ``short_m`` short of the assigned goal once it is within reach, as a learned planner's
+    may: 0.15 m (inside c) or, outside c, the end-game stall."""
+
+    def __init__(self, *args, short_m: float = 0.15, within_m: float = 0.2) -> None:
+        super().__init__(*args)
+        self.short_m, self.within_m = short_m, within_m
 
     def tick(self, now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m):
         sub = super().tick(now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m)
         if sub is None:
             return None
         goal = goals_ne_m[np.argmin(np.linalg.norm(goals_ne_m - sub, axis=1))]
-        short = goal - 0.15 * (goal - own_ne_m) / max(np.linalg.norm(goal - own_ne_m), 1e-9)
-        return short if np.linalg.norm(sub - goal) < 0.2 else sub
+        short = goal - self.short_m * (goal - own_ne_m) / max(np.linalg.norm(goal - own_ne_m), 1e-9)
+        return short if np.linalg.norm(sub - goal) < self.within_m else sub
 
 
 def test_a_complete_mission_holds_on_the_goals_not_short_of_them():
@@ -150,24 +155,13 @@ def test_a_complete_mission_holds_on_the_goals_not_short_of_them():
     assert np.linalg.norm(lp.fl.world.truth.pos_ned_m[:, :2] - [[11, 5], [11, 9]], axis=1).max() < 0.1
 
 
-class StallPlanner(HungarianPlanner):
-    """Subgoals 0.6 m short of the assigned goal, outside c: the learned planner's end-game stall."""
-
-    def tick(self, now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m):
-        sub = super().tick(now_s, t_swarm_s, own_ne_m, peers_ne_m, goals_ne_m)
-        if sub is None:
-            return None
-        goal = goals_ne_m[np.argmin(np.linalg.norm(goals_ne_m - sub, axis=1))]
-        away = (own_ne_m - goal) / max(np.linalg.norm(own_ne_m - goal), 1e-9)
-        return goal + 0.6 * away if np.linalg.norm(sub - goal) < 0.7 else sub
-
-
 def test_the_terminal_rule_takes_the_goal_a_stalled_planner_stops_short_of():
     """planner.terminal_radius_m (agent/terminal.py): each daemon, 0.6 m short of the goal no neighbour is nearer to,
     flies onto it and the mission completes; without the rule the stalled subgoals could never cover."""
     lp = AgentLoop([(5.0, 5.0), (5.0, 9.0)], config={"planner.kind": "gatp", "planner.terminal_radius_m": 1.0})
     for i, a in enumerate(lp.agents):
-        a.planner = StallPlanner(i + 1, a.cfg.planner.period_s, a.cfg.planner.spatial_horizon_m)
+        a.planner = ShortPlanner(i + 1, a.cfg.planner.period_s, a.cfg.planner.spatial_horizon_m, short_m=0.6,
+                                 within_m=0.7)  # outside c: the learned planner's end-game stall
     lp.mission([(8.0, 5.0), (8.0, 9.0)], time_limit_s=30.0)
     assert lp.run(40.0, until=lambda: all(a.mission_done for a in lp.agents))
     assert [a.report.outcome for a in lp.agents] == ["complete", "complete"]
