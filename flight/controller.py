@@ -186,6 +186,7 @@ class FlightController:
         self._offset = np.zeros(3)
         self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
         self._descend_int = 0.0
+        self._descend_last_s: float | None = None
         self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
         self._static = (np.zeros((0, 3)), np.zeros(0))  # static obstacles' centres and radii (keep_out)
         self._held_radius: dict[int, tuple[float, float]] = {}  # vehicle id -> (radius, at now_s): the peak hold
@@ -218,6 +219,7 @@ class FlightController:
         self.last = None
         self._last_tick_s = None
         self._brake_hold = None
+        self._descend_int, self._descend_last_s = 0.0, None
         self._offset = np.zeros(3)
         self._held_radius = {}
 
@@ -436,7 +438,7 @@ class FlightController:
         elif rung is Rung.HOLD:
             sp = self._level(rung, solve_s, x)  # not sent: the session commands PX4 Hold
         else:
-            sp = self._brake(x, nb_pos, nb_vel, rung, solve_s, descend=rung is Rung.LANDING)
+            sp = self._brake(x, nb_pos, nb_vel, rung, solve_s, descend=rung is Rung.LANDING, now_s=now_s)
         sp = self.limit_sink(sp, x)
         if not sp.solved:
             self.stats["fallback_ticks"] += 1
@@ -467,7 +469,8 @@ class FlightController:
                 self._event(ev.t_s, "ladder", f"{ev.old.value} -> {ev.new.value}: {ev.reason}")
             rung = Rung.BRAKING if rung in (Rung.NOMINAL, Rung.SHIFTED) else rung
             x = np.array(state_vec, dtype=float)
-            sp = self.limit_sink(self._brake(x, *self._last_neighbours, rung, 0.0, descend=rung is Rung.LANDING), x)
+            sp = self.limit_sink(self._brake(x, *self._last_neighbours, rung, 0.0, descend=rung is Rung.LANDING,
+                                             now_s=now_s), x)
             vals = [*sp.q_nb, float(sp.thrust_norm)]
             if all(map(math.isfinite, vals)) and 0.0 <= sp.thrust_norm <= 1.0:
                 self._last_thrust_n = sp.thrust_norm / self.hover_norm * self.af.mass_kg * self.af.gravity_mps2
@@ -604,7 +607,7 @@ class FlightController:
                         solve_s)
 
     def _brake(self, x: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray, rung: Rung, solve_s: float, *,
-               descend: bool) -> Setpoint:
+               descend: bool, now_s: float) -> Setpoint:
         """Analytic fallback: stop, keep away from every neighbour (full responsibility), optionally descend."""
         cfg = self.cfg
         p, v = x[POS], x[VEL]
@@ -612,18 +615,27 @@ class FlightController:
             self._brake_hold = p + v * np.linalg.norm(v) / (2 * cfg.brake_mps2)
         a = 2.0 * (self._brake_hold - p) - 3.0 * v
         if descend:
-            # speed loop with an integral, as PX4's: on the ground the thrust keeps falling (the landing's
-            # touchdown detector needs thrust at most half of hover with the vehicle not sinking fast: the
-            # integral's bound lets the command reach 6.4 m/s^2 down, 0.35 x hover; at 0.5 it stopped at 0.65)
+            # speed loop with an integral, as PX4's, critically damped (3 s^-1, 2.25 s^-2: at 2 and 6 the descent
+            # swung between 0.3 m/s up and 0.8 m/s down in gusts at 25 Hz and touched the ground at up to 0.9 m/s).
+            # Integrated over the time that passed, not the configured period: a loaded host skips slots, and at
+            # 1/rate_hz a tick the thrust on the ground fell so slowly that the contact was never found (2026-12-24)
             err = self.descend_speed_mps - v[2]
-            self._descend_int = float(np.clip(self._descend_int + err / cfg.rate_hz, -0.5, 1.0))
-            a[2] = 2.0 * err + 6.0 * self._descend_int
+            last = self._descend_last_s
+            dt = 1.0 / cfg.rate_hz if last is None else min(max(now_s - last, 0.0), 0.2)
+            self._descend_last_s = now_s
+            self._descend_int = float(np.clip(self._descend_int + err * dt, -0.5, 1.0))
+            a[2] = 3.0 * err + 2.25 * self._descend_int
         else:
-            self._descend_int = 0.0
+            self._descend_int, self._descend_last_s = 0.0, None
         # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
         a_max = self.tilt_accel_max_mps2
         a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
-        return self.accel_setpoint(a, v, quat.to_euler(x[QUAT])[2], rung, solve_s)
+        # a descent meets the disturbance the observer sees, as the NMPC does (gusts, a hover thrust that is not
+        # the configured one), and on the ground the ground's support, which then takes the thrust down to what
+        # the touchdown detector needs; ignoring it, the ladder's landing in the realism profile's gusts touched
+        # down at up to 0.9 m/s (docs/flight.md#ladder-landing)
+        d = np.array(self.observer.d_hat, dtype=float) if descend else None
+        return self.accel_setpoint(a, v, quat.to_euler(x[QUAT])[2], rung, solve_s, d)
 
     @property
     def tilt_accel_max_mps2(self) -> float:

@@ -160,16 +160,39 @@ class TouchdownDetector:
     def __init__(self, cfg: LandingConfig) -> None:
         self.cfg = cfg
         self._since_s: float | None = None
+        # which test failed, ticks by test, and the last failure: a landing that never finds its contact says why
+        self.failed_ticks = {"no descent": 0, "sinking": 0, "thrust": 0}
+        self._last_fail: tuple[str, float, float, float, float] | None = None
 
     def reset(self) -> None:
         self._since_s = None
+        self.failed_ticks = dict.fromkeys(self.failed_ticks, 0)
+        self._last_fail = None
+
+    def why_not(self) -> str:
+        """The contact test's failures since the last reset (the crawl's start), for the event that gives up."""
+        counts = ", ".join(f"{k} {n}" for k, n in self.failed_ticks.items() if n)
+        if self._last_fail is None:
+            return "the test never failed"
+        kind, t, v, thrust, hover = self._last_fail
+        r = self.cfg.contact_thrust_ratio
+        return (f"ticks failing it: {counts}; the last at t={t:.2f} s ({kind}: v_down {v:+.2f} m/s, thrust "
+                f"{thrust:.2f}, {r:g} x hover = {r * hover:.2f})")
 
     def update(self, now_s: float, v_down_mps: float, thrust_norm: float, hover_norm: float,
                descending: bool) -> bool:
         c = self.cfg
-        held = (descending and math.isfinite(v_down_mps) and abs(v_down_mps) < c.fall_speed_mps
-                and thrust_norm <= c.contact_thrust_ratio * hover_norm)
-        if not held:
+        if not descending:
+            kind = "no descent"
+        elif not (math.isfinite(v_down_mps) and abs(v_down_mps) < c.fall_speed_mps):
+            kind = "sinking"
+        elif thrust_norm > c.contact_thrust_ratio * hover_norm:
+            kind = "thrust"
+        else:
+            kind = ""
+        if kind:
+            self.failed_ticks[kind] += 1
+            self._last_fail = (kind, now_s, v_down_mps, thrust_norm, hover_norm)
             self._since_s = None
             return False
         if self._since_s is None:

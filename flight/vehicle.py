@@ -530,7 +530,8 @@ class FlightSession:
                                   st.state_vector())
             why = "down to the floor of the crawl" if at_floor else \
                 f"after crawling {lc.crawl_overtime_s:g} s longer than the way to its floor takes"
-            self._event(now_s, "landing", f"no ground contact {why}: braking to a hover to hand over to PX4's Land")
+            self._event(now_s, "landing", f"no ground contact {why} ({self._touchdown.why_not()}): braking to a "
+                                          f"hover to hand over to PX4's Land")
             return []
         if L.stage is LandStage.HANDOVER:
             return self._maybe_hand_over(now_s, neighbours, swarm_now_s)

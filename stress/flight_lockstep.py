@@ -108,3 +108,65 @@ class LoopbackFlight:
     def goto(self, targets_ned_m) -> None:
         for s, t in zip(self.sessions, targets_ned_m):
             s.goto(self.now_s, t)
+
+
+LADDER_PORTS = {"bind_base_port": 33200, "send_base_port": 33250, "feed.base_port": 33300}
+
+
+@dataclass(frozen=True)
+class LadderLanding:
+    """One landing flown by the failure ladder alone (``ladder_landing``)."""
+
+    seed: int
+    end: str  # the session's phase at the end: landed, external (PX4 took it), or where it stood at the timeout
+    to_disarm_s: float  # from the first failed solve
+    armed: bool
+    touchdown_max_mps: float  # the largest true speed, every axis, over every ground contact
+    v_down_mps: float | None  # at the first contact, truth
+    v_horizontal_mps: float | None
+    texts: tuple[str, ...]  # the session's events from the first failure on
+
+    @property
+    def contact_found(self) -> bool:
+        return any(t.startswith("ground contact") for t in self.texts)
+
+    @property
+    def px4_land(self) -> bool:
+        return any("PX4's Land" in t for t in self.texts)
+
+    def record(self) -> dict:
+        return {"seed": self.seed, "end": self.end, "to_disarm_s": round(self.to_disarm_s, 2), "armed": self.armed,
+                "contact_found": self.contact_found, "px4_land": self.px4_land,
+                "touchdown_max_mps": round(self.touchdown_max_mps, 3),
+                "v_down_mps": None if self.v_down_mps is None else round(self.v_down_mps, 3),
+                "v_horizontal_mps": None if self.v_horizontal_mps is None else round(self.v_horizontal_mps, 3)}
+
+
+def ladder_landing(seed: int, rate_hz: float, estimator: str = "mocap", skip_slots: int = 0,
+                   timeout_s: float = 60.0) -> LadderLanding:
+    """One vehicle, realism on (gusts), hovering at 2 m; then every solve fails: shifted, braking for
+    ``ladder.brake_s``, and the LANDING rung's braking descent down to the landing's contact test and disarm.
+    ``skip_slots``: the session ticks once every ``skip_slots + 1`` slots of ``rate_hz`` (a loaded host that skips
+    slots), its controller still configured for ``rate_hz``."""
+    from sim.config import load_sim_config
+    cfg = load_sim_config(vehicles=1, **LADDER_PORTS, **{"realism.enabled": True, "realism.seed": seed,
+                                                          "realism.estimator": estimator})
+    h = LoopbackFlight(cfg, ControllerConfig(rate_hz=rate_hz), tick_hz=rate_hz / (1 + skip_slots))
+    s = h.sessions[0]
+    if not h.takeoff(2.0):
+        raise RuntimeError(f"ladder_landing: seed {seed} did not take off")
+    h.run_for(2.0)
+    s.take_events()
+    s.ctrl.inject_failures = 10 ** 9
+    t0, first = h.now_s, []
+    truth = h.world.truth
+    while h.now_s - t0 < timeout_s and s.phase not in (Phase.LANDED, Phase.EXTERNAL):
+        v0, was_down = truth.vel_ned_mps[0].copy(), bool(truth.on_ground[0])
+        h.step()
+        if not first and not was_down and truth.on_ground[0]:
+            first.append(v0)
+    return LadderLanding(seed, s.phase.value, h.now_s - t0, bool(h.world.commanders[0].armed),
+                         float(h.world.max_touchdown_speed_mps[0]),
+                         float(first[0][2]) if first else None,
+                         float(np.linalg.norm(first[0][:2])) if first else None,
+                         tuple(e.text for e in s.take_events()))

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from flight.ladder import LadderConfig
 from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector
 from flight.lifecycle import FlightLifecycle
 from flight.link import LandedState
@@ -13,7 +14,7 @@ from flight.neighbours import NeighbourMode
 from flight.vehicle import FlightSession, Phase
 from sim.commander import TEMPORARILY_REJECTED, NavState
 from sim.config import load_sim_config
-from stress.flight_lockstep import LoopbackFlight
+from stress.flight_lockstep import LoopbackFlight, ladder_landing
 
 PORTS = {"bind_base_port": 33200, "send_base_port": 33250, "feed.base_port": 33300}
 
@@ -209,6 +210,31 @@ def test_a_crawl_whose_contact_is_never_found_hands_over_to_px4_land_in_bounded_
     assert any("last resort" in t for t in texts), texts
 
 
+@pytest.mark.parametrize("seed", [2, 3])
+def test_the_ladders_landing_touches_down_under_half_a_metre_per_second_in_gusts(seed):
+    """At 25 Hz the LANDING rung's speed loop (gains 2 and 6, no disturbance term) swung between 0.3 m/s up and
+    0.8 m/s down in gusts and touched the ground at 0.56 and 0.89 m/s on these seeds; now it meets the observer's
+    disturbance and is damped (0.39, 0.34). Its contact is found by the landing itself, and PX4 lands and disarms."""
+    r = ladder_landing(seed, 25.0)
+    assert r.end == Phase.LANDED.value and not r.armed, (r.end, r.texts[-5:])
+    assert r.contact_found and not r.px4_land
+    assert r.touchdown_max_mps <= 0.5, r.record()
+
+
+def test_the_ladders_landing_finds_the_ground_when_the_host_skips_slots():
+    """A loaded host skips three slots in four (the controller configured for 100 Hz, ticking at 25): the descent's
+    integral ran per tick, not per second, so on the ground the thrust fell four times too slowly, the contact was
+    never found and the crawl's time bound handed the vehicle to PX4's Land (as in a loaded CI run, 2026-12-24).
+    Integrated over the time that passed, the ground is found within seconds and our own landing ends it (22 s
+    after the fault began, against 38 s before)."""
+    r = ladder_landing(2, 100.0, skip_slots=3)
+    assert r.end == Phase.LANDED.value and not r.armed, (r.end, r.texts[-5:])
+    assert r.contact_found and not r.px4_land
+    # the ladder's way to its landing rung, the descent from 2 m at the crawl's speed, and 10 s on the ground
+    bound_s = LadderConfig().brake_s + 2.0 / LandingConfig().crawl_speed_mps + 10.0
+    assert r.to_disarm_s <= bound_s, (r.to_disarm_s, bound_s)
+
+
 def test_stop_before_the_link_is_up_ends_at_once(nmpc):
     h = harness(realism=False)
     life = FlightLifecycle(h.sessions[0], exit_when_landed=False)
@@ -233,6 +259,13 @@ def test_touchdown_detector_needs_descent_low_thrust_and_no_sinking():
     for k in range(150):  # free air at that thrust: sinking past fall_speed within a tenth of a second
         t += 0.01
         assert not d.update(t, 0.2 + 4.9 * 0.01 * k - 0.4, 0.2, 0.49, True)  # even with the estimate 0.4 m/s low
+    # what failed, by test, since the reset: the event that gives up on the contact says it
+    assert d.failed_ticks["sinking"] > 100 and d.failed_ticks["thrust"] == d.failed_ticks["no descent"] == 0
+    assert "sinking" in d.why_not() and "thrust 0.20" in d.why_not()
+    d.reset()
+    assert d.why_not() == "the test never failed"
+    assert not d.update(t + 0.01, 0.0, 0.42, 0.49, True)
+    assert d.failed_ticks["thrust"] == 1 and "0.6 x hover = 0.29" in d.why_not()
 
 
 def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
