@@ -197,6 +197,8 @@ class ControlSection:
     # riccati: swarmd's own IPM in one C call; direct: hpipm in one C call; casadi: CasADi's conic
     qp_interface: Literal["riccati", "direct", "casadi"] = "riccati"
     fence_margin_m: float = 2.0  # the geofence is the mission area plus this
+    # time every tick's stages on the CPU clock (flight/profile.py; swarmd bench tick): the summary's tick_profile
+    profile_ticks: bool = False
     # the NMPC this section asks for (everything else at NmpcConfig's defaults): the controller flies this object
     nmpc: NmpcConfig = _derived()
 

@@ -750,7 +750,7 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
             return agent.neighbours.latest()
 
     runner = VehicleRunner(cfg.link.connect, session, neighbours=_Nbrs(), rate_hz=cfg.control.rate_hz,
-                           swarm_clock=clock)
+                           swarm_clock=clock, profile=cfg.control.profile_ticks)
     view = _open_view(cfg)
     life = FlightLifecycle(session, exit_when_landed=False)
     state = {"ready_sent": False, "next_wd": 0.0, "took_control": False, "reload": False, "reloading": None,

@@ -40,6 +40,7 @@ class SwarmFlight:
     rate_hz: float = 100.0
     nodes: int | None = None
     qp_interface: str = DEFAULT_QP_INTERFACE
+    profile_ticks: bool = False  # swarmd fly --profile-ticks: each report's tick_profile
 
 
 def antipodal(n: int, radius_m: float = 4.0, center_ne_m=(5.0, 5.0)) -> SwarmFlight:
@@ -83,6 +84,8 @@ def fly_swarm(flight: SwarmFlight, ports: dict, out_dir: Path, *, sample_hz: flo
             if flight.nodes:
                 args += ["--nodes", str(flight.nodes)]
             args += ["--qp-interface", flight.qp_interface]
+            if flight.profile_ticks:
+                args += ["--profile-ticks"]
             log = open(out_dir / f"vehicle{i}.log", "w")
             procs.append(subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env,
                                           start_new_session=True))

@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mavlink-key", default=None, metavar="FILE",
                    help="sign the link with the vehicle's MAVLink 2 key in FILE, and take only signed frames from it")
     p.add_argument("--summary", default=None, help="write a JSON report here at exit")
+    p.add_argument("--profile-ticks", action="store_true",
+                   help="time every tick's stages on the CPU clock; the summary's tick_profile (flight/profile.py)")
     p.add_argument("--quiet", action="store_true", help="no live display")
     return p
 
@@ -134,7 +136,7 @@ async def _fly(args, url, origin, goto, fence) -> int:
     feed = None
     if args.feed_port:
         feed_transport, feed = await TruthFeedReceiver.open(args.sysid - 1, "127.0.0.1", args.feed_port)
-    runner = VehicleRunner(url, session, neighbours=feed, rate_hz=args.rate_hz)
+    runner = VehicleRunner(url, session, neighbours=feed, rate_hz=args.rate_hz, profile=args.profile_ticks)
     life = FlightLifecycle(session, exit_when_landed=True)
 
     report = {"events": [], "reached_s": None, "takeoff_s": None, "goal_ned_m": None}

@@ -20,6 +20,7 @@ from flight.ladder import FailureLadder, LadderConfig, Rung
 from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.nmpc import LANDING_RAMP_MPS2, EcbfNmpc, NmpcConfig, NmpcResult
+from flight.profile import NO_PROFILE
 from flight.reference import MinJerk
 from flight.safety import SafetyConfig, design, keep_out, right_hand_offset, safety_set
 
@@ -165,6 +166,7 @@ class FlightController:
                  nmpc: EcbfNmpc | None = None, compile: bool = True) -> None:
         self.cfg = cfg
         self.af = airframe
+        self.prof = NO_PROFILE  # flight.profile: the runner's, when it profiles (swarmd bench tick)
         self.nmpc = nmpc or EcbfNmpc(airframe, cfg.nmpc, compile=compile)
         self.ecbf = design(cfg.safety, v_max_mps=cfg.v_max_mps, horizon_s=cfg.nmpc.horizon_s,
                            tilt_max_deg=cfg.nmpc.tilt_max_deg, control_period_s=1.0 / cfg.rate_hz)
@@ -396,9 +398,12 @@ class FlightController:
             x[VEL] = self.observer.v_hat  # the observer's velocity: the model-based filter of a noisy estimate
         if self.reference is None:
             self.reference = MinJerk.hold(now_s, x[POS])
+        prof = self.prof
+        prof.mark("state")
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
         self._last_neighbours = (nb_pos, nb_vel)
         self.update_pace(slots, elapsed)
+        prof.mark("neighbours")
         solved, result, solve_s = False, None, 0.0
         can_solve = self.ladder.rung is not Rung.HOLD and age <= cfg.ladder.stale_s
         late = budget_s <= 0.0
@@ -416,6 +421,7 @@ class FlightController:
                 solved = False
         elif can_solve and late:
             self.stats["overruns"] += 1
+        prof.mark("nmpc")
         # a tick that sheds its solve while braking attempted nothing: it neither fails nor breaks the run of
         # good solves that brings the vehicle back (with it counted as a failure, braking could never recover)
         attempted = can_solve and not (shed and not late)

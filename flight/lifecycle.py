@@ -158,4 +158,5 @@ def flight_report(runner: VehicleRunner, lifecycle: FlightLifecycle) -> dict:
             "link_signed": bool(s.link.cfg.signing_key_hex),
             "link_signing_refused": {k: s.link.counters[k] for k in SIGNING_REFUSALS},
             "controller": dict(ctrl.stats, failed_by_status=dict(ctrl.failed_by_status)),
-            "solver": ctrl.nmpc.how}
+            "solver": ctrl.nmpc.how,
+            **({"tick_profile": runner.profile.as_dict()} if runner.profile.enabled else {})}

@@ -21,6 +21,7 @@ import numpy as np
 from flight.counting import worth_logging
 from flight.io import LinkUrl, MavTransport
 from flight.neighbours import NeighbourSource, NeighbourState
+from flight.profile import NO_PROFILE, TickProfile
 from flight.vehicle import FlightSession
 
 log = logging.getLogger("swarmd.runner")
@@ -75,7 +76,8 @@ async def _sleep_until(t_s: float) -> None:
 
 class VehicleRunner:
     def __init__(self, url: str | LinkUrl, session: FlightSession, *, neighbours: NeighbourSource | None = None,
-                 rate_hz: float = 100.0, swarm_clock: Callable[[], float] = time.time) -> None:
+                 rate_hz: float = 100.0, swarm_clock: Callable[[], float] = time.time,
+                 profile: bool = False) -> None:
         self.url = url if isinstance(url, LinkUrl) else LinkUrl.parse(url)
         self.session = session
         self.neighbours = neighbours or NoNeighbours()
@@ -86,8 +88,16 @@ class VehicleRunner:
         self.on_tick: Callable[[float], None] | None = None  # after each tick (commands, display)
         # between ticks: await idle(t) returns by monotonic time t (a daemon serves its planner meanwhile)
         self.idle: Callable[[float], Awaitable[None]] = _sleep_until
+        # where each tick's CPU goes (flight/profile.py): off unless asked for (swarmd bench tick)
+        self.profile = TickProfile() if profile else NO_PROFILE
+        session.prof = session.ctrl.prof = self.profile
 
     def _on_bytes(self, data: bytes, now_s: float) -> None:
+        if self.profile.enabled:
+            t0 = time.thread_time()
+            self.session.receive(data, now_s, stream=self.transport.stream)
+            self.profile.add("mavlink_in", time.thread_time() - t0)
+            return
         self.session.receive(data, now_s, stream=self.transport.stream)
 
     def send(self, packets: list[bytes]) -> None:
@@ -102,6 +112,7 @@ class VehicleRunner:
                 now = time.monotonic()
                 if now < next_slot:
                     await self.idle(next_slot)
+                    self.profile.mark("between_ticks")
                     continue
                 late_slots = int((now - next_slot) / self.period_s)
                 if late_slots:
@@ -119,15 +130,21 @@ class VehicleRunner:
                         if worth_logging(self.stats.hook_errors):
                             log.exception("vehicle %d: tick hook raised (%d so far): %r",
                                           self.session.link.cfg.sysid, self.stats.hook_errors, e)
+                self.profile.mark("daemon_hook")
                 await asyncio.sleep(0)  # let received datagrams in before the next slot
+                self.profile.mark("between_ticks")
         finally:
             self.transport.close()
 
     def _tick(self, now: float, slot_end: float) -> None:
         ses = self.session
         before = ses.on_time_ticks + ses.fallback_ticks
+        prof = self.profile
+        if prof.enabled:
+            prof.start()
         try:
             out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
+            prof.mark("setpoint")
         except Exception as e:  # docs/design.md §9: nothing escapes a control tick (the session's own guard failed)
             self.stats.faults += 1
             self.stats.fallback += 1
@@ -137,6 +154,7 @@ class VehicleRunner:
                               self.stats.faults, e)
             return
         self.send(out)
+        prof.mark("send")
         done = time.monotonic()
         st = self.stats
         st.slots += 1
@@ -144,6 +162,8 @@ class VehicleRunner:
         if ses.on_time_ticks + ses.fallback_ticks == before:
             st.idle += 1
             return
+        if prof.enabled:
+            prof.flying()
         sp = ses.last_setpoint
         st.solve_s.append(sp.solve_s)
         if sp.solved:

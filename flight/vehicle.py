@@ -27,6 +27,7 @@ from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.model import VEL as VEL_SLICE
 from flight.neighbours import NeighbourMode, NeighbourState
 from flight.position_fault import EstimateCheck, PositionFaultConfig, VelocityDescent
+from flight.profile import NO_PROFILE
 from flight.velocity_bias import VelocityBias
 
 M = mavlink
@@ -92,6 +93,7 @@ class FlightSession:
         self.link = link
         self.ctrl = controller
         self.cfg = cfg
+        self.prof = NO_PROFILE  # flight.profile: the runner's, when it profiles (swarmd bench tick)
         self.phase = Phase.BOOT
         self.events: list[SessionEvent] = []
         self.preflight_problems: list[str] = []
@@ -339,6 +341,7 @@ class FlightSession:
         out = self.link.poll(now_s)
         for ev in self.link.events():
             self._on_link_event(ev, now_s)
+        self.prof.mark("link")
         st = self.link.state
         ph = self.phase
         if ph is Phase.PREFLIGHT and (problems := signing_problems(self.link.counters, self.link.params_ready)):

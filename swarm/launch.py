@@ -89,6 +89,7 @@ class LaunchConfig:
     # supervise the daemons as deploy/systemd/swarmd@.service does on a drone (WatchdogSec, Restart=on-failure):
     # 0 off, else the watchdog in s (swarm/supervisor.py, docs/faults.md scenario 12)
     watchdog_s: float = 0.0
+    profile_ticks: bool = False  # control.profile_ticks of every daemon (swarmd bench tick)
 
     def __post_init__(self) -> None:
         if self.watchdog_s:
@@ -867,6 +868,8 @@ def agent_tree(cfg: LaunchConfig, vid: int, i: int) -> dict:
         tree["transport"] = {"multicast_scouting": False, "impair": imp}
     if cfg.qp_interface != DEFAULT_QP_INTERFACE:
         tree["control"] = {"qp_interface": cfg.qp_interface}
+    if cfg.profile_ticks:
+        tree["control"] = {**tree.get("control", {}), "profile_ticks": True}
     if cfg.estimator != "mocap":
         tree["safety"] = {"estimator": cfg.estimator}
     if cfg.join_timeout_s != LaunchConfig.join_timeout_s:

@@ -60,7 +60,7 @@ def _check_swarm(result, n, *, within_s=20.0):
 
 
 def test_one_vehicle_hovers_steps_and_lands_over_udp(ports, tmp_path):
-    fl = SwarmFlight(spawn_ne_m=((0.0, 0.0),), goals_ne_m=((4.0, 0.0),), hold_s=10.0)
+    fl = SwarmFlight(spawn_ne_m=((0.0, 0.0),), goals_ne_m=((4.0, 0.0),), hold_s=10.0, profile_ticks=True)
     r = fly_swarm(fl, ports, tmp_path)
     v = r["vehicles"][0]
     assert r["returncodes"] == [0]
@@ -75,6 +75,12 @@ def test_one_vehicle_hovers_steps_and_lands_over_udp(ports, tmp_path):
     assert np.percentile(hover, 95) <= 0.10  # "2 sigma": 95 % of ground-truth samples within 10 cm
     assert max(r["sim"]["motor_saturation_fraction"]) <= 0.01
     _check_ticks(v["ticks"])
+    # --profile-ticks (swarmd bench tick's source): one row per flying tick, and every tick solves its NMPC
+    prof = v["tick_profile"]
+    assert prof["ticks"] >= v["ticks"]["on_time"] and prof["ticks"] <= v["ticks"]["on_time"] + v["ticks"]["missed"]
+    st = prof["stages"]
+    assert st["nmpc"]["median_us"] > 50.0 and st["mavlink_in"]["median_us"] > 0.0, st
+    assert prof["all_in"]["median_us"] >= sum(s["median_us"] for s in st.values()) * 0.5  # the parts in the whole
 
 
 @pytest.mark.parametrize("n", [2, 4])
