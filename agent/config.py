@@ -23,6 +23,7 @@ from agent.configtree import ConfigError, build, load_toml
 from agent.rounds import DEFAULT_DEADLINE_S, RoundConfig
 from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
 from agent.terminal import DEFAULT_STALL_M as DEFAULT_TERMINAL_STALL_M
+from flight import check_rate_hz
 from flight.controller import ControllerConfig
 from flight.io import LinkUrl, LinkUrlError
 from flight.link import LinkConfig, parse_px4_params
@@ -203,8 +204,7 @@ class ControlSection:
     nmpc: NmpcConfig = _derived()
 
     def __post_init__(self) -> None:
-        if not 20 <= self.rate_hz <= 250:
-            raise ValueError("rate_hz must be in [20, 250]")
+        check_rate_hz(self.rate_hz, "rate_hz")
         try:
             _hold(self, "nmpc", NmpcConfig(nodes=self.nodes, horizon_s=self.horizon_s, qp_interface=self.qp_interface))
         except ValueError as e:

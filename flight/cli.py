@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES, check_rate_hz
 from flight.safety import ESTIMATE_P99_M
 
 log = logging.getLogger("swarmd.fly")
@@ -91,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--sysid must be in [1, 250]")
         if not 0.5 <= args.alt <= 120:
             raise ValueError("--alt must be in [0.5, 120] m")
-        if not 20 <= args.rate_hz <= 250:
-            raise ValueError("--rate-hz must be in [20, 250]")
+        check_rate_hz(args.rate_hz, "--rate-hz")
         if args.nodes is not None:
             from flight.nmpc import NmpcConfig  # its range, the one place it is written
 

@@ -13,6 +13,7 @@ from typing import Literal
 
 import numpy as np
 
+from flight import check_rate_hz
 from flight import quaternion as quat
 from flight.airframe import SIH_QUADX, Airframe
 from flight.braking import min_max_closing_accel
@@ -92,8 +93,7 @@ class ControllerConfig:
     ladder: LadderConfig = field(default_factory=LadderConfig)
 
     def __post_init__(self) -> None:
-        if not 20.0 <= self.rate_hz <= 250.0:
-            raise ValueError("controller.rate_hz must be in [20, 250]")
+        check_rate_hz(self.rate_hz, "controller.rate_hz")
         if self.output not in ("attitude", "rates"):
             raise ValueError("controller.output must be 'attitude' or 'rates'")
         if not 0.0 <= self.lookahead_s <= self.nmpc.horizon_s / 2:

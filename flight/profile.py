@@ -53,9 +53,11 @@ class TickProfile:
         self._last = 0.0
         self._flying = False
         self.rows: list[np.ndarray] = []  # seconds of CPU per stage, one row per flying tick
+        self.spans: list[int] = []  # the control slots each row covers (more than one where the loop skipped)
 
-    def start(self) -> None:
-        """At a tick's start: the previous tick's row ends here."""
+    def start(self, slots_spanned: int = 1) -> None:
+        """At a tick's start: the previous tick's row ends here, covering ``slots_spanned`` control slots (one, or
+        more where the loop fell behind and skipped slots: their datagrams and background work are in this row)."""
         t, p = self._clock(), self._pclock()
         if self._t0 is not None and self._flying:
             row = self._acc.copy()
@@ -63,8 +65,10 @@ class TickProfile:
             row[self._index["loop"]] = max(0.0, main - float(np.sum(row)))
             row[self._index["other_threads"]] = max(0.0, (p - self._p0) - main)
             self.rows.append(row)
+            self.spans.append(max(1, int(slots_spanned)))
             if len(self.rows) > ROW_LIMIT:
                 del self.rows[: ROW_LIMIT // 2]
+                del self.spans[: ROW_LIMIT // 2]
         self._acc[:] = 0.0
         self._nested = 0.0
         self._t0, self._p0, self._last = t, p, t
@@ -90,14 +94,18 @@ class TickProfile:
         self._nested += cpu_s
 
     def as_dict(self) -> dict:
-        """Per stage and all in, over the flying ticks: median, p99 and mean, in microseconds of CPU."""
+        """Per stage and all in, over the flying ticks: median, p99 and mean, in microseconds of CPU; and all in per
+        control slot (a row's total over the slots it covers), which is what a paced loop costs per period."""
         if not self.rows:
             return {"ticks": 0}
         a = np.array(self.rows) * 1e6
         total = a.sum(axis=1)
+        spans = np.array(self.spans, dtype=float)
 
         def q(v: np.ndarray) -> dict:
             return {"median_us": round(float(np.median(v)), 1), "p99_us": round(float(np.percentile(v, 99)), 1),
                     "mean_us": round(float(np.mean(v)), 1)}
 
-        return {"ticks": len(a), "all_in": q(total), "stages": {s: q(a[:, i]) for i, s in enumerate(STAGES)}}
+        return {"ticks": len(a), "ticks_with_skipped_slots": int(np.sum(spans > 1)),
+                "slots": int(np.sum(spans)), "all_in": q(total), "all_in_per_slot": q(total / spans),
+                "stages": {s: q(a[:, i]) for i, s in enumerate(STAGES)}}

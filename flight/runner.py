@@ -120,7 +120,7 @@ class VehicleRunner:
                     self.stats.slots += late_slots
                     next_slot += late_slots * self.period_s
                 slot_end = next_slot + self.period_s
-                self._tick(time.monotonic(), slot_end)
+                self._tick(time.monotonic(), slot_end, 1 + late_slots)
                 next_slot = slot_end
                 if self.on_tick is not None:
                     try:
@@ -136,12 +136,12 @@ class VehicleRunner:
         finally:
             self.transport.close()
 
-    def _tick(self, now: float, slot_end: float) -> None:
+    def _tick(self, now: float, slot_end: float, slots_spanned: int = 1) -> None:
         ses = self.session
         before = ses.on_time_ticks + ses.fallback_ticks
         prof = self.profile
         if prof.enabled:
-            prof.start()
+            prof.start(slots_spanned)
         try:
             out = ses.tick(now, self.swarm_clock(), self.neighbours.latest(), budget_s=slot_end - time.monotonic())
             prof.mark("setpoint")

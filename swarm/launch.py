@@ -39,7 +39,7 @@ from agent.mission import (
 )
 from agent.rounds import DEFAULT_DEADLINE_S
 from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
-from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
+from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES, check_rate_hz
 from flight.link import OFFBOARD_LOSS_MAX_S
 from flight.neighbours import FeedError, decode_truth_feed
 from flight.safety import ESTIMATE_P99_M, SafetyConfig, design
@@ -102,6 +102,7 @@ class LaunchConfig:
             parse_bind(self.foxglove)  # one line naming the bad address
         if not 1 <= self.agents <= 50:
             raise ValueError("--agents must be in [1, 50]")
+        check_rate_hz(self.rate_hz, "--rate-hz")
         if self.task not in (*TASKS, SEQUENCE):
             raise ValueError(f"--task must be one of {', '.join((*TASKS, SEQUENCE))}")
         if self.planner not in ("auto", "gatp", "hungarian"):

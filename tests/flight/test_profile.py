@@ -48,10 +48,12 @@ def test_only_flying_ticks_are_kept_and_the_summary_has_every_stage():
         p.mark("nmpc")
         if k % 2:
             p.flying()
-    p.start()
+    p.start(slots_spanned=2)  # the last row covers a skipped slot too
     d = p.as_dict()
     assert d["ticks"] == 5 and set(d["stages"]) == set(STAGES)
     assert d["all_in"]["median_us"] == pytest.approx(1000.0) and d["stages"]["nmpc"]["p99_us"] == pytest.approx(1e3)
+    assert d["slots"] == 6 and d["ticks_with_skipped_slots"] == 1
+    assert d["all_in_per_slot"]["mean_us"] == pytest.approx((4 * 1000.0 + 500.0) / 5)
 
 
 def test_the_default_profile_does_nothing():

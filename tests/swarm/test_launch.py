@@ -72,6 +72,17 @@ def test_the_qp_interface_reaches_every_daemons_toml_and_a_bad_one_is_refused():
         LaunchConfig(qp_interface="fast")
 
 
+def test_tick_profiling_reaches_every_daemons_control_and_a_rate_the_daemons_refuse_is_refused_here():
+    """swarmd bench tick's switch; and --rate-hz 5 once started ten daemons that each exited on their config."""
+    from swarm.launch import LaunchConfig, agent_tree
+
+    assert agent_tree(LaunchConfig(agents=3, profile_ticks=True), 1, 0)["control"] == {"profile_ticks": True}
+    assert "control" not in agent_tree(LaunchConfig(agents=3), 1, 0)
+    for bad in (5.0, 1000.0):
+        with pytest.raises(ValueError, match=r"--rate-hz must be in \[20, 250\]"):
+            LaunchConfig(rate_hz=bad)
+
+
 @pytest.mark.slow
 def test_clock_offsets_are_measured_and_a_large_one_blocks_takeoff(tmp_path):
     from swarm.launch import LaunchConfig, run_launch
