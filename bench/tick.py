@@ -22,9 +22,10 @@ import os
 import statistics
 import sys
 import tempfile
+import time
 from pathlib import Path
 
-from bench.cli import write_results
+from bench.cli import machine, write_results
 from flight.profile import STAGES
 
 TARGET_MEDIAN_US, TARGET_P99_US = 800.0, 2000.0  # per vehicle per tick, all in, at 100 Hz (docs/bench/tick.md)
@@ -109,6 +110,9 @@ def main(argv: list[str]) -> int:
         results.append(res)
         md += [table(res), ""]
         print(table(res), flush=True)
+    m = machine()
+    md += [f"`swarmd bench tick {' '.join(argv)}`, {time.strftime('%Y-%m-%d')}, {m['cpu']}, {m['cores']} cores, "
+           f"Python {m['python']}."]
     write_results(a.out, "tick", {"runs": results, "command": "swarmd bench tick " + " ".join(argv)}, "\n".join(md))
     print(f"[bench tick] wrote {Path(a.out) / 'tick.json'} and tick.md")
     return 0
