@@ -252,7 +252,9 @@ class Agent:
     # --- the tick ------------------------------------------------------------------------------------
     def tick(self, now_s: float) -> list[bytes]:
         t_sw = self.clock()
+        prof = self.session.prof  # flight/profile.py: swarmd bench tick's stages
         self._drain(now_s, t_sw)
+        prof.mark("swarm_in")
         s = self.session
         st = s.state
         out, self._pending = self._pending, []
@@ -270,6 +272,7 @@ class Agent:
                 self.beacons.publish(t_sw - max(0.0, age_s), pos_ned_m, vel_ned_mps, mode,
                                      fresh_ids(self.neighbours.received_s(), t_sw, self._stale_s),
                                      self.altitude_m(pos_ned_m))
+                prof.mark("beacon_out")
         if now_s >= self._next["ping"]:
             self._next["ping"] = now_s + 1.0 / self.cfg.transport.ping_hz
             for j in self.neighbours.latest():
@@ -280,7 +283,9 @@ class Agent:
         self._check_silence(now_s, t_sw)
         if s.phase is Phase.READY and self.plan is not None and not self.mission_done and not self.held_by_command:
             out += self._maybe_take_off(now_s, t_sw)
+        prof.mark("daemon_hook")
         self._maybe_plan(now_s, t_sw)
+        prof.mark("planner")
         if s.flying and not self.held_by_command and st.battery_remaining_pct == st.battery_remaining_pct \
                 and st.battery_remaining_pct < self.cfg.safety.battery_land_pct:
             self._event(now_s, "battery", f"battery {st.battery_remaining_pct:.0f} % below "

@@ -19,8 +19,8 @@ from collections.abc import Callable
 import numpy as np
 
 # in the order a tick runs them
-STAGES = ("mavlink_in", "link", "state", "neighbours", "nmpc", "setpoint", "send", "daemon_hook", "between_ticks",
-          "loop", "other_threads")
+STAGES = ("mavlink_in", "link", "state", "neighbours", "nmpc", "setpoint", "send", "swarm_in", "beacon_out", "planner",
+          "daemon_hook", "between_ticks", "loop", "other_threads")
 ROW_LIMIT = 100_000  # rows kept (at 100 Hz, 1000 s of flight)
 
 
