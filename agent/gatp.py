@@ -93,6 +93,18 @@ def read_manifest(bundle_dir: str | Path) -> BundleInfo:
     return info
 
 
+def record_metrics(bundle_dir: str | Path, key: str, value: dict) -> None:
+    """Write ``value`` as ``metrics[key]`` of the bundle's manifest (its graphs and their checksums untouched),
+    after checking the bundle as a load does; the manifest is replaced in one rename."""
+    info = read_manifest(bundle_dir)
+    m = dict(info.manifest)
+    m["metrics"] = {**m.get("metrics", {}), key: value}
+    mf = info.path / "manifest.json"
+    tmp = mf.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(m, indent=2) + "\n")
+    tmp.replace(mf)
+
+
 def _shape_of(sess, name: str | int = 0, output: bool = False) -> list:
     metas = sess.get_outputs() if output else sess.get_inputs()
     if isinstance(name, int):

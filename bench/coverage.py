@@ -137,6 +137,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--seed-set", default="test", choices=["test", "validation"],
                    help="test: the reported scenarios; validation: disjoint ones, for choosing settings")
     p.add_argument("--out", default="bench_results")
+    p.add_argument("--record-manifest", action="store_true",
+                   help="write each evaluated bundle's results into its manifest's metrics[SEED_SET] (with the seeds, "
+                        "date and command); with --seed-set validation also the guard subset that "
+                        "tests/agent/test_shipped_bundles.py checks")
     args = p.parse_args(argv)
     if args.quick:
         args.sizes = [10, 50]
@@ -161,6 +165,7 @@ def main(argv: list[str]) -> int:
     planners["expert (Hungarian)"] = (lambda pos, g: expert_subgoals(pos, g, s_p), "")
     planners["greedy (nearest goal)"] = (lambda pos, g: greedy_subgoals(pos, g, s_p), "")
     results: dict = {}
+    per_scenario: dict = {}  # planner -> N -> (scenarios, len(T_FINAL_S)) coverage fractions
     t0 = time.monotonic()
     for name, (policy, arch) in planners.items():
         cov = {}
@@ -168,7 +173,9 @@ def main(argv: list[str]) -> int:
             def progress(k, name=name, n=n):
                 print(f"\r[bench coverage] {name:<22} N={n:<3} scenario {k}/{args.scenarios} "
                       f"({time.monotonic() - t0:.0f} s)", end="", flush=True)
-            cov[str(n)] = (100.0 * evaluate(policy, n, args.scenarios, params, progress, seeds).mean(axis=0)).tolist()
+            arr = evaluate(policy, n, args.scenarios, params, progress, seeds)
+            per_scenario.setdefault(name, {})[n] = arr
+            cov[str(n)] = (100.0 * arr.mean(axis=0)).tolist()
         drop = cov["10"][-1] - cov["50"][-1] if "10" in cov and "50" in cov else None
         results[name] = {"architecture": arch, "coverage_pct": cov, "drop_10_50_at_40": drop,
                          "bundle": bundles.get(name)}
@@ -188,7 +195,45 @@ def main(argv: list[str]) -> int:
                                     "plots": files, "missing_bundles": missing}, table + note)
     print(table + note)
     print(f"[bench coverage] results in {out}/coverage.json, coverage.md, " + ", ".join(files))
+    if args.record_manifest:
+        for name, d in bundles.items():
+            _record(d, name, args, results, per_scenario, seeds, argv)
+            print(f"[bench coverage] {d}/manifest.json: metrics[{args.seed_set!r}] written")
     return 0
+
+
+GUARD_N, GUARD_SCENARIOS = 10, 10  # the shipped bundles' guard: the first validation scenarios at N = 10, T_f = 40 s
+GUARD_TOLERANCE_POINTS = 2.0  # two goals of the guard's hundred: float differences between machines, no more
+
+
+def guard_coverage_pct(per_scenario_n10: np.ndarray) -> float:
+    """The guard's figure from per-scenario coverage at N = 10 (its first GUARD_SCENARIOS rows, at T_f = 40 s)."""
+    return round(100.0 * float(per_scenario_n10[:GUARD_SCENARIOS, -1].mean()), 2)
+
+
+def _rounded(cov: dict) -> dict:
+    return {n: [round(v, 2) for v in vals] for n, vals in cov.items()}
+
+
+def _record(bundle_dir: str, name: str, args, results: dict, per_scenario: dict, seeds, argv: list[str]) -> None:
+    from agent.gatp import record_metrics
+
+    rules = {k.split(" + terminal rule ")[1].removesuffix(" m"): _rounded(v["coverage_pct"])
+             for k, v in results.items() if k.startswith(f"{name} + terminal rule ")}
+    rec = {"scenarios": args.scenarios, "seeds": f"sim.planning.{seeds.__name__}(N, 0..{args.scenarios - 1})",
+           "first_seed": {str(n): seeds(n, 0) for n in args.sizes}, "t_final_s": T_FINAL_S,
+           "date": time.strftime("%Y-%m-%d"), "command": "swarmd bench coverage " + " ".join(argv),
+           "coverage_pct": _rounded(results[name]["coverage_pct"]), "terminal_rule_coverage_pct": rules,
+           "expert_coverage_pct": _rounded(results["expert (Hungarian)"]["coverage_pct"])}
+    record_metrics(bundle_dir, args.seed_set, rec)
+    if args.seed_set == "validation" and GUARD_N in per_scenario[name] and args.scenarios >= GUARD_SCENARIOS:
+        guard = {"n": GUARD_N, "scenarios": GUARD_SCENARIOS, "t_final_s": T_FINAL_S[-1],
+                 "seeds": f"sim.planning.validation_seed({GUARD_N}, 0..{GUARD_SCENARIOS - 1})",
+                 "tolerance_points": GUARD_TOLERANCE_POINTS,
+                 "coverage_pct": guard_coverage_pct(per_scenario[name][GUARD_N]),
+                 "terminal_rule_coverage_pct": {
+                     r: guard_coverage_pct(per_scenario[f"{name} + terminal rule {r} m"][GUARD_N]) for r in rules}}
+        record_metrics(bundle_dir, "guard", guard)
 
 
 __all__ = ["main", "evaluate"]
