@@ -57,6 +57,10 @@ class ClockOffsetEstimator:
         self._samples: dict[int, deque[OffsetSample]] = {}
         self._seq = 0
         self.rejected = 0
+        # skew() runs every control tick; its verdict changes only when a sample is added or a peer's best sample
+        # ages out, so it is kept until then: (samples version, limit, computed at, valid until, verdict)
+        self._version = 0
+        self._skew_memo: tuple[int, float, float, float, SkewVerdict] | None = None
 
     def ping(self, target_id: int, t_swarm_s: float) -> Ping:
         self._seq += 1
@@ -84,6 +88,7 @@ class ClockOffsetEstimator:
             q.clear()
             q.extend(kept)
         q.append(s)
+        self._version += 1
         return s
 
     def best(self, peer: int, now_s: float) -> OffsetSample | None:
@@ -108,7 +113,16 @@ class ClockOffsetEstimator:
 
     def skew(self, now_s: float, limit_s: float) -> SkewVerdict:
         """Whose clock is beyond ``limit_s`` (module docstring). A peer is beyond it when |offset| - rtt / 2 is."""
+        memo = self._skew_memo
+        if memo is not None and memo[0] == self._version and memo[1] == limit_s and memo[2] <= now_s <= memo[3]:
+            return memo[4]  # no sample since, and every best sample still fresh (time ran forward): the same verdict
         best = self.offsets(now_s)
+        verdict = self._skew_of(best, limit_s)
+        until = min((b.at_s + self.max_age_s for b in best.values()), default=math.inf)
+        self._skew_memo = (self._version, limit_s, now_s, until, verdict)
+        return verdict
+
+    def _skew_of(self, best: dict[int, OffsetSample], limit_s: float) -> SkewVerdict:
         off = {p: b.offset_s for p, b in best.items()}
         beyond = frozenset(p for p, b in best.items() if abs(b.offset_s) - b.rtt_s / 2.0 > limit_s)
         if not beyond:

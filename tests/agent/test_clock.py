@@ -90,3 +90,28 @@ def test_a_clock_step_shows_at_the_next_pong_not_after_the_window():
         exchange(est, 1, 0.0, 100.0 + 0.5 * k, rng)
     exchange(est, 1, 1.0, 105.0, rng)  # its clock stepped 1 s ahead
     assert abs(est.best(1, 105.1).offset_s - 1.0) < 0.01  # the pre-step samples (lower rtt or not) are gone
+
+
+def test_the_per_tick_verdict_is_kept_only_while_nothing_it_rests_on_changed():
+    """skew() runs every control tick and is kept between samples; a kept verdict must equal a fresh one: after a
+    new sample, once a peer's best sample ages out, for another limit, and when time runs backwards."""
+    rng = np.random.default_rng(3)
+    est = ClockOffsetEstimator(0, max_age_s=5.0)
+    for k in range(6):
+        exchange(est, 1, 0.300, 100.0 + 0.5 * k, rng)  # one peer 0.3 s off: it is the odd one
+    fresh = ClockOffsetEstimator(0, max_age_s=5.0)
+    fresh._samples = est._samples  # the same samples, never asked before: what a kept verdict must equal
+
+    def same(now, limit=0.020):
+        v = est.skew(now, limit)
+        fresh._skew_memo = None
+        assert v == fresh.skew(now, limit), now
+        return v
+
+    assert 1 in same(103.0).skewed_peers
+    assert same(103.5) is est.skew(103.6, 0.020)  # kept: nothing changed
+    assert not same(103.6, limit=0.5).skewed_peers  # another limit: recomputed
+    exchange(est, 1, 0.0, 104.0, rng)  # the peer's clock stepped back into line: its next pong shows it
+    assert not same(104.1).skewed_peers
+    assert same(200.0).offsets_s == {}  # every sample aged out
+    same(50.0)  # time ran backwards (a clock step): recomputed, and same() holds it to a fresh verdict
