@@ -633,10 +633,8 @@ class FlightController:
             a[2] = 3.0 * err + 2.25 * self._descend_int
         else:
             self._descend_int, self._descend_last_s = 0.0, None
-        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking. Within
-        # a crawl, the crawl's tilt bound (tilt_max_deg) as the plan's: the ladder's landing, making way at the
-        # NMPC's 45 deg a few centimetres up (beacons 0.6 s late), skimmed the ground sideways and hit it at 2.5 m/s
-        a_max = self.af.gravity_mps2 * math.tan(math.radians(min(self.cfg.nmpc.tilt_max_deg, self.tilt_max_deg)))
+        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
+        a_max = self.tilt_accel_max_mps2
         a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
         # a descent meets the disturbance the observer sees, as the NMPC does (gusts, a hover thrust that is not
         # the configured one), and on the ground the ground's support, which then takes the thrust down to what

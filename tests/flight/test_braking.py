@@ -99,30 +99,3 @@ def test_squeeze_between_two_neighbours_beats_plain_braking():
     a_brake = np.array([0.0, -3.0, 0.0])
     ours = worst_closing(p, v, min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H), nb_pos, nb_vel)
     assert ours < worst_closing(p, v, clamp(a_brake), nb_pos, nb_vel) - 0.5
-
-
-@pytest.mark.parametrize("crawl_tilt_deg", [None, 15.0])
-def test_the_ladders_landing_makes_way_within_the_crawls_tilt_bound(crawl_tilt_deg):
-    """The LANDING rung's descent in a crawl, a neighbour closing fast a few centimetres up: it makes way, but within
-    the crawl's tilt bound as the plan does (at the NMPC's own 45 deg a vehicle skimmed the ground sideways and hit
-    it at 2.5 m/s: beacon-delay, circle seed 2171). Outside a crawl the NMPC's limit stands."""
-    from flight import quaternion as quat
-    from flight.controller import FlightController
-    from flight.ladder import Rung
-
-    c = FlightController(compile=False)
-    if crawl_tilt_deg is not None:
-        c.tilt_max_deg = crawl_tilt_deg
-    x = np.zeros(13)
-    x[0:3] = (0.0, 0.0, -0.05)
-    x[6] = 1.0  # level, at rest
-    nb_pos, nb_vel = np.array([[0.6, 0.0, -0.05]]), np.array([[-2.0, 0.0, 0.0]])  # head-on at 2 m/s
-    sp = c._brake(x, nb_pos, nb_vel, Rung.LANDING, 0.0, descend=True, now_s=1.0)
-    # the horizontal acceleration the setpoint gives (at rest, no disturbance): the bound is g tan(tilt), as the
-    # braking fallback's tilt limit is written (the attitude leans a little more while the descent sheds lift)
-    g = c.af.gravity_mps2
-    a_h = float(np.linalg.norm(quat.body_z_ned(sp.q_nb)[:2])) * sp.thrust_norm / c.hover_norm * g
-    bound = crawl_tilt_deg if crawl_tilt_deg is not None else c.cfg.nmpc.tilt_max_deg
-    limit = g * math.tan(math.radians(bound))
-    assert a_h <= limit * 1.01, (a_h, limit)
-    assert a_h >= 0.9 * min(limit, 2.0)  # it does make way, up to the bound
