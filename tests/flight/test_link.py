@@ -294,3 +294,63 @@ def test_non_finite_state_messages_are_rejected_and_counted():
     link.receive(px4_bytes(px4, M.MAVLink_attitude_quaternion_message(0, 0, 0, 0, 0, 0, 0, 0, [0, 0, 0, 0])), 1.0)
     assert link.counters["non_finite_state"] == 3
     assert link.state.stamp_s == -math.inf and np.all(np.isfinite(link.state.q_nb))
+
+
+def _odometry(t_s: float, north_m: float, v_north_mps: float):
+    return M.MAVLink_odometry_message(int(t_s * 1e6), M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_LOCAL_NED, north_m, 0.0,
+                                      -2.0, [1.0, 0.0, 0.0, 0.0], v_north_mps, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                      [math.nan] * 21, [math.nan] * 21, 0, 0, 100)
+
+
+def test_a_backlog_read_in_one_burst_keeps_the_autopilots_sample_times():
+    """Real PX4 v1.16, three daemons on a loaded 2-core host: a stalled daemon read a backlog in one burst,
+    samples that the socket had dropped skipped. Stamped on receipt, samples 0.25 s apart in PX4's time
+    looked 10 ms apart, and a vehicle flying at 2.5 m/s 'jumped' 0.63 m: a false position fault landed it
+    mid-mission. The stamps are PX4's sample times on the local clock, so the gap is the real one."""
+    from flight.position_fault import EstimateCheck
+
+    link, check, enc = Px4Link(LinkConfig(sysid=1)), EstimateCheck(), Encoder(1, 1)
+    boot_s, delay_s, v = 100.0, 0.004, 2.5  # PX4's clock; the link's least delay; northward speed
+    faults = []
+
+    def sample(k: int, recv_s: float) -> None:
+        t = 0.01 * k
+        link.receive(px4_bytes(enc, _odometry(boot_s + t, v * t, v)), recv_s)
+        st = link.state
+        faults.append(check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps))
+
+    for k in range(100):  # 1 s at 100 Hz, delivered with a jittered delay
+        sample(k, 0.01 * k + delay_s + 0.003 * (k % 3))
+    assert link.state.stamp_s == pytest.approx(0.99 + delay_s, abs=1e-9)  # the least delay, not the jitter
+    # the daemon stalls 0.4 s; its socket's buffer fills with the stall's first 15 samples and drops the rest;
+    # it reads those 15 in one burst, 1 ms apart, and the next live sample 10 ms after the burst
+    burst = [(k, 1.40 + 0.001 * j) for j, k in enumerate(range(100, 115))] + [(141, 1.424)]
+    for k, recv_s in burst:
+        sample(k, recv_s)
+    assert not any(faults), check.fault
+    assert link.state.stamp_s == pytest.approx(1.41 + delay_s, abs=1e-3)  # PX4's 1.41 s, not its receipt
+    # the backlog's samples carry their true age, which the controller predicts over
+    assert link.counters["out_of_order"] == 0
+
+    # the same burst stamped on receipt is the false fault this replaced
+    naive = EstimateCheck()
+    hits = [naive.update(recv_s, np.array([v * 0.01 * k, 0, -2.0]), np.array([v, 0, 0.0]))
+            for k, recv_s in [(k, 0.01 * k + delay_s) for k in range(100)] + burst]
+    assert hits[-1] and "jumped 0.6" in naive.fault, naive.fault
+
+
+def test_sample_clock_drops_reordered_samples_and_restarts_on_a_reboot():
+    link, enc = Px4Link(LinkConfig(sysid=1)), Encoder(1, 1)
+    link.receive(px4_bytes(enc, _odometry(50.0, 1.0, 0.0)), 10.0)
+    link.receive(px4_bytes(enc, _odometry(49.99, 9.0, 0.0)), 10.001)  # an older sample, late: dropped
+    assert link.state.pos_ned_m[0] == 1.0 and link.counters["out_of_order"] == 1
+    link.receive(px4_bytes(enc, _odometry(2.0, 3.0, 0.0)), 10.5)  # PX4 rebooted: its clock restarted
+    assert link.state.pos_ned_m[0] == 3.0 and link.state.stamp_s == 10.5
+    link.receive(px4_bytes(enc, _odometry(2.1, 3.1, 0.0)), 10.62)  # slower than the first: offset kept
+    assert link.state.stamp_s == pytest.approx(10.6, abs=1e-3)
+    # a remote clock that runs slow (receipts drift later): the offset follows through its leak
+    stamps = []
+    for k in range(1, 2001):
+        link.receive(px4_bytes(enc, _odometry(2.1 + 0.01 * k, 3.1, 0.0)), 10.62 + 0.01 * k * 1.0005)
+        stamps.append(10.62 + 0.01 * k * 1.0005 - link.state.stamp_s)
+    assert 0.0 <= stamps[-1] <= 0.02 + 1e-9  # 20 s at 500 ppm: the lag stays bounded, never negative
