@@ -75,44 +75,7 @@ _INT32 = struct.Struct("<i")
 _F32 = struct.Struct("<f")
 
 
-class SampleClock:
-    """An autopilot's sample times (its boot clock) on the local clock, sans-I/O.
-
-    A state's stamp must be when PX4 sampled it, not when it arrived: a companion that stalls (a loaded
-    host) reads a backlog in one burst, and when the socket's buffer overflowed in the stall the burst skips
-    samples. Stamped on receipt, consecutive samples 0.25 s apart in PX4's time look 10 ms apart, so a
-    vehicle flying at 2.5 m/s appears to jump 0.6 m (real PX4 v1.16, three daemons on a 2-core host: two
-    false position faults, two vehicles landed mid-mission), and a backlog's old samples look fresh to the
-    controller's prediction and the neighbours' barriers.
-
-    The offset local - remote is tracked as the running minimum of receive - sample time (the least
-    transport delay seen), leaking upward at ``LEAK`` so a remote clock that runs slow is followed. So a
-    stamp is the sample time plus the link's least delay, never later than its receipt. A remote time more
-    than ``REBOOT_BACK_S`` behind the last one is a reboot: the clock restarts."""
-
-    LEAK = 1e-3  # s per s: far above two crystals' drift (~1e-4), far below a tick's worth of error
-    REBOOT_BACK_S = 1.0
-
-    def __init__(self) -> None:
-        self._offset_s: float | None = None
-        self._last_remote_s = -math.inf
-        self._last_local_s = -math.inf
-
-    def local_s(self, remote_s: float, now_s: float) -> float | None:
-        """The local stamp of a sample taken at ``remote_s``, received at ``now_s``; None for one older than
-        the newest seen (reordered on the way: it would replace a newer state). A remote time of 0 (unset)
-        gives the receive time."""
-        if not (remote_s > 0.0 and math.isfinite(remote_s)):
-            return now_s
-        if self._offset_s is None or remote_s < self._last_remote_s - self.REBOOT_BACK_S:
-            self._offset_s = now_s - remote_s
-        elif remote_s < self._last_remote_s:
-            return None
-        else:
-            leak = self.LEAK * max(0.0, now_s - self._last_local_s)
-            self._offset_s = min(self._offset_s + leak, now_s - remote_s)
-        self._last_remote_s, self._last_local_s = remote_s, now_s
-        return min(remote_s + self._offset_s, now_s)
+REBOOT_BACK_S = 1.0  # an autopilot sample time this far behind the newest is a reboot, not a reordered datagram
 
 
 def _attitude(q: np.ndarray, rates: np.ndarray) -> np.ndarray | None:
@@ -164,8 +127,12 @@ class LinkConfig:
 
 @dataclass(frozen=True)
 class VehicleState:
-    """The newest estimate, swarm frame, SI units; ``stamp_s`` is when the autopilot sampled it, on the local
-    clock (:class:`SampleClock`)."""
+    """The newest estimate, swarm frame, SI units. ``stamp_s`` is its local receipt; ``sample_s`` is when the
+    autopilot sampled it, on the autopilot's own clock (ODOMETRY's time_usec; NaN when not sent). Ages are
+    taken on receipt: an autopilot's clock need not run at the local clock's rate (PX4 SITL slows with its
+    host). Gaps between samples are taken on the autopilot's clock, which is the one its physics ran on:
+    a stalled companion reads a backlog in one burst, and with samples dropped by a full socket, receipt
+    gaps of 10 ms hide 0.25 s of flight (docs/flight.md#sample-times)."""
 
     pos_ned_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     vel_ned_mps: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -181,6 +148,7 @@ class VehicleState:
     battery_remaining_pct: float = math.nan
     battery_voltage_v: float = math.nan
     pos_std_m: float = math.nan  # the estimator's own 1-sigma position error (ODOMETRY's covariance), NaN if unknown
+    sample_s: float = math.nan
 
     @property
     def offboard(self) -> bool:
@@ -245,8 +213,7 @@ class Px4Link:
         self._link_up = False
         self._events: list[LinkEvent] = []
         self._t0_s: float | None = None
-        # ODOMETRY's time_usec and LOCAL_POSITION_NED's time_boot_ms may count from different epochs
-        self._odometry_clock, self._local_clock = SampleClock(), SampleClock()
+        self._newest_sample_s = -math.inf  # the newest ODOMETRY time_usec seen (s): an older one was reordered
         self.counters = {"messages": 0, "bad_frames": 0, "foreign": 0, "setpoints": 0, "signed_unchecked": 0,
                          "out_of_order": 0, **dict.fromkeys(SIGNING_REFUSALS, 0)}
 
@@ -272,10 +239,14 @@ class Px4Link:
         t = m.get_type()
         st = self.state
         if t == "ODOMETRY":
-            stamp = self._odometry_clock.local_s(m.time_usec * 1e-6, now_s)
-            if stamp is None:
-                self.counters["out_of_order"] += 1
-                return
+            sample_s = m.time_usec * 1e-6 if m.time_usec > 0 else math.nan  # 0: not sent
+            if sample_s < self._newest_sample_s:
+                if sample_s > self._newest_sample_s - REBOOT_BACK_S:  # reordered: it would replace a newer state
+                    self.counters["out_of_order"] += 1
+                    return
+                self._newest_sample_s = -math.inf  # the autopilot rebooted: its clock restarted
+            if sample_s > self._newest_sample_s:
+                self._newest_sample_s = sample_s
             pos = np.array([m.x, m.y, m.z]) + self._origin
             vel = np.array([m.vx, m.vy, m.vz])
             q = np.array(m.q, dtype=float)
@@ -287,18 +258,16 @@ class Px4Link:
                 cov = m.pose_covariance
                 var = max(cov[0], cov[6], cov[11]) if len(cov) >= 12 else math.nan  # x, y, z (NaN: unknown)
                 self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, q_nb=q, rates_frd_radps=rates,
-                                     stamp_s=stamp, pos_std_m=math.sqrt(var) if var >= 0 else math.nan)
+                                     stamp_s=now_s, pos_std_m=math.sqrt(var) if var >= 0 else math.nan,
+                                     sample_s=sample_s)
             else:
                 self._reject("non_finite_state", t)
         elif t == "LOCAL_POSITION_NED":
-            stamp = self._local_clock.local_s(m.time_boot_ms * 1e-3, now_s)
-            if stamp is None:
-                self.counters["out_of_order"] += 1
-                return
             pos = np.array([m.x, m.y, m.z]) + self._origin
             vel = np.array([m.vx, m.vy, m.vz])
             if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)):
-                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, stamp_s=stamp)
+                # time_boot_ms counts from another epoch than ODOMETRY's time_usec may: no sample time
+                self.state = replace(st, pos_ned_m=pos, vel_ned_mps=vel, stamp_s=now_s, sample_s=math.nan)
             else:
                 self._reject("non_finite_state", t)
         elif t == "ATTITUDE_QUATERNION":

@@ -29,6 +29,7 @@ so they treat the vehicle as lost (full responsibility, a radius that grows to i
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,7 @@ class GoodSample:
     stamp_s: float
     pos_ned_m: np.ndarray
     vel_ned_mps: np.ndarray
+    sample_s: float = math.nan  # the autopilot's own sample time, NaN if not sent
 
 
 class EstimateCheck:
@@ -80,19 +82,24 @@ class EstimateCheck:
         return self.velocity_fault is None
 
     def update(self, stamp_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray, *,
-               still_possible: bool = False) -> bool:
-        """One sample of the estimate (call only with new ones, in the air). True when this sample found a
-        fault (the first position fault, or the velocity's after it). ``still_possible``: the vehicle may be
+               sample_s: float = math.nan, still_possible: bool = False) -> bool:
+        """One sample of the estimate (call only with new ones, in the air), received at ``stamp_s``. True when
+        this sample found a fault (the first position fault, or the velocity's after it). ``sample_s``: when the
+        autopilot sampled it, on its own clock: the jump and step tests take the gap the vehicle flew from it
+        (a backlog read in one burst has receipts 1 ms apart for samples up to 0.25 s apart); the freeze test
+        keeps receipt time, which runs on whatever the estimator does. ``still_possible``: the vehicle may be
         resting on the ground (a landing's crawl), where a noiseless estimate is constant: no freeze test."""
         c = self.cfg
         if self.velocity_fault is not None:
             return False
         p, v = np.asarray(pos_ned_m, float), np.asarray(vel_ned_mps, float)
         prev = self._prev
-        if prev is None or not (0.0 <= stamp_s - prev.stamp_s <= c.max_gap_s):
-            self._accept(GoodSample(stamp_s, p.copy(), v.copy()))
+        here = GoodSample(stamp_s, p.copy(), v.copy(), sample_s)
+        dt_sample = sample_s - prev.sample_s if prev is not None else math.nan
+        if prev is None or not (0.0 <= stamp_s - prev.stamp_s <= c.max_gap_s) or dt_sample > c.max_gap_s:
+            self._accept(here)  # (a NaN sample gap, one not sent, is not a long one: receipt time is used then)
             return False
-        dt = stamp_s - prev.stamp_s
+        dt = dt_sample if dt_sample >= 0.0 else stamp_s - prev.stamp_s
         same_v = np.array_equal(v, prev.vel_ned_mps)
         if same_v and (self.fault is not None or np.array_equal(p, prev.pos_ned_m)):
             if still_possible:
@@ -112,10 +119,10 @@ class EstimateCheck:
         if self.fault is None:
             off = float(np.linalg.norm(p - (prev.pos_ned_m + 0.5 * (prev.vel_ned_mps + v) * dt)))
             if off > c.jump_m + 0.5 * c.accel_max_mps2 * dt * dt:
-                self._prev = GoodSample(stamp_s, p.copy(), v.copy())
+                self._prev = here
                 return self._found(f"estimate jumped {off:.2f} m in {dt * 1e3:.0f} ms (limit {c.jump_m:g} m)",
                                    velocity=False)
-        self._accept(GoodSample(stamp_s, p.copy(), v.copy()))
+        self._accept(here)
         return False
 
     def _accept(self, s: GoodSample) -> None:

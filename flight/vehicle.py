@@ -369,7 +369,8 @@ class FlightSession:
             self._checked_stamp_s = st.stamp_s
             self.velocity_bias.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps)
             if ph in (Phase.TAKEOFF, Phase.FLYING, Phase.LANDING) and self.estimate_check.update(
-                    st.stamp_s, st.pos_ned_m, st.vel_ned_mps, still_possible=self.landing_stage is LandStage.CRAWL):
+                    st.stamp_s, st.pos_ned_m, st.vel_ned_mps, sample_s=st.sample_s,
+                    still_possible=self.landing_stage is LandStage.CRAWL):
                 out += self._on_position_fault(now_s)
                 ph = self.phase
         if ph in (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING):

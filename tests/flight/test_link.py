@@ -302,55 +302,47 @@ def _odometry(t_s: float, north_m: float, v_north_mps: float):
                                       [math.nan] * 21, [math.nan] * 21, 0, 0, 100)
 
 
-def test_a_backlog_read_in_one_burst_keeps_the_autopilots_sample_times():
+def test_a_backlog_read_in_one_burst_is_checked_on_the_autopilots_sample_times():
     """Real PX4 v1.16, three daemons on a loaded 2-core host: a stalled daemon read a backlog in one burst,
-    samples that the socket had dropped skipped. Stamped on receipt, samples 0.25 s apart in PX4's time
+    samples that its full socket had dropped skipped. On receipt times, samples 0.25 s apart in PX4's time
     looked 10 ms apart, and a vehicle flying at 2.5 m/s 'jumped' 0.63 m: a false position fault landed it
-    mid-mission. The stamps are PX4's sample times on the local clock, so the gap is the real one."""
+    mid-mission. The link carries PX4's sample time, and the jump test takes the gap from it."""
     from flight.position_fault import EstimateCheck
 
-    link, check, enc = Px4Link(LinkConfig(sysid=1)), EstimateCheck(), Encoder(1, 1)
-    boot_s, delay_s, v = 100.0, 0.004, 2.5  # PX4's clock; the link's least delay; northward speed
-    faults = []
+    link, enc = Px4Link(LinkConfig(sysid=1)), Encoder(1, 1)
+    boot_s, delay_s, v = 100.0, 0.004, 2.5  # PX4's clock; the link's delay; northward speed
 
-    def sample(k: int, recv_s: float) -> None:
-        t = 0.01 * k
-        link.receive(px4_bytes(enc, _odometry(boot_s + t, v * t, v)), recv_s)
-        st = link.state
-        faults.append(check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps))
+    def run(use_sample_time: bool) -> EstimateCheck:
+        check = EstimateCheck()
+        states = []
+        for k in range(100):  # 1 s at 100 Hz, delivered with a jittered delay
+            states.append((k, 0.01 * k + delay_s + 0.003 * (k % 3)))
+        # the daemon stalls 0.4 s; its socket's buffer keeps the stall's first 15 samples and drops the rest; it
+        # reads those 15 in one burst, 1 ms apart, and the next live sample 10 ms after the burst
+        states += [(k, 1.40 + 0.001 * j) for j, k in enumerate(range(100, 115))] + [(141, 1.424)]
+        for k, recv_s in states:
+            t = 0.01 * k
+            link.receive(px4_bytes(enc, _odometry(boot_s + t, v * t, v)), recv_s)
+            st = link.state
+            assert st.stamp_s == recv_s and st.sample_s == pytest.approx(boot_s + t)
+            check.update(st.stamp_s, st.pos_ned_m, st.vel_ned_mps,
+                         sample_s=st.sample_s if use_sample_time else math.nan)
+        return check
 
-    for k in range(100):  # 1 s at 100 Hz, delivered with a jittered delay
-        sample(k, 0.01 * k + delay_s + 0.003 * (k % 3))
-    assert link.state.stamp_s == pytest.approx(0.99 + delay_s, abs=1e-9)  # the least delay, not the jitter
-    # the daemon stalls 0.4 s; its socket's buffer fills with the stall's first 15 samples and drops the rest;
-    # it reads those 15 in one burst, 1 ms apart, and the next live sample 10 ms after the burst
-    burst = [(k, 1.40 + 0.001 * j) for j, k in enumerate(range(100, 115))] + [(141, 1.424)]
-    for k, recv_s in burst:
-        sample(k, recv_s)
-    assert not any(faults), check.fault
-    assert link.state.stamp_s == pytest.approx(1.41 + delay_s, abs=1e-3)  # PX4's 1.41 s, not its receipt
-    # the backlog's samples carry their true age, which the controller predicts over
-    assert link.counters["out_of_order"] == 0
-
-    # the same burst stamped on receipt is the false fault this replaced
-    naive = EstimateCheck()
-    hits = [naive.update(recv_s, np.array([v * 0.01 * k, 0, -2.0]), np.array([v, 0, 0.0]))
-            for k, recv_s in [(k, 0.01 * k + delay_s) for k in range(100)] + burst]
-    assert hits[-1] and "jumped 0.6" in naive.fault, naive.fault
+    assert run(True).fault is None
+    link = Px4Link(LinkConfig(sysid=1))
+    naive = run(False)  # the same burst on receipt times: the false fault this replaced
+    assert naive.fault is not None and "jumped 0.6" in naive.fault, naive.fault
 
 
-def test_sample_clock_drops_reordered_samples_and_restarts_on_a_reboot():
+def test_reordered_odometry_is_dropped_and_a_reboot_restarts_the_sample_clock():
     link, enc = Px4Link(LinkConfig(sysid=1)), Encoder(1, 1)
     link.receive(px4_bytes(enc, _odometry(50.0, 1.0, 0.0)), 10.0)
     link.receive(px4_bytes(enc, _odometry(49.99, 9.0, 0.0)), 10.001)  # an older sample, late: dropped
     assert link.state.pos_ned_m[0] == 1.0 and link.counters["out_of_order"] == 1
     link.receive(px4_bytes(enc, _odometry(2.0, 3.0, 0.0)), 10.5)  # PX4 rebooted: its clock restarted
-    assert link.state.pos_ned_m[0] == 3.0 and link.state.stamp_s == 10.5
-    link.receive(px4_bytes(enc, _odometry(2.1, 3.1, 0.0)), 10.62)  # slower than the first: offset kept
-    assert link.state.stamp_s == pytest.approx(10.6, abs=1e-3)
-    # a remote clock that runs slow (receipts drift later): the offset follows through its leak
-    stamps = []
-    for k in range(1, 2001):
-        link.receive(px4_bytes(enc, _odometry(2.1 + 0.01 * k, 3.1, 0.0)), 10.62 + 0.01 * k * 1.0005)
-        stamps.append(10.62 + 0.01 * k * 1.0005 - link.state.stamp_s)
-    assert 0.0 <= stamps[-1] <= 0.02 + 1e-9  # 20 s at 500 ppm: the lag stays bounded, never negative
+    assert link.state.pos_ned_m[0] == 3.0 and link.state.sample_s == 2.0 and link.state.stamp_s == 10.5
+    link.receive(px4_bytes(enc, _odometry(2.01, 3.1, 0.0)), 10.51)
+    assert link.state.pos_ned_m[0] == pytest.approx(3.1) and link.counters["out_of_order"] == 1
+    link.receive(px4_bytes(enc, _odometry(0.0, 4.0, 0.0)), 10.52)  # time_usec 0: not sent, receipt time only
+    assert link.state.pos_ned_m[0] == 4.0 and math.isnan(link.state.sample_s)
