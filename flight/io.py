@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import termios
 import time
 import tty
@@ -59,24 +60,48 @@ class LinkUrl:
         raise LinkUrlError(f"{text!r}: unknown link scheme (use udpin://, udpout:// or serial://)")
 
 
-class _Udp(asyncio.DatagramProtocol):
-    def __init__(self, on_bytes: Callable[[bytes, float], None], fixed_peer, *, learn_peer: bool) -> None:
+class _Udp:
+    """A non-blocking UDP socket, read on readiness until it is empty. Not asyncio's datagram transport: that
+    reads one datagram per loop iteration, so a backlog (a stalled daemon on a loaded host) drained over
+    several ticks, each of which flew on an old sample stamped as just received."""
+
+    MAX_PER_WAKE = 1024  # a flood cannot hold the loop: the rest waits for the next readiness
+
+    def __init__(self, on_bytes: Callable[[bytes, float], None], sock: socket.socket, fixed_peer, *,
+                 learn_peer: bool) -> None:
         self.on_bytes = on_bytes
+        self.sock = sock
         self.peer = fixed_peer
         self.learn_peer = learn_peer
-        self.transport: asyncio.DatagramTransport | None = None
         self.send_errors = 0
 
-    def connection_made(self, transport) -> None:
-        self.transport = transport
+    def readable(self) -> None:
+        for _ in range(self.MAX_PER_WAKE):
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # ICMP port unreachable on a connected socket while PX4 is not up yet
+                self.send_errors += 1
+                return
+            if self.learn_peer:
+                self.peer = addr
+            self.on_bytes(data, time.monotonic())
 
-    def datagram_received(self, data: bytes, addr) -> None:
-        if self.learn_peer:
-            self.peer = addr
-        self.on_bytes(data, time.monotonic())
-
-    def error_received(self, exc) -> None:  # ICMP port unreachable while PX4 is not up yet
-        self.send_errors += 1
+    def send(self, data: bytes) -> bool:
+        if self.peer is None:
+            return False  # udpin before the vehicle's first datagram: nobody to answer yet
+        try:
+            if self.learn_peer:
+                self.sock.sendto(data, self.peer)
+            else:
+                self.sock.send(data)  # udpout: connected
+            return True
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError:
+            self.send_errors += 1
+            return False
 
 
 class MavTransport:
@@ -86,19 +111,28 @@ class MavTransport:
         self.url = url
         self._udp: _Udp | None = None
         self._fd: int | None = None
+        self._serial_readable: Callable[[], None] | None = None
         self.stream = url.scheme == "serial"
 
     async def open(self, on_bytes: Callable[[bytes, float], None]) -> None:
         loop = asyncio.get_running_loop()
         u = self.url
-        if u.scheme == "udpin":
-            proto = _Udp(on_bytes, None, learn_peer=True)
-            await loop.create_datagram_endpoint(lambda: proto, local_addr=(u.host, u.port))
-            self._udp = proto
-        elif u.scheme == "udpout":
-            proto = _Udp(on_bytes, (u.host, u.port), learn_peer=False)
-            await loop.create_datagram_endpoint(lambda: proto, remote_addr=(u.host, u.port))
-            self._udp = proto
+        if u.scheme in ("udpin", "udpout"):
+            family = socket.getaddrinfo(u.host, u.port, type=socket.SOCK_DGRAM)[0][0]
+            sock = socket.socket(family, socket.SOCK_DGRAM)
+            sock.setblocking(False)
+            try:
+                if u.scheme == "udpin":
+                    sock.bind((u.host, u.port))
+                    udp = _Udp(on_bytes, sock, None, learn_peer=True)
+                else:
+                    sock.connect((u.host, u.port))
+                    udp = _Udp(on_bytes, sock, sock.getpeername(), learn_peer=False)
+            except OSError:
+                sock.close()
+                raise
+            loop.add_reader(sock.fileno(), udp.readable)
+            self._udp = udp
         else:
             fd = os.open(u.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
             tty.setraw(fd)
@@ -109,24 +143,28 @@ class MavTransport:
             self._fd = fd
 
             def readable() -> None:
-                try:
-                    data = os.read(fd, 4096)
-                except BlockingIOError:
-                    return
-                if data:
+                for _ in range(_Udp.MAX_PER_WAKE):  # as UDP: drained, so a tick never flies on a backlog's old state
+                    try:
+                        data = os.read(fd, 4096)
+                    except BlockingIOError:
+                        return
+                    if not data:
+                        return
                     on_bytes(data, time.monotonic())
 
+            self._serial_readable = readable
             loop.add_reader(fd, readable)
+
+    def poll(self) -> None:
+        """Read whatever has arrived, now (before a tick: its state is the newest the vehicle sent)."""
+        if self._udp is not None:
+            self._udp.readable()
+        elif self._serial_readable is not None:
+            self._serial_readable()
 
     def send(self, data: bytes) -> bool:
         if self._udp is not None:
-            if self._udp.transport is None or self._udp.peer is None:
-                return False  # udpin before the vehicle's first datagram: nobody to answer yet
-            if self.url.scheme == "udpout":
-                self._udp.transport.sendto(data)
-            else:
-                self._udp.transport.sendto(data, self._udp.peer)
-            return True
+            return self._udp.send(data)
         if self._fd is not None:
             try:
                 os.write(self._fd, data)
@@ -136,8 +174,13 @@ class MavTransport:
         return False
 
     def close(self) -> None:
-        if self._udp is not None and self._udp.transport is not None:
-            self._udp.transport.close()
+        if self._udp is not None:
+            try:
+                asyncio.get_event_loop().remove_reader(self._udp.sock.fileno())
+            except (RuntimeError, ValueError):  # no loop any more, or the socket is closed already
+                pass
+            self._udp.sock.close()
+            self._udp = None
         if self._fd is not None:
             asyncio.get_event_loop().remove_reader(self._fd)
             os.close(self._fd)

@@ -120,6 +120,7 @@ class VehicleRunner:
                     self.stats.slots += late_slots
                     next_slot += late_slots * self.period_s
                 slot_end = next_slot + self.period_s
+                self.transport.poll()  # the newest state, whatever the loop's callbacks have not read yet
                 self._tick(time.monotonic(), slot_end, 1 + late_slots)
                 next_slot = slot_end
                 if self.on_tick is not None:

@@ -187,6 +187,53 @@ def test_stream_parser_joins_frames_split_across_serial_reads():
     assert [m.get_type() for m in got] == ["HEARTBEAT"] * 3
 
 
+def test_udp_transport_reads_a_whole_backlog_at_once_and_answers_its_peer():
+    """asyncio's datagram transport reads one datagram per loop iteration: a backlog after a stall drained over
+    several ticks, each flying on an old sample stamped as just received. The transport reads until empty."""
+    import socket
+
+    px4 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    px4.bind(("127.0.0.1", 0))
+    port = px4.getsockname()[1]
+    enc = Encoder(1, 1)
+    received: list[tuple[bytes, float]] = []
+
+    async def go():
+        tr = MavTransport(LinkUrl.parse(f"udpout://127.0.0.1:{port}"))
+        await tr.open(lambda data, now: received.append((data, now)))
+        assert tr.send(b"hello")  # udpout: PX4 learns our port from this
+        data, addr = px4.recvfrom(100)
+        assert data == b"hello"
+        for k in range(50):  # a backlog: 50 datagrams queued while the loop does not run
+            px4.sendto(enc.pack(M.MAVLink_heartbeat_message(2, 12, 0, k, 3, 3)), addr)
+        for _ in range(3):  # three loop iterations: one readiness callback drains them all (asyncio's read 3)
+            await asyncio.sleep(0)
+        n_first = len(received)
+        tr.poll()
+        tr.close()
+        tr.close()  # closing twice is harmless
+        return n_first
+
+    n_first = asyncio.run(go())
+    assert n_first == 50 and len(received) == 50
+    msgs = [DatagramParser().parse(d).messages[0] for d, _ in received]
+    assert [m.custom_mode for m in msgs] == list(range(50))
+    px4.close()
+
+    free = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    free.bind(("127.0.0.1", 0))
+    free_port = free.getsockname()[1]
+    free.close()
+
+    async def udpin():  # udpin answers whoever sent last, and has no one to answer before that
+        tr = MavTransport(LinkUrl.parse(f"udpin://127.0.0.1:{free_port}"))
+        await tr.open(lambda data, now: None)
+        assert not tr.send(b"x")
+        tr.close()
+
+    asyncio.run(udpin())
+
+
 def test_serial_transport_over_a_pty_carries_mavlink_both_ways():
     master, slave = os.openpty()
     name = os.ttyname(slave)
