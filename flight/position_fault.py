@@ -96,10 +96,12 @@ class EstimateCheck:
         prev = self._prev
         here = GoodSample(stamp_s, p.copy(), v.copy(), sample_s)
         dt_sample = sample_s - prev.sample_s if prev is not None else math.nan
-        if prev is None or not (0.0 <= stamp_s - prev.stamp_s <= c.max_gap_s) or dt_sample > c.max_gap_s:
-            self._accept(here)  # (a NaN sample gap, one not sent, is not a long one: receipt time is used then)
+        if prev is None or not (0.0 <= stamp_s - prev.stamp_s <= c.max_gap_s):
+            self._accept(here)
             return False
-        dt = dt_sample if dt_sample >= 0.0 else stamp_s - prev.stamp_s
+        # the autopilot's gap where it is plausible; else (not sent, or a sample clock gone wrong) the receipt's,
+        # so that a broken time_usec can never switch the test off
+        dt = dt_sample if 0.0 <= dt_sample <= c.max_gap_s else stamp_s - prev.stamp_s
         same_v = np.array_equal(v, prev.vel_ned_mps)
         if same_v and (self.fault is not None or np.array_equal(p, prev.pos_ned_m)):
             if still_possible:

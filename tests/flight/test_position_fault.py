@@ -105,3 +105,14 @@ def test_the_velocity_descent_dead_reckons_its_height_and_crawls_near_the_ground
     for k in range(260, 280):
         d.step(t + 0.1 + 0.05 * k, np.array([0.0, 0.0, 0.2]))
     assert d.below_floor  # and on, past the 1.5 m floor
+
+
+def test_a_sample_clock_gone_wrong_never_switches_the_jump_test_off():
+    """The autopilot's sample time gives the jump test its gap where it is plausible; one that leaps ahead
+    (a broken time_usec) falls back to the receipt gap, so a real jump is still found."""
+    chk = EstimateCheck()
+    v = np.array([1.0, 0.0, 0.0])
+    for k in range(20):
+        assert not chk.update(0.01 * k, np.array([0.01 * k, 0.0, -2.0]), v, sample_s=1000.0 * k)
+    assert chk.update(0.20, np.array([2.0, 0.0, -2.0]), v, sample_s=20000.0)  # 1.8 m off in 10 ms
+    assert "jumped" in chk.fault
