@@ -111,7 +111,7 @@ class MavTransport:
         self.url = url
         self._udp: _Udp | None = None
         self._fd: int | None = None
-        self._serial_readable: Callable[[], None] | None = None
+        self._readable: Callable[[], None] | None = None  # reads the link until empty (UDP or serial)
         self.stream = url.scheme == "serial"
 
     async def open(self, on_bytes: Callable[[bytes, float], None]) -> None:
@@ -131,8 +131,8 @@ class MavTransport:
             except OSError:
                 sock.close()
                 raise
+            self._udp, self._readable = udp, udp.readable
             loop.add_reader(sock.fileno(), udp.readable)
-            self._udp = udp
         else:
             fd = os.open(u.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
             tty.setraw(fd)
@@ -152,15 +152,13 @@ class MavTransport:
                         return
                     on_bytes(data, time.monotonic())
 
-            self._serial_readable = readable
+            self._readable = readable
             loop.add_reader(fd, readable)
 
     def poll(self) -> None:
         """Read whatever has arrived, now (before a tick: its state is the newest the vehicle sent)."""
-        if self._udp is not None:
-            self._udp.readable()
-        elif self._serial_readable is not None:
-            self._serial_readable()
+        if self._readable is not None:
+            self._readable()
 
     def send(self, data: bytes) -> bool:
         if self._udp is not None:
@@ -174,6 +172,7 @@ class MavTransport:
         return False
 
     def close(self) -> None:
+        self._readable = None
         if self._udp is not None:
             try:
                 asyncio.get_event_loop().remove_reader(self._udp.sock.fileno())
