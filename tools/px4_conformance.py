@@ -82,6 +82,49 @@ def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> d
             "3d_m": {"median": q(e3, 50), "p95": q(e3, 95), "p99": q(e3, 99), "max": q(e3, 100)}}
 
 
+def ulog_estimate_error(instance_dir: Path) -> dict:
+    """PX4's estimate against SIH's truth from PX4's own log (the newest ``.ulg`` under ``instance_dir/log``):
+    ``vehicle_local_position`` against ``vehicle_local_position_groundtruth``, paired on PX4's clock, from 2 s
+    after the land detector's first "not landed" to its last; the two frames' constant offset taken on the ground
+    before take-off. Unlike :func:`estimate_error` (both streams stamped on receipt here, where a host stall
+    skews the pairing by the stall times the speed), nothing in it depends on this host's timing. Needs pyulog."""
+    try:
+        import numpy as np
+        from pyulog import ULog
+    except ImportError:
+        return {"skipped": "pip install pyulog for the error on PX4's own clock"}
+    logs = sorted(instance_dir.glob("log/*/*.ulg"), key=lambda f: f.stat().st_mtime)
+    if not logs:
+        return {"skipped": f"no PX4 log under {instance_dir}/log"}
+    topics = ["vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_land_detected"]
+    try:
+        d = {x.name: x.data for x in ULog(str(logs[-1]), topics).data_list}
+    except Exception as e:  # noqa: BLE001 - a truncated log (PX4 killed) is reported, not raised
+        return {"skipped": f"{logs[-1].name}: {e}"[:200]}
+    if not all(t in d for t in topics):
+        return {"skipped": f"{logs[-1].name} lacks {[t for t in topics if t not in d]}"}
+    e, g, ld = (d[t] for t in topics)
+    te, tg, tl = e["timestamp"] / 1e6, g["timestamp"] / 1e6, ld["timestamp"] / 1e6
+    air = tl[ld["landed"] == 0]
+    if len(air) == 0:
+        return {"skipped": "never in the air"}
+    m = (te >= air[0] + 2.0) & (te <= air[-1])
+    pre = te < air[0] - 0.5
+    truth = {k: np.interp(te, tg, g[k]) for k in "xyz"}
+    off = {k: float(np.median(truth[k][pre] - e[k][pre])) if pre.any() else 0.0 for k in "xyz"}
+    err = np.stack([e[k][m] + off[k] - truth[k][m] for k in "xyz"], axis=1)
+    if len(err) < 10:
+        return {"skipped": "too few samples in the air"}
+    h, v, e3 = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2]), np.linalg.norm(err, axis=1)
+
+    def q(x):
+        return {"median": round(float(np.median(x)), 3), "p95": round(float(np.percentile(x, 95)), 3),
+                "p99": round(float(np.percentile(x, 99)), 3), "max": round(float(x.max()), 3)}
+
+    return {"log": str(logs[-1]), "samples": len(err), "offset_on_ground_m": [round(off[k], 3) for k in "xyz"],
+            "horizontal_m": q(h), "vertical_m": q(v), "3d_m": q(e3)}
+
+
 class Truth:
     """SIH's ground truth (HIL_STATE_QUATERNION, NED relative to home, mm and cm/s)."""
 
@@ -195,6 +238,7 @@ def one_path(build: Path, out: Path, path: str, swarmd: str) -> dict:
             time.sleep(0.05)
         est.close()
         res["estimate_error"] = estimate_error(truth, est, t0 + 8.0, t_exit - 8.0)  # in the air
+        res["estimate_error_px4_clock"] = ulog_estimate_error(work / "instance_0")
         res["px4_armed_after"] = px4_armed()
         summary = json.loads((work / "fly.json").read_text()) if (work / "fly.json").exists() else {}
         res["phase"] = summary.get("phase")

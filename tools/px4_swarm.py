@@ -37,7 +37,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
-from px4_conformance import EARTH_R_M, Truth, estimate_error, run_all, start_px4, stop  # noqa: E402 - same plumbing
+from px4_conformance import (  # noqa: E402 - same plumbing
+    EARTH_R_M,
+    Truth,
+    estimate_error,
+    run_all,
+    start_px4,
+    stop,
+    ulog_estimate_error,
+)
 from pymavlink import mavutil  # noqa: E402
 
 REF_LL = (47.397742, 8.545594)  # SIH's default home: the swarm frame's origin here
@@ -201,6 +209,7 @@ def _ended(fleet: Fleet, res: dict, work: Path, procs: list[subprocess.Popen], n
     res["exit_codes"] = [p.wait() for p in procs]
     res["separation"] = separation(fleet.truths, t0, t_end)
     res["estimate_error"] = fleet.record(work, t0, t0 + t_in_air_s, t_end - 10.0)
+    res["estimate_error_px4_clock"] = [ulog_estimate_error(work / f"instance_{i}") for i in range(len(fleet.truths))]
     reps = [_summary(work / f"{name}{i + 1}.json") for i in range(len(procs))]
     res["missed_pct"] = [(r.get("ticks") or {}).get("missed_pct") for r in reps]
     res["armed_at_exit"] = [r.get("armed_at_exit") for r in reps]
