@@ -216,6 +216,12 @@ class FlightSession:
         st = self.link.state
         v = st.vel_ned_mps
         stop = st.pos_ned_m + v * np.linalg.norm(v) / (2 * self.ctrl.cfg.brake_mps2)
+        if self.phase is Phase.TAKEOFF and self._target is not None:
+            # during the climb a hold stops the horizontal way, not the climb: the vehicle holds at its take-off
+            # altitude, never a few centimetres over the ground. Held where it was, the take-off counted as done at
+            # once: a silence hold 0.05 s into a climb declared a vehicle flying at -0.03 m, and it "flew" the
+            # whole mission on the ground, its landing's contact never found (the lockstep harness, bursty loss)
+            stop[2] = self._target[2]
         return self.goto(now_s, stop)
 
     def land(self, now_s: float) -> list[bytes]:

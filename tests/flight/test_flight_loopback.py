@@ -229,3 +229,20 @@ def test_an_error_inside_a_control_tick_is_a_counted_fault_the_ladder_flies(faul
     h.run_for(2.0)
     assert s.phase is Phase.FLYING and s.last_setpoint.rung is Rung.NOMINAL
     assert h.world.truth.pos_ned_m[0][2] < -1.5  # never sank
+
+
+def test_a_hold_during_the_climb_holds_at_the_takeoff_altitude_not_on_the_ground():
+    """A hold (an operator's, or the silence contract's) 0.1 s into the take-off: the vehicle stops its horizontal
+    way but still climbs, and is declared flying only at its take-off altitude. Held where it was, the take-off
+    counted as done at once and the vehicle "flew" on the ground (the lockstep harness, bursty loss: FLYING at
+    -0.03 m, the whole mission on the ground)."""
+    h = harness(realism=False)
+    s = h.sessions[0]
+    assert h.wait_phase(Phase.READY, 5.0)
+    s.takeoff(h.now_s, 2.0)
+    assert h.wait_phase(Phase.TAKEOFF, 5.0)
+    h.run_for(0.1)
+    assert s.hold(h.now_s)
+    assert h.wait_phase(Phase.FLYING, 15.0)
+    alt = -float(h.world.truth.pos_ned_m[0][2])
+    assert alt >= 1.7, alt
