@@ -85,9 +85,12 @@ def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> d
 def ulog_estimate_error(instance_dir: Path) -> dict:
     """PX4's estimate against SIH's truth from PX4's own log (the newest ``.ulg`` under ``instance_dir/log``):
     ``vehicle_local_position`` against ``vehicle_local_position_groundtruth``, paired on PX4's clock, from 2 s
-    after the land detector's first "not landed" to its last; the two frames' constant offset taken on the ground
-    before take-off. Unlike :func:`estimate_error` (both streams stamped on receipt here, where a host stall
-    skews the pairing by the stall times the speed), nothing in it depends on this host's timing. Needs pyulog."""
+    after the land detector's first "not landed" to its last. No offset is taken out: both frames start at the
+    spawn point (EKF2's origin is where it started, SIH's truth is relative to the home it spawned at), and a
+    daemon's beacon is its estimate plus the true spawn point, so what the estimate drifted on the ground before
+    take-off (up to 0.3 m horizontally, 0.75 m vertically, 2026-12-24) is error the barrier sees. Unlike
+    :func:`estimate_error` (both streams stamped on receipt here, where a host stall skews the pairing by the
+    stall times the speed), nothing in it depends on this host's timing. Needs pyulog."""
     try:
         import numpy as np
         from pyulog import ULog
@@ -109,10 +112,9 @@ def ulog_estimate_error(instance_dir: Path) -> dict:
     if len(air) == 0:
         return {"skipped": "never in the air"}
     m = (te >= air[0] + 2.0) & (te <= air[-1])
-    pre = te < air[0] - 0.5
     truth = {k: np.interp(te, tg, g[k]) for k in "xyz"}
-    off = {k: float(np.median(truth[k][pre] - e[k][pre])) if pre.any() else 0.0 for k in "xyz"}
-    err = np.stack([e[k][m] + off[k] - truth[k][m] for k in "xyz"], axis=1)
+    err = np.stack([e[k][m] - truth[k][m] for k in "xyz"], axis=1)
+    at_start = [round(float(e[k][0] - truth[k][0]), 3) for k in "xyz"]  # the log's first sample (arming)
     if len(err) < 10:
         return {"skipped": "too few samples in the air"}
     h, v, e3 = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2]), np.linalg.norm(err, axis=1)
@@ -121,7 +123,7 @@ def ulog_estimate_error(instance_dir: Path) -> dict:
         return {"median": round(float(np.median(x)), 3), "p95": round(float(np.percentile(x, 95)), 3),
                 "p99": round(float(np.percentile(x, 99)), 3), "max": round(float(x.max()), 3)}
 
-    return {"log": str(logs[-1]), "samples": len(err), "offset_on_ground_m": [round(off[k], 3) for k in "xyz"],
+    return {"log": str(logs[-1]), "samples": len(err), "error_at_arming_m": at_start,
             "horizontal_m": q(h), "vertical_m": q(v), "3d_m": q(e3)}
 
 
