@@ -70,16 +70,19 @@ def estimate_error(truth: Truth, est: Estimate, t_from: float, t_to: float) -> d
     if len(tr) < 10 or len(es) < 10:
         return {}
     k = np.searchsorted(tr[:, 0], es[:, 0]).clip(1, len(tr) - 1)
-    err = es[:, 1:] - tr[k, 1:]
-    h, v, e3 = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2]), np.linalg.norm(err, axis=1)
+    return error_summary(es[:, 1:] - tr[k, 1:])
 
-    def q(x, p):
-        return round(float(np.percentile(x, p)), 3)
 
-    return {"samples": len(es), "horizontal_m": {"median": q(h, 50), "p95": q(h, 95), "p99": q(h, 99),
-                                                  "max": q(h, 100)},
-            "vertical_m": {"median": q(v, 50), "p95": q(v, 95), "p99": q(v, 99), "max": q(v, 100)},
-            "3d_m": {"median": q(e3, 50), "p95": q(e3, 95), "p99": q(e3, 99), "max": q(e3, 100)}}
+def error_summary(err) -> dict:
+    """(n, 3) NED errors: their count, and median / p95 / p99 / max horizontally, vertically and in 3-D."""
+    import numpy as np
+
+    def q(x) -> dict:
+        return {k: round(float(np.percentile(x, p)), 3) for k, p in (("median", 50), ("p95", 95), ("p99", 99),
+                                                                       ("max", 100))}
+
+    return {"samples": len(err), "horizontal_m": q(np.hypot(err[:, 0], err[:, 1])), "vertical_m": q(np.abs(err[:, 2])),
+            "3d_m": q(np.linalg.norm(err, axis=1))}
 
 
 def ulog_estimate_error(instance_dir: Path) -> dict:
@@ -117,14 +120,7 @@ def ulog_estimate_error(instance_dir: Path) -> dict:
     at_start = [round(float(e[k][0] - truth[k][0]), 3) for k in "xyz"]  # the log's first sample (arming)
     if len(err) < 10:
         return {"skipped": "too few samples in the air"}
-    h, v, e3 = np.hypot(err[:, 0], err[:, 1]), np.abs(err[:, 2]), np.linalg.norm(err, axis=1)
-
-    def q(x):
-        return {"median": round(float(np.median(x)), 3), "p95": round(float(np.percentile(x, 95)), 3),
-                "p99": round(float(np.percentile(x, 99)), 3), "max": round(float(x.max()), 3)}
-
-    return {"log": str(logs[-1]), "samples": len(err), "error_at_arming_m": at_start,
-            "horizontal_m": q(h), "vertical_m": q(v), "3d_m": q(e3)}
+    return {"log": str(logs[-1]), "error_at_arming_m": at_start, **error_summary(err)}
 
 
 class Truth:
