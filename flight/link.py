@@ -191,7 +191,8 @@ class Px4Link:
         self.stream_parser = StreamParser(signing)
         self.state = VehicleState()
         self.params: dict[str, float | int] = {}
-        self._origin = np.asarray(cfg.origin_ned_m, dtype=float)
+        # the EKF origin in the swarm frame; its d moves when the estimate is zeroed on the ground (zero_down)
+        self._origin = np.asarray(cfg.origin_ned_m, dtype=float).copy()
         self._pending: dict[int, _Pending] = {}
         self._streams_wanted = {
             M.MAVLINK_MSG_ID_ODOMETRY: cfg.odometry_hz,
@@ -216,6 +217,19 @@ class Px4Link:
         self._newest_sample_s = -math.inf  # the newest ODOMETRY time_usec seen (s): an older one was reordered
         self.counters = {"messages": 0, "bad_frames": 0, "foreign": 0, "setpoints": 0, "signed_unchecked": 0,
                          "out_of_order": 0, **dict.fromkeys(SIGNING_REFUSALS, 0)}
+
+    def zero_down(self, ground_d_m: float) -> float:
+        """Re-reference the estimate's height so that the vehicle, standing on the ground, is at ``ground_d_m``
+        (swarm frame) from now on; returns what the estimate had read above it (m, up positive). Only for a
+        vehicle known to be on the ground (the session calls it at take-off): on PX4 SIH, EKF2's height
+        drifted 0.2-0.65 m on the pad in the 10 s before arming, and a beacon carried that for the flight."""
+        st = self.state
+        shift = float(st.pos_ned_m[2]) - ground_d_m
+        self._origin[2] -= shift
+        pos = st.pos_ned_m.copy()
+        pos[2] = ground_d_m
+        self.state = replace(st, pos_ned_m=pos)
+        return -shift
 
     # --- input ------------------------------------------------------------------------
     def receive(self, data: bytes, now_s: float, *, stream: bool = False) -> list[LinkEvent]:

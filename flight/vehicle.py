@@ -60,6 +60,13 @@ class SessionConfig:
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
     fence_tolerance_m: float = 0.3  # further outside the geofence than this is a breach: hold, then land
     fence_hold_s: float = 2.0  # how long the breach hold lasts before the landing
+    # at take-off the estimate's height is re-referenced to the ground the vehicle stands on (the origin's d,
+    # Px4Link.zero_down): PX4 SIH's EKF2 drifted 0.2-0.65 m on the pad before arming and the beacon carried it,
+    # which put the 3-D error p99 over the 1.0 m budget in 12 of 48 flights; zeroed, 0 of 48 (docs/px4.md)
+    zero_height_on_ground: bool = True
+    # an estimate further than this off the ground on the pad is not drift but a wrong origin or a broken
+    # estimator: the take-off is refused rather than the error folded into the frame
+    zero_height_max_m: float = 1.5
     landing: LandingConfig = LandingConfig()
     position_fault: PositionFaultConfig = PositionFaultConfig()
 
@@ -193,6 +200,12 @@ class FlightSession:
             return False
         if not 0.5 <= alt_m <= 120.0:
             self._event(now_s, "refused", f"takeoff altitude {alt_m} m outside [0.5, 120] m")
+            return False
+        off_ground_m = self.link.cfg.origin_ned_m[2] - float(self.link.state.pos_ned_m[2])
+        if self.cfg.zero_height_on_ground and abs(off_ground_m) > self.cfg.zero_height_max_m:
+            self._event(now_s, "refused", f"takeoff refused: on the ground the estimate reads {off_ground_m:+.2f} m "
+                        f"above the origin's ground (more than {self.cfg.zero_height_max_m:g} m: check "
+                        "link.origin_ned_m's d and the estimator)")
             return False
         self._takeoff_alt_m = alt_m
         self.velocity_bias.reset()  # a new flight learns its own bias (nothing carried over from the last landing)
@@ -408,6 +421,11 @@ class FlightSession:
         self.estimate_check.reset()
         self._blind = None
         self._landing = None
+        if self.cfg.zero_height_on_ground:  # still on the ground, just armed (docs/flight.md#estimation)
+            read_m = self.link.zero_down(self.link.cfg.origin_ned_m[2])
+            self.velocity_bias.shift(np.array([0.0, 0.0, read_m]))  # z is down: reading +h above, the frame drops h
+            st = self.link.state
+            self._event(now_s, "estimate", f"height zeroed on the ground (the estimate read {read_m:+.2f} m)")
         self._ground_z = float(st.pos_ned_m[2])
         self.ctrl.reset()
         target = st.pos_ned_m.copy()

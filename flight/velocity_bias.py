@@ -39,6 +39,12 @@ class VelocityBias:
     def reset(self) -> None:
         self.p_hat, self.bias, self._t = None, np.zeros(3), None
 
+    def shift(self, delta_ned_m: np.ndarray) -> None:
+        """The position's frame moved by ``delta_ned_m`` (Px4Link.zero_down): move the tracked position with it,
+        so that the re-referencing is not read as the position's own motion."""
+        if self.p_hat is not None:
+            self.p_hat = self.p_hat + np.asarray(delta_ned_m, dtype=float)
+
     def update(self, t_s: float, pos_ned_m: np.ndarray, vel_ned_mps: np.ndarray) -> np.ndarray:
         p, v = np.asarray(pos_ned_m, dtype=float), np.asarray(vel_ned_mps, dtype=float)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):

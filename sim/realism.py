@@ -53,17 +53,23 @@ class EstimatorProfile:
     vel_tau_s: float = 3.0
     # the vertical bias's rate correlation time where it differs from the horizontal ones (None: rate_tau_s)
     rate_tau_d_s: float | None = None
+    # and a constant vertical offset per vehicle, drawn once (std): what EKF2's height had drifted on the pad
+    # before arming and then carried for the flight, apart from its wander in the air
+    pad_sigma_d_m: float = 0.0
 
 
 # "mocap": only the white noise of RealismConfig (a motion-capture-like estimate, the paper's flights).
 # "px4-sih": fitted to PX4 v1.16 SIH's EKF2 against SIH ground truth (docs/px4.md, tools/px4_conformance.py).
 ESTIMATOR_PROFILES = {
     "mocap": EstimatorProfile(0.0, 0.0, 1.0, 1.0),
-    # The vertical rate's correlation time, 3 s, is fitted to the height error's 1-s rate on 12 PX4 SIH logs
-    # (docs/simulator.md): |rate| p50/p95/p99 0.04/0.15/0.19 m/s there, 0.05/0.15/0.20 here (at 1.5 s as the
-    # horizontal axes, where it fits: 0.07/0.21/0.27, the height wandered faster than PX4's does)
-    "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.30, bias_tau_s=4.0, rate_tau_s=1.5,
-                                vel_sigma_d_mps=0.2, vel_tau_s=3.0, rate_tau_d_s=3.0),
+    # Vertical: fitted to the height error on 48 PX4 SIH logs (ulog, PX4's clock; docs/simulator.md#estimator):
+    # on the pad at arming std 0.33 m there, 0.33 here; taken from arming (what a vehicle zeroed on the ground
+    # sees, flight.vehicle's zero_height_on_ground) |error| p50/p95/p99 0.23/0.62/0.82 m there, 0.21/0.64/0.86
+    # here; its 1-s change p50/p95/p99 0.06/0.17/0.21 m there, 0.05/0.15/0.20 here; its change over 5/10/20 s
+    # std 0.17/0.24/0.31 m there, 0.24/0.31/0.35 here (the wander is a little faster than PX4's: harsher).
+    # Horizontal: as fitted before (not zeroed on the pad)
+    "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.25, bias_tau_s=5.0, rate_tau_s=1.5,
+                                vel_sigma_d_mps=0.2, vel_tau_s=3.0, rate_tau_d_s=1.5, pad_sigma_d_m=0.22),
 }
 
 
@@ -85,10 +91,18 @@ class EstimatorDrift:
         self.bias = rng.standard_normal((n, 3)) * sig_b if self.enabled else np.zeros((n, 3))
         # the rate's stationary std given the bias: start it from its own marginal
         self.rate = rng.standard_normal((n, 3)) * self.sigma_rate if self.enabled else np.zeros((n, 3))
+        self.pad = np.zeros((n, 3))
+        if profile.pad_sigma_d_m > 0:
+            self.pad[:, 2] = rng.standard_normal(n) * profile.pad_sigma_d_m
         # the vertical velocity's own error: the same process, its "bias" a speed (smooth: its rate is correlated)
         self._vel = EstimatorDrift(EstimatorProfile(0.0, profile.vel_sigma_d_mps, profile.vel_tau_s,
                                                     profile.vel_tau_s / 4), n, rng) \
             if profile.vel_sigma_d_mps > 0 else None
+
+    @property
+    def position_error(self) -> np.ndarray:
+        """What the estimate's position is off by, (n, 3): the wandering bias and the pad's constant offset."""
+        return self.bias + self.pad
 
     @property
     def velocity_error(self) -> np.ndarray:

@@ -215,7 +215,7 @@ class SimWorld:
                 if mode is Control.HOLD or mode is Control.LAND:
                     v = s.vel_ned_mps[i]
                     stop = v * np.linalg.norm(v) / (2.0 * HOLD_BRAKE_MPS2)
-                    self.hold_pos[i] = s.pos_ned_m[i] + self.est_drift.bias[i] + stop  # in the estimate
+                    self.hold_pos[i] = s.pos_ned_m[i] + self.est_drift.position_error[i] + stop  # in the estimate
                     self.hold_yaw[i] = quat.to_euler(s.q_nb[i])[2]
                 self._control[i] = mode
         self._codes = np.array([_CODE[m] for m in self._control], dtype=np.int8)
@@ -246,7 +246,8 @@ class SimWorld:
             vz = np.where(land, self.gains.land_speed_mps, np.nan)
             # PX4's Hold and Land fly its *estimate*: with a wandering bias, a vehicle held on the ground in Hold
             # can lift off (as seen on PX4 SIH)
-            est_pos, est_vel = s.pos_ned_m + self.est_drift.bias, s.vel_ned_mps + self.est_drift.velocity_error
+            d = self.est_drift
+            est_pos, est_vel = s.pos_ned_m + d.position_error, s.vel_ned_mps + d.velocity_error
             q_auto, thr_auto = self.pos_ctrl.update(est_pos, est_vel, self.hold_pos,
                                                     np.zeros((self.n, 3)), vz, self.hold_yaw)
             # PX4's position controller on ground contact (or before take-off) flies an empty setpoint with
@@ -429,7 +430,7 @@ class _OwnVehicle:
 
     def estimate_error(self) -> tuple[np.ndarray, np.ndarray]:
         d = self._w.est_drift
-        return d.bias[self.index], d.velocity_error[self.index]
+        return d.position_error[self.index], d.velocity_error[self.index]
 
     def battery(self) -> tuple[float, float, float, float]:
         b, i = self._w.battery, self.index

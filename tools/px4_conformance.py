@@ -88,12 +88,12 @@ def error_summary(err) -> dict:
 def ulog_estimate_error(instance_dir: Path) -> dict:
     """PX4's estimate against SIH's truth from PX4's own log (the newest ``.ulg`` under ``instance_dir/log``):
     ``vehicle_local_position`` against ``vehicle_local_position_groundtruth``, paired on PX4's clock, from 2 s
-    after the land detector's first "not landed" to its last. No offset is taken out: both frames start at the
-    spawn point (EKF2's origin is where it started, SIH's truth is relative to the home it spawned at), and a
-    daemon's beacon is its estimate plus the true spawn point, so what the estimate drifted on the ground before
-    take-off (up to 0.3 m horizontally, 0.75 m vertically, 2026-12-24) is error the barrier sees. Unlike
-    :func:`estimate_error` (both streams stamped on receipt here, where a host stall skews the pairing by the
-    stall times the speed), nothing in it depends on this host's timing. Needs pyulog."""
+    after the land detector's first "not landed" to its last. As the daemon flies it: the height is re-referenced
+    to the ground at arming (flight.vehicle's ``zero_height_on_ground``: what the estimate read on the pad is taken
+    out, nothing else), since both frames start at the spawn point and a beacon is that estimate plus the true
+    spawn point. ``raw`` is the same with nothing taken out. Unlike :func:`estimate_error` (both streams stamped on
+    receipt here, where a host stall skews the pairing by the stall times the speed), nothing in it depends on this
+    host's timing. Needs pyulog."""
     try:
         import numpy as np
         from pyulog import ULog
@@ -102,25 +102,31 @@ def ulog_estimate_error(instance_dir: Path) -> dict:
     logs = sorted(instance_dir.glob("log/*/*.ulg"), key=lambda f: f.stat().st_mtime)
     if not logs:
         return {"skipped": f"no PX4 log under {instance_dir}/log"}
-    topics = ["vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_land_detected"]
+    topics = ["vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_land_detected",
+              "vehicle_status"]
     try:
         d = {x.name: x.data for x in ULog(str(logs[-1]), topics).data_list}
     except Exception as e:  # noqa: BLE001 - a truncated log (PX4 killed) is reported, not raised
         return {"skipped": f"{logs[-1].name}: {e}"[:200]}
     if not all(t in d for t in topics):
         return {"skipped": f"{logs[-1].name} lacks {[t for t in topics if t not in d]}"}
-    e, g, ld = (d[t] for t in topics)
+    e, g, ld, vs = (d[t] for t in topics)
     te, tg, tl = e["timestamp"] / 1e6, g["timestamp"] / 1e6, ld["timestamp"] / 1e6
     air = tl[ld["landed"] == 0]
-    if len(air) == 0:
+    armed = vs["timestamp"][vs["arming_state"] == 2] / 1e6
+    if len(air) == 0 or len(armed) == 0:
         return {"skipped": "never in the air"}
     m = (te >= air[0] + 2.0) & (te <= air[-1])
     truth = {k: np.interp(te, tg, g[k]) for k in "xyz"}
-    err = np.stack([e[k][m] - truth[k][m] for k in "xyz"], axis=1)
-    at_start = [round(float(e[k][0] - truth[k][0]), 3) for k in "xyz"]  # the log's first sample (arming)
-    if len(err) < 10:
+    raw = np.stack([e[k][m] - truth[k][m] for k in "xyz"], axis=1)
+    if len(raw) < 10:
         return {"skipped": "too few samples in the air"}
-    return {"log": str(logs[-1]), "error_at_arming_m": at_start, **error_summary(err)}
+    i_arm = min(int(np.searchsorted(te, armed[0])), len(te) - 1)
+    at_arming = [round(float(e[k][i_arm] - truth[k][i_arm]), 3) for k in "xyz"]
+    flown = raw.copy()
+    flown[:, 2] -= at_arming[2]  # the height the daemon zeroed on the pad
+    return {"log": str(logs[-1]), "error_at_arming_m": at_arming, **error_summary(flown),
+            "raw": error_summary(raw)}
 
 
 class Truth:

@@ -246,3 +246,40 @@ def test_a_hold_during_the_climb_holds_at_the_takeoff_altitude_not_on_the_ground
     assert h.wait_phase(Phase.FLYING, 15.0)
     alt = -float(h.world.truth.pos_ned_m[0][2])
     assert alt >= 1.7, alt
+
+
+@pytest.mark.parametrize("zero", [True, False])
+def test_an_estimate_off_the_ground_on_the_pad_is_zeroed_at_take_off(zero):
+    """PX4 SIH's EKF2 read the vehicle 0.2-0.65 m up (or under the ground) on the pad before arming, and the
+    beacon (and the barrier's own position) carried that error the whole flight. Zeroed at take-off, the estimate
+    agrees with the truth in the air; without it (zero=False, the old behaviour) it is off by the pad's reading,
+    which shows that the check can fail. The take-off altitude is the true one either way (it is relative)."""
+    from dataclasses import replace
+    h = harness(realism=False)
+    s = h.sessions[0]
+    s.cfg = replace(s.cfg, zero_height_on_ground=zero)
+    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, -0.5])  # the estimate reads 0.5 m up, standing
+    assert h.takeoff(2.0)
+    h.run_for(4.0)
+    true_z = float(h.world.truth.pos_ned_m[0][2])
+    est_err = float(s.state.pos_ned_m[2]) - true_z
+    assert abs(-true_z - 2.0) < 0.25, true_z
+    if zero:
+        assert abs(est_err) < 0.05, est_err
+        assert any("height zeroed on the ground (the estimate read +0.50 m)" in e.text for e in s.take_events())
+        assert np.all(np.abs(s.velocity_bias.bias) < 0.1), s.velocity_bias.bias  # the shift was not read as motion
+    else:
+        assert abs(est_err + 0.5) < 0.05, est_err
+
+
+def test_a_take_off_with_the_estimate_far_off_the_ground_is_refused():
+    """2 m off the ground on the pad is no drift but a wrong origin or a broken estimator: refused, said why."""
+    h = harness(realism=False)
+    s = h.sessions[0]
+    h.world.endpoints[0].est_bias_ned_m = np.array([0.0, 0.0, 2.0])  # reads 2 m under the ground
+    assert h.wait_phase(Phase.READY, 5.0)
+    h.run_for(0.2)
+    assert not s.takeoff(h.now_s, 2.0)
+    assert s.phase is Phase.READY
+    texts = [e.text for e in s.take_events()]
+    assert any("estimate reads -2.00 m above the origin's ground" in t for t in texts), texts
