@@ -28,9 +28,9 @@ import numpy as np
 from flight.airframe import GRAVITY_MPS2
 
 # The p99 3-D position-estimate error against truth, per estimator, rounded up: "mocap" (2-cm white noise, the
-# paper's motion capture); "px4-sih": PX4 v1.16 EKF2 on SIH's simulated GPS/baro, measured against SIH's truth
-# (docs/px4.md: per-flight 3-D p99 0.33-0.80 m, components up to 0.66 m horizontal and 0.85 m vertical; the
-# simulator's px4-sih profile has a 3-D p99 of 0.85 m).
+# paper's motion capture); "px4-sih": PX4 v1.16 EKF2 on SIH's simulated GPS/baro against SIH's truth in PX4's own
+# log, with the height zeroed on the pad as the session does (docs/flight.md#estimation: per-flight 3-D p99
+# 0.44-0.98 m over 48 flights, 0.88 m over all their samples; the simulator's px4-sih profile 0.94 m).
 ESTIMATE_P99_M = {"mocap": 0.025, "px4-sih": 1.0}
 
 

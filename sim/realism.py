@@ -62,12 +62,10 @@ class EstimatorProfile:
 # "px4-sih": fitted to PX4 v1.16 SIH's EKF2 against SIH ground truth (docs/px4.md, tools/px4_conformance.py).
 ESTIMATOR_PROFILES = {
     "mocap": EstimatorProfile(0.0, 0.0, 1.0, 1.0),
-    # Vertical: fitted to the height error on 48 PX4 SIH logs (ulog, PX4's clock; docs/simulator.md#estimator):
-    # on the pad at arming std 0.33 m there, 0.33 here; taken from arming (what a vehicle zeroed on the ground
-    # sees, flight.vehicle's zero_height_on_ground) |error| p50/p95/p99 0.23/0.62/0.82 m there, 0.21/0.64/0.86
-    # here; its 1-s change p50/p95/p99 0.06/0.17/0.21 m there, 0.05/0.15/0.20 here; its change over 5/10/20 s
-    # std 0.17/0.24/0.31 m there, 0.24/0.31/0.35 here (the wander is a little faster than PX4's: harsher).
-    # Horizontal: as fitted before (not zeroed on the pad)
+    # Fitted to PX4's estimate error in 48 PX4 SIH logs as the daemon flies it (the height zeroed on the pad):
+    # `python tools/px4_estimator_fit.py runs/px4-*` prints PX4's and this profile's figures side by side
+    # (docs/simulator.md#estimator). The pad offset is what EKF2's height drifted on the ground before arming;
+    # the vertical wander is a little faster than PX4's (harsher).
     "px4-sih": EstimatorProfile(bias_sigma_ne_m=0.21, bias_sigma_d_m=0.25, bias_tau_s=5.0, rate_tau_s=1.5,
                                 vel_sigma_d_mps=0.2, vel_tau_s=3.0, rate_tau_d_s=1.5, pad_sigma_d_m=0.22),
 }

@@ -85,48 +85,59 @@ def error_summary(err) -> dict:
             "3d_m": q(np.linalg.norm(err, axis=1))}
 
 
-def ulog_estimate_error(instance_dir: Path) -> dict:
-    """PX4's estimate against SIH's truth from PX4's own log (the newest ``.ulg`` under ``instance_dir/log``):
-    ``vehicle_local_position`` against ``vehicle_local_position_groundtruth``, paired on PX4's clock, from 2 s
-    after the land detector's first "not landed" to its last. As the daemon flies it: the height is re-referenced
-    to the ground at arming (flight.vehicle's ``zero_height_on_ground``: what the estimate read on the pad is taken
-    out, nothing else), since both frames start at the spawn point and a beacon is that estimate plus the true
-    spawn point. ``raw`` is the same with nothing taken out. Unlike :func:`estimate_error` (both streams stamped on
-    receipt here, where a host stall skews the pairing by the stall times the speed), nothing in it depends on this
-    host's timing. Needs pyulog."""
-    try:
-        import numpy as np
-        from pyulog import ULog
-    except ImportError:
-        return {"skipped": "pip install pyulog for the error on PX4's own clock"}
-    logs = sorted(instance_dir.glob("log/*/*.ulg"), key=lambda f: f.stat().st_mtime)
-    if not logs:
-        return {"skipped": f"no PX4 log under {instance_dir}/log"}
+def ulog_error_track(log: Path):
+    """PX4's estimate error against SIH's truth through one ``.ulg``: ``vehicle_local_position`` minus
+    ``vehicle_local_position_groundtruth`` (interpolated), on PX4's clock. Returns (t_s, err_ned_m (n, 3),
+    i_arm: the first sample at or after arming, in_air: a mask from 2 s after the land detector's first
+    "not landed" to its last); raises ValueError saying what the log lacks. Needs numpy and pyulog."""
+    import numpy as np
+    from pyulog import ULog
+
     topics = ["vehicle_local_position", "vehicle_local_position_groundtruth", "vehicle_land_detected",
               "vehicle_status"]
     try:
-        d = {x.name: x.data for x in ULog(str(logs[-1]), topics).data_list}
+        d = {x.name: x.data for x in ULog(str(log), topics).data_list}
     except Exception as e:  # noqa: BLE001 - a truncated log (PX4 killed) is reported, not raised
-        return {"skipped": f"{logs[-1].name}: {e}"[:200]}
+        raise ValueError(f"{log.name}: {e}"[:200]) from None
     if not all(t in d for t in topics):
-        return {"skipped": f"{logs[-1].name} lacks {[t for t in topics if t not in d]}"}
+        raise ValueError(f"{log.name} lacks {[t for t in topics if t not in d]}")
     e, g, ld, vs = (d[t] for t in topics)
     te, tg, tl = e["timestamp"] / 1e6, g["timestamp"] / 1e6, ld["timestamp"] / 1e6
     air = tl[ld["landed"] == 0]
     armed = vs["timestamp"][vs["arming_state"] == 2] / 1e6
     if len(air) == 0 or len(armed) == 0:
-        return {"skipped": "never in the air"}
-    m = (te >= air[0] + 2.0) & (te <= air[-1])
-    truth = {k: np.interp(te, tg, g[k]) for k in "xyz"}
-    raw = np.stack([e[k][m] - truth[k][m] for k in "xyz"], axis=1)
-    if len(raw) < 10:
-        return {"skipped": "too few samples in the air"}
+        raise ValueError("never in the air")
+    err = np.stack([e[k] - np.interp(te, tg, g[k]) for k in "xyz"], axis=1)
     i_arm = min(int(np.searchsorted(te, armed[0])), len(te) - 1)
-    at_arming = [round(float(e[k][i_arm] - truth[k][i_arm]), 3) for k in "xyz"]
-    flown = raw.copy()
-    flown[:, 2] -= at_arming[2]  # the height the daemon zeroed on the pad
+    return te, err, i_arm, (te >= air[0] + 2.0) & (te <= air[-1])
+
+
+def ulog_estimate_error(instance_dir: Path) -> dict:
+    """PX4's estimate against SIH's truth from PX4's own log (the newest ``.ulg`` under ``instance_dir/log``,
+    :func:`ulog_error_track`), in the air. As the daemon flies it: the height is re-referenced to the ground at
+    arming (flight.vehicle's ``zero_height_on_ground``: what the estimate read on the pad is taken out, nothing
+    else), since both frames start at the spawn point and a beacon is that estimate plus the true spawn point.
+    ``raw`` is the same with nothing taken out. Unlike :func:`estimate_error` (both streams stamped on receipt
+    here, where a host stall skews the pairing by the stall times the speed), nothing in it depends on this
+    host's timing. Needs pyulog."""
+    try:
+        import pyulog  # noqa: F401
+    except ImportError:
+        return {"skipped": "pip install pyulog for the error on PX4's own clock"}
+    logs = sorted(instance_dir.glob("log/*/*.ulg"), key=lambda f: f.stat().st_mtime)
+    if not logs:
+        return {"skipped": f"no PX4 log under {instance_dir}/log"}
+    try:
+        _, err, i_arm, in_air = ulog_error_track(logs[-1])
+    except ValueError as e:
+        return {"skipped": str(e)}
+    if in_air.sum() < 10:
+        return {"skipped": "too few samples in the air"}
+    at_arming = [round(float(x), 3) for x in err[i_arm]]
+    flown = err[in_air].copy()
+    flown[:, 2] -= err[i_arm, 2]  # the height the daemon zeroed on the pad
     return {"log": str(logs[-1]), "error_at_arming_m": at_arming, **error_summary(flown),
-            "raw": error_summary(raw)}
+            "raw": error_summary(err[in_air])}
 
 
 class Truth:

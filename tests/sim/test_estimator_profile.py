@@ -12,22 +12,31 @@ from sim.world import SimWorld
 
 
 def test_px4_sih_profile_statistics_match_the_measurements():
-    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 3000, np.random.default_rng(4))
-    h, v = [], []
-    for k in range(2000):
+    """PX4's log of 48 flights (tools/px4_estimator_fit.py, docs/simulator.md#estimator): the height error at
+    arming std 0.33 m; in the air, with the height zeroed at arming as the session does, 3-D p50/p99 0.40/0.88 m,
+    horizontal p50 0.28 m. And the zeroed p99 stays within the px4-sih barrier budget it stands for."""
+    from flight.safety import ESTIMATE_P99_M
+    d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 2000, np.random.default_rng(4))
+    for _ in range(1000):  # 10 s on the pad, then armed
         d.step(0.01)
-        if k % 100 == 0:
-            h.append(np.hypot(d.bias[:, 0], d.bias[:, 1]))
-            v.append(np.abs(d.bias[:, 2]))
-    h, v = np.concatenate(h), np.concatenate(v)
-    assert 0.20 <= np.median(h) <= 0.28 and np.percentile(h, 95) <= 0.62  # PX4 SIH: 0.22-0.27, <= 0.62
-    assert 0.6 <= np.percentile(v, 99) <= 0.9  # PX4 SIH: up to 0.83 m
+    at_arming = d.position_error.copy()
+    h, e3 = [], []
+    for k in range(3000):
+        d.step(0.01)
+        if k >= 230 and k % 50 == 0:
+            err = d.position_error - np.array([0.0, 0.0, 1.0]) * at_arming[:, 2:3]
+            h.append(np.hypot(err[:, 0], err[:, 1]))
+            e3.append(np.linalg.norm(err, axis=1))
+    h, e3 = np.concatenate(h), np.concatenate(e3)
+    assert 0.28 <= at_arming[:, 2].std() <= 0.38
+    assert 0.20 <= np.median(h) <= 0.32 and 0.33 <= np.median(e3) <= 0.45
+    assert 0.80 <= np.percentile(e3, 99) <= ESTIMATE_P99_M["px4-sih"]
 
 
 def test_px4_sih_height_error_changes_as_slowly_as_pxs():
-    """The height error's rate over 1 s, which a landing's true speed inherits (an estimate held on a crawl at
-    0.2 m/s sinks at 0.2 minus this): |rate| p50/p95/p99 0.04/0.15/0.19 m/s on 12 PX4 SIH logs
-    (tools/px4_swarm.py); with the horizontal axes' 1.5 s rate correlation it was 0.07/0.21/0.27."""
+    """The height error's change over 1 s, which a landing's true speed inherits (an estimate held on a crawl at
+    0.2 m/s sinks at 0.2 minus this): |change| p50/p95/p99 0.06/0.17/0.21 m in the air on 48 PX4 SIH logs
+    (tools/px4_estimator_fit.py)."""
     d = EstimatorDrift(ESTIMATOR_PROFILES["px4-sih"], 500, np.random.default_rng(5))
     z = []
     for _ in range(3000):
@@ -70,7 +79,7 @@ def test_px4_sih_vertical_speed_error_wanders_as_measured():
     v, z = np.array(v), np.array(z)
     assert 0.18 <= v.std() <= 0.26 and 0.35 <= np.percentile(np.abs(v), 95) <= 0.5
     assert np.corrcoef(v[:-2].ravel(), v[2:].ravel())[0, 1] > 0.7  # 1 s apart: still mostly the same error
-    assert 0.6 <= np.percentile(np.abs(z), 99) <= 0.9  # the height error: unchanged (PX4 SIH: up to 0.83 m)
+    assert 0.5 <= np.percentile(np.abs(z), 99) <= 0.9  # the wander alone (the pad offset comes on top)
 
 
 def test_hold_entered_on_the_ground_while_armed_lifts_off_when_the_estimate_drifts():

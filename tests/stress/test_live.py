@@ -19,6 +19,9 @@ from stress.live import LiveTimeline, check_live
 from stress.scenario import load_scenario
 
 needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root (CI runs as root)")
+# the long forms (a live launch each, 37-55 s): `python -m pytest -m full` runs them; the default run (CI) keeps
+# one live fault flight (freeze, kill, Ctrl-C) and the harness forms of the rest (docs/faults.md#ci)
+full = pytest.mark.full
 
 
 def _toml(tmp_path, body: str, name: str = "live", time_limit_s: float = 40) -> str:
@@ -162,6 +165,7 @@ def _log_times(folder, pattern: str) -> list[float]:
     return out
 
 
+@full
 @needs_root
 def test_a_live_partition_cuts_the_halves_and_they_rejoin_within_seconds_of_the_heal(tmp_path):
     f = _toml(tmp_path, '[[timeline]]\nafter_active_s = 2.0\nevent = "partition"\nside = [1, 2]\n'
@@ -213,6 +217,7 @@ def test_a_live_freeze_and_kill_then_ctrl_c_land_the_swarm_record_no_result_and_
     assert not (folder / "agent4.json").exists() and (folder / "agent2.json").exists()
 
 
+@full
 def test_a_live_insider_fuzzing_every_key_harms_nobody_and_a_reload_beside_it_resumes_within_seconds(tmp_path):
     """Faults 7 and 13 live, in one flight. A process holding vehicle 2's swarm certificate puts malformed and
     oversized messages on every key at 1 kHz for 10 s: the ACL drops what that certificate may not put; the rest
@@ -239,6 +244,7 @@ def test_a_live_insider_fuzzing_every_key_harms_nobody_and_a_reload_beside_it_re
         assert "Traceback" not in log.read_text(), log
 
 
+@full
 def test_a_live_hang_is_ended_by_the_watchdog_and_the_restarted_daemon_only_observes(tmp_path):
     """Fault 12 live: vehicle 2's daemon stops (SIGSTOP) for good. The launcher's watchdog (the shipped systemd
     unit's: WatchdogSec 2 s, Restart=on-failure) aborts it and starts it again; PX4's Hold keeps the vehicle in
