@@ -633,14 +633,22 @@ class FlightController:
             a[2] = 3.0 * err + 2.25 * self._descend_int
         else:
             self._descend_int, self._descend_last_s = 0.0, None
-        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
-        a_max = self.tilt_accel_max_mps2
-        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
         # a descent meets the disturbance the observer sees, as the NMPC does (gusts, a hover thrust that is not
         # the configured one), and on the ground the ground's support, which then takes the thrust down to what
         # the touchdown detector needs; ignoring it, the ladder's landing in the realism profile's gusts touched
         # down at up to 0.9 m/s (docs/flight.md#ladder-landing)
         d = np.array(self.observer.d_hat, dtype=float) if descend else None
+        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking. The
+        # tilt disc is scaled by the vertical force this setpoint will have: with g tan(tilt) as if level, a
+        # descent commanded at 3 m/s^2 down tilted the ladder's landing to 56 degrees, sinking as it made way
+        # (beacons 0.6 s late, px4-sih: touchdowns at 1.5 m/s)
+        a_max = self.tilt_accel_max_mps2
+        drag = self.af.drag_linear_n_per_mps / self.af.mass_kg * v
+        d_now = np.zeros(3) if d is None else d
+        f_down = self.af.gravity_mps2 + d_now[2] - a[2] - drag[2]  # the thrust's vertical part, per unit mass
+        side = float(np.hypot(d_now[0] - drag[0], d_now[1] - drag[1]))  # what the thrust must meet sideways anyway
+        a_max = min(a_max, max(0.0, f_down * math.tan(math.radians(cfg.nmpc.tilt_max_deg)) - side))
+        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
         return self.accel_setpoint(a, v, quat.to_euler(x[QUAT])[2], rung, solve_s, d)
 
     @property

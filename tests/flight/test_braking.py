@@ -99,3 +99,30 @@ def test_squeeze_between_two_neighbours_beats_plain_braking():
     a_brake = np.array([0.0, -3.0, 0.0])
     ours = worst_closing(p, v, min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H), nb_pos, nb_vel)
     assert ours < worst_closing(p, v, clamp(a_brake), nb_pos, nb_vel) - 0.5
+
+
+@pytest.mark.parametrize("v_down_mps", [-1.5, 0.0, 1.0])
+@pytest.mark.parametrize("descend", [True, False])
+def test_the_ladders_setpoint_keeps_the_tilt_limit_with_the_vertical_part_it_commands(v_down_mps, descend):
+    """The braking and landing rungs make way from a neighbour closing head-on at full tilt; the tilt disc is
+    the vertical force's, not level flight's: with g tan(45) as if level, a landing rung climbing at 1.5 m/s
+    commanded 3 m/s^2 down and tilted to 56 degrees (beacons 0.6 s late, px4-sih), sinking as it made way."""
+    from flight import quaternion as quat
+    from flight.controller import FlightController
+    from flight.ladder import Rung
+    from flight.model import NX, POS, QUAT, VEL
+
+    c = FlightController()
+    x = np.zeros(NX)
+    x[POS] = [0.0, 0.0, -2.0]
+    x[VEL] = [0.0, 0.0, v_down_mps]
+    x[QUAT] = quat.from_euler(0.0, 0.0, 0.0)
+    tilts = []
+    for _ in range(3):  # the descent's integral builds over ticks
+        sp = c._brake(x, np.array([[3.0, 0.2, -2.0]]), np.array([[-3.0, 0.0, 0.0]]), Rung.LANDING if descend else
+                      Rung.BRAKING, 0.0, descend=descend, now_s=0.0)
+        z_b = quat.body_z_ned(sp.q_nb)
+        tilts.append(math.degrees(math.acos(float(np.clip(z_b[2], -1.0, 1.0)))))
+    limit = c.cfg.nmpc.tilt_max_deg
+    assert max(tilts) <= limit + 0.5, tilts
+    assert max(tilts) >= 10.0, tilts  # it did make way

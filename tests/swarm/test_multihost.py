@@ -44,6 +44,7 @@ def test_four_daemons_each_in_its_own_namespace_fly_a_mission_to_completion(tmp_
     assert _left_behind() == []
 
 
+@pytest.mark.full  # a long form (47 s): the harness's link-loss tests run in the default run (docs/faults.md#ci)
 @pytest.mark.slow
 def test_a_daemon_whose_link_goes_down_for_5_s_is_kept_as_an_obstacle_and_comes_back_observe_only(tmp_path):
     """A real partition: vehicle 2's veth goes down 3 s into the mission for 5 s. Its MAVLink and Zenoh are both
