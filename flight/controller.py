@@ -629,6 +629,7 @@ class FlightController:
             last = self._descend_last_s
             dt = 1.0 / cfg.rate_hz if last is None else min(max(now_s - last, 0.0), 0.2)
             self._descend_last_s = now_s
+            int_before = self._descend_int
             self._descend_int = float(np.clip(self._descend_int + err * dt, -0.5, 1.0))
             a[2] = 3.0 * err + 2.25 * self._descend_int
         else:
@@ -638,17 +639,22 @@ class FlightController:
         # the touchdown detector needs; ignoring it, the ladder's landing in the realism profile's gusts touched
         # down at up to 0.9 m/s (docs/flight.md#ladder-landing)
         d = np.array(self.observer.d_hat, dtype=float) if descend else None
-        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking. The
-        # tilt disc is scaled by the vertical force this setpoint will have: with g tan(tilt) as if level, a
-        # descent commanded at 3 m/s^2 down tilted the ladder's landing to 56 degrees, sinking as it made way
-        # (beacons 0.6 s late, px4-sih: touchdowns at 1.5 m/s)
-        a_max = self.tilt_accel_max_mps2
-        drag = self.af.drag_linear_n_per_mps / self.af.mass_kg * v
+        # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
+        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, self.tilt_accel_max_mps2, cfg.brake_horizon_s)
+        # and the vertical part gives way to it: the tilt disc above is level flight's, and a descent commanded
+        # at 3 m/s^2 down on top of it tilted the ladder's landing to 56 degrees, sinking as it made way (beacons
+        # 0.6 s late, px4-sih: touchdowns at 1.5 m/s). So the thrust's vertical part is kept at least what the
+        # sideways part needs within the tilt limit: making way, the vehicle descends slower or holds its height,
+        # and the sideways authority stays the barrier design's (a tighter tilt bound let pairs closer than d_safe)
         d_now = np.zeros(3) if d is None else d
-        f_down = self.af.gravity_mps2 + d_now[2] - a[2] - drag[2]  # the thrust's vertical part, per unit mass
-        side = float(np.hypot(d_now[0] - drag[0], d_now[1] - drag[1]))  # what the thrust must meet sideways anyway
-        a_max = min(a_max, max(0.0, f_down * math.tan(math.radians(cfg.nmpc.tilt_max_deg)) - side))
-        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, a_max, cfg.brake_horizon_s)
+        drag = self.af.drag_linear_n_per_mps / self.af.mass_kg * v
+        side = float(np.hypot(d_now[0] - a[0] - drag[0], d_now[1] - a[1] - drag[1]))
+        need_down = side / math.tan(math.radians(cfg.nmpc.tilt_max_deg))  # the vertical part that tilt needs
+        a_down_max = self.af.gravity_mps2 + d_now[2] - drag[2] - need_down
+        if a[2] > a_down_max:
+            a[2] = a_down_max
+            if descend:
+                self._descend_int = int_before  # held back by the sideways part: the speed loop does not wind up
         return self.accel_setpoint(a, v, quat.to_euler(x[QUAT])[2], rung, solve_s, d)
 
     @property

@@ -104,9 +104,10 @@ def test_squeeze_between_two_neighbours_beats_plain_braking():
 @pytest.mark.parametrize("v_down_mps", [-1.5, 0.0, 1.0])
 @pytest.mark.parametrize("descend", [True, False])
 def test_the_ladders_setpoint_keeps_the_tilt_limit_with_the_vertical_part_it_commands(v_down_mps, descend):
-    """The braking and landing rungs make way from a neighbour closing head-on at full tilt; the tilt disc is
-    the vertical force's, not level flight's: with g tan(45) as if level, a landing rung climbing at 1.5 m/s
-    commanded 3 m/s^2 down and tilted to 56 degrees (beacons 0.6 s late, px4-sih), sinking as it made way."""
+    """The braking and landing rungs make way from a neighbour closing head-on at full tilt, and the vertical
+    part gives way to it: a landing rung climbing at 1.5 m/s commanded 3 m/s^2 down on top of the sideways part
+    and tilted to 56 degrees (beacons 0.6 s late, px4-sih), sinking as it made way. The sideways part is the
+    level tilt disc's, as before (a tighter one let pairs closer than d_safe)."""
     from flight import quaternion as quat
     from flight.controller import FlightController
     from flight.ladder import Rung
@@ -125,4 +126,4 @@ def test_the_ladders_setpoint_keeps_the_tilt_limit_with_the_vertical_part_it_com
         tilts.append(math.degrees(math.acos(float(np.clip(z_b[2], -1.0, 1.0)))))
     limit = c.cfg.nmpc.tilt_max_deg
     assert max(tilts) <= limit + 0.5, tilts
-    assert max(tilts) >= 10.0, tilts  # it did make way
+    assert max(tilts) >= 30.0, tilts  # it did make way, with the barrier design's sideways authority
