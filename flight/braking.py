@@ -115,13 +115,24 @@ def _project(target: np.ndarray, g: np.ndarray, h: np.ndarray, r: float) -> np.n
     return best
 
 
+def closing_allowance_mps(p: np.ndarray, nb_pos: np.ndarray, radius_m: np.ndarray, brake_mps2: float) -> np.ndarray:
+    """The closing speed each neighbour may keep: what braking at ``brake_mps2`` sheds within the gap to its
+    radius, sqrt(2 a gap); 0 at or inside the radius."""
+    gap = np.linalg.norm(np.asarray(p, float) - np.asarray(nb_pos, float).reshape(-1, 3), axis=1) - np.asarray(
+        radius_m, float).reshape(-1)
+    return np.sqrt(2.0 * brake_mps2 * np.maximum(gap, 0.0))
+
+
 def min_max_closing_accel(p: np.ndarray, v: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray,
-                          a_brake: np.ndarray, a_max_h_mps2: float, horizon_s: float) -> np.ndarray:
+                          a_brake: np.ndarray, a_max_h_mps2: float, horizon_s: float,
+                          allowance_mps: np.ndarray | None = None) -> np.ndarray:
     """The fallback's 3-D acceleration: a_brake's vertical part, a horizontal part as the module docstring says.
 
     ``a_brake`` is the plain braking acceleration (NED); the result's horizontal norm never exceeds
     ``a_max_h_mps2`` and its largest closing speed after ``horizon_s`` never exceeds that of ``a_brake`` clamped
-    to the tilt limit.
+    to the tilt limit. ``allowance_mps`` (per neighbour, :func:`closing_allowance_mps`): closing speed that counts
+    as none; without it every neighbour in the set counts whatever its distance, and a landing cluster's late
+    beacons (0.6 s) made a braking vehicle 6-8 m from all of them accelerate at the tilt limit to 3.9 m/s.
     """
     p = np.asarray(p, float)
     v = np.asarray(v, float)
@@ -137,6 +148,8 @@ def min_max_closing_accel(p: np.ndarray, v: np.ndarray, nb_pos: np.ndarray, nb_v
     if len(nb_pos) == 0:
         return out
     b, g = _affine_closing(p, v, nb_pos, nb_vel, float(a_brake[2]), horizon_s)
+    if allowance_mps is not None:
+        b = b - np.asarray(allowance_mps, float).reshape(-1)
     if _objective(b, g, ah) <= _TOL:
         return out  # nobody is closing under plain braking
     best = _min_max(b, g, r, [ah])

@@ -16,7 +16,7 @@ import numpy as np
 from flight import check_rate_hz
 from flight import quaternion as quat
 from flight.airframe import SIH_QUADX, Airframe
-from flight.braking import min_max_closing_accel
+from flight.braking import closing_allowance_mps, min_max_closing_accel
 from flight.ladder import FailureLadder, LadderConfig, Rung
 from flight.model import POS, QUAT, RATE, VEL
 from flight.neighbours import NeighbourMode, NeighbourState
@@ -189,7 +189,7 @@ class FlightController:
         self.descend_speed_mps = cfg.land_speed_mps  # the braking descent's speed (a landing sets its crawl)
         self._descend_int = 0.0
         self._descend_last_s: float | None = None
-        self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)))
+        self._last_neighbours = (np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         self._static = (np.zeros((0, 3)), np.zeros(0))  # static obstacles' centres and radii (keep_out)
         self._held_radius: dict[int, tuple[float, float]] = {}  # vehicle id -> (radius, at now_s): the peak hold
         self.own_pos_std_m = math.nan  # the estimator's own reported 1-sigma (set per tick by the session)
@@ -204,6 +204,9 @@ class FlightController:
         # neighbours as vertical cylinders (the barrier only horizontal): the session sets it while landing
         self.planar_neighbours = False
         self.tilt_max_deg = math.inf  # a tighter tilt bound than the NMPC's own; the session sets its crawl's
+        # a bound on the setpoint's vertical thrust (normalized): the session's contact probe lowers it while a
+        # crawl stands still (flight.landing.ContactProbe); the horizontal part stays the plan's
+        self.vertical_thrust_cap_norm = math.inf
         self.d_slow = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
         # (stress/compute.py), so that overruns follow simulated time, not the host's load
@@ -401,7 +404,7 @@ class FlightController:
         prof = self.prof
         prof.mark("state")
         slots, nb_pos, nb_vel = self.neighbour_slots(x, neighbours, swarm_now_s, now_s)
-        self._last_neighbours = (nb_pos, nb_vel)
+        self._last_neighbours = (nb_pos, nb_vel, np.array([s[4] for s in slots]))
         self.update_pace(slots, elapsed)
         prof.mark("neighbours")
         solved, result, solve_s = False, None, 0.0
@@ -444,8 +447,8 @@ class FlightController:
         elif rung is Rung.HOLD:
             sp = self._level(rung, solve_s, x)  # not sent: the session commands PX4 Hold
         else:
-            sp = self._brake(x, nb_pos, nb_vel, rung, solve_s, descend=rung is Rung.LANDING, now_s=now_s)
-        sp = self.limit_sink(sp, x)
+            sp = self._brake(x, *self._last_neighbours, rung, solve_s, descend=rung is Rung.LANDING, now_s=now_s)
+        sp = self.cap_vertical_thrust(self.limit_sink(sp, x), x)
         if not sp.solved:
             self.stats["fallback_ticks"] += 1
         self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
@@ -543,21 +546,41 @@ class FlightController:
         if not (sp.thrust_norm * cos_tilt < need):
             return sp
         self.stats["sink_limited"] += 1
+        return self._with_vertical_thrust(sp, x, min(need, 1.0))
+
+    def cap_vertical_thrust(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
+        """Lower the setpoint's vertical thrust to ``vertical_thrust_cap_norm`` where it is above, keeping its
+        horizontal part (the contact probe's: a barrier's sideways push is not traded for it)."""
+        cap = self.vertical_thrust_cap_norm
+        if not math.isfinite(cap):
+            return sp
+        cos_tilt = float(quat.body_z_ned(sp.q_nb if sp.kind == "attitude" else x[QUAT])[2])
+        if not sp.thrust_norm * cos_tilt > cap:
+            return sp
+        return self._with_vertical_thrust(sp, x, max(cap, 0.0))
+
+    def _with_vertical_thrust(self, sp: Setpoint, x: np.ndarray, vertical_norm: float) -> Setpoint:
+        """The setpoint with its thrust's vertical part set to ``vertical_norm`` (normalized, <= 1). Attitude
+        setpoints keep their horizontal part (what remains of full thrust, where the vertical part needs more):
+        raising the thrust at the setpoint's tilt made a plan that cut its thrust while tilting accelerate
+        sideways at up to 7 m/s^2, into a neighbour (0.41 m in a ten-drone swap: docs/flight.md#dense-crossings).
+        Rates setpoints are judged at the present attitude: PX4 holding body rates keeps rotating, which no
+        thrust bound can make safe (attitude is the default)."""
         if sp.kind != "attitude":
-            thrust = 1.0 if cos_tilt <= need else min(1.0, need / cos_tilt)
+            cos_tilt = float(quat.body_z_ned(x[QUAT])[2])
+            thrust = 1.0 if cos_tilt <= vertical_norm else min(1.0, vertical_norm / cos_tilt)
             return Setpoint(sp.kind, sp.q_nb, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
-        # only the vertical part of the thrust is raised: the horizontal part stays the plan's (what remains of
-        # full thrust, where the vertical part needs more). Raising the thrust at the setpoint's tilt made a plan
-        # that cut its thrust while tilting accelerate sideways at up to 7 m/s^2, into a neighbour (0.41 m in a
-        # ten-drone swap: docs/flight.md#dense-crossings)
+        z_b = quat.body_z_ned(sp.q_nb)
         horizontal = -z_b[:2] * sp.thrust_norm  # the planned horizontal thrust, normalized like the thrust
-        need = min(need, 1.0)
         h_norm = float(np.linalg.norm(horizontal))
-        h_max = math.sqrt(max(0.0, 1.0 - need * need))
+        h_max = math.sqrt(max(0.0, 1.0 - vertical_norm * vertical_norm))
         if h_norm > h_max:
             horizontal *= h_max / h_norm
-        f = np.array([horizontal[0], horizontal[1], -need])  # thrust along -z_body, NED
+        f = np.array([horizontal[0], horizontal[1], -vertical_norm])  # thrust along -z_body, NED
         thrust = float(np.linalg.norm(f))
+        if thrust < 1e-9:  # nothing left to point: level at no thrust
+            return Setpoint(sp.kind, quat.from_euler(0.0, 0.0, quat.to_euler(sp.q_nb)[2]), sp.rates_frd_radps, 0.0,
+                            sp.rung, sp.solved, sp.solve_s)
         q = quat.from_body_z_and_yaw(-f / thrust, quat.to_euler(sp.q_nb)[2])
         return Setpoint(sp.kind, q, sp.rates_frd_radps, thrust, sp.rung, sp.solved, sp.solve_s)
 
@@ -612,8 +635,8 @@ class FlightController:
         return Setpoint("attitude", quat.from_euler(0.0, 0.0, yaw), np.zeros(3), self.hover_norm, rung, False,
                         solve_s)
 
-    def _brake(self, x: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray, rung: Rung, solve_s: float, *,
-               descend: bool, now_s: float) -> Setpoint:
+    def _brake(self, x: np.ndarray, nb_pos: np.ndarray, nb_vel: np.ndarray, nb_radius_m: np.ndarray, rung: Rung,
+               solve_s: float, *, descend: bool, now_s: float) -> Setpoint:
         """Analytic fallback: stop, keep away from every neighbour (full responsibility), optionally descend."""
         cfg = self.cfg
         p, v = x[POS], x[VEL]
@@ -640,7 +663,9 @@ class FlightController:
         # down at up to 0.9 m/s (docs/flight.md#ladder-landing)
         d = np.array(self.observer.d_hat, dtype=float) if descend else None
         # the horizontal part: the smallest largest closing speed the tilt limit allows, nearest to braking
-        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, self.tilt_accel_max_mps2, cfg.brake_horizon_s)
+        # of the closing speeds, only what braking could not shed before the neighbour's radius counts
+        a = min_max_closing_accel(p, v, nb_pos, nb_vel, a, self.tilt_accel_max_mps2, cfg.brake_horizon_s,
+                                  closing_allowance_mps(p, nb_pos, nb_radius_m, cfg.brake_mps2))
         # and the vertical part gives way to it: the tilt disc above is level flight's, and a descent commanded
         # at 3 m/s^2 down on top of it tilted the ladder's landing to 56 degrees, sinking as it made way (beacons
         # 0.6 s late, px4-sih: touchdowns at 1.5 m/s). So the thrust's vertical part is kept at least what the

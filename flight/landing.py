@@ -49,6 +49,12 @@ class LandStage(enum.Enum):
     BLIND = "blind_descent"  # a position fault: attitude-only descent (flight.position_fault)
 
 
+# the crawl's reference within this of its leash counts as held (ContactProbe): the leash re-times it every tick
+# the estimate stands still, so it sits at the leash to the estimate's noise
+PROBE_HELD_TOLERANCE_M = 0.05
+PROBE_FLOOR_UNDER_RATIO = 0.05  # the probe's cap stops this far (x hover) under the contact test's thrust ratio
+
+
 @dataclass(frozen=True)
 class LandingConfig:
     descent_speed_mps: float = 0.5  # above the crawl
@@ -104,6 +110,11 @@ class LandingConfig:
     # ground a descent is still commanded. On 80 px4-sih landings (before the crawl's speed and the velocity
     # observer were changed): 18 touched down over 0.5 m/s with it, 21 with a 1 m leash
     crawl_leash_m: float = 0.25
+    # the contact probe (ContactProbe): a crawl held at its leash (asked down, not going) for probe_after_s has
+    # its vertical thrust lowered at probe_rate_per_s x hover per second. On the ground the plan's own thrust can
+    # settle over the contact test's (1 mission-end landing in 200); the wait keeps it out of the gusts' holds
+    probe_after_s: float = 5.0
+    probe_rate_per_s: float = 0.1
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
@@ -133,6 +144,9 @@ class LandingConfig:
         if not self.contact_lag_m < self.crawl_leash_m <= 1.0:
             raise ValueError("landing.crawl_leash_m must be in (contact_lag_m, 1] m (on the ground the crawl must "
                              "still be asked to go down)")
+        if not 0.0 < self.probe_rate_per_s <= 1.0 or not 0.0 <= self.probe_after_s <= 60.0:
+            raise ValueError("landing.probe_rate_per_s must be in (0, 1] (of hover thrust per second) and "
+                             "landing.probe_after_s in [0, 60] s")
         if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
             raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
 
@@ -198,6 +212,52 @@ class TouchdownDetector:
         if self._since_s is None:
             self._since_s = now_s
         return now_s - self._since_s >= c.contact_s
+
+
+class ContactProbe:
+    """A crawl that has stood still for long finds the ground by lowering its thrust, as PX4's own landing does.
+
+    The crawl's reference runs at most ``crawl_leash_m`` below the estimate; held there (within
+    PROBE_HELD_TOLERANCE_M), the vehicle is asked down and is not going. On the ground the plan's thrust alone can
+    settle there above the contact test's ratio: the observer explains the ground's push as an updraft for
+    whatever thrust the plan flies, and the plan's applied stage then asks for no acceleration, so nothing takes
+    the thrust down (duplicate, circle, seed 2169: 20 s at 0.61-0.68 x hover). Held for ``probe_after_s`` without
+    a break and not sinking, ``update`` returns a cap on the vertical thrust (normalized) that starts at the
+    present one and falls at ``probe_rate_per_s`` x hover per second, to just under the contact test's ratio
+    (lower is not needed to find a contact). Sinking faster than half the crawl speed, or no longer held, lifts
+    the cap and restarts the wait. Why the wait and the floor: without them, a crawl held up by the simulator's
+    gusts 0.35 m up had its cap lowered, and when the gust let go it fell at 1.5 m/s (px4-sih, fig5 validation).
+    """
+
+    def __init__(self, cfg: LandingConfig) -> None:
+        self.cfg = cfg
+        self.cap_norm = math.inf
+        self._held_since_s: float | None = None
+        self._t: float | None = None
+
+    def reset(self) -> None:
+        self.cap_norm, self._held_since_s, self._t = math.inf, None, None
+
+    def update(self, now_s: float, lag_m: float, v_down_mps: float, vertical_thrust_norm: float,
+               hover_norm: float) -> float:
+        """``lag_m``: how far the crawl's reference is below the estimate now; ``v_down_mps``: the estimated down
+        speed; ``vertical_thrust_norm``: the vertical part of the thrust just commanded. Returns the cap for the
+        next tick (inf: none)."""
+        c = self.cfg
+        held = lag_m >= c.crawl_leash_m - PROBE_HELD_TOLERANCE_M and v_down_mps <= 0.5 * c.crawl_speed_mps
+        if not (held and math.isfinite(vertical_thrust_norm)):
+            self.reset()
+            return self.cap_norm
+        if self._held_since_s is None:
+            self._held_since_s = now_s
+        if now_s - self._held_since_s < c.probe_after_s:
+            return self.cap_norm
+        dt = 0.0 if self._t is None else max(0.0, now_s - self._t)
+        self._t = now_s
+        floor = (c.contact_thrust_ratio - PROBE_FLOOR_UNDER_RATIO) * hover_norm
+        start = min(self.cap_norm, vertical_thrust_norm)
+        self.cap_norm = max(min(floor, start), start - c.probe_rate_per_s * hover_norm * dt)
+        return self.cap_norm
 
 
 @dataclass(frozen=True)

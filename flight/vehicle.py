@@ -21,7 +21,7 @@ from flight import quaternion as quat
 from flight.controller import FlightController, Setpoint
 from flight.counting import worth_logging
 from flight.ladder import Rung
-from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
+from flight.landing import ContactProbe, Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
 from flight.link import LandedState, Px4Link, mavlink, signing_problems, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.model import VEL as VEL_SLICE
@@ -111,6 +111,7 @@ class FlightSession:
         self._landing: LandingProgress | None = None
         self._fence_breach_s: float | None = None
         self._touchdown = TouchdownDetector(cfg.landing)
+        self._probe = ContactProbe(cfg.landing)
         self._px4_land_sent_s: float | None = None  # NAV_LAND handed to PX4 (last resort, or PX4 in charge)
         self._need_arm = False
         self._armed_ack = False
@@ -306,6 +307,7 @@ class FlightSession:
         deadline = now_s + max(floor - float(st.pos_ned_m[2]), 0.0) / lc.crawl_speed_mps + lc.crawl_overtime_s
         self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl, crawl_deadline_s=deadline)
         self._touchdown.reset()
+        self._probe.reset()
         self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
                                       "the vehicle (the estimated height is not trusted)")
 
@@ -511,6 +513,7 @@ class FlightSession:
             self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg if crawling else math.inf
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
             self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
+            self.ctrl.vertical_thrust_cap_norm = self._probe.cap_norm if crawling else math.inf
             x = st.state_vector()
             # the controller flies on a velocity that agrees with the position (flight/velocity_bias.py). The speed
             # bounds act on it: the landing's (PX4's velocity ran 0.3-0.6 m/s off while its position stood still,
@@ -569,6 +572,11 @@ class FlightSession:
                 L.crawl = held
                 self.ctrl.set_reference(held)
         p_ref, v_ref, _ = self.ctrl.reference.sample(now_s)
+        if L.stage is LandStage.CRAWL:
+            z_b = quat.body_z_ned(sp.q_nb if sp.kind == "attitude" else st.q_nb)
+            self._probe.update(now_s, float(p_ref[0][2] - st.pos_ned_m[2]),
+                               float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm * float(z_b[2]),
+                               self.ctrl.hover_norm)
         # asked to go down: the reference descends, or it waits below the estimate (at its floor, with the
         # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)
         descending = (float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING

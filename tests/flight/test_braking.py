@@ -101,6 +101,27 @@ def test_squeeze_between_two_neighbours_beats_plain_braking():
     assert ours < worst_closing(p, v, clamp(a_brake), nb_pos, nb_vel) - 0.5
 
 
+def test_closing_that_braking_sheds_before_the_radius_counts_as_none():
+    """A landing cluster with beacons 0.6 s late: neighbours 6-8 m away, closing at up to 1 m/s on their
+    extrapolated states, made a braking vehicle accelerate at the tilt limit to 3.9 m/s (px4-sih, beacon-delay,
+    circle, seed 11). Closing speed that braking at 3 m/s^2 sheds within the gap to a neighbour's radius counts as
+    none: far away the vehicle just brakes; at the radius every bit of closing counts, as before."""
+    from flight.braking import closing_allowance_mps
+    p, v = np.zeros(3), np.array([0.5, 0.0, 0.0])
+    nb_pos = np.array([[7.0, 0.0, 0.0], [-1.0, 6.5, 0.0], [0.0, -6.0, 0.0]])
+    nb_vel = np.array([[-1.0, 0.0, 0.0], [0.0, -0.8, 0.0], [0.0, 0.9, 0.0]])
+    radius = np.full(3, 3.6)  # d_eff 2.64 m (px4-sih) and the 0.6 s age margin
+    a_brake = np.array([-1.5, 0.0, 0.0])
+    blind = min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H)
+    assert np.linalg.norm(blind - a_brake) > 1.0  # the old rule: far, slow closing moves the vehicle off braking
+    allow = closing_allowance_mps(p, nb_pos, radius, 3.0)
+    assert np.all(allow > 3.0)
+    assert min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H, allow) == pytest.approx(a_brake)
+    at_radius = closing_allowance_mps(p, nb_pos, np.linalg.norm(nb_pos, axis=1), 3.0)
+    assert np.all(at_radius == 0.0)
+    assert min_max_closing_accel(p, v, nb_pos, nb_vel, a_brake, A_MAX, H, at_radius) == pytest.approx(blind)
+
+
 @pytest.mark.parametrize("v_down_mps", [-1.5, 0.0, 1.0])
 @pytest.mark.parametrize("descend", [True, False])
 def test_the_ladders_setpoint_keeps_the_tilt_limit_with_the_vertical_part_it_commands(v_down_mps, descend):
@@ -120,8 +141,8 @@ def test_the_ladders_setpoint_keeps_the_tilt_limit_with_the_vertical_part_it_com
     x[QUAT] = quat.from_euler(0.0, 0.0, 0.0)
     tilts = []
     for _ in range(3):  # the descent's integral builds over ticks
-        sp = c._brake(x, np.array([[3.0, 0.2, -2.0]]), np.array([[-3.0, 0.0, 0.0]]), Rung.LANDING if descend else
-                      Rung.BRAKING, 0.0, descend=descend, now_s=0.0)
+        sp = c._brake(x, np.array([[3.0, 0.2, -2.0]]), np.array([[-3.0, 0.0, 0.0]]), np.array([2.9]),
+                      Rung.LANDING if descend else Rung.BRAKING, 0.0, descend=descend, now_s=0.0)
         z_b = quat.body_z_ned(sp.q_nb)
         tilts.append(math.degrees(math.acos(float(np.clip(z_b[2], -1.0, 1.0)))))
     limit = c.cfg.nmpc.tilt_max_deg

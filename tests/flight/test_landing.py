@@ -7,7 +7,15 @@ import numpy as np
 import pytest
 
 from flight.ladder import LadderConfig
-from flight.landing import Crawl, LandingConfig, LandStage, TouchdownDetector
+from flight.landing import (
+    PROBE_FLOOR_UNDER_RATIO,
+    PROBE_HELD_TOLERANCE_M,
+    ContactProbe,
+    Crawl,
+    LandingConfig,
+    LandStage,
+    TouchdownDetector,
+)
 from flight.lifecycle import FlightLifecycle
 from flight.link import LandedState
 from flight.neighbours import NeighbourMode
@@ -210,6 +218,66 @@ def test_a_crawl_whose_contact_is_never_found_hands_over_to_px4_land_in_bounded_
     assert any("last resort" in t for t in texts), texts
 
 
+def test_a_plan_whose_thrust_settles_over_the_contact_ratio_on_the_ground_still_lands(nmpc):
+    """On the ground the plan's thrust can settle at 0.61-0.68 x hover, over the contact test's 0.6 (duplicate,
+    circle, seed 2169, vehicle 4: 20 s standing at it, then PX4's Land; a CI run of the 4-namespace mission the
+    same). Here the plan is held at 0.66 x hover on the ground: the contact probe lowers it and the vehicle lands
+    and disarms under the daemon's control. Without the probe this ends in PX4's Land (the crawl's time bound)."""
+    h, s = fly(nmpc, realism=False)
+    ctrl, orig = s.ctrl, s.ctrl.limit_sink
+    held = 0.66 * ctrl.hover_norm
+
+    def settled(sp, x):  # the plan's vertical thrust, standing on the ground, no lower than `held`
+        sp = orig(sp, x)
+        if h.world.truth.on_ground[0] and s.landing_stage is LandStage.CRAWL:
+            return ctrl._with_vertical_thrust(sp, x, max(held, sp.thrust_norm))
+        return sp
+
+    ctrl.limit_sink = settled
+    life = request_land(h, s)
+    assert run_lifecycle(h, life, 40.0), (s.phase, s.landing_stage)
+    assert s.phase is Phase.LANDED and not s.px4_landing
+    assert h.world.max_touchdown_speed_mps[0] <= 0.5
+    texts = [e.text for e in s.take_events()]
+    assert any("ground contact" in t for t in texts) and not any("last resort" in t for t in texts), texts
+
+
+def test_the_contact_probe_lowers_the_cap_only_after_the_crawl_has_been_held_at_its_leash_for_long():
+    lc = LandingConfig()
+    p = ContactProbe(lc)
+    held, wait, hover = lc.crawl_leash_m - PROBE_HELD_TOLERANCE_M / 2, lc.probe_after_s, 0.5
+    floor = (lc.contact_thrust_ratio - PROBE_FLOOR_UNDER_RATIO) * hover
+    assert p.update(0.0, held, 0.0, 0.34, hover) == math.inf  # held, but not for long yet (a gust can hold it)
+    assert p.update(wait - 0.1, held, 0.0, 0.34, hover) == math.inf
+    assert p.update(wait, held, 0.0, 0.34, hover) == pytest.approx(0.34)  # from the present vertical thrust
+    assert p.update(wait + 0.2, held, 0.0, 0.40, hover) == pytest.approx(0.34 - lc.probe_rate_per_s * hover * 0.2)
+    assert p.update(wait + 10.0, held, 0.0, 0.40, hover) == pytest.approx(floor)  # no lower than a contact needs
+    assert p.update(wait + 10.1, held, 0.0, 0.20, hover) == pytest.approx(0.20)  # the plan's own lower thrust
+    assert p.update(wait + 10.2, held, lc.crawl_speed_mps, 0.3, hover) == math.inf  # sinking: let go at once
+    assert p.update(wait + 10.3, held, 0.0, 0.3, hover) == math.inf  # and the wait starts again
+    assert p.update(2 * wait + 10.3, held, 0.0, 0.3, hover) == pytest.approx(0.3)
+    assert p.update(2 * wait + 10.4, lc.crawl_leash_m - 2 * PROBE_HELD_TOLERANCE_M, 0.0, 0.3, hover) == math.inf
+    assert p.update(2 * wait + 10.5, held, 0.0, math.nan, hover) == math.inf
+
+
+def test_the_vertical_thrust_cap_keeps_the_setpoints_horizontal_part(nmpc):
+    from flight import quaternion as quat
+    from flight.controller import Setpoint
+    from flight.ladder import Rung
+    ctrl = harness(realism=False).sessions[0].ctrl
+    q = quat.from_euler(math.radians(10.0), 0.0, 0.3)
+    sp = Setpoint("attitude", q, np.zeros(3), 0.5, Rung.NOMINAL, True, 0.0)
+    x = np.zeros(13)
+    x[6] = 1.0
+    ctrl.vertical_thrust_cap_norm = 0.3
+    out = ctrl.cap_vertical_thrust(sp, x)
+    f_in, f_out = -quat.body_z_ned(q) * 0.5, -quat.body_z_ned(out.q_nb) * out.thrust_norm
+    assert f_out[2] == pytest.approx(-0.3) and f_out[:2] == pytest.approx(f_in[:2])
+    assert quat.to_euler(out.q_nb)[2] == pytest.approx(0.3)
+    ctrl.vertical_thrust_cap_norm = 0.6  # over the setpoint's: unchanged
+    assert ctrl.cap_vertical_thrust(sp, x) is sp
+
+
 @pytest.mark.parametrize("seed", [2, 3])
 def test_the_ladders_landing_touches_down_under_half_a_metre_per_second_in_gusts(seed):
     """At 25 Hz the LANDING rung's speed loop (gains 2 and 6, no disturbance term) swung between 0.3 m/s up and
@@ -336,7 +404,8 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
 
 @pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 0.9},
                                  {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0},
-                                 {"crawl_leash_m": 0.05}])
+                                 {"crawl_leash_m": 0.05}, {"probe_rate_per_s": 0.0},
+                                 {"probe_after_s": -1.0}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)
