@@ -53,6 +53,7 @@ class LandStage(enum.Enum):
 # the estimate stands still, so it sits at the leash to the estimate's noise
 PROBE_HELD_TOLERANCE_M = 0.05
 PROBE_FLOOR_UNDER_RATIO = 0.05  # the probe's cap stops this far (x hover) under the contact test's thrust ratio
+PROBE_SINK_MPS = 0.3  # sinking faster than this (estimated), the probe's cap is lifted
 
 
 @dataclass(frozen=True)
@@ -222,21 +223,23 @@ class ContactProbe:
     settle there above the contact test's ratio: the observer explains the ground's push as an updraft for
     whatever thrust the plan flies, and the plan's applied stage then asks for no acceleration, so nothing takes
     the thrust down (duplicate, circle, seed 2169: 20 s at 0.61-0.68 x hover). Held for ``probe_after_s`` without
-    a break and not sinking, ``update`` returns a cap on the vertical thrust (normalized) that starts at the
-    present one and falls at ``probe_rate_per_s`` x hover per second, to just under the contact test's ratio
-    (lower is not needed to find a contact). Sinking faster than half the crawl speed, or no longer held, lifts
-    the cap and restarts the wait. Why the wait and the floor: without them, a crawl held up by the simulator's
-    gusts 0.35 m up had its cap lowered, and when the gust let go it fell at 1.5 m/s (px4-sih, fig5 validation).
+    a break, ``update`` returns a cap on the vertical thrust (normalized) that starts at the present one and
+    falls at ``probe_rate_per_s`` x hover per second, to just under the contact test's ratio (lower is not
+    needed to find a contact). Sinking faster than PROBE_SINK_MPS lifts it while it lasts; no longer held at the
+    leash (5 cm down) lifts it and restarts the wait. Why the wait and the floor: without them, a crawl held up by
+    the simulator's gusts 0.35 m up had its cap lowered, and when the gust let go it fell at 1.5 m/s (px4-sih, fig5
+    validation).
     """
 
     def __init__(self, cfg: LandingConfig) -> None:
         self.cfg = cfg
         self.cap_norm = math.inf
+        self._level = math.inf  # the cap's value while it applies
         self._held_since_s: float | None = None
         self._t: float | None = None
 
     def reset(self) -> None:
-        self.cap_norm, self._held_since_s, self._t = math.inf, None, None
+        self.cap_norm, self._level, self._held_since_s, self._t = math.inf, math.inf, None, None
 
     def update(self, now_s: float, lag_m: float, v_down_mps: float, vertical_thrust_norm: float,
                hover_norm: float) -> float:
@@ -244,9 +247,8 @@ class ContactProbe:
         speed; ``vertical_thrust_norm``: the vertical part of the thrust just commanded. Returns the cap for the
         next tick (inf: none)."""
         c = self.cfg
-        held = lag_m >= c.crawl_leash_m - PROBE_HELD_TOLERANCE_M and v_down_mps <= 0.5 * c.crawl_speed_mps
-        if not (held and math.isfinite(vertical_thrust_norm)):
-            self.reset()
+        if not (lag_m >= c.crawl_leash_m - PROBE_HELD_TOLERANCE_M and math.isfinite(vertical_thrust_norm)):
+            self.reset()  # it went down (or the reference moved): the wait starts again
             return self.cap_norm
         if self._held_since_s is None:
             self._held_since_s = now_s
@@ -255,8 +257,11 @@ class ContactProbe:
         dt = 0.0 if self._t is None else max(0.0, now_s - self._t)
         self._t = now_s
         floor = (c.contact_thrust_ratio - PROBE_FLOOR_UNDER_RATIO) * hover_norm
-        start = min(self.cap_norm, vertical_thrust_norm)
-        self.cap_norm = max(min(floor, start), start - c.probe_rate_per_s * hover_norm * dt)
+        start = min(self._level, vertical_thrust_norm)
+        self._level = max(min(floor, start), start - c.probe_rate_per_s * hover_norm * dt)
+        # sinking: no cap this tick, the plan's thrust flies; the level is kept (the estimate's speed wanders by
+        # 0.1-0.3 m/s on the ground: restarting there would never reach the contact's ratio)
+        self.cap_norm = math.inf if v_down_mps > PROBE_SINK_MPS else self._level
         return self.cap_norm
 
 

@@ -503,9 +503,12 @@ class FlightSession:
             # a landing descends on purpose (and its thrust must fall to idle at touchdown): no sink limit there
             self.ctrl.sink_limit_on = self.phase is not Phase.LANDING
             # and no faster than its stage's speed: a barrier against a neighbour above once drove a landing vehicle
-            # down at 2.3 m/s into the ground (beacons 0.6 s late, the lockstep harness); it must make way sideways
+            # down at 2.3 m/s into the ground (beacons 0.6 s late, the lockstep harness); it must make way sideways.
+            # The barriers stay 3-D while landing. With that bound, a neighbour above can no longer drive the vehicle
+            # down, and planar ones (vertical cylinders) pushed every vehicle of a landing cluster sideways away from
+            # neighbours metres above or below it. It bought the sideways push with thrust, climbing 8 m in the
+            # descent, and with beacons 0.6 s late it swung at 2-5 m/s (docs/flight.md#landing-neighbours)
             self.ctrl.v_down_max_mps = self._landing_speed_cap()
-            self.ctrl.planar_neighbours = self.phase is Phase.LANDING
             # near the ground (the crawl) a tilt sheds lift the vehicle has no height to lose (one tilted 30-40 deg
             # to make way 0.3 m up hit the ground at 1.2 m/s)
             crawling = self.phase is Phase.LANDING and self._landing is not None and \

@@ -10,6 +10,7 @@ from flight.ladder import LadderConfig
 from flight.landing import (
     PROBE_FLOOR_UNDER_RATIO,
     PROBE_HELD_TOLERANCE_M,
+    PROBE_SINK_MPS,
     ContactProbe,
     Crawl,
     LandingConfig,
@@ -251,12 +252,15 @@ def test_the_contact_probe_lowers_the_cap_only_after_the_crawl_has_been_held_at_
     assert p.update(wait - 0.1, held, 0.0, 0.34, hover) == math.inf
     assert p.update(wait, held, 0.0, 0.34, hover) == pytest.approx(0.34)  # from the present vertical thrust
     assert p.update(wait + 0.2, held, 0.0, 0.40, hover) == pytest.approx(0.34 - lc.probe_rate_per_s * hover * 0.2)
+    # sinking (the estimate's speed): lifted while it lasts, its level kept
+    assert p.update(wait + 0.3, held, PROBE_SINK_MPS + 0.05, 0.40, hover) == math.inf
+    assert p.update(wait + 0.4, held, 0.0, 0.40, hover) == pytest.approx(0.34 - lc.probe_rate_per_s * hover * 0.4)
     assert p.update(wait + 10.0, held, 0.0, 0.40, hover) == pytest.approx(floor)  # no lower than a contact needs
     assert p.update(wait + 10.1, held, 0.0, 0.20, hover) == pytest.approx(0.20)  # the plan's own lower thrust
-    assert p.update(wait + 10.2, held, lc.crawl_speed_mps, 0.3, hover) == math.inf  # sinking: let go at once
+    moved = lc.crawl_leash_m - 2 * PROBE_HELD_TOLERANCE_M
+    assert p.update(wait + 10.2, moved, 0.1, 0.3, hover) == math.inf  # it went down 5 cm: let go
     assert p.update(wait + 10.3, held, 0.0, 0.3, hover) == math.inf  # and the wait starts again
     assert p.update(2 * wait + 10.3, held, 0.0, 0.3, hover) == pytest.approx(0.3)
-    assert p.update(2 * wait + 10.4, lc.crawl_leash_m - 2 * PROBE_HELD_TOLERANCE_M, 0.0, 0.3, hover) == math.inf
     assert p.update(2 * wait + 10.5, held, 0.0, math.nan, hover) == math.inf
 
 
@@ -396,10 +400,11 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
         for d in out:
             h.world.receive(0, d, h.now_s)
         if crawling:
-            seen.add((c.v_up_max_mps, c.v_planar_max_mps, c.tilt_max_deg))
+            seen.add((c.v_up_max_mps, c.v_planar_max_mps, c.tilt_max_deg, c.planar_neighbours))
         if done:
             break
-    assert seen == {(lc.crawl_climb_max_mps, lc.crawl_planar_speed_mps, lc.crawl_tilt_max_deg)}
+    # and the barriers stay 3-D (docs/flight.md#landing-neighbours)
+    assert seen == {(lc.crawl_climb_max_mps, lc.crawl_planar_speed_mps, lc.crawl_tilt_max_deg, False)}
 
 
 @pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 0.9},

@@ -259,6 +259,33 @@ def test_a_planar_barrier_makes_way_sideways_and_a_3d_one_may_pass_under(nmpc):
     assert np.abs(flat[2:, 5] - 0.2).max() < 0.15  # and still crawling down
 
 
+def test_a_landing_vehicle_is_not_pushed_sideways_by_a_neighbour_metres_below_it(nmpc):
+    """A landing cluster (beacon-delay, circle, px4-sih, validation seed 10): a vehicle descending at 0.5 m/s with
+    a neighbour 3 m below it and 1.5 m east, inside its radius horizontally (2.64 m with the px4-sih budget), 3-D
+    outside it (3.35 m). As a vertical cylinder (planar rows) the neighbour pushes it sideways out of the cylinder
+    at once, and in the lockstep runs that push, late and at full responsibility, swung landings at 2-5 m/s and
+    climbed one 8 m. With the 3-D rows a landing now flies, the plan keeps its way down and does not move."""
+    n = nmpc.cfg.nodes
+    t = nmpc.stage_times_s()
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[2], x[5] = -5.0, 0.5
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 2] = -5.0 + 0.5 * t
+    ur = np.full((n, 4), nmpc.hover_u_n)
+    below = (np.array([0.0, 1.5, -2.0]), np.array([0.0, 0.0, 0.15]), 0.0, 1.0, 2.64)  # crawling, 3 m down
+    sideways = {}
+    for planar in (False, True):
+        nmpc.w_bar = None
+        nb = nmpc.neighbour_rows([below], planar=planar)
+        for _ in range(30):
+            r = nmpc.step(x, xr, ur, nb, np.zeros(3), *FENCE, (D.k0, D.k1, D.p1), 0.01, v_down_max_mps=0.65)
+        assert r.ok
+        sideways[planar] = float(np.abs(r.x_traj[:, 4]).max())
+    assert sideways[False] < 0.05, sideways
+    assert sideways[True] > 0.5, sideways
+
+
 def test_planar_neighbours_keep_their_place_and_are_chosen_by_horizontal_distance():
     from flight.controller import ControllerConfig, FlightController
     from flight.neighbours import NeighbourMode, NeighbourState
