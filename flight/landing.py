@@ -241,6 +241,11 @@ class ContactProbe:
     def reset(self) -> None:
         self.cap_norm, self._level, self._held_since_s, self._t = math.inf, math.inf, None, None
 
+    @property
+    def engaged(self) -> bool:
+        """Held long enough: the cap applies (but for ticks that sink)."""
+        return math.isfinite(self._level)
+
     def update(self, now_s: float, lag_m: float, v_down_mps: float, vertical_thrust_norm: float,
                hover_norm: float) -> float:
         """``lag_m``: how far the crawl's reference is below the estimate now; ``v_down_mps``: the estimated down

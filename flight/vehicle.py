@@ -577,9 +577,14 @@ class FlightSession:
         p_ref, v_ref, _ = self.ctrl.reference.sample(now_s)
         if L.stage is LandStage.CRAWL:
             z_b = quat.body_z_ned(sp.q_nb if sp.kind == "attitude" else st.q_nb)
+            was = self._probe.engaged
             self._probe.update(now_s, float(p_ref[0][2] - st.pos_ned_m[2]),
                                float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm * float(z_b[2]),
                                self.ctrl.hover_norm)
+            if self._probe.engaged and not was:
+                self._event(now_s, "landing", f"held at the crawl's leash for {self.cfg.landing.probe_after_s:g} s at "
+                                              f"thrust {sp.thrust_norm:.2f} (hover {self.ctrl.hover_norm:.2f}): "
+                                              "lowering the thrust to find the ground")
         # asked to go down: the reference descends, or it waits below the estimate (at its floor, with the
         # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)
         descending = (float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING

@@ -241,6 +241,7 @@ def test_a_plan_whose_thrust_settles_over_the_contact_ratio_on_the_ground_still_
     assert h.world.max_touchdown_speed_mps[0] <= 0.5
     texts = [e.text for e in s.take_events()]
     assert any("ground contact" in t for t in texts) and not any("last resort" in t for t in texts), texts
+    assert any("lowering the thrust to find the ground" in t for t in texts), texts  # the probe says so
 
 
 def test_the_contact_probe_lowers_the_cap_only_after_the_crawl_has_been_held_at_its_leash_for_long():
@@ -249,8 +250,9 @@ def test_the_contact_probe_lowers_the_cap_only_after_the_crawl_has_been_held_at_
     held, wait, hover = lc.crawl_leash_m - PROBE_HELD_TOLERANCE_M / 2, lc.probe_after_s, 0.5
     floor = (lc.contact_thrust_ratio - PROBE_FLOOR_UNDER_RATIO) * hover
     assert p.update(0.0, held, 0.0, 0.34, hover) == math.inf  # held, but not for long yet (a gust can hold it)
-    assert p.update(wait - 0.1, held, 0.0, 0.34, hover) == math.inf
+    assert p.update(wait - 0.1, held, 0.0, 0.34, hover) == math.inf and not p.engaged
     assert p.update(wait, held, 0.0, 0.34, hover) == pytest.approx(0.34)  # from the present vertical thrust
+    assert p.engaged
     assert p.update(wait + 0.2, held, 0.0, 0.40, hover) == pytest.approx(0.34 - lc.probe_rate_per_s * hover * 0.2)
     # sinking (the estimate's speed): lifted while it lasts, its level kept
     assert p.update(wait + 0.3, held, PROBE_SINK_MPS + 0.05, 0.40, hover) == math.inf
