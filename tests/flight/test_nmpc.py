@@ -171,19 +171,25 @@ def test_a_crawl_bounds_the_plans_planar_speed_from_the_present_one(nmpc):
     assert r.x_traj[2, 3] > 0.5  # not braked to 0.25 m/s within two stages
 
 
+def _descending(nmpc, alt_m: float, v_down_mps: float):
+    """A level vehicle at ``alt_m`` sinking at ``v_down_mps``, its reference descending at that speed, hover
+    inputs: (x0, x_ref, u_ref)."""
+    n = nmpc.cfg.nodes
+    x = np.zeros(13)
+    x[6] = 1.0
+    x[2], x[5] = -alt_m, v_down_mps
+    xr = np.tile(x, (n + 1, 1))
+    xr[:, 2] = -alt_m + v_down_mps * nmpc.stage_times_s()
+    return x, xr, np.full((n, 4), nmpc.hover_u_n)
+
+
 def test_a_crawl_bounds_the_plans_up_speed_so_a_barrier_cannot_buy_sideways_room_with_thrust(nmpc):
     """A crawling vehicle 0.3 m up (tilt and sideways speed bounded as a crawl's) with a planar neighbour 1.1 m
     east closing at 0.5 m/s, which it cannot outrun sideways. Unbounded, the plan climbs (the beacon-delay
     stress scenario's crawls bobbed +-0.7 m/s this way and touched down at 0.6-0.7 m/s); with the crawl's up-speed
     bound it climbs no faster than the bound from stage 1, and a vehicle climbing now is slowed along a ramp."""
-    n = nmpc.cfg.nodes
     t = nmpc.stage_times_s()
-    x = np.zeros(13)
-    x[6] = 1.0
-    x[2], x[5] = -0.3, 0.2
-    xr = np.tile(x, (n + 1, 1))
-    xr[:, 2] = -0.3 + 0.2 * t
-    ur = np.full((n, 4), nmpc.hover_u_n)
+    x, xr, ur = _descending(nmpc, 0.3, 0.2)
     closing = (np.array([0.0, 1.1, -0.3]), np.array([0.0, -0.5, 0.0]), 0.0, 1.0, 1.0)
     nb = nmpc.neighbour_rows([closing], planar=True)
     crawl = dict(v_down_max_mps=0.35, tilt_max_deg=15.0, v_planar_max_mps=0.25)
@@ -265,14 +271,7 @@ def test_a_landing_vehicle_is_not_pushed_sideways_by_a_neighbour_metres_below_it
     outside it (3.35 m). As a vertical cylinder (planar rows) the neighbour pushes it sideways out of the cylinder
     at once, and in the lockstep runs that push, late and at full responsibility, swung landings at 2-5 m/s and
     climbed one 8 m. With the 3-D rows a landing now flies, the plan keeps its way down and does not move."""
-    n = nmpc.cfg.nodes
-    t = nmpc.stage_times_s()
-    x = np.zeros(13)
-    x[6] = 1.0
-    x[2], x[5] = -5.0, 0.5
-    xr = np.tile(x, (n + 1, 1))
-    xr[:, 2] = -5.0 + 0.5 * t
-    ur = np.full((n, 4), nmpc.hover_u_n)
+    x, xr, ur = _descending(nmpc, 5.0, 0.5)
     below = (np.array([0.0, 1.5, -2.0]), np.array([0.0, 0.0, 0.15]), 0.0, 1.0, 2.64)  # crawling, 3 m down
     sideways = {}
     for planar in (False, True):
