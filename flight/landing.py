@@ -52,6 +52,10 @@ class LandStage(enum.Enum):
 # the crawl's reference within this of its leash counts as held (ContactProbe): the leash re-times it every tick
 # the estimate stands still, so it sits at the leash to the estimate's noise
 PROBE_HELD_TOLERANCE_M = 0.05
+# a break out of that window shorter than this does not restart the probe's wait: the estimate's noise (2-5 cm a
+# tick on mocap) moves it out for a tick every second or two (loss, zone, seed 4428: the wait never completed),
+# and a vehicle that really goes down leaves it for good (at 0.15 m/s the crawl's lag closes 5 cm in 0.3 s)
+PROBE_BREAK_S = 0.5
 PROBE_FLOOR_UNDER_RATIO = 0.05  # the probe's cap stops this far (x hover) under the contact test's thrust ratio
 PROBE_SINK_MPS = 0.3  # sinking faster than this (estimated), the probe's cap is lifted
 
@@ -226,7 +230,8 @@ class ContactProbe:
     a break, ``update`` returns a cap on the vertical thrust (normalized) that starts at the present one and
     falls at ``probe_rate_per_s`` x hover per second, to just under the contact test's ratio (lower is not
     needed to find a contact). Sinking faster than PROBE_SINK_MPS lifts it while it lasts; no longer held at the
-    leash (5 cm down) lifts it and restarts the wait. Why the wait and the floor: without them, a crawl held up by
+    leash (5 cm down) for PROBE_BREAK_S lifts it and restarts the wait (a shorter break is the estimate's noise and
+    changes nothing). Why the wait and the floor: without them, a crawl held up by
     the simulator's gusts 0.35 m up had its cap lowered, and when the gust let go it fell at 1.5 m/s (px4-sih, fig5
     validation).
     """
@@ -236,10 +241,12 @@ class ContactProbe:
         self.cap_norm = math.inf
         self._level = math.inf  # the cap's value while it applies
         self._held_since_s: float | None = None
+        self._break_since_s: float | None = None  # out of the held window since then (a break not yet judged)
         self._t: float | None = None
 
     def reset(self) -> None:
-        self.cap_norm, self._level, self._held_since_s, self._t = math.inf, math.inf, None, None
+        self.cap_norm, self._level, self._held_since_s, self._break_since_s, self._t = \
+            math.inf, math.inf, None, None, None
 
     @property
     def engaged(self) -> bool:
@@ -252,9 +259,19 @@ class ContactProbe:
         speed; ``vertical_thrust_norm``: the vertical part of the thrust just commanded. Returns the cap for the
         next tick (inf: none)."""
         c = self.cfg
-        if not (lag_m >= c.crawl_leash_m - PROBE_HELD_TOLERANCE_M and math.isfinite(vertical_thrust_norm)):
-            self.reset()  # it went down (or the reference moved): the wait starts again
+        if not math.isfinite(vertical_thrust_norm):
+            self.reset()
             return self.cap_norm
+        if lag_m >= c.crawl_leash_m - PROBE_HELD_TOLERANCE_M:
+            self._break_since_s = None
+        elif self._held_since_s is None:
+            return self.cap_norm  # not held, not waiting
+        else:
+            if self._break_since_s is None:
+                self._break_since_s = now_s
+            if now_s - self._break_since_s >= PROBE_BREAK_S:
+                self.reset()  # it went down (or the reference moved): the wait starts again
+                return self.cap_norm
         if self._held_since_s is None:
             self._held_since_s = now_s
         if now_s - self._held_since_s < c.probe_after_s:

@@ -55,8 +55,8 @@ class Phase(enum.Enum):
 @dataclass(frozen=True)
 class SessionConfig:
     stream_before_offboard_s: float = 1.2  # PX4 needs >= 1 s of setpoints before OFFBOARD
-    takeoff_tolerance_m: float = 0.2
-    takeoff_settle_mps: float = 0.3  # and slower than this: a re-plan from a fast climb overshoots the altitude
+    takeoff_tolerance_m: float = 0.2  # of the take-off altitude (the height alone: see _fly)
+    takeoff_settle_mps: float = 0.3  # vertical speed under this: a re-plan from a fast climb overshoots the altitude
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
     fence_tolerance_m: float = 0.3  # further outside the geofence than this is a breach: hold, then land
     fence_hold_s: float = 2.0  # how long the breach hold lasts before the landing
@@ -471,8 +471,10 @@ class FlightSession:
         if L is not None:
             out += self._landing_step(now_s, L, sp, neighbours, swarm_now_s)
         elif self.phase is Phase.TAKEOFF and self._target is not None and \
-                np.linalg.norm(st.pos_ned_m - self._target) <= self.cfg.takeoff_tolerance_m and \
-                np.linalg.norm(st.vel_ned_mps) <= self.cfg.takeoff_settle_mps:
+                abs(float(st.pos_ned_m[2] - self._target[2])) <= self.cfg.takeoff_tolerance_m and \
+                abs(float(st.vel_ned_mps[2])) <= self.cfg.takeoff_settle_mps:
+            # judged on the height alone: a barrier can hold the vehicle off its take-off point (a neighbour
+            # hovering beside it) for good, and only a flying vehicle gets the mission's subgoals
             self._go(now_s, Phase.FLYING, f"at {-st.pos_ned_m[2] + (self._ground_z or 0.0):.2f} m")
         return out
 

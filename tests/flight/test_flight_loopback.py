@@ -283,3 +283,27 @@ def test_a_take_off_with_the_estimate_far_off_the_ground_is_refused():
     assert s.phase is Phase.READY
     texts = [e.text for e in s.take_events()]
     assert any("estimate reads -2.00 m above the origin's ground" in t for t in texts), texts
+
+
+def test_a_take_off_pushed_sideways_by_a_neighbour_still_ends_at_its_altitude():
+    """A neighbour hovering 0.4 m beside the take-off point, at the take-off altitude: the barrier keeps the vehicle
+    d_eff away, so it never reaches its take-off point. The take-off is judged by altitude and vertical speed (the
+    climb is what it is for); judged by the 3-D distance to the point, it never ended and the daemon, which sends
+    subgoals only to a flying vehicle, left it hovering there for the whole mission."""
+    h = harness(realism=False)
+    s = h.sessions[0]
+    assert h.wait_phase(Phase.READY, 5.0)
+    spawn = h.world.truth.pos_ned_m[0].copy()
+    beside = (float(spawn[0]) + 0.4, float(spawn[1]), float(spawn[2]) - 2.0)
+    tick = s.tick
+
+    def with_neighbour(now_s, swarm_now_s, neighbours, *a, **k):
+        nb = {**neighbours, 7: NeighbourState(7, beside, (0.0, 0.0, 0.0), now_s, NeighbourMode.MISSION)}
+        return tick(now_s, swarm_now_s, nb, *a, **k)
+
+    s.tick = with_neighbour
+    s.takeoff(h.now_s, 2.0)
+    assert h.wait_phase(Phase.FLYING, 20.0), s.phase
+    p = h.world.truth.pos_ned_m[0]
+    assert abs(-(float(p[2]) - float(spawn[2])) - 2.0) <= 0.25, p
+    assert np.linalg.norm(p - np.array(beside)) >= 0.6, p  # kept clear of the neighbour, not at its point

@@ -8,6 +8,7 @@ import pytest
 
 from flight.ladder import LadderConfig
 from flight.landing import (
+    PROBE_BREAK_S,
     PROBE_FLOOR_UNDER_RATIO,
     PROBE_HELD_TOLERANCE_M,
     PROBE_SINK_MPS,
@@ -260,10 +261,28 @@ def test_the_contact_probe_lowers_the_cap_only_after_the_crawl_has_been_held_at_
     assert p.update(wait + 10.0, held, 0.0, 0.40, hover) == pytest.approx(floor)  # no lower than a contact needs
     assert p.update(wait + 10.1, held, 0.0, 0.20, hover) == pytest.approx(0.20)  # the plan's own lower thrust
     moved = lc.crawl_leash_m - 2 * PROBE_HELD_TOLERANCE_M
-    assert p.update(wait + 10.2, moved, 0.1, 0.3, hover) == math.inf  # it went down 5 cm: let go
-    assert p.update(wait + 10.3, held, 0.0, 0.3, hover) == math.inf  # and the wait starts again
-    assert p.update(2 * wait + 10.3, held, 0.0, 0.3, hover) == pytest.approx(0.3)
-    assert p.update(2 * wait + 10.5, held, 0.0, math.nan, hover) == math.inf
+    # out of the window for less than PROBE_BREAK_S (the estimate's noise): the cap stays
+    assert p.update(wait + 10.2, moved, 0.1, 0.20, hover) == pytest.approx(0.20)
+    assert p.update(wait + 10.2 + 0.9 * PROBE_BREAK_S, moved, 0.1, 0.20, hover) == pytest.approx(0.20)
+    assert p.update(wait + 10.2 + PROBE_BREAK_S, moved, 0.1, 0.3, hover) == math.inf  # it went down: let go
+    assert not p.engaged
+    t = wait + 10.3 + PROBE_BREAK_S
+    assert p.update(t, held, 0.0, 0.3, hover) == math.inf  # and the wait starts again
+    assert p.update(t + wait, held, 0.0, 0.3, hover) == pytest.approx(0.3)
+    assert p.update(t + wait + 0.2, held, 0.0, math.nan, hover) == math.inf
+
+
+def test_a_noisy_estimate_that_leaves_the_held_window_for_a_tick_now_and_then_does_not_restart_the_probe():
+    """Loss, zone, seed 4428, vehicle 2 (mocap): on the ground the estimate's noise moved the crawl's lag out of
+    the 5-cm window for one tick every second or two, the 5-s wait restarted each time and never completed, and the
+    landing ended in PX4's Land. Here the lag reads out of the window for one 20-Hz tick in every 30."""
+    lc = LandingConfig()
+    p = ContactProbe(lc)
+    held, dip, hover = lc.crawl_leash_m, lc.crawl_leash_m - 0.06, 0.5
+    ticks = int(2 * lc.probe_after_s * 20)
+    for k in range(ticks):
+        p.update(k * 0.05, dip if k % 30 == 29 else held, 0.0, 0.33, hover)
+    assert p.engaged and p.cap_norm < 0.33
 
 
 def test_the_vertical_thrust_cap_keeps_the_setpoints_horizontal_part(nmpc):
