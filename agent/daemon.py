@@ -495,6 +495,8 @@ class Agent:
         s = self.session
         st = s.state
         sp = s.last_setpoint
+        # 32 items: transport.wire.MAX_INFO_ITEMS. One more and every receiver refuses the whole status (the launch
+        # monitor, `swarmd status`, the tests' rigs): the daemon tests then fail waiting for a phase
         info = {"phase": s.phase.value, "rung": sp.rung.value if sp else "-", "mode": int(s.neighbour_mode()),
                 "n_m": round(float(st.pos_ned_m[0]), 3), "e_m": round(float(st.pos_ned_m[1]), 3),
                 "alt_m": round(self.altitude_m(st.pos_ned_m), 3),

@@ -55,7 +55,6 @@ FAULTS_TESTS = (
     "tests/agent/test_agent_core.py::test_the_survivor_of_two",
     "tests/agent/test_agent_core.py::test_an_operators_clear_releases",
     "tests/agent/test_daemon.py::test_notify_ready_and_watchdog",
-    "tests/agent/test_daemon.py::test_a_daemon_started_beside_a_flying_vehicle",
     "tests/agent/test_daemon.py::test_a_flying_daemon_shrugs_off_malformed",
     "tests/agent/test_daemon.py::test_a_300_ms_gatp_inference",
     "tests/agent/test_planner.py::", "tests/agent/test_clock.py::test_a_clock",

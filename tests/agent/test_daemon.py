@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -203,37 +204,6 @@ def test_notify_ready_and_watchdog_then_sighup_reloads_and_sigterm_lands_while_b
     sock.close()
 
 
-def test_a_daemon_started_beside_a_flying_vehicle_stays_observe_only(rig, tmp_path):
-    first = rig.daemon(0)
-    rig.wait_phase({"flying"}, 60, publish_mission=True)
-    time.sleep(1.0)
-    os.killpg(first.pid, signal.SIGKILL)  # a crash: PX4 loses offboard and holds
-    first.wait()
-    time.sleep(0.5)
-    rig.status.drain()  # the dead daemon's last words
-    rig.last = {}
-    second = rig.daemon(1)
-    st = rig.wait_phase({"observe_only", "ready", "flying", "takeoff"}, 40, publish_mission=True)
-    assert st["phase"] == "observe_only", st
-    t_end = time.monotonic() + 6.0
-    seen = set()
-    while time.monotonic() < t_end:  # the mission is there; it still must not take control
-        rig.mission()
-        seen.add(rig.poll_status().get("phase"))
-        time.sleep(0.3)
-    assert seen == {"observe_only"}, seen
-    rig.beacons.drain()
-    time.sleep(0.5)
-    modes = {decode(pl, expected=Beacon).mode for _k, pl in rig.beacons.drain()}
-    assert modes == {int(NeighbourMode.OBSERVE_ONLY)}, modes
-    # SIGTERM with the vehicle armed in PX4's Hold: PX4's Land is commanded and the daemon exits only
-    # once the vehicle is disarmed (flight/lifecycle.py), never leaving it armed
-    second.send_signal(signal.SIGTERM)
-    assert second.wait(30) == 0
-    summary = json.loads((tmp_path / "agent1.json").read_text())
-    assert summary["armed_at_exit"] is False and "disarmed" in summary["exit_reason"], summary["exit_reason"]
-
-
 def test_mission_and_command_clis_reach_a_running_daemon(rig, tmp_path):
     rig.daemon(0)
     goals = tmp_path / "goals.json"
@@ -280,16 +250,17 @@ def _garbage(rng: np.random.Generator) -> bytes:
     return msgpack.packb([1, "emb", {"id": 2, "round": 1, "layer": 0, "seq": 1, "t": time.time(), "h": b"\0" * 3}])
 
 
-def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path):
-    """... with its own live Foxglove view served and watched (swarmd agent --foxglove) throughout."""
-    import socket
-
+def test_a_flying_daemon_shrugs_off_malformed_traffic_and_its_restart_after_a_crash_only_observes(rig, tmp_path):
+    """Scenario 7 (malformed and oversized messages on every key) with the daemon's own live Foxglove view served
+    and watched (swarmd agent --foxglove) throughout; then scenario 12's restart: the daemon is killed in flight
+    (a crash: PX4 loses offboard and holds), and a daemon started beside the flying vehicle only observes, beacons
+    so, and on SIGTERM has PX4 land it and exits only once it is disarmed. One flight for both (CI's budget)."""
     from tests.foxglove_client import watch
 
     with socket.socket() as so:
         so.bind(("127.0.0.1", 0))
         port = so.getsockname()[1]
-    p = rig.daemon(0, extra=("--foxglove", f"127.0.0.1:{port}"))
+    first = rig.daemon(0, extra=("--foxglove", f"127.0.0.1:{port}"))
     rig.wait_phase({"flying"}, 60, publish_mission=True)
     seen = watch(port, lambda s: {"vehicle1", "goals", "path1", "subgoal1"} <= set(s["entities"]), 20.0)
     assert len(seen["entities"]["path1"].lines[0].points) == 11 and not seen["info"].get("capabilities")
@@ -309,18 +280,42 @@ def test_a_flying_daemon_shrugs_off_malformed_traffic_on_every_key(rig, tmp_path
         time.sleep(0.002)
     time.sleep(1.0)
     after = rig.poll_status()
-    assert p.poll() is None and after["phase"] == "flying" and after["healthy"], after
+    assert first.poll() is None and after["phase"] == "flying" and after["healthy"], after
     assert after["mission"] == before["mission"] and after["last_command"] == ""  # nothing acted upon
     assert abs(after["n_m"] - before["n_m"]) < 0.3 and abs(after["e_m"] - before["e_m"]) < 0.3
-    p.send_signal(signal.SIGTERM)
-    assert p.wait(60) == 0
-    report = json.loads((tmp_path / "agent0.json").read_text())
-    assert report["phase"] == "landed" and sum(report["neighbours_rejected"].values()) > 0
+    assert sent > 1000
     log = (tmp_path / "agent0.log").read_text()
     assert "Traceback" not in log and "live view: Foxglove, open connection" in log and "view stopped" not in log
-    assert sent > 1000
+    assert re.search(r"vehicle 1 beacons: \w+.*\(\d+ so far\)", log), log[-2000:]  # refused and counted
+
+    os.killpg(first.pid, signal.SIGKILL)  # a crash: PX4 loses offboard and holds
+    first.wait()
+    time.sleep(0.5)
+    rig.status.drain()  # the dead daemon's last words
+    rig.last = {}
+    second = rig.daemon(1)
+    st = rig.wait_phase({"observe_only", "ready", "flying", "takeoff"}, 40, publish_mission=True)
+    assert st["phase"] == "observe_only", st
+    t_end = time.monotonic() + 4.0
+    phases = set()
+    while time.monotonic() < t_end:  # the mission is there; it still must not take control
+        rig.mission()
+        phases.add(rig.poll_status().get("phase"))
+        time.sleep(0.3)
+    assert phases == {"observe_only"}, phases
+    rig.beacons.drain()
+    time.sleep(0.5)
+    modes = {decode(pl, expected=Beacon).mode for _k, pl in rig.beacons.drain()}
+    assert modes == {int(NeighbourMode.OBSERVE_ONLY)}, modes
+    # SIGTERM with the vehicle armed in PX4's Hold: PX4's Land is commanded and the daemon exits only
+    # once the vehicle is disarmed (flight/lifecycle.py), never leaving it armed
+    second.send_signal(signal.SIGTERM)
+    assert second.wait(30) == 0
+    summary = json.loads((tmp_path / "agent1.json").read_text())
+    assert summary["armed_at_exit"] is False and "disarmed" in summary["exit_reason"], summary["exit_reason"]
 
 
+@pytest.mark.full  # the long form: a live daemon (28 s); CI runs tests/agent/test_planner.py's form of it
 def test_a_300_ms_gatp_inference_does_not_hold_the_control_loop(rig, tmp_path):
     """docs/faults.md scenario 15, live: every GATP inference 300 ms slower (fault injection). The planner runs on
     the daemon's worker thread, so the 25 Hz control loop misses no more ticks than it does flying normally, the

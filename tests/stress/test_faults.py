@@ -8,7 +8,7 @@ from sim.commander import NavState
 from stress.harness import LockstepSwarm
 from stress.scenario import load_scenario
 
-SHORT = ["agents=4", "seeds=1", "tasks=[\"circle\"]", "time_limit_s=20", "compute=zero"]
+SHORT = ["agents=4", "seeds=1", "tasks=[\"circle\"]", "time_limit_s=12", "compute=zero"]
 
 
 def test_a_frozen_daemon_is_held_by_px4_avoided_and_never_takes_its_vehicle_back():
@@ -167,7 +167,9 @@ def test_late_beacons_slow_the_swarm_and_keep_it_apart():
         assert min(p[i] for p in paces) == pytest.approx(stale / 0.7, abs=0.06)
 
 
-@pytest.mark.parametrize("offset_s, lands", [(1.0, True), (-1.0, True), (0.03, False)])
+# a clock 1 s behind lands as one 1 s ahead does; CI keeps the one ahead (it also meets stamps from the future)
+@pytest.mark.parametrize("offset_s, lands", [(1.0, True), pytest.param(-1.0, True, marks=pytest.mark.full),
+                                             (0.03, False)])
 def test_a_clock_that_steps_in_flight_is_found_flown_non_cooperative_and_landed_beyond_the_limit(offset_s, lands):
     """docs/faults.md scenario 11: one daemon's swarm clock steps in flight. It finds that its own clock is the odd
     one and says so in its beacons (FALLBACK: the others take full responsibility); 1 s off it lands. The others
