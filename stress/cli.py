@@ -3,6 +3,7 @@
     swarmd stress smoke                      # a shipped scenario (stress/scenarios/*.toml)
     swarmd stress fig5 --seeds 40 --jobs 2   # the paper's Fig. 5 cells, both cores
     swarmd stress my.toml --set agents=6 --set 'delays_total_s=[0, 0.2]'
+    swarmd stress --compare runs/harness runs/live   # the same seeds two ways: paired difference, agreement
 
 Each run's result is written as it finishes (``<out>/runs/<task>-D<delay>-s<seed>.json``); a rerun with the
 same ``--out`` skips the runs already there, so a suite runs in pieces and Ctrl-C loses nothing finished.
@@ -171,7 +172,12 @@ def main(argv: list[str]) -> int:
     p.add_argument("--fit-compute", metavar="LAUNCH_RUN", help="fit a compute profile from a swarmd launch run "
                    "folder (its agents' solved-tick quantiles) into stress/compute/<--name>.json, and exit")
     p.add_argument("--name", default="live-2core", help="the profile's name for --fit-compute")
+    p.add_argument("--compare", nargs=2, metavar=("RUNS_A", "RUNS_B"), help="compare two run folders seed by seed "
+                   "(e.g. harness against --live on the same seeds): the paired coverage-time difference A - B with "
+                   "its 95 %% CI and the completion agreement per cell, and exit (with --out: compare.json, .md)")
     a = p.parse_args(argv)
+    if a.compare:
+        return _compare(*a.compare, a.out)
     if a.fit_compute:
         from stress.compute import fit_from_launch, save_profile
 
@@ -295,6 +301,39 @@ def main(argv: list[str]) -> int:
         return 130
     # a violation, or a vehicle the simulator still had armed when a live run ended, fails the suite
     return 0 if all(r["violation_steps"] == 0 and not r.get("armed_at_end_unexpected") for r in results.values()) else 1
+
+
+def _compare(dir_a: str, dir_b: str, out: str | None) -> int:
+    from stress.compare import compare, table
+
+    loaded = []
+    for d in (dir_a, dir_b):
+        files = sorted((Path(d) / "runs").glob("*.json"))
+        if not files:
+            print(f"swarmd stress: {d} holds no runs ({Path(d) / 'runs'}/*.json): give a run folder of "
+                  "swarmd stress", file=sys.stderr)
+            return 2
+        try:
+            loaded.append([json.loads(f.read_text()) for f in files])
+        except (OSError, ValueError) as e:
+            print(f"swarmd stress: {d}: {e}", file=sys.stderr)
+            return 2
+    try:
+        c = compare(*loaded)
+    except (ValueError, KeyError) as e:
+        print(f"swarmd stress: {e}", file=sys.stderr)
+        return 2
+    names = [Path(d).name or d for d in (dir_a, dir_b)]
+    if names[0] == names[1]:
+        names = ["A", "B"]
+    text = table(c, *names)
+    print(text)
+    if out:
+        Path(out).mkdir(parents=True, exist_ok=True)
+        (Path(out) / "compare.json").write_text(json.dumps({"a": dir_a, "b": dir_b, **c}, indent=1) + "\n")
+        (Path(out) / "compare.md").write_text(f"`swarmd stress --compare {dir_a} {dir_b}`\n\n{text}\n")
+        print(f"[stress] comparison in {out}/compare.json, compare.md")
+    return 0
 
 
 def _live_results(todo: list, out: Path, netns: bool, stop_flag, foxglove: str = ""):

@@ -45,3 +45,13 @@ def paired_relative_increase(base: dict[int, float], other: dict[int, float]) ->
     r = 100.0 * (om - bm) / bm
     lo, hi = np.quantile(r, [0.025, 0.975])
     return {"n": len(seeds), "pct": pct, "ci95": [float(lo), float(hi)]}
+
+
+def paired_difference(a: dict[int, float], b: dict[int, float]) -> dict:
+    """Mean of a - b over the seeds both have, with a 95 % percentile-bootstrap CI that resamples seeds as pairs."""
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        return {"n": 0, "mean": None, "ci95": [None, None]}
+    d = np.array([a[s] - b[s] for s in seeds], dtype=float)
+    lo, hi = bootstrap_ci(d)
+    return {"n": len(seeds), "mean": float(d.mean()), "ci95": [lo, hi]}
