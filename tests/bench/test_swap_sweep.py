@@ -6,7 +6,9 @@ from bench import swap_sweep
 
 
 def test_a_head_on_pair_reports_what_the_tables_need():
-    r = swap_sweep.fly("riccati", 2, seed=1, rate_hz=25.0, nodes=10, duration_s=8.0)
+    # 10 s: the take-off now ends on height alone (flight/vehicle.py), so the swap can start from a hover that is
+    # still settling sideways; the pair is then 0.42 m from its goals at 8 s and 0.03 m at 10 s
+    r = swap_sweep.fly("riccati", 2, seed=1, rate_hz=25.0, nodes=10, duration_s=10.0)
     assert r["violation_steps"] == 0 and r["min_separation_m"] >= 0.5
     assert r["goal_error_max_m"] <= 0.3 and r["not_flying"] == 0
     assert r["failed_qps"] == sum(r["failed_by_status"].values())
