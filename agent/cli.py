@@ -7,6 +7,7 @@ learn/. An entry point names a ``main(argv) -> int`` function.
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib.metadata import entry_points
 
@@ -44,7 +45,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"swarmd {name}: needs the '{extra}' extra ({e.name} is not installed): "
               f"pip install 'swarmd[{extra}]' (from a checkout: pip install -e '.[{extra}]')", file=sys.stderr)
         return 2
-    return int(fn(rest) or 0)
+    try:
+        rc = int(fn(rest) or 0)
+        sys.stdout.flush()  # here, not at the interpreter's exit, where a closed pipe can no longer be answered
+        return rc
+    except BrokenPipeError:
+        # the reader of stdout went away (`swarmd stress --compare A B | head`): the output is not wanted any more,
+        # which is no error. Point stdout at /dev/null so the interpreter's flush at exit does not raise again.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, what a shell tool reports for the same
 
 
 if __name__ == "__main__":

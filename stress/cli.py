@@ -39,7 +39,7 @@ def _worker(args) -> tuple[str, dict]:
 
 
 def _summary(sc, results: dict[str, dict]) -> dict:
-    from stress.stats import paired_relative_increase, summarize
+    from stress.stats import min_separation_m, paired_relative_increase, summarize
 
     cells = []
     base: dict[str, dict[int, float]] = {}
@@ -54,8 +54,7 @@ def _summary(sc, results: dict[str, dict]) -> dict:
             "task": task, "delay_total_s": delay, "runs": len(rows),
             "completion_rate": sum(r["all_covered"] for r in rows) / len(rows),
             "coverage_time_s": summarize(list(entered.values())),
-            "min_separation_m": min(r["min_separation_m"] for r in rows if r["min_separation_m"] is not None)
-            if any(r["min_separation_m"] is not None for r in rows) else None,
+            "min_separation_m": min_separation_m(rows),
             "violation_steps": sum(r["violation_steps"] or 0 for r in rows),
             "fallback_ticks_pct_max": max(r["fallback_ticks_pct"] for r in rows),
             "faults": sum(r["faults"] for r in rows),

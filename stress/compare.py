@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from stress.stats import paired_difference
+from stress.stats import min_separation_m, paired_difference
 
 
 def _cells(results: list[dict]) -> dict[tuple[str, float], dict[int, dict]]:
@@ -18,6 +18,10 @@ def _cells(results: list[dict]) -> dict[tuple[str, float], dict[int, dict]]:
     for r in results:
         out.setdefault((r["task"], float(r["delay_total_s"])), {})[int(r["seed"])] = r
     return out
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    return sum(r[key] for r in rows) / len(rows)
 
 
 def compare(a: list[dict], b: list[dict]) -> dict:
@@ -34,23 +38,17 @@ def compare(a: list[dict], b: list[dict]) -> dict:
                                  {s: r["coverage_time_entered_s"] for s, r in zip(seeds, rb)})
         agree = sum(x["all_covered"] == y["all_covered"] for x, y in zip(ra, rb))
 
-        def mean(rows: list[dict], k: str) -> float:
-            return sum(r[k] for r in rows) / len(rows)
-
-        def min_sep(rows: list[dict]) -> float | None:
-            v = [r["min_separation_m"] for r in rows if r["min_separation_m"] is not None]
-            return min(v) if v else None
-
         cells.append({
             "task": key[0], "delay_total_s": key[1], "seeds": seeds, "n": len(seeds),
-            "coverage_time_entered_mean_s": [mean(ra, "coverage_time_entered_s"), mean(rb, "coverage_time_entered_s")],
+            "coverage_time_entered_mean_s": [_mean(ra, "coverage_time_entered_s"),
+                                             _mean(rb, "coverage_time_entered_s")],
             "difference_s": diff,  # a - b, paired by seed
             "completion": [sum(r["all_covered"] for r in ra) / len(ra), sum(r["all_covered"] for r in rb) / len(rb)],
             "completion_agreement": agree / len(seeds),
-            "min_separation_m": [min_sep(ra), min_sep(rb)],
+            "min_separation_m": [min_separation_m(ra), min_separation_m(rb)],
             "violation_steps": [sum(r["violation_steps"] or 0 for r in ra), sum(r["violation_steps"] or 0 for r in rb)],
             # ticks without a fresh solved setpoint on time (docs/design.md §6): where a modelling gap shows first
-            "fallback_ticks_pct_mean": [mean(ra, "fallback_ticks_pct"), mean(rb, "fallback_ticks_pct")],
+            "fallback_ticks_pct_mean": [_mean(ra, "fallback_ticks_pct"), _mean(rb, "fallback_ticks_pct")],
         })
     if not cells:
         raise ValueError("the two run folders have no (task, delay, seed) in common: nothing to compare")

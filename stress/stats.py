@@ -21,6 +21,13 @@ def bootstrap_ci(values, *, stat=np.mean, level: float = 0.95, seed: int = 0) ->
     return (float(lo), float(hi))
 
 
+def min_separation_m(runs: list[dict]) -> float | None:
+    """The closest any two vehicles came over these runs' result records, or None where no run measured one (a
+    run interrupted before its first physics step)."""
+    v = [r["min_separation_m"] for r in runs if r["min_separation_m"] is not None]
+    return min(v) if v else None
+
+
 def summarize(values) -> dict:
     x = np.asarray(values, dtype=float)
     lo, hi = bootstrap_ci(x)

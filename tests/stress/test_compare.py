@@ -55,3 +55,23 @@ def test_the_cli_prints_the_table_writes_it_and_refuses_bad_folders_in_one_line(
     other = _folder(tmp_path, "other", [_run("circle", 40, 10.0)])
     assert main(["--compare", a, other]) == 2
     assert "nothing to compare" in capsys.readouterr().err
+
+
+def test_a_reader_that_closes_the_pipe_ends_the_command_quietly(tmp_path):
+    """`swarmd stress --compare A B | head -1`: the reader goes away before the table is written. The command ends
+    with the shell's SIGPIPE status and no traceback (Python's default is a BrokenPipeError traceback)."""
+    import os
+    import subprocess
+    import sys
+
+    a = _folder(tmp_path, "harness", [_run("zone", s, 11.0 + 0.1 * s) for s in range(6)])
+    b = _folder(tmp_path, "live", [_run("zone", s, 11.0) for s in range(6)])
+    r, w = os.pipe()
+    os.close(r)  # no reader at all: the first write fails with EPIPE
+    try:
+        p = subprocess.run([sys.executable, "-m", "agent.cli", "stress", "--compare", a, b], stdout=w,
+                           stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(w)
+    assert p.returncode == 141, p.stderr
+    assert "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr
