@@ -55,7 +55,7 @@ class Phase(enum.Enum):
 @dataclass(frozen=True)
 class SessionConfig:
     stream_before_offboard_s: float = 1.2  # PX4 needs >= 1 s of setpoints before OFFBOARD
-    takeoff_tolerance_m: float = 0.2  # of the take-off altitude (the height alone: see _fly)
+    takeoff_tolerance_m: float = 0.2  # under the take-off altitude; any height above it counts (see _fly)
     takeoff_settle_mps: float = 0.3  # vertical speed under this: a re-plan from a fast climb overshoots the altitude
     state_fresh_s: float = 0.1  # a state estimate younger than this counts as present
     fence_tolerance_m: float = 0.3  # further outside the geofence than this is a breach: hold, then land
@@ -471,10 +471,13 @@ class FlightSession:
         if L is not None:
             out += self._landing_step(now_s, L, sp, neighbours, swarm_now_s)
         elif self.phase is Phase.TAKEOFF and self._target is not None and \
-                abs(float(st.pos_ned_m[2] - self._target[2])) <= self.cfg.takeoff_tolerance_m and \
+                float(st.pos_ned_m[2] - self._target[2]) <= self.cfg.takeoff_tolerance_m and \
                 abs(float(st.vel_ned_mps[2])) <= self.cfg.takeoff_settle_mps:
-            # judged on the height alone: a barrier can hold the vehicle off its take-off point (a neighbour
-            # hovering beside it) for good, and only a flying vehicle gets the mission's subgoals
+            # judged on the height alone, and at or above the take-off altitude: a barrier can hold the vehicle
+            # off its take-off point (a neighbour hovering beside it) or above it for good, and only a flying
+            # vehicle gets the mission's subgoals. With beacons 0.6 s late, neighbours' radii grew to ~4 m
+            # against spawn points ~3 m apart; the only way out was up, and vehicles hovered 4-7 m above their
+            # take-off altitude in `takeoff` for the whole mission (px4-sih, beacon-delay, circle, seed 11)
             self._go(now_s, Phase.FLYING, f"at {-st.pos_ned_m[2] + (self._ground_z or 0.0):.2f} m")
         return out
 

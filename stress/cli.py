@@ -196,8 +196,11 @@ def main(argv: list[str]) -> int:
         return 0
     if not a.scenario:
         p.error("give a scenario (a shipped name, see --list, or a TOML file)")
+    from stress.harness import check_launches
+
     try:
         sc = load_scenario(a.scenario, [*a.set, *([f"seeds={a.seeds}"] if a.seeds else [])])
+        check_launches(sc)
     except ConfigError as e:
         print(f"swarmd stress: {e}", file=sys.stderr)
         return 2

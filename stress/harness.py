@@ -67,6 +67,19 @@ def launch_config(sc: Scenario, task: str, delay_total_s: float, seed: int) -> L
                         terminal_radius_m=sc.terminal_radius_m)
 
 
+def check_launches(sc: Scenario) -> None:
+    """Every run's launch settings, built before any run starts: a swarm its field cannot hold at its barrier
+    radius (50 agents on the px4-sih estimator) is refused in one line here, not as a worker's traceback."""
+    from agent.configtree import ConfigError
+
+    for task, delay in sc.cells():
+        for seed in sc.seed_list:
+            try:
+                launch_config(sc, task, delay, seed)
+            except ValueError as e:
+                raise ConfigError(f"scenario ({task}, D = {delay:g} s, seed {seed}): {e}") from None
+
+
 def _rules(sc: Scenario, emb_delay_s: float) -> dict[str, LinkImpairment]:
     return stream_rules(sc.network.rule(0.0), sc.network.streams, emb_delay_s)
 

@@ -136,6 +136,7 @@ class LaunchConfig:
         if self.netns and (self.peers or (a, b) != (0, 0) or self.listen_addr != "127.0.0.1"):
             raise ValueError("--netns runs the whole swarm on this host's bridge: drop --peer, --host-vehicles "
                              "and --listen-addr")
+        spawn_layout(self)  # a field too small for the swarm at its barrier radius: one line, not a hang
         if self.partition:
             vid, after, dur = self.partition
             if not self.netns:
@@ -155,14 +156,25 @@ def spawn_ne_to_ned(spawn: np.ndarray) -> np.ndarray:
     return np.column_stack([spawn, np.zeros(len(spawn))])
 
 
+SPAWN_TRIES = 20000  # random candidates before the field counts as full (10 points at 2.8 m take ~30)
+
+
 def spawn_points(n: int, seed: int, area=(1.0, 1.0, 19.0, 19.0), min_m: float = 1.6) -> np.ndarray:
-    """Seeded random spawn points in the area's south-west half, at least ``min_m`` apart."""
+    """Seeded random spawn points in the area (north-east corners), at least ``min_m`` apart. Raises ValueError
+    when ``SPAWN_TRIES`` candidates do not place them all: random placement fills at most about half the field
+    with such discs, and an unbounded search hung for good (50 agents at the px4-sih radius)."""
     rng = np.random.default_rng([seed, 7])
     pts: list[np.ndarray] = []
-    while len(pts) < n:
+    for _ in range(SPAWN_TRIES):
+        if len(pts) == n:
+            break
         p = rng.uniform(area[:2], area[2:])
         if all(np.linalg.norm(p - q) >= min_m for q in pts):
             pts.append(p)
+    if len(pts) < n:
+        raise ValueError(f"no room for {n} spawn points {min_m:.2f} m apart in the {area[2] - area[0]:g} x "
+                         f"{area[3] - area[1]:g} m field (placed {len(pts)}): fly fewer agents, or a more accurate "
+                         "estimator (its barrier radius sets the spacing)")
     return np.array(pts)
 
 

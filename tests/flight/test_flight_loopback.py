@@ -307,3 +307,33 @@ def test_a_take_off_pushed_sideways_by_a_neighbour_still_ends_at_its_altitude():
     p = h.world.truth.pos_ned_m[0]
     assert abs(-(float(p[2]) - float(spawn[2])) - 2.0) <= 0.25, p
     assert np.linalg.norm(p - np.array(beside)) >= 0.6, p  # kept clear of the neighbour, not at its point
+
+
+def test_a_take_off_held_above_its_altitude_by_neighbours_still_ends():
+    """Four neighbours appear in a tight ring just under the take-off point once the vehicle climbs through it: the
+    barrier keeps the vehicle above them, higher than its take-off altitude. Any height at or above the altitude
+    ends the take-off. Judged on |height - altitude| alone it never ended: with beacons 0.6 s late, vehicles held
+    4-7 m up this way stayed in `takeoff` for the whole mission (px4-sih, beacon-delay, circle, seed 11)."""
+    h = harness(realism=False)
+    s = h.sessions[0]
+    assert h.wait_phase(Phase.READY, 5.0)
+    spawn = h.world.truth.pos_ned_m[0].copy()
+    ring = [(float(spawn[0]) + dn, float(spawn[1]) + de, float(spawn[2]) - 1.8)
+            for dn, de in ((0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2))]
+    tick = s.tick
+    shown = [False]
+
+    def with_ring(now_s, swarm_now_s, neighbours, *a, **k):
+        shown[0] = shown[0] or -(float(h.world.truth.pos_ned_m[0][2]) - float(spawn[2])) >= 1.9
+        nb = dict(neighbours)
+        if shown[0]:
+            nb.update({7 + j: NeighbourState(7 + j, p, (0.0, 0.0, 0.0), swarm_now_s, NeighbourMode.MISSION)
+                       for j, p in enumerate(ring)})
+        return tick(now_s, swarm_now_s, nb, *a, **k)
+
+    s.tick = with_ring
+    s.takeoff(h.now_s, 2.0)
+    assert h.wait_phase(Phase.FLYING, 20.0), s.phase
+    assert shown[0]
+    alt = -(float(h.world.truth.pos_ned_m[0][2]) - float(spawn[2]))
+    assert alt >= 2.3, alt  # held above its altitude by more than the tolerance: the old rule never ended here

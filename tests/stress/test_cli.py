@@ -27,6 +27,11 @@ def test_bad_scenario_is_exit_2_with_one_line(capsys, tmp_path):
     assert main(["smoke", "--set", "agents=-1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("swarmd stress: scenario") and err.count("\n") == 1
+    # valid keys, but a swarm its field cannot hold: refused before any run starts, not as a worker's traceback
+    assert main(["fig5", "--set", "agents=50", "--set", "estimator=px4-sih", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("swarmd stress: scenario (circle") and "no room for 50" in err and err.count("\n") == 1
+    assert not (tmp_path / "x").exists()
 
 
 def test_sigterm_writes_the_summary_of_what_is_done_and_leaves_no_worker_behind(tmp_path):

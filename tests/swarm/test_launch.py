@@ -83,6 +83,17 @@ def test_tick_profiling_reaches_every_daemons_control_and_a_rate_the_daemons_ref
             LaunchConfig(rate_hz=bad)
 
 
+def test_a_swarm_its_field_cannot_hold_at_its_barrier_radius_is_refused_in_one_line():
+    """50 agents on the px4-sih estimator need spawn points 2.84 m apart, more than random placement fits in the
+    18 x 18 m field. The search used to run for good (the launch hung before its first line of output)."""
+    from swarm.launch import LaunchConfig, spawn_layout
+
+    assert len(spawn_layout(LaunchConfig(agents=50))) == 50  # motion capture's radius: room for 50
+    assert len(spawn_layout(LaunchConfig(agents=30, estimator="px4-sih"))) == 30
+    with pytest.raises(ValueError, match=r"no room for 50 spawn points 2\.84 m apart .*fly fewer agents"):
+        LaunchConfig(agents=50, estimator="px4-sih")
+
+
 @pytest.mark.slow
 def test_clock_offsets_are_measured_and_a_large_one_blocks_takeoff(tmp_path):
     from swarm.launch import LaunchConfig, run_launch
