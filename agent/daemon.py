@@ -32,7 +32,7 @@ from agent.config import AgentConfig
 from agent.mission import COVERAGE_M, MissionError, MissionPlan, MissionProgress
 from agent.notify import Notifier
 from agent.planner import OFF_LOOP_POLL_S, OffLoopPlanner
-from agent.security import Authority
+from agent.security import Authority, DenyListInbox
 from agent.silence import fresh_ids, silence_hold
 from agent.terminal import take_near_goal
 from flight.controller import FlightController
@@ -87,6 +87,11 @@ class Agent:
         self._token = backend.declare_token(keys.key(sw, "alive", vid))
         self._subs = {name: backend.subscribe(keys.all_of(sw, name), capacity=cap)
                       for name, cap in (("mission", 16), ("cmd", 64))}
+        # deny lists pushed over the swarm: taken only where a [security] revoked file keeps the newest
+        self.deny_lists = DenyListInbox(cfg.security, sw, vid, self.authority.rejected) if cfg.security.revoked \
+            else None
+        if self.deny_lists is not None:
+            self._subs["revoked"] = backend.subscribe(keys.all_of(sw, "revoked"), capacity=8)
         # the clock exchange runs on the transport's thread: a ping is answered and a pong stamped on
         # arrival, not at the next control tick (that would add up to a tick to every round trip)
         # pings and pongs are keyed by their *addressee*, so each daemon hears only its own
@@ -217,6 +222,15 @@ class Agent:
                 continue  # unsigned, forged, replayed or stale (counted and logged)
             self._cmd_seen[c.sender] = c.seq
             self.command(now_s, c.command, c.sender, target_id=c.target_id)
+        if self.deny_lists is not None:
+            for _key, payload in self._subs["revoked"].drain():
+                was = self.deny_lists.pending
+                ack = self.deny_lists.offer(payload, now_s)
+                if ack is not None:
+                    self.last_command = ack[:64]  # what `swarmd command deny-list` waits for
+                    if self.deny_lists.pending is not was:
+                        self._event(now_s, "deny_list", f"{ack}: revokes "
+                                    f"{', '.join(self.deny_lists.pending.names) or 'nobody'}; taking it (reload)")
 
     # --- commands (Zenoh, signals) -------------------------------------------------------------------
     def command(self, now_s: float, cmd: str, sender: str = "local", *, target_id: int = -1) -> list[bytes]:
@@ -653,6 +667,22 @@ def reload_transport(cfg: AgentConfig, tr: DaemonTransport) -> str:
             f"{tr.session.dropped_while_down} messages not sent while it was down (all restarts)")
 
 
+def _keep_deny_list(cfg: AgentConfig, agent: Agent, t_s: float) -> bool:
+    """A pushed deny list, written over the ``[security] revoked`` file before the reload reads it: the file is
+    what the reload and the next start take, so a restart keeps the newest list."""
+    from transport import revocation
+
+    dl = agent.deny_lists.take()
+    try:
+        revocation.write(cfg.security.revoked, dl)
+    except OSError as e:  # the reload then reads the old file: the old list stands, and says so
+        agent._event(t_s, "deny_list", f"cannot write {cfg.security.revoked}: {e.strerror or e}; the list held "
+                                       "stays in force")
+        return False
+    agent.deny_lists.written(dl)
+    return True
+
+
 def transport_security(cfg: AgentConfig, revoked=()) -> tuple[object | None, str]:
     """The TLS files and the ACL this daemon's Zenoh runs with, checked to be this vehicle's on this swarm
     (transport.pki.PkiError, one line naming the file and why: the daemon does not start half-secured).
@@ -777,6 +807,9 @@ async def run_agent(cfg: AgentConfig, *, summary_path: str | None = None, take_c
     def on_tick(now: float) -> None:
         nonlocal view
         runner.send(agent.tick(now))
+        if agent.deny_lists is not None and agent.deny_lists.pending is not None and state["reloading"] is None:
+            if _keep_deny_list(cfg, agent, now - t_start):
+                state["reload"] = True  # the session restarts with the new list's ACL and gate, as on SIGHUP
         if state["reload"] and state["reloading"] is None:
             state["reload"] = False
             # on a worker thread: closing and opening a session can take longer than PX4's offboard timeout on a

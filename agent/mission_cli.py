@@ -133,12 +133,17 @@ def command_main(argv: list[str]) -> int:
 
     p = argparse.ArgumentParser(
         prog="swarmd command", description="send hold, land or estop to a running swarm; or clear a vehicle that is "
-        "known to be down (on the ground, or out of the area), so that the others stop avoiding it")
-    p.add_argument("command", choices=COMMANDS)
+        "known to be down (on the ground, or out of the area), so that the others stop avoiding it; or push a deny "
+        "list (deny-list --list revoked.json) to every daemon")
+    p.add_argument("command", choices=(*COMMANDS, DENY_LIST))
     p.add_argument("--target", type=int, default=-1,
                    help="vehicle id (default: every vehicle); for clear, the vehicle that is down (required)")
+    p.add_argument("--list", default="", metavar="FILE",
+                   help="for deny-list: the signed list to push (swarmd keys revoke writes it: PKI/revoked.json)")
     _common(p)
     args = p.parse_args(argv)
+    if args.command == DENY_LIST:
+        return _push_deny_list(args)
     if args.command == "clear" and args.target < 1:
         print("swarmd command: clear needs --target, the id of the vehicle that is down", file=sys.stderr)
         return 2
@@ -173,6 +178,56 @@ def command_main(argv: list[str]) -> int:
         sub.close()
         bus.close()
     print(f"swarmd command: {args.command} acknowledged by {sorted(acked) or 'nobody'}")
+    return 0 if acked else 1
+
+
+DENY_LIST = "deny-list"
+
+
+def _push_deny_list(args) -> int:
+    """Publish a signed deny list (the file's bytes: it carries its operator's signature) until every daemon
+    that answers shows it taken, then report them. Daemons check it as they check their file, write it over their
+    ``[security] revoked`` file and restart their session with it (docs/security.md#pushed)."""
+    from pathlib import Path
+
+    from transport import keys, revocation
+
+    try:
+        if not args.list:
+            raise ValueError("deny-list needs --list FILE (the signed list: swarmd keys revoke writes it)")
+        try:
+            text = Path(args.list).read_text()
+        except OSError as e:
+            raise ValueError(f"{args.list}: {e.strerror or e}") from None
+        dl = revocation.parse(text, args.list)  # its signature is each daemon's to check, against its own keys
+        if dl.swarm != args.swarm:
+            raise ValueError(f"{args.list}: a deny list of swarm {dl.swarm!r}, not --swarm {args.swarm!r}")
+        bus = _session(args)
+    except ValueError as e:
+        print(f"swarmd command: {e}", file=sys.stderr)
+        return 2
+    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
+    ack = f"deny-list {dl.seq} from {dl.operator}"
+    acked: set[int] = set()
+    last_new = None
+    end = time.monotonic() + args.wait
+    try:
+        while time.monotonic() < end:
+            bus.publish(keys.key(args.swarm, "revoked", 0), text.encode(), realtime=True)
+            t_next = time.monotonic() + 0.5
+            while time.monotonic() < t_next:
+                for i, s in _statuses(sub).items():
+                    if s.get("last_command", "") == ack and i not in acked:
+                        acked.add(i)
+                        last_new = time.monotonic()
+                time.sleep(0.05)
+            if last_new and time.monotonic() - last_new > 1.5:
+                break  # no new vehicle for 1.5 s
+    finally:
+        sub.close()
+        bus.close()
+    print(f"swarmd command: deny list {dl.seq} (revoking {', '.join(dl.names) or 'nobody'}) taken by "
+          f"{sorted(acked) or 'nobody'}")
     return 0 if acked else 1
 
 

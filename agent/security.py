@@ -74,3 +74,55 @@ class Authority:
             return None
         self.rejected.add(why.split(":", 1)[0], now_s, why)
         return why
+
+
+class DenyListInbox:
+    """Deny lists pushed over the swarm (``swarmd command deny-list``; docs/security.md#pushed), sans-I/O. A
+    valid list newer than the one held waits in ``pending``; the daemon writes it to its ``[security] revoked``
+    file and reloads, as a SIGHUP would. Older lists never un-revoke anyone, and lists that are not an operator's
+    (or that revoke this vehicle itself) are counted in ``rejected`` and logged."""
+
+    def __init__(self, cfg: SecuritySection, swarm: str, vehicle_id: int, rejected: RejectCounter) -> None:
+        from transport.pki import common_name
+
+        self.swarm = swarm
+        self.own_name = common_name(swarm, "vehicle", str(vehicle_id))
+        self.operators = operator_public_keys(cfg)
+        self.held = deny_list(cfg, swarm)  # the file's, checked at start as the transport's was
+        self.pending = None
+        self.rejected = rejected
+
+    @property
+    def newest(self):
+        return self.pending if self.pending is not None else self.held
+
+    def offer(self, payload: bytes, now_s: float) -> str | None:
+        """What the daemon acknowledges in its status ("deny-list SEQ from OPERATOR": a list it holds or took
+        now), or None: refused (counted and logged), or older than the one held."""
+        from transport import revocation
+
+        try:
+            dl = revocation.pushed(payload, self.swarm, self.operators, self.own_name)
+        except revocation.RevocationError as e:
+            self.rejected.add("deny list", now_s, str(e))
+            return None
+        have = self.newest
+        if have is not None and dl.seq <= have.seq:
+            if dl.seq == have.seq and set(dl.names) != set(have.names):
+                self.rejected.add("deny list", now_s, f"pushed deny list {dl.seq}: that sequence number is "
+                                                      "already another list's")
+                return None
+            if dl.seq < have.seq:
+                return None  # a repeat of an older push: the newer list stands
+        else:
+            self.pending = dl
+        return f"deny-list {dl.seq} from {dl.operator}"
+
+    def take(self):
+        """The list to write and reload with, once. ``held`` becomes it when the daemon has written it
+        (``written``); a list that could not be written is not held, so the next push of it is taken again."""
+        dl, self.pending = self.pending, None
+        return dl
+
+    def written(self, dl) -> None:
+        self.held = dl

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-STREAMS = ("beacon", "emb", "status", "ping", "pong", "mission", "cmd", "alive", "truth", "debug")
+STREAMS = ("beacon", "emb", "status", "ping", "pong", "mission", "cmd", "alive", "truth", "debug", "revoked")
 _NAME = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 
 

@@ -31,7 +31,7 @@ _OPERATOR = re.compile(r"^[A-Za-z0-9_.-]{1,32}$")  # the signing keys' operator 
 # what vehicle K may put: its own streams under .../K; pings and pongs are keyed by their addressee
 VEHICLE_OWN_STREAMS = ("beacon", "emb", "status", "alive", "mission", "debug")
 VEHICLE_ADDRESSED_STREAMS = ("ping", "pong")
-OPERATOR_STREAMS = ("mission", "cmd")
+OPERATOR_STREAMS = ("mission", "cmd", "revoked")  # revoked: a deny list pushed (docs/security.md)
 SIM_STREAMS = ("truth",)
 assert set(VEHICLE_OWN_STREAMS + VEHICLE_ADDRESSED_STREAMS + OPERATOR_STREAMS + SIM_STREAMS) == set(STREAMS)
 

@@ -118,3 +118,18 @@ def write(path: str | Path, dl: DenyList) -> None:
     tmp = p.with_suffix(p.suffix + ".tmp")
     tmp.write_text(dl.to_json())
     os.replace(tmp, p)
+
+
+def pushed(payload: bytes, swarm: str, operators: dict, own_name: str = "") -> DenyList:
+    """A deny list pushed over the swarm (``swarmd command deny-list``: the file's own bytes on
+    ``swarmd/<swarm>/revoked/*``), checked as a file would be. RevocationError, one line, when it is not valid,
+    or when it revokes ``own_name`` (this peer's certificate): a daemon never acts on its own revocation in
+    flight, which would take it off the swarm mid-air; its operator lands it and replaces its certificate."""
+    try:
+        text = payload.decode()
+    except UnicodeDecodeError:
+        raise RevocationError("pushed deny list: not UTF-8 text") from None
+    dl = verify(parse(text, "pushed deny list"), swarm, operators, "pushed deny list")
+    if own_name and own_name in dl.names:
+        raise RevocationError(f"pushed deny list {dl.seq}: revokes this vehicle itself ({own_name}); not taken")
+    return dl

@@ -205,12 +205,24 @@ def test_notify_ready_and_watchdog_then_sighup_reloads_and_sigterm_lands_while_b
 
 
 def test_mission_and_command_clis_reach_a_running_daemon(rig, tmp_path):
-    rig.daemon(0)
+    """A daemon with an operator's key and a deny list: `swarmd mission`, `swarmd status` and `swarmd command`
+    (signed with that key) reach it over Zenoh, and `swarmd command deny-list` pushes a new signed list that it
+    writes over its file and reloads with, in flight."""
+    from transport import revocation
+    from transport.signing import Signer, write_operator_key
+
+    priv, pub = write_operator_key(tmp_path / "ops", "alice")
+    listed = tmp_path / "revoked.json"
+    revocation.write(listed, revocation.sign("t", [], 1, Signer.from_file(priv)))
+    toml = tmp_path / "drone1.toml"
+    toml.write_text(f'[security]\noperator_keys = ["{pub}"]\nrevoked = "{listed}"\n'
+                    f'replay_state = "{tmp_path / "replay.json"}"\n')
+    rig.daemon(0, extra=("--config", str(toml)))
     goals = tmp_path / "goals.json"
     goals.write_text("[[7.0, 5.0]]")
     peer = ["--swarm", "t", "--peer", f"tcp/127.0.0.1:{rig.zp}"]
     m = subprocess.run([sys.executable, "-m", "agent.cli", "mission", "--task", "file", "--goals-file", str(goals),
-                        "--agents", "1", "--id", "cli-1", "--wait", "30", *peer],
+                        "--agents", "1", "--id", "cli-1", "--wait", "30", "--key", str(priv), *peer],
                        capture_output=True, text=True, timeout=60, env=ENV)
     assert m.returncode == 0 and "1/1 daemons have it" in m.stdout, m.stdout + m.stderr
     rig.wait_phase({"flying"}, 60)
@@ -219,10 +231,22 @@ def test_mission_and_command_clis_reach_a_running_daemon(rig, tmp_path):
     assert st.returncode == 1, st.stdout + st.stderr  # vehicle 2 is expected but nobody runs it
     assert "vehicle 1: flying, 0 neighbours" in st.stdout and "mission cli-1" in st.stdout, st.stdout
     assert "no status from vehicles 2 in 3 s" in st.stdout
-    c = subprocess.run([sys.executable, "-m", "agent.cli", "command", "land", "--target", "1", *peer],
+    pushed = tmp_path / "pki-revoked.json"  # what `swarmd keys revoke --vehicle 3` writes on the operator's side
+    revocation.write(pushed, revocation.sign("t", ["swarmd.t.vehicle.3"], 2, Signer.from_file(priv)))
+    d = subprocess.run([sys.executable, "-m", "agent.cli", "command", "deny-list", "--list", str(pushed), *peer],
                        capture_output=True, text=True, timeout=60, env=ENV)
+    assert d.returncode == 0 and "revoking swarmd.t.vehicle.3) taken by [1]" in d.stdout, d.stdout + d.stderr
+    assert revocation.parse(listed.read_text()).seq == 2  # kept for the daemon's next start
+    wrong = subprocess.run([sys.executable, "-m", "agent.cli", "command", "deny-list", "--list", str(pushed),
+                            "--swarm", "other", "--peer", f"tcp/127.0.0.1:{rig.zp}"],
+                           capture_output=True, text=True, timeout=60, env=ENV)
+    assert wrong.returncode == 2 and "not --swarm 'other'" in wrong.stderr and "Traceback" not in wrong.stderr
+    c = subprocess.run([sys.executable, "-m", "agent.cli", "command", "land", "--target", "1", "--key", str(priv),
+                        *peer], capture_output=True, text=True, timeout=60, env=ENV)
     assert c.returncode == 0 and "acknowledged by [1]" in c.stdout, c.stdout + c.stderr
     rig.wait_phase({"landed"}, 40)
+    log = (tmp_path / "agent0.log").read_text()
+    assert re.search(r"reload: Zenoh session restarted .*revoked: swarmd\.t\.vehicle\.3", log), log[-2000:]
     bad = subprocess.run([sys.executable, "-m", "agent.cli", "mission", "--task", "circle", "--agents", "3",
                           "--swarm", "t"], capture_output=True, text=True, timeout=60, env=ENV)
     assert bad.returncode == 2 and "give --peer" in bad.stderr and "Traceback" not in bad.stderr

@@ -68,3 +68,50 @@ def test_swarmd_keys_writes_a_private_key_and_refuses_to_overwrite(tmp_path):
     p = run("operator", "--name", "alice", "--dir", str(tmp_path))
     assert p.returncode == 2 and "exists; pass --force" in p.stderr and "Traceback" not in p.stderr
     assert run("operator", "--name", "alice", "--dir", str(tmp_path), "--force").returncode == 0
+
+
+def test_a_deny_list_pushed_over_the_swarm_is_taken_once_and_only_an_operators_newer_one(tmp_path):
+    """`swarmd command deny-list` (agent.security.DenyListInbox): the file's bytes on swarmd/<swarm>/revoked/*.
+    A newer list signed by an operator waits for the daemon to write and reload; the same list again is
+    acknowledged and not taken twice; an older one never un-revokes; a tampered one, one signed by a key the
+    vehicle does not hold, and one that revokes this vehicle itself are refused and counted."""
+    from transport import revocation
+
+    priv, pub = write_operator_key(tmp_path / "ops", "alice")
+    mallory_priv, _ = write_operator_key(tmp_path / "rogue", "mallory")
+    alice, mallory = Signer.from_file(priv), Signer.from_file(mallory_priv)
+    path = tmp_path / "revoked.json"
+    revocation.write(path, revocation.sign("t", [], 1, alice))
+    lp = AgentLoop([(5.0, 5.0)], config={"security.operator_keys": [str(pub)], "security.revoked": str(path),
+                                         "security.replay_state": str(tmp_path / "replay.json")})
+    agent = lp.agents[0]
+    inbox = agent.deny_lists
+    assert inbox is not None and inbox.held.seq == 1 and inbox.pending is None
+
+    def push(dl_or_text):
+        text = dl_or_text if isinstance(dl_or_text, str) else dl_or_text.to_json()
+        lp.bus.publish(keys.key("t", "revoked", 0), text.encode())
+        lp.run(0.2)
+
+    v3 = "swarmd.t.vehicle.3"
+    two = revocation.sign("t", [v3], 2, alice)
+    push(two)
+    assert inbox.pending == two and agent.last_command == "deny-list 2 from alice"
+    assert any("revokes swarmd.t.vehicle.3" in t for t in lp.events(0, "deny_list"))
+    assert inbox.take() == two and inbox.pending is None
+    inbox.written(two)  # what the daemon does once the file is written (then it reloads)
+    agent.last_command = ""
+    push(two)  # pushes repeat: acknowledged again, not taken again
+    assert inbox.pending is None and agent.last_command == "deny-list 2 from alice"
+    agent.last_command = ""
+    push(revocation.sign("t", [], 1, alice))  # an older list: vehicle 3 stays revoked
+    push(revocation.sign("t", [], 2, alice))  # sequence 2 is already another list's
+    tampered = json.loads(revocation.sign("t", [v3], 3, alice).to_json())
+    tampered["revoked"] = []
+    push(json.dumps(tampered))
+    push(revocation.sign("t", [], 4, mallory))
+    push(revocation.sign("t", ["swarmd.t.vehicle.1"], 5, alice))  # its own certificate
+    push("not a list")
+    assert inbox.pending is None and inbox.held == two and agent.last_command == ""
+    assert agent.authority.rejected.counts["deny list"] == 5, agent.authority.rejected.counts
+    assert lp.phase(0) is Phase.READY  # none of it touched the flight

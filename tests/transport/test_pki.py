@@ -83,7 +83,8 @@ def test_only_the_swarms_certificates_connect_and_each_puts_only_what_its_role_m
             (alice.publish, "beacon/3", b"alice beacon"), (sim.publish, "truth/0", b"sim truth"),
             (sim.publish, "cmd/0", b"sim command"), (rogue_ca.publish, "beacon/3", b"rogue CA"),
             (rogue_ca.publish, "cmd/0", b"rogue CA command"), (no_cert.publish, "cmd/0", b"no certificate"),
-            (tls_no_cert.put, "cmd/0", b"TLS, no certificate")]
+            (tls_no_cert.put, "cmd/0", b"TLS, no certificate"),
+            (v3.publish, "revoked/0", b"v3 deny list"), (alice.publish, "revoked/0", b"alice deny list")]
         for _ in range(5):
             for put, key, payload in attempts:
                 put(f"swarmd/lab/{key}", payload)
@@ -94,7 +95,8 @@ def test_only_the_swarms_certificates_connect_and_each_puts_only_what_its_role_m
         tls_no_cert.close()
         for s in (no_cert, rogue_ca, sim, alice, v3, v4):
             s.close()
-    assert heard == {b"v3 own beacon": 5, b"v3 ping to 4": 5, b"alice command": 5, b"sim truth": 5}, heard
+    assert heard == {b"v3 own beacon": 5, b"v3 ping to 4": 5, b"alice command": 5, b"sim truth": 5,
+                     b"alice deny list": 5}, heard  # only an operator may push a deny list
 
 
 def test_an_operator_not_named_on_the_vehicle_cannot_command_it_but_hears_it(swarm_pki):
