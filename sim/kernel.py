@@ -157,8 +157,9 @@ def _physics(af: Airframe, dt, k_dv, k_dw, alpha, state, cmd, wind):
     gyro = _cross(w, jw)
     w_dot = [(tau[k] - gyro[k] - k_dw * w[k]) / float(inertia[k]) for k in range(3)]
     ground = og > 0.5
+    # PX4 SIH's ground (sih.cpp, equations_of_motion): while the net force points down it cancels every force,
+    # so a grounded vehicle stays put, tilted or not, and it turns freely under its torques
     hold = ca.logic_and(ground, acc[2] >= 0.0)
-    w_dot = [ca.if_else(hold, 0.0, x) for x in w_dot]
     acc = [ca.if_else(hold, 0.0, x) for x in acc]
     w_new = [w[k] + w_dot[k] * dt for k in range(3)]
     rv = [x * dt for x in w_new]
@@ -173,16 +174,13 @@ def _physics(af: Airframe, dt, k_dv, k_dw, alpha, state, cmd, wind):
     touch = ca.logic_and(below, ca.logic_not(ground))
     rest = ca.logic_or(below, hold)
     touch_speed = ca.if_else(touch, ca.sqrt(sum(x * x for x in v_new)), 0.0)
-    # level at the current heading on touchdown
-    qw, qx, qy, qz = q_new
-    yaw = ca.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-    q_level = [ca.cos(yaw / 2), 0.0, 0.0, ca.sin(yaw / 2)]
-    q_out = [ca.if_else(touch, ql, qn) for ql, qn in zip(q_level, q_new)]
+    # a touchdown stops the vehicle in one step, as SIH's does; its attitude and rates are its own (leveling it
+    # here turned a hover tilted into a 3-4 m/s wind into pure lift: it left the ground and skimmed downwind
+    # at 1.2 m/s)
     p_out = [p_new[0], p_new[1], ca.if_else(rest, 0.0, p_new[2])]
     v_out = [ca.if_else(rest, 0.0, x) for x in v_new]
-    w_out = [ca.if_else(rest, 0.0, x) for x in w_new]
     og_out = ca.if_else(rest, 1.0, 0.0)
-    return [*p_out, *v_out, *q_out, *w_out, *mot, og_out], touch_speed
+    return [*p_out, *v_out, *q_new, *w_new, *mot, og_out], touch_speed
 
 
 def build_tick(af: Airframe, gains: Px4Gains, *, physics_dt_s: float, substeps: int, drag: bool) -> ca.Function:

@@ -100,9 +100,10 @@ class QuadPhysics:
         ground = s.on_ground
         any_ground = bool(ground.any())
         if any_ground:
-            # A grounded vehicle lifts off only when its thrust beats gravity (acc pointing up).
+            # PX4 SIH's ground (sih.cpp): while the net force points down it cancels every force, so a grounded
+            # vehicle stays put, tilted or not, and lifts off only when its thrust beats gravity (acc pointing
+            # up); it turns freely under its torques
             hold = ground & (acc[:, 2] >= 0.0)
-            w_dot[hold] = 0.0
             acc[hold] = 0.0
         s.rate_frd_radps = w + w_dot * dt
         s.q_nb = quat.normalize(quat.multiply(s.q_nb, quat.exp_map(s.rate_frd_radps * dt)))
@@ -116,14 +117,10 @@ class QuadPhysics:
             touch = below & ~ground
             rest = below | (ground & hold) if any_ground else below
             self.last_touchdown_speed_mps = np.where(touch, np.linalg.norm(v_new, axis=1), 0.0)
+            # a touchdown stops the vehicle in one step, as SIH's does; attitude and rates stay its own
             s.pos_ned_m[rest, 2] = 0.0
             s.vel_ned_mps[rest] = 0.0
-            s.rate_frd_radps[rest] = 0.0
             s.accel_ned_mps2[rest] = 0.0
-            if touch.any():
-                yaw = quat.to_euler(s.q_nb[touch])[:, 2]
-                zeros = np.zeros_like(yaw)
-                s.q_nb[touch] = quat.from_euler(zeros, zeros, yaw)
             s.on_ground = rest
         elif self.last_touchdown_speed_mps.any():
             self.last_touchdown_speed_mps = np.zeros(self.n)

@@ -74,6 +74,34 @@ def test_dropped_vehicle_lands_and_stops():
     assert np.allclose(p.state.vel_ned_mps, 0.0)
 
 
+def test_a_vehicle_touching_down_tilted_into_the_wind_is_held_tilted_as_on_px4_sih():
+    """PX4 SIH's ground (sih.cpp): it cancels every force while the net force points down, and it neither levels
+    the vehicle nor stops its turning. Hovering tilted 12 deg into a 3 m/s wind, then touching down at hover
+    thrust: the thrust's vertical part is the weight, so the vehicle is held where it touched, still tilted.
+    The ground used to level it on touchdown, which turned the tilted hover thrust into lift: the vehicle left
+    the ground at once and the wind carried it off at over 1 m/s."""
+    tilt = math.radians(12.0)
+    p = QuadPhysics(SIH_QUADX, 1, 0.002, spawn_ned_m=np.array([[0.0, 0.0, -0.02]]))
+    p.state.on_ground[:] = False
+    p.state.q_nb[0] = quat.from_euler(np.zeros(1), np.array([-tilt]), np.zeros(1))[0]  # nose up: tilted north
+    p.state.vel_ned_mps[0] = [0.0, 0.0, 0.2]
+    h = SIH_QUADX.hover_thrust_norm
+    p.state.motor_norm[:] = h
+    wind = np.array([[-3.0, 0.0, 0.0]])  # from the north; the thrust leans into it
+    for _ in range(100):  # it touches down within 0.1 s
+        p.step(np.full((1, 4), h * 0.98), wind_ned_mps=wind)
+    assert p.state.on_ground[0]
+    touched = p.state.pos_ned_m[0].copy()
+    assert abs(touched[0]) < 0.02 and touched[2] == 0.0
+    for _ in range(1000):  # 2 s on the ground, at the same thrust, in the same wind
+        p.step(np.full((1, 4), h * 0.98), wind_ned_mps=wind)
+    assert p.state.on_ground[0] and np.array_equal(p.state.pos_ned_m[0], touched)
+    assert np.degrees(np.arccos(quat.body_z_ned(p.state.q_nb)[0, 2])) == pytest.approx(12.0, abs=0.5)
+    for _ in range(500):  # a roll torque on the ground turns it (SIH: no ground torque)
+        p.step(np.array([[0.3, 0.1, 0.3, 0.1]]) * 0.5, wind_ned_mps=wind)
+    assert p.state.on_ground[0] and np.abs(p.state.rate_frd_radps[0]).max() > 0.1
+
+
 def test_takeoff_from_ground_when_thrust_beats_weight():
     p = QuadPhysics(SIH_QUADX, 1, 0.002)
     for _ in range(500):
