@@ -48,9 +48,11 @@ def test_layer_delay_is_measured_and_within_deadline(tmp_path, bundle):
             for s in r["layers"]:
                 assert s["received"] == s["expected"] and not s["timed_out"]
                 delays.append(s["comm_delay_s"])
-    # the injected delay is applied (nothing aggregates sooner) and every layer still closes before its
-    # deadline; how close to 0.1 s the median lands is the host's load, a benchmark's business
-    assert min(delays) >= 0.100 - 0.002
+    # the injected delay is applied and every layer still closes before its deadline; how close to 0.1 s the
+    # median lands is the host's load, a benchmark's business. A layer's delay runs from this node's own publish,
+    # and a neighbour that published its embedding a few ms earlier (its layer started sooner) is heard less
+    # than 0.1 s after ours: CI saw 97.99 ms once. Without the injected delay these are ~1 ms
+    assert min(delays) >= 0.100 - 0.015
     assert max(delays) <= 0.15
 
 
