@@ -70,6 +70,35 @@ def _statuses(sub) -> dict[int, dict]:
     return out
 
 
+def _publish_until_acked(bus, args, key: str, payload, acked_by, done) -> set[int]:
+    """Publish ``payload()`` on ``key`` every 0.5 s for up to ``--wait`` s and collect the daemons whose status
+    ``acked_by`` accepts, until ``done(acked, quiet_s)`` (quiet_s: seconds since the last new daemon answered,
+    infinite before the first). Closes ``bus``. Returns the daemons that answered."""
+    from transport import keys
+
+    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
+    acked: set[int] = set()
+    last_new = None
+    end = time.monotonic() + args.wait
+    try:
+        while time.monotonic() < end:
+            bus.publish(key, payload(), realtime=True)
+            t_next = time.monotonic() + 0.5
+            while time.monotonic() < t_next:
+                for i, s in _statuses(sub).items():
+                    if i not in acked and acked_by(s):
+                        acked.add(i)
+                        last_new = time.monotonic()
+                time.sleep(0.05)
+            quiet_s = time.monotonic() - last_new if last_new is not None else float("inf")
+            if acked and done(acked, quiet_s):
+                break
+    finally:
+        sub.close()
+        bus.close()
+    return acked
+
+
 def mission_main(argv: list[str]) -> int:
     from agent.mission import TASKS, MissionError, parse_task_params, parse_vehicles, plan_from_task, task_help
     from transport import keys
@@ -153,30 +182,18 @@ def command_main(argv: list[str]) -> int:
     except (ValueError, OSError) as e:
         print(f"swarmd command: {e}", file=sys.stderr)
         return 2
-    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
     seq = int(time.time() * 1000)  # daemons ignore repeats of a sequence number they have seen
-    acked: set[int] = set()
-    last_new = None
-    end = time.monotonic() + args.wait
-    try:
-        while time.monotonic() < end:
-            cmd = Command(args.target, seq, time.time(), args.command, "cli")
-            bus.publish(keys.key(args.swarm, "cmd", 0), encode(signer.sign(cmd) if signer else cmd), realtime=True)
-            t_next = time.monotonic() + 0.5
-            while time.monotonic() < t_next:
-                for i, s in _statuses(sub).items():
-                    who = signer.name if signer else "cli"
-                    if s.get("last_command", "").startswith(f"{args.command} from {who}") and i not in acked:
-                        acked.add(i)
-                        last_new = time.monotonic()
-                time.sleep(0.05)
-            addressed_all = args.target == -1 or args.command == "clear"  # a clear is heard by every daemon
-            if (args.target in acked and not addressed_all) or \
-                    (addressed_all and last_new and time.monotonic() - last_new > 1.5):
-                break  # the target answered, or no new vehicle for 1.5 s
-    finally:
-        sub.close()
-        bus.close()
+    who = signer.name if signer else "cli"
+    addressed_all = args.target == -1 or args.command == "clear"  # a clear is heard by every daemon
+
+    def payload() -> bytes:  # stamped afresh at every send
+        cmd = Command(args.target, seq, time.time(), args.command, "cli")
+        return encode(signer.sign(cmd) if signer else cmd)
+
+    acked = _publish_until_acked(
+        bus, args, keys.key(args.swarm, "cmd", 0), payload,
+        lambda s: s.get("last_command", "").startswith(f"{args.command} from {who}"),
+        lambda acked, quiet_s: quiet_s > 1.5 if addressed_all else args.target in acked)
     print(f"swarmd command: {args.command} acknowledged by {sorted(acked) or 'nobody'}")
     return 0 if acked else 1
 
@@ -206,26 +223,9 @@ def _push_deny_list(args) -> int:
     except ValueError as e:
         print(f"swarmd command: {e}", file=sys.stderr)
         return 2
-    sub = bus.subscribe(keys.all_of(args.swarm, "status"), capacity=4096)
     ack = f"deny-list {dl.seq} from {dl.operator}"
-    acked: set[int] = set()
-    last_new = None
-    end = time.monotonic() + args.wait
-    try:
-        while time.monotonic() < end:
-            bus.publish(keys.key(args.swarm, "revoked", 0), text.encode(), realtime=True)
-            t_next = time.monotonic() + 0.5
-            while time.monotonic() < t_next:
-                for i, s in _statuses(sub).items():
-                    if s.get("last_command", "") == ack and i not in acked:
-                        acked.add(i)
-                        last_new = time.monotonic()
-                time.sleep(0.05)
-            if last_new and time.monotonic() - last_new > 1.5:
-                break  # no new vehicle for 1.5 s
-    finally:
-        sub.close()
-        bus.close()
+    acked = _publish_until_acked(bus, args, keys.key(args.swarm, "revoked", 0), lambda: text.encode(),
+                                 lambda s: s.get("last_command", "") == ack, lambda _acked, quiet_s: quiet_s > 1.5)
     print(f"swarmd command: deny list {dl.seq} (revoking {', '.join(dl.names) or 'nobody'}) taken by "
           f"{sorted(acked) or 'nobody'}")
     return 0 if acked else 1

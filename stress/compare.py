@@ -37,7 +37,6 @@ def compare(a: list[dict], b: list[dict]) -> dict:
         diff = paired_difference({s: r["coverage_time_entered_s"] for s, r in zip(seeds, ra)},
                                  {s: r["coverage_time_entered_s"] for s, r in zip(seeds, rb)})
         agree = sum(x["all_covered"] == y["all_covered"] for x, y in zip(ra, rb))
-
         cells.append({
             "task": key[0], "delay_total_s": key[1], "seeds": seeds, "n": len(seeds),
             "coverage_time_entered_mean_s": [_mean(ra, "coverage_time_entered_s"),
