@@ -207,6 +207,9 @@ class FlightController:
         # a bound on the setpoint's vertical thrust (normalized): the session's contact probe lowers it while a
         # crawl stands still (flight.landing.ContactProbe); the horizontal part stays the plan's
         self.vertical_thrust_cap_norm = math.inf
+        # fly level: the setpoint's vertical thrust and none sideways; the session sets it while its crawl stands on
+        # the ground (flight.landing.GroundContact)
+        self.fly_level = False
         self.d_slow = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
         # (stress/compute.py), so that overruns follow simulated time, not the host's load
@@ -449,6 +452,8 @@ class FlightController:
         else:
             sp = self._brake(x, *self._last_neighbours, rung, solve_s, descend=rung is Rung.LANDING, now_s=now_s)
         sp = self.cap_vertical_thrust(self.limit_sink(sp, x), x)
+        if self.fly_level:
+            sp = self.levelled(sp, x)
         if not sp.solved:
             self.stats["fallback_ticks"] += 1
         self._last_thrust_n = sp.thrust_norm / self.hover_norm * af.mass_kg * af.gravity_mps2
@@ -558,6 +563,26 @@ class FlightController:
         if not sp.thrust_norm * cos_tilt > cap:
             return sp
         return self._with_vertical_thrust(sp, x, max(cap, 0.0))
+
+    def levelled(self, sp: Setpoint, x: np.ndarray) -> Setpoint:
+        """The setpoint level, at its yaw, with its thrust's vertical part (judged at the present attitude for rates
+        setpoints). An attitude setpoint whatever the output: the observer then sees the level attitude, and on the
+        ground unwinds the "wind" it had read against the tilt."""
+        q = sp.q_nb if sp.kind == "attitude" else x[QUAT]
+        vertical = max(0.0, sp.thrust_norm * float(quat.body_z_ned(q)[2]))
+        return Setpoint("attitude", quat.from_euler(0.0, 0.0, quat.to_euler(q)[2]), np.zeros(3), vertical, sp.rung,
+                        sp.solved, sp.solve_s)
+
+    def barrier_clearance_m(self, pos_ned_m: np.ndarray) -> float:
+        """How far the nearest neighbour's barrier is, from the last tick's neighbour slots (inf without any);
+        horizontal while the barriers are (planar_neighbours)."""
+        nb_pos, _, radii = self._last_neighbours
+        if len(radii) == 0:
+            return math.inf
+        d = np.asarray(nb_pos, dtype=float) - np.asarray(pos_ned_m, dtype=float)
+        if self.planar_neighbours:
+            d[:, 2] = 0.0
+        return float(np.min(np.linalg.norm(d, axis=1) - radii))
 
     def _with_vertical_thrust(self, sp: Setpoint, x: np.ndarray, vertical_norm: float) -> Setpoint:
         """The setpoint with its thrust's vertical part set to ``vertical_norm`` (normalized, <= 1). Attitude

@@ -120,6 +120,25 @@ class LandingConfig:
     # settle over the contact test's (1 mission-end landing in 200); the wait keeps it out of the gusts' holds
     probe_after_s: float = 5.0
     probe_rate_per_s: float = 0.1
+    # ground contact found early (GroundContact, PX4's land detector's first stage): while a crawl is asked down,
+    # its thrust is at most ground_thrust_ratio x hover and its estimated speed under ground_still_mps each way for
+    # ground_contact_s, it flies level (no horizontal thrust) until one of them breaks. Standing on the ground, a
+    # tilt moves nothing; the observer read that as a wind against the tilt and the plan tilted further, 15-30 deg,
+    # hopping off at up to 1.1 m/s while the contact was still being found (px4-sih, fig5 validation). On 100
+    # crawls there (seeds 1000-1004, 20 Hz) these values flew 5 of ~17000 airborne crawl ticks level and held level
+    # a median 0.6 s after touchdown (p90 1.2 s); the contact test takes 1.0 s at the least
+    ground_thrust_ratio: float = 0.7
+    ground_still_mps: float = 0.25
+    # Once level, the estimate's speed must pass twice ground_still_mps to end it: on the ground PX4's (px4-sih)
+    # reads up to 0.3 m/s, and each end put the plan's 15-20 deg tilt back within 0.3 s
+    ground_contact_s: float = 0.25
+    # level for this long, the contact probe starts (instead of after probe_after_s held at the leash): on the
+    # ground the observer reads the ground's push as an updraft and the plan's thrust stayed at 0.9 x hover
+    ground_probe_after_s: float = 1.0
+    # no level flight while a neighbour's barrier is nearer than this (0: inside one): in the air (a false ground
+    # contact) the plan's sideways thrust may be what keeps the vehicle out of it. Landing neighbours stand about
+    # 0.3 m outside each other's barriers
+    ground_level_clearance_m: float = 0.0
     land_command_retry_s: float = 5.0  # NAV_LAND re-sent this often while PX4 lands and we wait
 
     def __post_init__(self) -> None:
@@ -152,6 +171,12 @@ class LandingConfig:
         if not 0.0 < self.probe_rate_per_s <= 1.0 or not 0.0 <= self.probe_after_s <= 60.0:
             raise ValueError("landing.probe_rate_per_s must be in (0, 1] (of hover thrust per second) and "
                              "landing.probe_after_s in [0, 60] s")
+        if not self.contact_thrust_ratio <= self.ground_thrust_ratio < 1.0 or not 0.05 <= self.ground_still_mps <= 1.0 \
+                or not 0.0 < self.ground_contact_s <= self.contact_s or self.ground_level_clearance_m < 0.0 \
+                or not 0.0 <= self.ground_probe_after_s <= 60.0:
+            raise ValueError("landing: ground_thrust_ratio in [contact_thrust_ratio, 1), ground_still_mps in "
+                             "[0.05, 1] m/s, ground_contact_s in (0, contact_s], ground_level_clearance_m >= 0 and "
+                             "ground_probe_after_s in [0, 60] s")
         if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
             raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
 
@@ -219,6 +244,56 @@ class TouchdownDetector:
         return now_s - self._since_s >= c.contact_s
 
 
+class GroundContact:
+    """PX4's land detector's first stage: the crawl stands on something, so it flies level.
+
+    ``update`` takes the estimated velocity (NED), the thrust commanded on the previous tick and whether a descent is
+    commanded, and says whether to fly this tick level, with the plan's vertical thrust and none sideways (PX4's
+    position controller drops its horizontal thrust at ground contact). That holds once, for ``ground_contact_s``
+    without a break, the crawl is asked down at a thrust of at most ``ground_thrust_ratio`` x hover and the estimate
+    says it moves under ``ground_still_mps`` horizontally and vertically; it ends on the first tick that breaks one
+    of them, the speeds' then at twice that and the thrust's at hover (on the ground the plan's thrust flickers over
+    0.7 x hover; over hover it means to climb). It does not end the landing (TouchdownDetector does): held up in
+    the air by a gust instead, the vehicle keeps its vertical control, drifts with the gust and is back on the plan
+    as soon as it moves. PX4 cuts all thrust at ground contact; here the contact test, and the contact probe started
+    early (LandingConfig.ground_probe_after_s), bring it down.
+    """
+
+    def __init__(self, cfg: LandingConfig) -> None:
+        self.cfg = cfg
+        self._since_s: float | None = None
+        self.level = False
+        self.level_since_s: float | None = None
+
+    def reset(self) -> None:
+        self._since_s = None
+        self.level = False
+        self.level_since_s = None
+
+    def update(self, now_s: float, v_ned_mps: np.ndarray, thrust_norm: float, hover_norm: float,
+               descending: bool) -> bool:
+        c = self.cfg
+        v = np.asarray(v_ned_mps, dtype=float)
+        if self.level:
+            still_mps, ratio = 2.0 * c.ground_still_mps, 1.0
+        else:
+            still_mps, ratio = c.ground_still_mps, c.ground_thrust_ratio
+        still = bool(np.all(np.isfinite(v))) and float(np.hypot(v[0], v[1])) < still_mps \
+            and abs(float(v[2])) < still_mps
+        if not (descending and still and thrust_norm <= ratio * hover_norm):
+            self.reset()
+            return False
+        if self._since_s is None:
+            self._since_s = now_s
+        if not self.level and now_s - self._since_s >= c.ground_contact_s:
+            self.level, self.level_since_s = True, now_s
+        return self.level
+
+    def level_for_s(self, now_s: float) -> float:
+        """How long it has held level (0 when not)."""
+        return 0.0 if self.level_since_s is None else now_s - self.level_since_s
+
+
 class ContactProbe:
     """A crawl that has stood still for long finds the ground by lowering its thrust, as PX4's own landing does.
 
@@ -254,10 +329,11 @@ class ContactProbe:
         return math.isfinite(self._level)
 
     def update(self, now_s: float, lag_m: float, v_down_mps: float, vertical_thrust_norm: float,
-               hover_norm: float) -> float:
+               hover_norm: float, level_for_s: float = 0.0) -> float:
         """``lag_m``: how far the crawl's reference is below the estimate now; ``v_down_mps``: the estimated down
-        speed; ``vertical_thrust_norm``: the vertical part of the thrust just commanded. Returns the cap for the
-        next tick (inf: none)."""
+        speed; ``vertical_thrust_norm``: the vertical part of the thrust just commanded; ``level_for_s``: how long
+        the crawl has flown level on a ground contact (GroundContact), which starts the probe after
+        ``ground_probe_after_s``. Returns the cap for the next tick (inf: none)."""
         c = self.cfg
         if not math.isfinite(vertical_thrust_norm):
             self.reset()
@@ -274,7 +350,8 @@ class ContactProbe:
                 return self.cap_norm
         if self._held_since_s is None:
             self._held_since_s = now_s
-        if now_s - self._held_since_s < c.probe_after_s:
+        if now_s - self._held_since_s < c.probe_after_s and not (level_for_s > 0.0
+                                                                 and level_for_s >= c.ground_probe_after_s):
             return self.cap_norm
         dt = 0.0 if self._t is None else max(0.0, now_s - self._t)
         self._t = now_s

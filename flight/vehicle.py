@@ -21,7 +21,7 @@ from flight import quaternion as quat
 from flight.controller import FlightController, Setpoint
 from flight.counting import worth_logging
 from flight.ladder import Rung
-from flight.landing import ContactProbe, Crawl, LandingConfig, LandStage, TouchdownDetector, spool_thrust
+from flight.landing import ContactProbe, Crawl, GroundContact, LandingConfig, LandStage, TouchdownDetector, spool_thrust
 from flight.link import LandedState, Px4Link, mavlink, signing_problems, unsafe_params
 from flight.mavlink_io import PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER
 from flight.model import VEL as VEL_SLICE
@@ -112,6 +112,9 @@ class FlightSession:
         self._fence_breach_s: float | None = None
         self._touchdown = TouchdownDetector(cfg.landing)
         self._probe = ContactProbe(cfg.landing)
+        self._ground = GroundContact(cfg.landing)
+        self._ground_contacts = 0  # in this landing
+        self.level_ticks = 0  # crawl ticks flown level on a ground contact (GroundContact), for status and tests
         self._px4_land_sent_s: float | None = None  # NAV_LAND handed to PX4 (last resort, or PX4 in charge)
         self._need_arm = False
         self._armed_ack = False
@@ -287,6 +290,7 @@ class FlightSession:
         lc = self.cfg.landing
         ground = self._ground_z_now()
         self._touchdown.reset()
+        self._ground_contacts = 0
         self.ctrl.descend_speed_mps = lc.crawl_speed_mps  # the ladder's braking descent crawls too
         self._go(now_s, Phase.LANDING, why)
         if st.pos_ned_m[2] >= lc.crawl_from_z(ground) - 0.05:
@@ -308,6 +312,7 @@ class FlightSession:
         self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl, crawl_deadline_s=deadline)
         self._touchdown.reset()
         self._probe.reset()
+        self._ground.reset()
         self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
                                       "the vehicle (the estimated height is not trusted)")
 
@@ -522,6 +527,12 @@ class FlightSession:
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
             self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
             self.ctrl.vertical_thrust_cap_norm = self._probe.cap_norm if crawling else math.inf
+            # standing on the ground, level: no tilt that moves nothing and winds the observer up (GroundContact),
+            # unless a neighbour's barrier is near (a false contact in the air must still make way)
+            self.ctrl.fly_level = crawling and self._ground.level and \
+                self.ctrl.barrier_clearance_m(st.pos_ned_m) >= self.cfg.landing.ground_level_clearance_m
+            if self.ctrl.fly_level:
+                self.level_ticks += 1
             x = st.state_vector()
             # the controller flies on a velocity that agrees with the position (flight/velocity_bias.py). The speed
             # bounds act on it: the landing's (PX4's velocity ran 0.3-0.6 m/s off while its position stood still,
@@ -585,15 +596,27 @@ class FlightSession:
             was = self._probe.engaged
             self._probe.update(now_s, float(p_ref[0][2] - st.pos_ned_m[2]),
                                float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm * float(z_b[2]),
-                               self.ctrl.hover_norm)
+                               self.ctrl.hover_norm, self._ground.level_for_s(now_s))
             if self._probe.engaged and not was:
-                self._event(now_s, "landing", f"held at the crawl's leash for {self.cfg.landing.probe_after_s:g} s at "
-                                              f"thrust {sp.thrust_norm:.2f} (hover {self.ctrl.hover_norm:.2f}): "
-                                              "lowering the thrust to find the ground")
+                lc = self.cfg.landing
+                held = f"level on a ground contact for {lc.ground_probe_after_s:g} s" if \
+                    self._ground.level_for_s(now_s) >= lc.ground_probe_after_s else \
+                    f"held at the crawl's leash for {lc.probe_after_s:g} s"
+                self._event(now_s, "landing", f"{held} at thrust {sp.thrust_norm:.2f} (hover "
+                                              f"{self.ctrl.hover_norm:.2f}): lowering the thrust to find the ground")
         # asked to go down: the reference descends, or it waits below the estimate (at its floor, with the
         # estimate reading high on the ground: without this the contact was found only by the ladder, 50 s late)
         descending = (float(v_ref[0][2]) >= 0.6 * lc.crawl_speed_mps or sp.rung is Rung.LANDING
                       or (L.stage is LandStage.CRAWL and float(p_ref[0][2] - st.pos_ned_m[2]) >= lc.contact_lag_m))
+        if L.stage is LandStage.CRAWL:
+            was = self._ground.level
+            if self._ground.update(now_s, self.velocity_bias.corrected(st.vel_ned_mps), sp.thrust_norm,
+                                   self.ctrl.hover_norm, descending) and not was:
+                self._ground_contacts += 1
+                if worth_logging(self._ground_contacts):
+                    self._event(now_s, "landing", f"standing still at thrust {sp.thrust_norm:.2f} (hover "
+                                                  f"{self.ctrl.hover_norm:.2f}) while asked down: ground contact, "
+                                                  f"flying level ({self._ground_contacts} in this landing)")
         if self._touchdown.update(now_s, float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm,
                                   self.ctrl.hover_norm, descending):
             self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,

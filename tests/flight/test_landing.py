@@ -1,12 +1,15 @@
 """Landing on PX4's rules (flight/landing.py) against the simulator's PX4 v1.16 land detector, in virtual
 time with real MAVLink bytes; and the flight lifecycle that never ends a process with the vehicle armed."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from flight.ladder import LadderConfig
+from flight import quaternion as quat
+from flight.controller import Setpoint
+from flight.ladder import LadderConfig, Rung
 from flight.landing import (
     PROBE_BREAK_S,
     PROBE_FLOOR_UNDER_RATIO,
@@ -14,6 +17,7 @@ from flight.landing import (
     PROBE_SINK_MPS,
     ContactProbe,
     Crawl,
+    GroundContact,
     LandingConfig,
     LandStage,
     TouchdownDetector,
@@ -361,6 +365,98 @@ def test_touchdown_detector_needs_descent_low_thrust_and_no_sinking():
     assert d.failed_ticks["thrust"] == 1 and "0.6 x hover = 0.29" in d.why_not()
 
 
+def test_ground_contact_needs_a_still_vehicle_asked_down_at_low_thrust_and_ends_when_it_moves():
+    lc = LandingConfig()
+    g, hover, low = GroundContact(lc), 0.49, 0.3
+    assert low <= lc.ground_thrust_ratio * hover
+    still = np.array([0.1, -0.1, 0.1])
+    t = 0.0
+    for _ in range(100):  # near hover thrust (a crawl held up in the air), not asked down, moving: never
+        t += 0.01
+        assert not g.update(t, still, 0.45, hover, True)
+        assert not g.update(t, still, low, hover, False)
+        assert not g.update(t, np.array([0.3, 0.0, 0.0]), low, hover, True)
+        assert not g.update(t, np.array([0.0, 0.0, -0.3]), low, hover, True)
+        assert not g.update(t, np.array([math.nan, 0.0, 0.0]), low, hover, True)
+    hits = [g.update(t + 0.01 * k, still, low, hover, True) for k in range(1, 40)]
+    k_on = round(lc.ground_contact_s / 0.01)
+    assert not any(hits[:k_on - 1]) and all(hits[k_on:]) and g.level
+    t += 0.4
+    assert g.level_for_s(t) == pytest.approx(0.4 - lc.ground_contact_s, abs=0.02)
+    # level: the estimate's noise on the ground (up to twice the entry speed) and a thrust up to hover keep it
+    assert g.update(t + 0.01, np.array([0.3, 0.3, 0.0]), 0.9 * hover, hover, True)
+    # over hover (the plan means to climb) ends it, and so does moving at twice the entry speed, or no descent
+    assert not g.update(t + 0.02, still, 1.05 * hover, hover, True) and g.level_for_s(t) == 0.0
+    for end in ((2.1 * lc.ground_still_mps, 0.0, low, True), (0.0, 0.0, low, False)):
+        [g.update(t + 0.03 + 0.01 * k, still, low, hover, True) for k in range(40)]
+        assert g.level
+        v = np.array([end[0], end[1], 0.0])
+        assert not g.update(t + 0.5, v, end[2], hover, end[3]) and not g.level
+
+
+def test_level_flight_keeps_the_vertical_thrust_and_sends_attitude_whatever_the_output(nmpc):
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": False})
+    ctrl = LoopbackFlight(cfg, nmpc=nmpc.clone()).sessions[0].ctrl
+    tilted = quat.from_euler(math.radians(20.0), 0.0, 0.7)
+    x = np.zeros(17)
+    x[6:10] = tilted
+    for kind in ("attitude", "rates"):
+        sp = Setpoint(kind, tilted, np.array([0.3, 0.0, 0.0]), 0.5, Rung.NOMINAL, True, 0.001)
+        lv = ctrl.levelled(sp, x)
+        assert lv.kind == "attitude" and lv.rung is Rung.NOMINAL and lv.solved
+        assert quat.body_z_ned(lv.q_nb)[2] == pytest.approx(1.0)
+        assert quat.to_euler(lv.q_nb)[2] == pytest.approx(0.7)
+        assert lv.thrust_norm == pytest.approx(0.5 * math.cos(math.radians(20.0)))
+    assert ctrl.barrier_clearance_m(np.zeros(3)) == math.inf  # no neighbours yet
+    ctrl._last_neighbours = (np.array([[3.0, 0.0, -1.0]]), np.zeros((1, 3)), np.array([2.5]))
+    ctrl.planar_neighbours = True
+    assert ctrl.barrier_clearance_m(np.zeros(3)) == pytest.approx(0.5)
+    ctrl.planar_neighbours = False
+    assert ctrl.barrier_clearance_m(np.zeros(3)) == pytest.approx(math.sqrt(10.0) - 2.5)
+
+
+def test_a_level_ground_contact_starts_the_contact_probe_early():
+    lc = LandingConfig()
+    p, hover = ContactProbe(lc), 0.5
+    held = lc.crawl_leash_m - PROBE_HELD_TOLERANCE_M / 2
+    assert p.update(0.0, held, 0.0, 0.45, hover, 0.0) == math.inf
+    assert p.update(0.5, held, 0.0, 0.45, hover, lc.ground_probe_after_s - 0.1) == math.inf  # not level long yet
+    assert p.update(0.6, held, 0.0, 0.45, hover, lc.ground_probe_after_s) == pytest.approx(0.45)
+    assert p.engaged and lc.ground_probe_after_s < lc.probe_after_s
+
+
+def test_a_crawl_standing_on_the_ground_flies_level_instead_of_winding_its_tilt_up(nmpc):
+    """Standing on the ground with its crawl's reference 0.3 m off (PX4's estimate drifts there), the plan tilts to
+    move, nothing moves, the observer reads a wind against the tilt and the plan tilts further: on the simulator's
+    ground (PX4 SIH's: the vehicle turns freely on it) the vehicle stood at the crawl's 15 deg bound until its
+    contact was found, and in the fig5 swarm (px4-sih, circle, validation seed 1005) hopped off at 0.9 m/s. It
+    flies level once the ground holds it (GroundContact), and still lands and disarms."""
+    h, s = fly(nmpc, realism=False)
+    life = request_land(h, s)
+    t_ground, tilts = None, []
+    for _ in range(int(40.0 / h.tick_s)):
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if done:
+            break
+        if t_ground is None and h.world.truth.on_ground[0] and s.landing_stage is LandStage.CRAWL:
+            t_ground = h.now_s
+            crawl = s._landing.crawl
+            moved = dataclasses.replace(crawl, p0_ned_m=crawl.p0_ned_m + np.array([0.3, 0.0, 0.0]))
+            s._landing.crawl = moved
+            s.ctrl.set_reference(moved)
+        if t_ground is not None and s.landing_stage is LandStage.CRAWL and h.now_s - t_ground >= 1.0:
+            q = h.world.q_nb(0)
+            tilts.append(math.degrees(math.acos(min(1.0, 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)))))
+    assert t_ground is not None and done and s.phase is Phase.LANDED
+    assert tilts and max(tilts) <= 2.0, max(tilts)  # on the old rule: 15 deg from 0.5 s to the contact
+    assert s.level_ticks > 0 and h.world.max_touchdown_speed_mps[0] <= 0.5
+    texts = [e.text for e in s.take_events()]
+    assert any("ground contact, flying level" in t for t in texts)
+
+
 def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
     c = Crawl.plan(10.0, [1.0, 2.0, -2.0], 0.5, 0.3, floor_z_ned_m=1.5)
     p, v, a = c.sample(np.array([10.0, 10.0 + c.blend_s, 12.0, 100.0]))
@@ -431,7 +527,9 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
 @pytest.mark.parametrize("bad", [{"crawl_speed_mps": 0.7}, {"idle_thrust_norm": 0.2}, {"contact_thrust_ratio": 0.9},
                                  {"crawl_climb_max_mps": -0.1}, {"crawl_planar_speed_mps": 0.0},
                                  {"crawl_leash_m": 0.05}, {"probe_rate_per_s": 0.0},
-                                 {"probe_after_s": -1.0}])
+                                 {"probe_after_s": -1.0}, {"ground_thrust_ratio": 0.5}, {"ground_thrust_ratio": 1.0},
+                                 {"ground_still_mps": 0.0}, {"ground_contact_s": 2.0},
+                                 {"ground_level_clearance_m": -0.1}, {"ground_probe_after_s": -1.0}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)
