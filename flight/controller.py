@@ -26,6 +26,8 @@ from flight.reference import MinJerk
 from flight.safety import SafetyConfig, design, keep_out, right_hand_offset, safety_set
 
 DISTURBANCE_SLOW_S = 1.0  # the low-pass that separates a persistent disturbance from the observer's transients
+# and the one that separates a steady wind from gusts (the simulator's: 2 s correlated), for the crawl's tilt bound
+DISTURBANCE_STEADY_S = 10.0
 
 
 # the largest velocity correction per tick, 2 w dt, the observer runs at: up to 1 both poles of its discrete update
@@ -211,6 +213,7 @@ class FlightController:
         # the ground (flight.landing.GroundContact)
         self.fly_level = False
         self.d_slow = np.zeros(3)
+        self.d_steady = np.zeros(3)
         # None: a solve takes the time it took (measured). The lockstep harness sets a model of that time
         # (stress/compute.py), so that overruns follow simulated time, not the host's load
         self.solve_time_model = None
@@ -400,6 +403,7 @@ class FlightController:
         # the persistent part of the disturbance (a hover thrust that is not the configured one, steady lift):
         # what a held setpoint keeps meeting, unlike the observer's transients (docs/flight.md#frozen-companion)
         self.d_slow += (d_hat - self.d_slow) * min(1.0, max(elapsed, 0.0) / DISTURBANCE_SLOW_S)
+        self.d_steady += (d_hat - self.d_steady) * min(1.0, max(elapsed, 0.0) / DISTURBANCE_STEADY_S)
         if cfg.filter_velocity and self.observer.v_hat is not None:
             x[VEL] = self.observer.v_hat  # the observer's velocity: the model-based filter of a noisy estimate
         if self.reference is None:

@@ -101,6 +101,12 @@ class LandingConfig:
     disarm_retry_s: float = 2.0  # disarm re-sent this often until HEARTBEAT shows disarmed
     handover_speed_mps: float = 0.2  # the braked hover PX4's Land starts from
     crawl_tilt_max_deg: float = 15.0  # the crawl's tilt bound: it makes way sideways gently, never at 30 deg
+    # ... grown by the tilt a steady wind needs (the observer's disturbance over 10 s at the crawl's start) past
+    # this much. In a 3 m/s wind the hover tilts 10-13 deg, and the bound alone left no room to brake: every crawl
+    # fell to the failure ladder (210-380 fallback ticks in one landing). Gusts (the simulator's 1 m/s, 2 s
+    # correlated) gave up to 6.9 deg; with no free part they grew the bound by as much, and on fig5 (px4-sih,
+    # validation seeds 1000-1009) 3 of 20 runs touched down 0.37-0.74 m/s faster, one vehicle under PX4's Land
+    crawl_wind_tilt_free_deg: float = 7.0
     # and its north/east speed bound: barriers against late neighbours (radii grown with their beacons' age) slid
     # crawling vehicles sideways at 1.3 m/s into the ground; those neighbours give a landing one full
     # responsibility, so the crawl need not flee
@@ -144,6 +150,8 @@ class LandingConfig:
     def __post_init__(self) -> None:
         if not 1.0 <= self.crawl_tilt_max_deg <= 60.0:
             raise ValueError("landing.crawl_tilt_max_deg must be in [1, 60] deg")
+        if not 0.0 <= self.crawl_wind_tilt_free_deg <= 45.0:
+            raise ValueError("landing.crawl_wind_tilt_free_deg must be in [0, 45] deg")
         if not 0.05 <= self.crawl_planar_speed_mps <= 1.0:
             raise ValueError("landing.crawl_planar_speed_mps must be in [0.05, 1] m/s")
         if not 0.0 <= self.crawl_climb_max_mps <= 1.0:

@@ -86,6 +86,7 @@ class LandingProgress:
     disarm_sent_s: float = -math.inf
     blind: bool = False  # after a position fault: nothing the estimate says is used
     crawl_deadline_s: float = math.inf  # no contact by then: the last resort (LandingConfig.crawl_overtime_s)
+    wind_tilt_deg: float = 0.0  # what the crawl's tilt bound grows by for a steady wind (_start_crawl)
 
 
 @dataclass(frozen=True)
@@ -309,12 +310,18 @@ class FlightSession:
         crawl = Crawl.plan(now_s, st.pos_ned_m, float(st.vel_ned_mps[2]), lc.crawl_speed_mps, floor)
         self.ctrl.set_reference(crawl)
         deadline = now_s + max(floor - float(st.pos_ned_m[2]), 0.0) / lc.crawl_speed_mps + lc.crawl_overtime_s
-        self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl, crawl_deadline_s=deadline)
+        # the crawl's tilt bound grows with the tilt a steady wind needs, past what gusts give (LandingConfig)
+        d = self.ctrl.d_steady
+        wind_tilt = max(0.0, math.degrees(math.atan2(math.hypot(float(d[0]), float(d[1])),
+                                                     self.ctrl.af.gravity_mps2)) - lc.crawl_wind_tilt_free_deg)
+        self._landing = LandingProgress(LandStage.CRAWL, crawl=crawl, crawl_deadline_s=deadline,
+                                        wind_tilt_deg=wind_tilt)
         self._touchdown.reset()
         self._probe.reset()
         self._ground.reset()
+        wind = f"; tilt bound {lc.crawl_tilt_max_deg + wind_tilt:.0f} deg for a steady wind" if wind_tilt > 0 else ""
         self._event(now_s, "landing", f"crawling down at {lc.crawl_speed_mps:g} m/s until the ground holds "
-                                      "the vehicle (the estimated height is not trusted)")
+                                      f"the vehicle (the estimated height is not trusted){wind}")
 
     def estop(self, now_s: float) -> list[bytes]:
         self._go(now_s, Phase.ESTOP, "emergency stop")
@@ -523,7 +530,8 @@ class FlightSession:
             # to make way 0.3 m up hit the ground at 1.2 m/s)
             crawling = self.phase is Phase.LANDING and self._landing is not None and \
                 self._landing.stage is LandStage.CRAWL
-            self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg if crawling else math.inf
+            self.ctrl.tilt_max_deg = self.cfg.landing.crawl_tilt_max_deg + self._landing.wind_tilt_deg \
+                if crawling else math.inf
             self.ctrl.v_planar_max_mps = self.cfg.landing.crawl_planar_speed_mps if crawling else math.inf
             self.ctrl.v_up_max_mps = self.cfg.landing.crawl_climb_max_mps if crawling else math.inf
             self.ctrl.vertical_thrust_cap_norm = self._probe.cap_norm if crawling else math.inf

@@ -457,6 +457,35 @@ def test_a_crawl_standing_on_the_ground_flies_level_instead_of_winding_its_tilt_
     assert any("ground contact, flying level" in t for t in texts)
 
 
+@pytest.mark.parametrize("seed", [3, 4])
+def test_a_crawl_in_a_steady_wind_flies_on_the_nmpc_not_the_ladder(nmpc, seed):
+    """A steady 3 m/s wind tilts the hover 10-13 deg; with the crawl's 15 deg bound counted from level the plan had
+    no room to brake, and every crawl fell to the failure ladder (214-376 fallback ticks in one landing). The bound
+    grows by what the steady wind needs past landing.crawl_wind_tilt_free_deg."""
+    cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": True, "realism.seed": seed,
+                                                    "realism.wind_mean_ned_mps": (3.0, 0.0, 0.0),
+                                                    "realism.gust_sigma_mps": 0.0})
+    h = LoopbackFlight(cfg, nmpc=nmpc.clone())
+    assert h.takeoff(2.0)
+    h.run_for(3.0)
+    s = h.sessions[0]
+    life = request_land(h, s)
+    crawl_fallback = 0
+    for _ in range(int(40.0 / h.tick_s)):
+        h.step()
+        out, done = life.step(h.now_s)
+        for d in out:
+            h.world.receive(0, d, h.now_s)
+        if s.landing_stage is LandStage.CRAWL and s.last_setpoint is not None and not s.last_setpoint.solved:
+            crawl_fallback += 1
+        if done:
+            break
+    assert done and s.phase is Phase.LANDED
+    assert crawl_fallback <= 10, crawl_fallback
+    assert h.world.max_touchdown_speed_mps[0] <= 0.5
+    assert any("for a steady wind" in e.text for e in s.take_events())
+
+
 def test_crawl_reference_blends_to_constant_speed_and_stops_at_its_floor():
     c = Crawl.plan(10.0, [1.0, 2.0, -2.0], 0.5, 0.3, floor_z_ned_m=1.5)
     p, v, a = c.sample(np.array([10.0, 10.0 + c.blend_s, 12.0, 100.0]))
@@ -529,7 +558,8 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
                                  {"crawl_leash_m": 0.05}, {"probe_rate_per_s": 0.0},
                                  {"probe_after_s": -1.0}, {"ground_thrust_ratio": 0.5}, {"ground_thrust_ratio": 1.0},
                                  {"ground_still_mps": 0.0}, {"ground_contact_s": 2.0},
-                                 {"ground_level_clearance_m": -0.1}, {"ground_probe_after_s": -1.0}])
+                                 {"ground_level_clearance_m": -0.1}, {"ground_probe_after_s": -1.0},
+                                 {"crawl_wind_tilt_free_deg": -1.0}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)
