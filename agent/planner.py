@@ -60,6 +60,8 @@ class PlanStats:
     round_ms: Histogram = field(default_factory=Histogram)
     inference_ms: Histogram = field(default_factory=Histogram)
     comm_delay_ms: Histogram = field(default_factory=Histogram)
+    # why layers went without a neighbour, by cause (agent.rounds.MISS_CAUSES): the round engine's live counts
+    misses: dict = field(default_factory=dict)
 
     def add(self, r: RoundResult) -> None:
         self.rounds += 1
@@ -76,7 +78,8 @@ class PlanStats:
                 if self.layers_total else None,
                 "round_ms_median": q(self.round_ms, 0.5), "round_ms_p99": q(self.round_ms, 0.99),
                 "inference_ms_median": q(self.inference_ms, 0.5),
-                "comm_delay_ms_median": q(self.comm_delay_ms, 0.5), "comm_delay_ms_p99": q(self.comm_delay_ms, 0.99)}
+                "comm_delay_ms_median": q(self.comm_delay_ms, 0.5), "comm_delay_ms_p99": q(self.comm_delay_ms, 0.99),
+                "layer_misses": dict(self.misses)}
 
     def status_info(self) -> dict:
         """The same, flattened for the status key (scalars only; -1 where nothing was measured yet)."""
@@ -192,7 +195,7 @@ class GatpPlanner:
         self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
         self.spec = ObservationSpec(world_m=runtime.info.world_m, n_goals=runtime.info.n_goals,
                                     n_robots=runtime.info.n_robots, n_neighbours=runtime.info.neighbours)
-        self.stats = PlanStats()
+        self.stats = PlanStats(misses=self.engine.miss_causes)
         self._started: set[int] = set()
         self._own_at_start: dict[int, np.ndarray] = {}
         self.last_neighbours: tuple[int, ...] = ()  # the M neighbours of the last round started (the viewer's graph)

@@ -30,6 +30,16 @@ def delay_settings(total_delay_s: float, layers: int = GATP_EXCHANGES) -> tuple[
     return d, d + DEFAULT_DEADLINE_S
 
 
+# why a neighbour's embedding was missing when a layer was aggregated (RoundEngine.miss_causes):
+# - sender_late: it came later, published after our deadline (the sender was behind: its own layer waited, it
+#   started the round late, or it woke late);
+# - arrived_late: it came later, published before our deadline (in transit, or this node woke late to read it);
+# - not_started: nothing of that round ever came from it (start-up skew, its mission ended, or not yet begun);
+# - lost: other layers of that round came from it, this one never did.
+MISS_CAUSES = ("sender_late", "arrived_late", "not_started", "lost")
+MISS_WAIT_PERIODS = 2  # a miss still unexplained this many planning periods on is decided (not_started or lost)
+
+
 @dataclass(frozen=True)
 class RoundConfig:
     period_s: float = 0.5
@@ -50,6 +60,7 @@ class LayerStats:
     comm_delay_s: float  # from publishing our h^l to aggregating
     inference_s: float
     timed_out: bool
+    missing: tuple[int, ...] = ()  # the expected neighbours aggregated without (RoundEngine.miss_causes says why)
 
 
 @dataclass
@@ -90,6 +101,11 @@ class RoundEngine:
         self.discarded_old = 0
         self.discarded_future = 0
         self.unexpected_sender = 0
+        # why a layer was aggregated without a neighbour, one count per (round, layer, neighbour) missed
+        # (MISS_CAUSES); decided when its message comes late, or when its round can no longer get one
+        self.miss_causes = dict.fromkeys(MISS_CAUSES, 0)
+        self._missed: dict[tuple[int, int, int], float] = {}  # (round, layer, sender) -> our deadline (swarm s)
+        self._heard: dict[int, set[int]] = {}  # round -> senders heard from in it (any layer, late ones too)
 
     def _now(self) -> float:
         if self._clock is None:
@@ -125,6 +141,10 @@ class RoundEngine:
         return [self._message(round_id, 0, h0, stamp_s)]
 
     def on_embedding(self, msg: Embedding) -> None:
+        self._heard.setdefault(msg.round_id, set()).add(msg.vehicle_id)
+        deadline = self._missed.pop((msg.round_id, msg.layer, msg.vehicle_id), None)
+        if deadline is not None:  # a message we aggregated without: it came late (and is dropped below)
+            self.miss_causes["sender_late" if msg.stamp_s > deadline else "arrived_late"] += 1
         oldest = min(self._rounds) if self._rounds else None
         if oldest is not None and msg.round_id < oldest:
             self.discarded_old += 1
@@ -160,8 +180,11 @@ class RoundEngine:
                 t0 = self._now()
                 r.h = self.planner.layer(r.layer, r.h0, r.h, nbrs, mask)
                 inf = self._now() - t0
+                missing = tuple(j for j in expected if j not in inbox)
+                for j in missing:
+                    self._missed[(rid, r.layer, j)] = stamp_s
                 r.stats.append(LayerStats(rid, r.layer, int(mask.sum()), len(expected), now_s - r.layer_started_s,
-                                          inf, timed_out and not complete))
+                                          inf, timed_out and not complete, missing))
                 self._inbox.pop((rid, r.layer), None)
                 r.layer += 1
                 r.layer_started_s = now_s
@@ -181,7 +204,22 @@ class RoundEngine:
             newest = max(d.round_id for d in done)
             for key in [k for k in self._inbox if k[0] <= newest]:
                 del self._inbox[key]
+        self._close_misses(stamp_s)
         return out, done
+
+    def _close_misses(self, stamp_s: float) -> None:
+        """Misses whose message can no longer come (MISS_WAIT_PERIODS rounds on): the sender never started that
+        round (start-up skew, its mission ended or not begun), or sent some of its layers and not this one."""
+        horizon = round_id(stamp_s, self.cfg.period_s) - MISS_WAIT_PERIODS
+        for key in [k for k in self._missed if k[0] < horizon]:
+            del self._missed[key]
+            self.miss_causes["lost" if key[2] in self._heard.get(key[0], ()) else "not_started"] += 1
+        for rid in [k for k in self._heard if k < horizon]:
+            del self._heard[rid]
+
+    def open_misses(self) -> int:
+        """Misses not yet explained (their message may still come)."""
+        return len(self._missed)
 
 
 def round_id(t_swarm_s: float, period_s: float) -> int:

@@ -61,7 +61,7 @@ class RoundNode:
         self._emb_key = keys.key(swarm, "emb", vehicle_id)
         self.rejected = RejectCounter(f"vehicle {vehicle_id} embeddings")
         self.results: list[RoundResult] = []
-        self.stats = PlanStats()
+        self.stats = PlanStats(misses=self.engine.miss_causes)
         self.msg_latency_ms: list[float] = []  # one-way, arrival on the swarm clock minus the sender's stamp
         self.wakeups = 0
         # liveliness: our token (kept alive by holding it) and everyone else's comings and goings

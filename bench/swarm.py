@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.rounds import DEFAULT_DEADLINE_S, GATP_EXCHANGES, delay_settings
+from agent.rounds import DEFAULT_DEADLINE_S, GATP_EXCHANGES, MISS_CAUSES, delay_settings
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES
 from swarm.paper import PAPER_COVERAGE_S as PAPER_S
 from swarm.paper import PAPER_DELAY_PCT
@@ -54,7 +54,7 @@ def _run(task: str, seed: int, args, base: int, keep: Path | None, total_delay_s
             "violation_steps": s["violation_steps"], "missed_ticks_pct_max": s["missed_ticks_pct_max"],
             "cpu_pct_of_machine": round(total, 1), "agents_cpu_pct_of_machine": s["total_cpu_pct_of_machine"],
             "end_reason": s["end_reason"], "planner": s["planner"], "planner_bundle_sha256": _bundle_sha(cfg),
-            **{k: s.get(k) for k in TABLE_I}}
+            **{k: s.get(k) for k in TABLE_I}, "planner_layer_misses": s.get("planner_layer_misses") or {}}
 
 
 # the paper's Table I (docs/design.md §6) as the daemons measured it in each run
@@ -217,6 +217,14 @@ def main(argv: list[str]) -> int:
                      f"{m['planner_round_ms_p99_max']} | {'-' if full is None else f'{100 * full:.1f} %'} | "
                      f"{m['nmpc_solve_ms_median']} / {m['nmpc_solve_ms_p99_max']} |")
     lines.append("| paper, on board | 1.03 | 26.04 | 51-134 | | |")
+    lines += ["", "Layers aggregated without a neighbour, one per (round, layer, neighbour) missed, summed over every "
+              "daemon of every run, by cause (agent/rounds.py MISS_CAUSES):", "",
+              "| task | " + " | ".join(c.replace("_", " ") for c in MISS_CAUSES) + " |",
+              "|---|" + "---|" * len(MISS_CAUSES)]
+    for task in tasks:
+        rs = [r for r in rows if r["task"] == task]
+        lines.append(f"| {task} | " + " | ".join(str(sum(r.get("planner_layer_misses", {}).get(c, 0) for r in rs))
+                                              for c in MISS_CAUSES) + " |")
     for r in rows:
         if not r["all_covered"]:
             lines.append(f"\n{r['task']} seed {r['seed']}: not all covered ({r['end_reason']}); uncovered "

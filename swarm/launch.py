@@ -37,7 +37,7 @@ from agent.mission import (
     plan_from_task,
     task_help,
 )
-from agent.rounds import DEFAULT_DEADLINE_S
+from agent.rounds import DEFAULT_DEADLINE_S, MISS_CAUSES
 from agent.terminal import DEFAULT_RADIUS_M as DEFAULT_TERMINAL_RADIUS_M
 from flight import DEFAULT_QP_INTERFACE, QP_INTERFACES, check_rate_hz
 from flight.link import OFFBOARD_LOSS_MAX_S
@@ -982,6 +982,8 @@ def _summary(cfg, plan, planner_text, sim_summary, reports, cov, statuses, agent
         "planner_comm_delay_ms_p99_max": _max_of(plans, "comm_delay_ms_p99"),
         "planner_layers_full_fraction_min": min((p["layers_full_fraction"] for p in plans
                                                  if p.get("layers_full_fraction") is not None), default=None),
+        # every (round, layer, neighbour) a daemon aggregated without, summed over the daemons, by cause
+        "planner_layer_misses": {c: sum(p.get("layer_misses", {}).get(c, 0) for p in plans) for c in MISS_CAUSES},
         # in flight (take-off to touchdown), start-up excluded; whole life beside it
         "agent_cpu_pct_of_core_flying": [c.get("flying_core_pct") for c in cpu],
         "agent_cpu_pct_of_core_life": [round(100 * c["process_s"] / max(c["wall_s"], 1e-9), 1) for c in cpu],

@@ -7,6 +7,7 @@ from agent.gatp import GatpRuntime
 from agent.observation import ObservationSpec, build_observation, neighbour_graph
 from agent.rounds import RoundConfig, RoundEngine, round_id
 from tests.bundles import random_bundle
+from transport.wire import Embedding
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +99,32 @@ def test_next_deadline_tracks_the_layer_being_collected(runtime):
     assert e.next_deadline_s() == pytest.approx(5.21)
     e.poll(5.22, 5.22)  # the last layer timed out: the round is done
     assert e.next_deadline_s() is None and e.active_rounds == []
+
+
+def test_a_missed_neighbour_is_explained_by_what_came_of_its_message(runtime):
+    """Every (round, layer, neighbour) aggregated without gets a cause. Round 10 (two layers, deadline 0.1 s):
+    neighbour 2's layer 0 comes after we gave up, published after our deadline (sender late); neighbour 1's layer 1
+    never comes, its layer 0 did (lost). Round 12: neighbour 5's layer 0 comes late, published before our deadline
+    (arrived late), its layer 1 never (lost); neighbour 4 never sends anything (not started, both layers)."""
+    cfg = RoundConfig(period_s=0.5, layer_deadline_s=0.1)
+    e = RoundEngine(0, runtime, cfg)
+    assert e.layers == 2
+    obs = build_observation(ObservationSpec(), np.zeros(2), np.ones((3, 2)), np.ones((2, 2)))
+    h = np.zeros(runtime.info.features, dtype=np.float32)
+    e.start_round(10, obs, [1, 2], 5.0, 5.0)
+    e.on_embedding(Embedding(1, 10, 0, 1, 5.01, h))
+    e.poll(5.11, 5.11)  # layer 0 aggregated without 2
+    e.on_embedding(Embedding(2, 10, 0, 1, 5.15, h))  # published after 5.11
+    assert e.miss_causes["sender_late"] == 1
+    e.on_embedding(Embedding(2, 10, 1, 2, 5.16, h))
+    _, done = e.poll(5.22, 5.22)  # layer 1: 2's came in time (5.16); 1's never
+    assert len(done) == 1 and done[0].layers[0].missing == (2,) and done[0].layers[1].missing == (1,)
+    e.start_round(12, obs, [4, 5], 6.0, 6.0)
+    e.poll(6.11, 6.11)
+    e.poll(6.22, 6.22)
+    assert e.open_misses() == 5 and e.miss_causes["lost"] == 0  # may still come
+    e.on_embedding(Embedding(5, 12, 0, 1, 6.05, h))  # a late one published in time: arrived late, and 5 is heard
+    assert e.miss_causes["arrived_late"] == 1
+    e.poll(7.6, 7.6)  # rounds 10 and 12 are past waiting for
+    assert e.open_misses() == 0
+    assert e.miss_causes == {"sender_late": 1, "arrived_late": 1, "not_started": 2, "lost": 2}

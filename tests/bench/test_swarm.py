@@ -135,3 +135,23 @@ def test_security_study_pairs_each_seed_secured_and_plain_in_alternating_order(t
     table = (out / "swarm_security.md").read_text()
     assert "| circle | secured | 2 of 2 |" in table and "| circle | plain (--insecure) | 1 of 2 |" in table
     assert "seeds 5-6" in table and "CPU +10.0 %" in table
+
+
+def test_the_table_says_why_layers_went_without_a_neighbour(tmp_path, monkeypatch):
+    """issue 24: the misses by cause, summed over the runs' daemons, under Table I."""
+    import bench.swarm as bs
+
+    def fake_run(task, seed, args, base, keep, total_delay_s=0.0):
+        return {"task": task, "seed": seed, "coverage_time_s": 10.0, "all_covered": True, "uncovered": [],
+                "min_separation_m": 0.9, "violation_steps": 0, "missed_ticks_pct_max": 0.1, "cpu_pct_of_machine": 60.0,
+                "end_reason": "covered", "planner": "GATP-f1", **{k: 1.0 for k in bs.TABLE_I},
+                "planner_layer_misses": {"sender_late": 2, "arrived_late": 1, "not_started": 5 + seed, "lost": 0}}
+
+    monkeypatch.setattr(bs, "_run", fake_run)
+    monkeypatch.setattr(bs, "_point_mass", lambda task, seed, args: {"planner_point_mass_s": 9.0,
+                                                                      "planner_min_jerk_s": 9.5})
+    out = tmp_path / "out"
+    assert main(["--runs", "2", "--tasks", "circle", "--out", str(out)]) == 0
+    table = (out / "swarm.md").read_text()
+    assert "| task | sender late | arrived late | not started | lost |" in table
+    assert "| circle | 4 | 2 | 11 | 0 |" in table

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from agent.rounds import MISS_CAUSES
 from transport import keys
 from transport.backend import SessionConfig, open_backend
 from transport.wire import Status, decode
@@ -57,6 +58,9 @@ def test_launch_four_agents_fly_a_circle_mission_end_to_end(tmp_path):
     assert 0 < s["planner_inference_ms_median"] < 100
     assert 150 <= s["planner_comm_delay_ms_median"] < 250, s["planner_comm_delay_ms_median"]
     assert 0 < s["planner_layers_full_fraction_min"] <= 1.0
+    # every layer missed is explained: the causes' keys, counts summed over the daemons
+    assert set(s["planner_layer_misses"]) == set(MISS_CAUSES)
+    assert all(isinstance(n, int) and n >= 0 for n in s["planner_layer_misses"].values())
     for f in ("summary.json", "trajectories.png", "run.mcap", "sim/summary.json", "agent1.log"):
         assert (tmp_path / f).stat().st_size > 0, f
     with open(tmp_path / "run.mcap", "rb") as fh:
