@@ -138,6 +138,14 @@ class LandingConfig:
     # Once level, the estimate's speed must pass twice ground_still_mps to end it: on the ground PX4's (px4-sih)
     # reads up to 0.3 m/s, and each end put the plan's 15-20 deg tilt back within 0.3 s
     ground_contact_s: float = 0.25
+    # ... and on the failure ladder's landing (its braking fallback flying the crawl), no thrust test but this long
+    # still with the estimated height down by less than ground_sink_m: there the sideways part the observer wound
+    # up holds the thrust's vertical part at hover (the ladder keeps what tilt needs), so the thrust never fell,
+    # and a crawl stood on the ground tilted 45 deg for 20 s before PX4's Land took it (beacon-delay, px4-sih,
+    # zone, validation seed 12). Still alone is not enough there: the ladder descends at the crawl's 0.15 m/s,
+    # under ground_still_mps, and flew level all the way down in still air
+    ground_contact_fallback_s: float = 1.5
+    ground_sink_m: float = 0.1
     # level for this long, the contact probe starts (instead of after probe_after_s held at the leash): on the
     # ground the observer reads the ground's push as an updraft and the plan's thrust stayed at 0.9 x hover
     ground_probe_after_s: float = 1.0
@@ -181,10 +189,14 @@ class LandingConfig:
                              "landing.probe_after_s in [0, 60] s")
         if not self.contact_thrust_ratio <= self.ground_thrust_ratio < 1.0 or not 0.05 <= self.ground_still_mps <= 1.0 \
                 or not 0.0 < self.ground_contact_s <= self.contact_s or self.ground_level_clearance_m < 0.0 \
-                or not 0.0 <= self.ground_probe_after_s <= 60.0:
+                or not 0.0 <= self.ground_probe_after_s <= 60.0 \
+                or not self.ground_contact_s <= self.ground_contact_fallback_s <= 10.0 \
+                or not 0.0 < self.ground_sink_m < self.crawl_speed_mps * self.ground_contact_fallback_s:
             raise ValueError("landing: ground_thrust_ratio in [contact_thrust_ratio, 1), ground_still_mps in "
-                             "[0.05, 1] m/s, ground_contact_s in (0, contact_s], ground_level_clearance_m >= 0 and "
-                             "ground_probe_after_s in [0, 60] s")
+                             "[0.05, 1] m/s, ground_contact_s in (0, contact_s], ground_level_clearance_m >= 0, "
+                             "ground_probe_after_s in [0, 60] s, ground_contact_fallback_s in "
+                             "[ground_contact_s, 10] s and ground_sink_m in (0, what the crawl descends in "
+                             "ground_contact_fallback_s)")
         if self.px4_confirm_s <= self.spool_down_s or self.disarm_retry_s <= 0 or self.land_command_retry_s <= 0:
             raise ValueError("landing: px4_confirm_s > spool_down_s; retry periods > 0")
 
@@ -270,6 +282,7 @@ class GroundContact:
     def __init__(self, cfg: LandingConfig) -> None:
         self.cfg = cfg
         self._since_s: float | None = None
+        self._since_z = math.nan  # the estimated height (NED z) where the still window began
         self.level = False
         self.level_since_s: float | None = None
 
@@ -279,7 +292,9 @@ class GroundContact:
         self.level_since_s = None
 
     def update(self, now_s: float, v_ned_mps: np.ndarray, thrust_norm: float, hover_norm: float,
-               descending: bool) -> bool:
+               descending: bool, *, z_ned_m: float = math.nan, judge_thrust: bool = True) -> bool:
+        """``judge_thrust`` False (the failure ladder's landing): no thrust test, but ``ground_contact_fallback_s``
+        still with the estimated height ``z_ned_m`` down by less than ``ground_sink_m`` over it."""
         c = self.cfg
         v = np.asarray(v_ned_mps, dtype=float)
         if self.level:
@@ -288,12 +303,16 @@ class GroundContact:
             still_mps, ratio = c.ground_still_mps, c.ground_thrust_ratio
         still = bool(np.all(np.isfinite(v))) and float(np.hypot(v[0], v[1])) < still_mps \
             and abs(float(v[2])) < still_mps
-        if not (descending and still and thrust_norm <= ratio * hover_norm):
+        if not (descending and still and (not judge_thrust or thrust_norm <= ratio * hover_norm)):
             self.reset()
             return False
+        if not judge_thrust and not self.level and not (self._since_s is not None
+                                                        and z_ned_m - self._since_z < c.ground_sink_m):
+            self._since_s = None  # going down (or no height known): the still window starts again here
         if self._since_s is None:
-            self._since_s = now_s
-        if not self.level and now_s - self._since_s >= c.ground_contact_s:
+            self._since_s, self._since_z = now_s, z_ned_m
+        if not self.level and now_s - self._since_s >= (c.ground_contact_s if judge_thrust
+                                                         else c.ground_contact_fallback_s):
             self.level, self.level_since_s = True, now_s
         return self.level
 

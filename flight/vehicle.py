@@ -619,7 +619,9 @@ class FlightSession:
         if L.stage is LandStage.CRAWL:
             was = self._ground.level
             if self._ground.update(now_s, self.velocity_bias.corrected(st.vel_ned_mps), sp.thrust_norm,
-                                   self.ctrl.hover_norm, descending) and not was:
+                                   self.ctrl.hover_norm, descending, z_ned_m=float(st.pos_ned_m[2]),
+                                   judge_thrust=sp.rung is not Rung.LANDING) \
+                    and not was:
                 self._ground_contacts += 1
                 if worth_logging(self._ground_contacts):
                     self._event(now_s, "landing", f"standing still at thrust {sp.thrust_norm:.2f} (hover "

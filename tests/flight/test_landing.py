@@ -394,6 +394,32 @@ def test_ground_contact_needs_a_still_vehicle_asked_down_at_low_thrust_and_ends_
         assert not g.update(t + 0.5, v, end[2], hover, end[3]) and not g.level
 
 
+def test_on_the_ladders_landing_ground_contact_needs_the_height_to_stop_falling_not_low_thrust():
+    """The failure ladder's landing holds its thrust near hover on the ground (the sideways part it keeps for the
+    observer's wound-up "wind"), so there the thrust is not judged; a descent at the crawl's 0.15 m/s, slower
+    than the still speed, must not pass for standing still."""
+    lc = LandingConfig()
+    g, hover, t, z = GroundContact(lc), 0.49, 0.0, -1.0
+    down = np.array([0.0, 0.0, lc.crawl_speed_mps])
+    for _ in range(400):  # 4 s descending at the crawl's speed, at hover thrust: never level
+        t += 0.01
+        z += lc.crawl_speed_mps * 0.01
+        assert not g.update(t, down, hover, hover, True, z_ned_m=z, judge_thrust=False)
+    t0 = t
+    hits = [g.update(t0 + 0.01 * k, np.zeros(3), hover, hover, True, z_ned_m=z, judge_thrust=False)
+            for k in range(1, 200)]
+    # the still window runs from where the height last fell by ground_sink_m (at most that at the crawl's speed
+    # before the stop)
+    k_on = round(lc.ground_contact_fallback_s / 0.01)
+    k_early = round(lc.ground_sink_m / lc.crawl_speed_mps / 0.01)
+    assert not any(hits[:k_on - k_early - 1]) and all(hits[k_on + 1:])
+    # the same thrust with the thrust judged (the NMPC's crawl): no contact
+    assert not GroundContact(lc).update(t0, np.zeros(3), hover, hover, True, z_ned_m=z)
+    # no height known: never on this path
+    g.reset()
+    assert not any(g.update(t0 + 0.01 * k, np.zeros(3), hover, hover, True, judge_thrust=False) for k in range(300))
+
+
 def test_level_flight_keeps_the_vertical_thrust_and_sends_attitude_whatever_the_output(nmpc):
     cfg = load_sim_config(vehicles=1, **PORTS, **{"realism.enabled": False})
     ctrl = LoopbackFlight(cfg, nmpc=nmpc.clone()).sessions[0].ctrl
@@ -559,7 +585,8 @@ def test_only_the_crawl_bounds_the_plans_up_north_and_east_speeds_and_its_tilt(n
                                  {"probe_after_s": -1.0}, {"ground_thrust_ratio": 0.5}, {"ground_thrust_ratio": 1.0},
                                  {"ground_still_mps": 0.0}, {"ground_contact_s": 2.0},
                                  {"ground_level_clearance_m": -0.1}, {"ground_probe_after_s": -1.0},
-                                 {"crawl_wind_tilt_free_deg": -1.0}])
+                                 {"crawl_wind_tilt_free_deg": -1.0}, {"ground_contact_fallback_s": 0.1},
+                                 {"ground_sink_m": 0.5}])
 def test_landing_config_refuses_unsafe_values(bad):
     with pytest.raises(ValueError):
         LandingConfig(**bad)
