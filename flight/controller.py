@@ -233,6 +233,7 @@ class FlightController:
         self._descend_int, self._descend_last_s = 0.0, None
         self._offset = np.zeros(3)
         self._held_radius = {}
+        self.d_steady = np.zeros(3)  # a wind read before this take-off (or on the ground) is not this flight's
 
     def _event(self, now_s: float, kind: str, text: str) -> None:
         self.events.append(ControlEvent(now_s, kind, text))
