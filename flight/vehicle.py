@@ -599,11 +599,12 @@ class FlightSession:
                 L.crawl = held
                 self.ctrl.set_reference(held)
         p_ref, v_ref, _ = self.ctrl.reference.sample(now_s)
+        v_est = self.velocity_bias.corrected(st.vel_ned_mps)  # what the controller flew on
         if L.stage is LandStage.CRAWL:
             z_b = quat.body_z_ned(sp.q_nb if sp.kind == "attitude" else st.q_nb)
             was = self._probe.engaged
             self._probe.update(now_s, float(p_ref[0][2] - st.pos_ned_m[2]),
-                               float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm * float(z_b[2]),
+                               float(v_est[2]), sp.thrust_norm * float(z_b[2]),
                                self.ctrl.hover_norm, self._ground.level_for_s(now_s))
             if self._probe.engaged and not was:
                 lc = self.cfg.landing
@@ -618,7 +619,7 @@ class FlightSession:
                       or (L.stage is LandStage.CRAWL and float(p_ref[0][2] - st.pos_ned_m[2]) >= lc.contact_lag_m))
         if L.stage is LandStage.CRAWL:
             was = self._ground.level
-            if self._ground.update(now_s, self.velocity_bias.corrected(st.vel_ned_mps), sp.thrust_norm,
+            if self._ground.update(now_s, v_est, sp.thrust_norm,
                                    self.ctrl.hover_norm, descending, z_ned_m=float(st.pos_ned_m[2]),
                                    judge_thrust=sp.rung is not Rung.LANDING) \
                     and not was:
@@ -627,7 +628,7 @@ class FlightSession:
                     self._event(now_s, "landing", f"standing still at thrust {sp.thrust_norm:.2f} (hover "
                                                   f"{self.ctrl.hover_norm:.2f}) while asked down: ground contact, "
                                                   f"flying level ({self._ground_contacts} in this landing)")
-        if self._touchdown.update(now_s, float(self.velocity_bias.corrected(st.vel_ned_mps)[2]), sp.thrust_norm,
+        if self._touchdown.update(now_s, float(v_est[2]), sp.thrust_norm,
                                   self.ctrl.hover_norm, descending):
             self._landing = LandingProgress(LandStage.SPOOL_DOWN, contact_s=now_s,
                                             contact_thrust_norm=sp.thrust_norm)
